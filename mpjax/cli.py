@@ -59,7 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mpjax: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("mpjax: interrupted (checkpoints written so far are intact)", file=sys.stderr)
+        print(
+            "mpjax: interrupted (checkpoints written so far are intact)",
+            file=sys.stderr,
+        )
         return 130
     return int(status or 0)
 

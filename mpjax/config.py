@@ -38,7 +38,11 @@ def _coerce(name: str, value: Any, annotation: Any) -> Any:
         raise UserError(f"config key '{name}' must be true/false, got {value!r}")
     if annotation in (int, float, str):
         try:
-            if annotation is int and isinstance(value, float) and not value.is_integer():
+            if (
+                annotation is int
+                and isinstance(value, float)
+                and not value.is_integer()
+            ):
                 raise ValueError
             return annotation(value)
         except (TypeError, ValueError):
@@ -61,7 +65,9 @@ def _coerce(name: str, value: Any, annotation: Any) -> Any:
     return value
 
 
-def from_dict(cls: type[C], values: dict[str, Any], *, base: C | None = None, where: str = "") -> C:
+def from_dict(
+    cls: type[C], values: dict[str, Any], *, base: C | None = None, where: str = ""
+) -> C:
     """Build dataclass ``cls`` from ``base`` (or defaults) with ``values`` replaced.
 
     Nested dataclass fields accept nested dicts (TOML tables).
@@ -78,7 +84,9 @@ def from_dict(cls: type[C], values: dict[str, Any], *, base: C | None = None, wh
         annotation = hints[name]
         current = getattr(base, name)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            changes[name] = from_dict(type(current), value, base=current, where=f"{where}{key}.")
+            changes[name] = from_dict(
+                type(current), value, base=current, where=f"{where}{key}."
+            )
         else:
             changes[name] = _coerce(f"{where}{key}", value, annotation)
     return dataclasses.replace(base, **changes)

@@ -149,5 +149,7 @@ def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict]:
         ``(tree, extra)`` where ``extra`` maps names to the arrays saved beside the tree.
     """
     flat = load_npz(path)
-    extra = {k[len("__extra__/") :]: v for k, v in flat.items() if k.startswith("__extra__/")}
+    extra = {
+        k[len("__extra__/") :]: v for k, v in flat.items() if k.startswith("__extra__/")
+    }
     return unflatten_tree(flat, template, source=str(path)), extra
