@@ -1,0 +1,162 @@
+"""Training losses of the predictive-coding model (paper Methods, "Formulation of
+self-motion constraints").
+
+All functions are written for ONE sequence (vmap over the batch at the call site) and
+take the model outputs that predict frames ``2..T`` (1-based), i.e. arrays whose leading
+axis has length ``T - 1``: index ``i`` holds the prediction of frame ``i + 2`` made from
+``z_{1:i+1}``. Frame 1 is the initialisation step and carries no loss.
+
+* ``L_img = sum_{t=2}^T MSE(x_hat_t, x_t)``, the MSE being the mean over pixels and
+  channels of one frame (values in [0, 1]).
+* ``L_geo`` in three formulations (``GEO_LOSSES``):
+
+  - ``"kl"`` (the paper's primary model): ``sum_t KL(p_hat_t || p_t)`` as written in
+    the paper's eq. (loss_gi); ``kl_direction="forward"`` gives ``KL(p_t || p_hat_t)``
+    instead (what ``torch.nn.functional.kl_div(log p_hat, p)`` computes).
+  - ``"mse"``: ``sum_t mean_i (n_p p_hat_ti - n_p p_ti)^2``. The paper does not say how
+    the MSE is scaled; we compare the distributions multiplied by ``n_p`` (a uniform
+    code has entries 1) so that ``lambda`` has the same order of magnitude as for KL.
+    This scale is OUR choice.
+  - ``"mse-grid"``: the ``"mse"`` term plus
+    ``grid_weight * sum_t mean_j (a_tj - g_tj)^2`` aligning the position
+    decoder's hidden layer ``a_t`` (256-d) with the frozen PI's latent state
+    ``g_t`` (``n_g = 256``).
+
+* ``L_total = L_img + lambda * L_geo``.
+
+Targets are treated as constants (``stop_gradient``): only the PC parameters learn.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+GEO_LOSSES = ("kl", "mse", "mse-grid")
+KL_DIRECTIONS = ("paper", "forward")
+
+# Floor for target probabilities that may be exactly zero (the oracle's clipped
+# centre-surround code); only used where a log of the target is needed.
+_TARGET_FLOOR = 1e-8
+
+
+class GeoTarget(NamedTuple):
+    """What the self-motion source supplies for one sequence.
+
+    Attributes:
+        log_prob: ``[T-1, n_p]`` log place-cell distribution ``log p_t`` for
+            ``t = 2..T``.
+        latent: ``[T-1, n_g]`` PI latent state ``g_t`` for ``t = 2..T`` (zeros where
+            the source has none, e.g. the oracle).
+    """
+
+    log_prob: jax.Array
+    latent: jax.Array
+
+
+def image_loss(predicted: jax.Array, target: jax.Array) -> jax.Array:
+    """``L_img`` for one sequence.
+
+    Args:
+        predicted: ``[T-1, H, W, 3]`` predicted frames ``x_hat_2..x_hat_T`` in [0, 1].
+        target: ``[T-1, H, W, 3]`` true frames ``x_2..x_T`` in [0, 1].
+
+    Returns:
+        ``[]`` sum over time of the per-frame mean squared error.
+    """
+    per_frame = jnp.mean(jnp.square(predicted - target), axis=(1, 2, 3))  # [T-1]
+    return jnp.sum(per_frame)
+
+
+def per_frame_image_error(predicted: jax.Array, target: jax.Array) -> jax.Array:
+    """Per-frame next-image MSE ``[T-1]`` (the evaluation's next-image error)."""
+    return jnp.mean(jnp.square(predicted - target), axis=(1, 2, 3))
+
+
+def kl_loss(
+    logits: jax.Array, target_log_prob: jax.Array, direction: str = "paper"
+) -> jax.Array:
+    """``sum_t KL`` between the decoded and the target place-cell distributions.
+
+    Args:
+        logits: ``[T-1, n_p]`` position-decoder logits (``p_hat = softmax(logits)``).
+        target_log_prob: ``[T-1, n_p]`` ``log p_t`` (finite; see ``_TARGET_FLOOR``).
+        direction: ``"paper"``: ``KL(p_hat || p)``; ``"forward"``: ``KL(p || p_hat)``.
+
+    Returns:
+        ``[]`` KL in nats summed over time.
+    """
+    log_p_hat = jax.nn.log_softmax(logits, axis=-1)
+    log_p = jax.lax.stop_gradient(target_log_prob)
+    if direction == "paper":
+        p_hat = jnp.exp(log_p_hat)
+        kl = jnp.sum(p_hat * (log_p_hat - log_p), axis=-1)
+    elif direction == "forward":
+        p = jnp.exp(log_p)
+        kl = jnp.sum(p * (log_p - log_p_hat), axis=-1)
+    else:
+        raise ValueError(f"unknown kl direction {direction!r}")
+    return jnp.sum(kl)
+
+
+def place_mse_loss(logits: jax.Array, target_log_prob: jax.Array) -> jax.Array:
+    """``sum_t mean_i (n_p p_hat - n_p p)^2`` (see module docstring for the scale)."""
+    n_place = logits.shape[-1]
+    p_hat = jax.nn.softmax(logits, axis=-1)
+    p = jnp.exp(jax.lax.stop_gradient(target_log_prob))
+    return jnp.sum(jnp.mean(jnp.square(n_place * (p_hat - p)), axis=-1))
+
+
+def grid_alignment_loss(hidden: jax.Array, pi_latent: jax.Array) -> jax.Array:
+    """``sum_t mean_j (a_tj - g_tj)^2`` between decoder hidden layer and PI latent.
+
+    Args:
+        hidden: ``[T-1, n_g]`` the position decoder's hidden (FC-256) activations.
+        pi_latent: ``[T-1, n_g]`` the frozen PI latent ``g_t``.
+    """
+    target = jax.lax.stop_gradient(pi_latent)
+    return jnp.sum(jnp.mean(jnp.square(hidden - target), axis=-1))
+
+
+def geo_loss(
+    kind: str,
+    logits: jax.Array,
+    hidden: jax.Array,
+    target: GeoTarget,
+    grid_weight: jax.Array | float = 1.0,
+    kl_direction: str = "paper",
+) -> jax.Array:
+    """``L_geo`` of formulation ``kind`` (one of ``GEO_LOSSES``) for one sequence.
+
+    Args:
+        kind: ``"kl"``, ``"mse"`` or ``"mse-grid"`` (static).
+        logits: ``[T-1, n_p]`` position-decoder logits.
+        hidden: ``[T-1, n_g]`` position-decoder hidden layer (used by ``mse-grid``).
+        target: the self-motion source's :class:`GeoTarget`.
+        grid_weight: ``[]`` weight of the grid-alignment term (``mse-grid`` only).
+        kl_direction: see :func:`kl_loss`.
+    """
+    if kind == "kl":
+        return kl_loss(logits, target.log_prob, kl_direction)
+    if kind == "mse":
+        return place_mse_loss(logits, target.log_prob)
+    if kind == "mse-grid":
+        return place_mse_loss(logits, target.log_prob) + grid_weight * (
+            grid_alignment_loss(hidden, target.latent)
+        )
+    raise ValueError(f"unknown geo loss {kind!r}")
+
+
+def log_prob_from_code(code: jax.Array) -> jax.Array:
+    """``log`` of a place code that may contain exact zeros (floored, renormalised).
+
+    Args:
+        code: ``[..., n_p]`` non-negative code summing to one.
+
+    Returns:
+        ``[..., n_p]`` finite log-probabilities.
+    """
+    floored = jnp.maximum(code, _TARGET_FLOOR)
+    return jnp.log(floored) - jnp.log(jnp.sum(floored, axis=-1, keepdims=True))
