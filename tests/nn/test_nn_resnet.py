@@ -1,0 +1,163 @@
+"""ResNet encoder / mirrored decoder: shape contracts and float64 NumPy parity."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import nn_np_reference as ref_np
+import numpy as np
+import pytest
+
+from mpjax.errors import UserError
+from mpjax.nn import resnet
+
+TINY = resnet.ResNetConfig(stages=(2, 1), widths=(4, 6), num_stages=2)
+
+
+def _key(seed):
+    return jax.random.key(seed, impl="rbg")
+
+
+def _shapes(fn, *args):
+    return jax.tree.map(lambda a: a.shape, jax.eval_shape(fn, *args))
+
+
+@pytest.mark.parametrize(
+    "cfg,size,latent",
+    [
+        (resnet.ResNetConfig(), 64, (8, 8, 128)),  # reference predictive coder
+        (resnet.ResNetConfig(num_stages=4), 64, (2, 2, 512)),  # full ResNet-18 trunk
+        (
+            resnet.ResNetConfig(num_stages=3, stem="cifar", in_channels=1),
+            32,
+            (8, 8, 256),
+        ),
+    ],
+)
+def test_encoder_decoder_shape_contracts(cfg, size, latent):
+    key = jax.random.key(0)
+    params, state = jax.eval_shape(functools.partial(resnet.init, cfg=cfg), key)
+    images = jax.ShapeDtypeStruct((3, size, size, cfg.in_channels), jnp.float32)
+    for train in (True, False):
+        z, new_state = jax.eval_shape(
+            functools.partial(resnet.apply, cfg=cfg, train=train), params, state, images
+        )
+        assert z.shape == (3, *latent)
+        assert jax.tree.map(lambda a: a.shape, new_state) == jax.tree.map(
+            lambda a: a.shape, state
+        )
+    assert resnet.latent_shape(cfg, size, size) == latent
+    dec_params, dec_state = jax.eval_shape(
+        functools.partial(resnet.decoder_init, cfg=cfg), key
+    )
+    image, _ = jax.eval_shape(
+        functools.partial(resnet.decoder_apply, cfg=cfg, train=True),
+        dec_params,
+        dec_state,
+        z,
+    )
+    assert image.shape == images.shape
+
+
+def test_resnet18_parameter_count_matches_torchvision_trunk():
+    cfg = resnet.ResNetConfig(num_stages=4)
+    params, state = jax.eval_shape(functools.partial(resnet.init, cfg=cfg), _key(0))
+    count = sum(np.prod(a.shape) for a in jax.tree.leaves(params))
+    # torchvision resnet18: 11,689,512 parameters, minus fc (512 * 1000 + 1000).
+    assert count == 11_689_512 - 513_000
+    assert params["layer2"]["0"]["downsample"]["conv"]["w"].shape == (1, 1, 64, 128)
+    assert "downsample" not in params["layer1"]["0"]
+    assert state["layer4"]["1"]["bn2"]["var"].shape == (512,)
+
+
+def test_bad_image_size_and_config_raise_user_error():
+    with pytest.raises(UserError, match="multiple of 8"):
+        resnet.latent_shape(resnet.ResNetConfig(), 60, 64)
+    with pytest.raises(UserError, match="num_stages"):
+        resnet.ResNetConfig(num_stages=5)
+    with pytest.raises(UserError, match="stem"):
+        resnet.ResNetConfig(stem="vit")
+
+
+def _numpy_filled(init_fn, seed):
+    """``(params, state)`` with init's structure, filled by NumPy (no RNG compiles):
+    weights ``N(0, 1/fan_in)``, BN/bias parameters ``U(0.5, 1.5)``, fresh running
+    stats."""
+    rng = np.random.default_rng(seed)
+    params, state = jax.eval_shape(init_fn, _key(seed))
+
+    def fill(path, leaf):
+        name = jax.tree_util.keystr(path)
+        if name.endswith("['w']"):
+            fan_in = int(np.prod(leaf.shape[:-1]))
+            values = rng.standard_normal(leaf.shape) / np.sqrt(fan_in)
+        else:
+            values = rng.uniform(0.5, 1.5, leaf.shape)
+        return jnp.asarray(values, jnp.float32)
+
+    params = jax.tree_util.tree_map_with_path(fill, params)
+    state = jax.tree_util.tree_map_with_path(
+        lambda p, a: (
+            jnp.zeros(a.shape)
+            if "mean" in jax.tree_util.keystr(p)
+            else jnp.ones(a.shape)
+        ),
+        state,
+    )
+    return params, state
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    enc = _numpy_filled(functools.partial(resnet.init, cfg=TINY), 1)
+    dec = _numpy_filled(functools.partial(resnet.decoder_init, cfg=TINY), 2)
+    return enc, dec
+
+
+def _f64(tree):
+    return jax.tree.map(lambda a: np.asarray(a, np.float64), tree)
+
+
+def test_encoder_and_decoder_match_numpy_reference(tiny_model):
+    (params, state), (dec_params, dec_state) = tiny_model
+    x = np.random.default_rng(3).uniform(0, 1, (2, 16, 16, 3))
+    fwd = jax.jit(functools.partial(resnet.apply, cfg=TINY, train=True))
+    z, new_state = fwd(params, state, jnp.asarray(x, jnp.float32))
+    z_ref = ref_np.resnet_encoder(_f64(params), x, TINY.stages)
+    assert z.shape == z_ref.shape == (2, 2, 2, 6)
+    np.testing.assert_allclose(z, z_ref, rtol=1e-3, atol=1e-4)
+    # Running statistics moved towards the batch statistics of the stem BN.
+    stem = ref_np.conv2d(x, np.asarray(params["conv1"]["w"], np.float64), None, 2, 3)
+    np.testing.assert_allclose(
+        new_state["bn1"]["mean"], 0.1 * stem.mean(axis=(0, 1, 2)), rtol=1e-4, atol=1e-6
+    )
+    dec = jax.jit(functools.partial(resnet.decoder_apply, cfg=TINY, train=True))
+    image, _ = dec(dec_params, dec_state, z)
+    image_ref = ref_np.resnet_decoder(
+        _f64(dec_params), np.asarray(z, np.float64), TINY.stages
+    )
+    assert image.shape == x.shape
+    np.testing.assert_allclose(image, image_ref, rtol=1e-3, atol=1e-4)
+    assert float(image.min()) >= 0.0 and float(image.max()) <= 1.0
+
+
+def test_eval_mode_uses_running_stats_and_matches_train_after_warmup(tiny_model):
+    """BN train/eval consistency: running stats follow a fixed batch, so after warm-up
+    eval-mode output equals train-mode output on that batch; eval leaves state as is."""
+    (params, state), _ = tiny_model
+    x = jnp.asarray(
+        np.random.default_rng(4).uniform(0, 1, (64, 16, 16, 3)), jnp.float32
+    )
+    cfg = dataclasses.replace(TINY, bn_momentum=0.5)
+    train_fn = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=True))
+    eval_fn = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=False))
+    z_eval0, same = eval_fn(params, state, x)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), same, state))
+    z_train, running = train_fn(params, state, x)
+    for _ in range(40):
+        _, running = train_fn(params, running, x)
+    z_eval, _ = eval_fn(params, running, x)
+    # Unbiased vs biased variance differ by n/(n-1) <= 64/63 (deepest BN has n=256).
+    np.testing.assert_allclose(z_eval, z_train, rtol=2e-2, atol=2e-2)
+    assert float(jnp.max(jnp.abs(z_eval0 - z_train))) > 0.1
