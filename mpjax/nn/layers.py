@@ -372,10 +372,11 @@ def max_pool(
         2 * ph <= kh and 2 * pw <= kw,
         f"max_pool padding {(ph, pw)} must be at most half the window {(kh, kw)}",
     )
-    init = jnp.array(-jnp.inf, x.dtype)
+    # A Python-scalar init lets JAX recognise the max monoid (differentiable); an array
+    # init takes the generic reduce_window path, which cannot be linearised.
     return lax.reduce_window(
         x,
-        init,
+        -jnp.inf,
         lax.max,
         (1, kh, kw, 1),
         (1, sh, sw, 1),
@@ -400,10 +401,9 @@ def avg_pool(
     kh, kw = _pair(window, "window")
     sh, sw = _pair(window if stride is None else stride, "stride")
     ph, pw = _pair(padding, "padding")
-    zero = jnp.array(0, x.dtype)
     total = lax.reduce_window(
         x,
-        zero,
+        0.0,  # Python scalar: the differentiable add-monoid path (see max_pool)
         lax.add,
         (1, kh, kw, 1),
         (1, sh, sw, 1),

@@ -259,3 +259,24 @@ def test_dropout_scaling_and_eval_identity():
     assert abs(kept.mean() - 0.75) < 0.02
     np.testing.assert_allclose(np.asarray(y)[kept], 1 / 0.75, rtol=1e-6)
     assert layers.dropout(_key(1), x, 0.25, train=False) is x
+
+
+def test_pool_gradients_under_jit():
+    """max_pool routes the cotangent to each window's arg-max; avg_pool spreads it."""
+    x = _rand(13, (1, 4, 4, 2))
+    grad_max = jax.jit(jax.grad(lambda v: jnp.sum(layers.max_pool(v, 2))))(
+        jnp.asarray(x, jnp.float32)
+    )
+    windows = (
+        x.reshape(1, 2, 2, 2, 2, 2).transpose(0, 1, 3, 5, 2, 4).reshape(1, 2, 2, 2, 4)
+    )
+    expect = np.zeros_like(windows)
+    np.put_along_axis(expect, windows.argmax(-1)[..., None], 1.0, axis=-1)
+    expect = (
+        expect.reshape(1, 2, 2, 2, 2, 2).transpose(0, 1, 4, 2, 5, 3).reshape(x.shape)
+    )
+    np.testing.assert_array_equal(grad_max, expect)
+    grad_avg = jax.jit(jax.grad(lambda v: jnp.sum(layers.avg_pool(v, 2))))(
+        jnp.asarray(x, jnp.float32)
+    )
+    np.testing.assert_allclose(grad_avg, 0.25, rtol=1e-6)

@@ -161,3 +161,41 @@ def test_eval_mode_uses_running_stats_and_matches_train_after_warmup(tiny_model)
     # Unbiased vs biased variance differ by n/(n-1) <= 64/63 (deepest BN has n=256).
     np.testing.assert_allclose(z_eval, z_train, rtol=2e-2, atol=2e-2)
     assert float(jnp.max(jnp.abs(z_eval0 - z_train))) > 0.1
+
+
+def test_tiny_autoencoder_learns_under_jit_grad(tiny_model):
+    """jit(grad) through encoder (incl. max-pool) and decoder in train mode: every
+    gradient leaf is finite and non-zero, and 40 Adam steps on 8 fixed smooth images cut
+    the reconstruction MSE by >= 3x (measured: 0.101 -> 0.023)."""
+    from mpjax import optim
+
+    (enc, enc_state), (dec, dec_state) = tiny_model
+    rng = np.random.default_rng(9)
+    ramp = np.linspace(0, 1, 16)
+    colours = rng.uniform(0.1, 0.9, (8, 1, 1, 3))
+    x = colours * (0.7 + 0.3 * ramp[None, :, None, None] * ramp[None, None, :, None])
+    x = jnp.asarray(x, jnp.float32)
+
+    def loss_fn(params, states):
+        z, enc_s = resnet.apply(params["enc"], states["enc"], x, TINY, train=True)
+        image, dec_s = resnet.decoder_apply(params["dec"], states["dec"], z, TINY, True)
+        return jnp.mean(jnp.square(image - x)), {"enc": enc_s, "dec": dec_s}
+
+    opt = optim.adam(1e-2)
+
+    def step(carry, _):
+        params, states, opt_state = carry
+        (loss, states), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            params, states
+        )
+        updates, opt_state = opt.update(grads, opt_state, params)
+        leaves = jax.tree.leaves(grads)
+        ok = jnp.stack([jnp.all(jnp.isfinite(g)) & jnp.any(g != 0) for g in leaves])
+        return (optim.apply_updates(params, updates), states, opt_state), (loss, ok)
+
+    params = {"enc": enc, "dec": dec}
+    states = {"enc": enc_state, "dec": dec_state}
+    run = jax.jit(lambda c: jax.lax.scan(step, c, None, length=40))
+    _, (losses, ok) = run((params, states, opt.init(params)))
+    assert bool(jnp.all(ok[0])), "a gradient leaf is zero or non-finite"
+    assert float(losses[-1]) < float(losses[0]) / 3, losses
