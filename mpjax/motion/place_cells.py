@@ -1,0 +1,176 @@
+"""Centre-surround place-cell code (Banino et al. 2018; Sorscher et al. 2019).
+
+For a position ``x`` and centres ``c_i`` (``n_p`` of them on a ``sqrt(n_p) x sqrt(n_p)``
+lattice):
+
+    u_i = softmax_i(-|x - c_i|^2 / (2 sigma1^2)) - softmax_i(-|x - c_i|^2 / (2 sigma2^2))
+    y_i = (u_i - min_j u_j) / sum_k (u_k - min_j u_j)
+
+i.e. the difference of two normalised Gaussians, shifted to be non-negative and L1-normalised
+so it lies in [0, 1] and sums to one (the reference's "shift" convention; ``nonnegative =
+"clip"`` instead uses ``max(u, 0)``). Decoding takes the mean of the centres of the ``k``
+most active cells (Sorscher et al., k = 3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaceCellConfig:
+    """Static settings of the place-cell code (paper defaults).
+
+    Attributes:
+        n_place: number of place cells, a perfect square (paper: 3600).
+        arena_size: side of the square arena the lattice tiles, metres (paper: 1.2).
+        sigma1: excitatory width, metres (paper: 0.06).
+        sigma2: inhibitory width, metres (paper: 0.12).
+        nonnegative: "shift" (subtract the per-position minimum, the reference's choice) or
+            "clip" (``max(u, 0)``) before L1 normalisation.
+        decode_k: number of most active cells averaged by :func:`decode` (3).
+    """
+
+    n_place: int = 3600
+    arena_size: float = 1.2
+    sigma1: float = 0.06
+    sigma2: float = 0.12
+    nonnegative: str = "clip"
+    decode_k: int = 3
+
+
+def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
+    """Raise :class:`~mpjax.errors.UserError` for impossible settings (host-side)."""
+    from mpjax.errors import require
+
+    require(
+        isinstance(cfg.n_place, int) and cfg.n_place > 0,
+        f"n_place (place cells) must be a positive integer, got {cfg.n_place}",
+    )
+    side = math.isqrt(cfg.n_place)
+    require(
+        side * side == cfg.n_place,
+        f"n_place (place cells) must be a perfect square, got {cfg.n_place}",
+    )
+    require(cfg.arena_size > 0, f"arena_size must be positive, got {cfg.arena_size}")
+    require(cfg.sigma1 > 0, f"sigma1 must be positive, got {cfg.sigma1}")
+    require(cfg.sigma2 > cfg.sigma1, f"sigma2 must exceed sigma1, got {cfg.sigma2}")
+    require(
+        cfg.nonnegative in ("shift", "clip"),
+        f"nonnegative must be 'shift' or 'clip', got {cfg.nonnegative!r}",
+    )
+    require(
+        1 <= cfg.decode_k <= cfg.n_place,
+        f"decode_k must be in [1, n_place], got {cfg.decode_k}",
+    )
+
+
+def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
+    """Centres of a uniform ``m x m`` lattice (``m = sqrt(n_place)``), cell-centred.
+
+    Centre ``(i, j)`` sits at ``-L/2 + (i + 1/2) L / m`` on each axis, so the lattice covers
+    the arena evenly with spacing ``L / m``.
+
+    Returns:
+        ``[n_place, 2]`` float32 centres in metres, x varying fastest.
+    """
+    side = math.isqrt(cfg.n_place)
+    if side * side != cfg.n_place:
+        from mpjax.errors import UserError
+
+        raise UserError(
+            f"n_place (place cells) must be a perfect square, got {cfg.n_place}"
+        )
+    half = cfg.arena_size / 2
+    axis = -half + (np.arange(side) + 0.5) * cfg.arena_size / side
+    xs, ys = np.meshgrid(axis, axis, indexing="xy")
+    return jnp.asarray(np.stack([xs.ravel(), ys.ravel()], axis=-1), dtype=jnp.float32)
+
+
+def _masked_softmax(logits, mask):
+    logits = jnp.where(mask, logits, -jnp.inf)
+    return jax.nn.softmax(logits, axis=-1)
+
+
+def encode(
+    position: jax.Array,
+    centres: jax.Array,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    mask: jax.Array | None = None,
+) -> jax.Array:
+    """Place-cell code of positions.
+
+    Args:
+        position: ``[..., 2]`` metres.
+        centres: ``[n_p, 2]`` metres.
+        cfg: place-cell config (widths, non-negativity rule).
+        mask: optional ``[n_p]`` 0/1 mask; masked-out cells get exactly zero activity and
+            do not enter the normalisations (padding for sweeps).
+
+    Returns:
+        ``[..., n_p]`` non-negative code summing to one over the cells.
+    """
+    if mask is None:
+        mask = jnp.ones(centres.shape[:1], dtype=bool)
+    mask = mask.astype(bool)
+    # squared distances [..., n_p]
+    d2 = jnp.sum(jnp.square(position[..., None, :] - centres), axis=-1)
+    excite = _masked_softmax(-d2 / (2 * cfg.sigma1**2), mask)
+    inhibit = _masked_softmax(-d2 / (2 * cfg.sigma2**2), mask)
+    u = excite - inhibit
+    if cfg.nonnegative == "shift":
+        lowest = jnp.min(jnp.where(mask, u, jnp.inf), axis=-1, keepdims=True)
+        u = u - lowest
+    else:
+        u = jnp.maximum(u, 0.0)
+    u = jnp.where(mask, u, 0.0)
+    return u / jnp.sum(u, axis=-1, keepdims=True)
+
+
+def decode(code: jax.Array, centres: jax.Array, k: int = 3) -> jax.Array:
+    """Position from a code: mean of the centres of the ``k`` most active cells.
+
+    Args:
+        code: ``[..., n_p]`` activities (probabilities or logits: only their order matters).
+        centres: ``[n_p, 2]`` metres.
+        k: number of cells averaged (static).
+
+    Returns:
+        ``[..., 2]`` decoded positions in metres.
+    """
+    _, index = jax.lax.top_k(code, k)
+    return jnp.mean(centres[index], axis=-2)
+
+
+def decoding_floor(
+    key: jax.Array,
+    centres: jax.Array,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    n_samples: int = 4096,
+    k: int | None = None,
+) -> jax.Array:
+    """Mean error (metres) of decoding the TRUE code of uniform random positions.
+
+    This is the best error any model predicting the code can reach with :func:`decode`;
+    read PI errors against it.
+
+    Args:
+        key: PRNG key.
+        centres: ``[n_p, 2]`` metres.
+        cfg: place-cell config.
+        n_samples: number of uniform positions in the arena.
+        k: cells averaged (default ``cfg.decode_k``).
+
+    Returns:
+        ``[]`` mean Euclidean decoding error in metres.
+    """
+    k = cfg.decode_k if k is None else k
+    half = cfg.arena_size / 2
+    position = jax.random.uniform(key, (n_samples, 2), minval=-half, maxval=half)
+    decoded = decode(encode(position, centres, cfg), centres, k)
+    return jnp.mean(jnp.linalg.norm(decoded - position, axis=-1))

@@ -1,0 +1,203 @@
+"""Simulated rodent trajectories (Raudies & Hasselmo 2012; Banino et al. 2018).
+
+A random walk in a square arena centred at the origin. Each step of ``dt`` seconds:
+
+1. Wall rule: if the agent is within ``border`` metres of the nearest wall and its heading
+   points toward that wall (|angle to the wall normal| < pi/2), the heading is turned by
+   ``sign(a) * (pi/2 - |a|)`` so that it runs parallel to the wall, and the speed is
+   multiplied by ``wall_slowdown``.
+2. Step: the agent moves ``speed * dt`` metres along that heading, where
+   ``speed ~ Rayleigh(speed_scale)`` m/s. The step length is then capped so that the new
+   position stays at least ``margin`` metres inside the arena (ray-box intersection). This
+   cap is OUR addition: the common reference generator (Sorscher et al. 2019) moves along
+   the old heading before turning and leaks about 0.5 % of its points outside the arena.
+3. Turn: ``heading += dt * omega`` with ``omega ~ Normal(0, turn_std)`` rad/s.
+
+The velocity input is the per-step displacement (metres, world frame), so
+``position[0] + cumsum(velocity) == position[1:]`` up to float rounding. Away from walls the
+speed ``|velocity| / dt`` is Rayleigh(``speed_scale``) and the heading change
+``(heading[t+1] - heading[t]) / dt`` is Normal(0, ``turn_std``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """Static settings of the trajectory generator (paper Supp. Table 4 defaults).
+
+    Attributes:
+        arena_size: side length of the square arena, metres (paper: 1.2).
+        dt: time step, seconds (paper: 0.1).
+        speed_scale: Rayleigh scale of the forward speed, m/s (paper: 0.18).
+        turn_mean: mean angular velocity, rad/s (paper: 0).
+        turn_std: std of the angular velocity, rad/s (paper: 2.304).
+        n_steps: number of velocity steps T per trajectory (paper: 20).
+        border: distance to a wall below which the wall rule acts, metres (OUR choice,
+            the 0.03 of Raudies & Hasselmo / Sorscher et al.).
+        wall_slowdown: speed factor near a wall (OUR choice, 0.25 as in the reference).
+        margin: minimal distance kept from the walls, metres (OUR confinement guarantee).
+        unroll: static ``lax.scan`` unroll factor (1 = rolled; ``n_steps`` = fully
+            unrolled, faster on GPU).
+    """
+
+    arena_size: float = 1.2
+    dt: float = 0.1
+    speed_scale: float = 0.18
+    turn_mean: float = 0.0
+    turn_std: float = 2.304
+    n_steps: int = 20
+    border: float = 0.03
+    wall_slowdown: float = 0.25
+    margin: float = 1e-4
+    unroll: int = 1
+
+
+class Trajectory(NamedTuple):
+    """A batch (or one example, without the leading B) of trajectories.
+
+    Attributes:
+        velocity: ``[B, T, 2]`` per-step displacement in metres (world frame).
+        position: ``[B, T+1, 2]`` positions in metres, arena centred at the origin.
+        heading: ``[B, T+1]`` head direction in radians (unwrapped).
+    """
+
+    velocity: jax.Array
+    position: jax.Array
+    heading: jax.Array
+
+
+def validate_trajectory_config(cfg: TrajectoryConfig) -> None:
+    """Raise :class:`~mpjax.errors.UserError` for impossible settings (host-side)."""
+    from mpjax.errors import require
+
+    require(cfg.arena_size > 0, f"arena_size must be positive, got {cfg.arena_size}")
+    require(cfg.dt > 0, f"dt must be positive, got {cfg.dt}")
+    require(cfg.speed_scale > 0, f"speed_scale must be positive, got {cfg.speed_scale}")
+    require(cfg.turn_std >= 0, f"turn_std must be >= 0, got {cfg.turn_std}")
+    require(
+        isinstance(cfg.n_steps, int) and cfg.n_steps > 0,
+        f"n_steps must be a positive integer, got {cfg.n_steps}",
+    )
+    require(cfg.border >= 0, f"border must be >= 0, got {cfg.border}")
+    require(
+        0 <= cfg.margin < cfg.arena_size / 2,
+        f"margin must be in [0, arena_size/2), got {cfg.margin}",
+    )
+    require(cfg.unroll >= 1, f"unroll must be >= 1, got {cfg.unroll}")
+
+
+def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
+    """The Raudies–Hasselmo wall rule for one agent.
+
+    Args:
+        position: ``[2]`` metres.
+        heading: ``[]`` radians.
+        cfg: trajectory config.
+
+    Returns:
+        ``(near_wall, turn)``: a bool scalar (near a wall and heading toward it) and the turn
+        angle in radians (0 where not near a wall) that makes the heading parallel to it.
+    """
+    half = cfg.arena_size / 2
+    # distances to the walls at +x, +y, -x, -y; their outward normals point at 0, pi/2, pi, 3pi/2
+    dists = jnp.stack(
+        [half - position[0], half - position[1], half + position[0], half + position[1]]
+    )
+    nearest = jnp.argmin(dists)
+    normal_angle = nearest.astype(heading.dtype) * (jnp.pi / 2)
+    to_wall = jnp.mod(heading - normal_angle + jnp.pi, 2 * jnp.pi) - jnp.pi
+    near_wall = (dists[nearest] < cfg.border) & (jnp.abs(to_wall) < jnp.pi / 2)
+    turn = jnp.where(
+        near_wall, jnp.sign(to_wall) * (jnp.pi / 2 - jnp.abs(to_wall)), 0.0
+    )
+    return near_wall, turn
+
+
+def max_step(
+    position: jax.Array, direction: jax.Array, cfg: TrajectoryConfig
+) -> jax.Array:
+    """Longest step (metres) along unit ``direction`` [2] keeping ``margin`` from the walls."""
+    bound = cfg.arena_size / 2 - cfg.margin
+    # per axis: distance to the wall we move toward divided by the direction component
+    room = jnp.where(direction > 0, bound - position, bound + position)
+    room = jnp.maximum(room, 0.0)
+    safe = jnp.abs(direction) > 1e-12
+    limits = jnp.where(safe, room / jnp.where(safe, jnp.abs(direction), 1.0), jnp.inf)
+    return jnp.min(limits)
+
+
+def trajectory_step(carry, noise, cfg: TrajectoryConfig):
+    """One step of the walk for one agent: ``step(carry, x_t) -> (carry, y_t)``.
+
+    Args:
+        carry: ``(position [2], heading [])``.
+        noise: ``(speed [], omega [])``: Rayleigh speed (m/s) and angular velocity (rad/s).
+        cfg: trajectory config.
+
+    Returns:
+        ``((new_position, new_heading), (displacement [2], new_position, new_heading))``.
+    """
+    position, heading = carry
+    speed, omega = noise
+    near_wall, turn = wall_turn(position, heading, cfg)
+    speed = jnp.where(near_wall, speed * cfg.wall_slowdown, speed)
+    direction_angle = heading + turn
+    direction = jnp.stack([jnp.cos(direction_angle), jnp.sin(direction_angle)])
+    length = jnp.minimum(speed * cfg.dt, max_step(position, direction, cfg))
+    displacement = length * direction
+    new_position = position + displacement
+    new_heading = direction_angle + cfg.dt * omega
+    return (new_position, new_heading), (displacement, new_position, new_heading)
+
+
+def sample_trajectory(
+    key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()
+) -> Trajectory:
+    """Sample ONE trajectory (vmap or use :func:`sample_trajectories` for a batch).
+
+    The start position is uniform in the arena (``margin`` from the walls), the start heading
+    uniform in [0, 2 pi).
+
+    Args:
+        key: PRNG key.
+        cfg: trajectory config.
+
+    Returns:
+        :class:`Trajectory` with ``velocity [T, 2]``, ``position [T+1, 2]``, ``heading [T+1]``.
+    """
+    k_start, k_head, k_speed, k_turn = jax.random.split(key, 4)
+    bound = cfg.arena_size / 2 - cfg.margin
+    start = jax.random.uniform(k_start, (2,), minval=-bound, maxval=bound)
+    heading0 = jax.random.uniform(k_head, (), minval=0.0, maxval=2 * jnp.pi)
+    speeds = cfg.speed_scale * jax.random.rayleigh(k_speed, 1.0, (cfg.n_steps,))
+    omegas = cfg.turn_mean + cfg.turn_std * jax.random.normal(k_turn, (cfg.n_steps,))
+
+    def step(carry, noise):
+        return trajectory_step(carry, noise, cfg)
+
+    _, (velocity, positions, headings) = jax.lax.scan(
+        step, (start, heading0), (speeds, omegas), unroll=cfg.unroll
+    )
+    position = jnp.concatenate([start[None], positions], axis=0)
+    heading = jnp.concatenate([heading0[None], headings], axis=0)
+    return Trajectory(velocity=velocity, position=position, heading=heading)
+
+
+def sample_trajectories(
+    key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig(), batch_size: int = 200
+) -> Trajectory:
+    """Sample a batch of trajectories on device (jittable; ``cfg``/``batch_size`` static).
+
+    Returns:
+        :class:`Trajectory` with ``velocity [B, T, 2]``, ``position [B, T+1, 2]``,
+        ``heading [B, T+1]``.
+    """
+    keys = jax.random.split(key, batch_size)
+    return jax.vmap(sample_trajectory, in_axes=(0, None))(keys, cfg)

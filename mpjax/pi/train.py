@@ -1,0 +1,468 @@
+"""PI pretraining: loss, a pure per-config train step, scanned chunks, the host loop.
+
+Loss (paper eq. loss_pi), averaged over the batch and the T predicted steps:
+
+    L = CE(p_hat, p) + lambda_PI ||W_rec||_2^2,   CE = -sum_i p_i log softmax(D(g))_i
+
+Logged: KL = CE - H(p) (>= 0, 0 for a perfect prediction), the decoded position error in
+cm (top-k decoding of the prediction vs the true position) and the spike rate (fraction of
+units with a non-zero output per step). Every training step samples its own trajectories on
+device from ``fold_in(key, step)``, so a run is a pure function of (seed, step) and
+``--resume`` continues bit-for-bit.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mpjax import optim
+from mpjax.config import to_dict
+from mpjax.errors import UserError, require
+from mpjax.motion.place_cells import decode, encode
+from mpjax.motion.trajectory import (
+    Trajectory,
+    TrajectoryConfig,
+    sample_trajectories,
+    validate_trajectory_config,
+)
+from mpjax.pi import model
+from mpjax.pi.model import PIConfig, PIHparams
+
+
+class TrainState(NamedTuple):
+    """Everything that changes during training.
+
+    Attributes:
+        params: model parameters (see :func:`mpjax.pi.model.init`).
+        opt_state: Adam state.
+        step: ``[]`` int32, completed training steps.
+    """
+
+    params: dict
+    opt_state: Any
+    step: jax.Array
+
+
+def make_optimizer(hparams: PIHparams) -> optim.Optimizer:
+    """Adam with the hparams' learning rate (the L2 term lives in the loss)."""
+    return optim.adam(hparams.learning_rate)
+
+
+def init_train_state(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> TrainState:
+    """Fresh parameters, Adam state and step 0."""
+    params = model.init(key, cfg, hparams)
+    return TrainState(params, make_optimizer(hparams).init(params), jnp.zeros((), jnp.int32))
+
+
+def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax.Array:
+    """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0)."""
+    return encode(position, hparams.centres, cfg.place_cell_config(), hparams.place_mask)
+
+
+def recurrent_l2(params: dict, hparams: PIHparams) -> jax.Array:
+    """``||W_rec||_2^2`` over real units (the squared Frobenius norm)."""
+    mask = hparams.hidden_mask[:, None] * hparams.hidden_mask[None, :]
+    return jnp.sum(jnp.square(params["recurrent"]["w_rec"]) * mask)
+
+
+def forward_batch(params, hparams, cfg: PIConfig, traj: Trajectory):
+    """Run the model on a batch: returns (outputs [B, ...], targets [B, T+1, n_p])."""
+    codes = batch_targets(hparams, cfg, traj.position)  # [B, T+1, n_p]
+    outputs = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+        params, hparams, cfg, traj.velocity, codes[:, 0]
+    )
+    return outputs, codes
+
+
+def cross_entropy(logits, targets, place_mask):
+    """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells 0)."""
+    log_probs = jax.nn.log_softmax(logits, axis=-1)
+    terms = jnp.where(place_mask > 0, targets * log_probs, 0.0)
+    return -jnp.mean(jnp.sum(terms, axis=-1))
+
+
+def target_entropy(targets, place_mask):
+    """Mean entropy ``-sum y log y`` of the target codes (0 log 0 = 0)."""
+    safe = jnp.where(targets > 0, targets, 1.0)
+    terms = jnp.where((place_mask > 0) & (targets > 0), targets * jnp.log(safe), 0.0)
+    return -jnp.mean(jnp.sum(terms, axis=-1))
+
+
+def decoded_error_cm(logits, position, hparams: PIHparams, cfg: PIConfig):
+    """Mean Euclidean error (cm) of top-k decoding ``logits [..., n_p]`` vs ``position``."""
+    decoded = decode(logits, hparams.centres, cfg.decode_k)
+    return 100.0 * jnp.mean(jnp.linalg.norm(decoded - position, axis=-1))
+
+
+def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
+    """Training loss and auxiliary values for one batch."""
+    outputs, codes = forward_batch(params, hparams, cfg, traj)
+    targets = codes[:, 1:]
+    ce = cross_entropy(outputs.logits, targets, hparams.place_mask)
+    l2 = recurrent_l2(params, hparams)
+    loss = ce + hparams.weight_decay * l2
+    n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
+    active = jnp.sum((outputs.spikes > 0).astype(jnp.float32), axis=-1)
+    spike_rate = jnp.mean(active) / n_real
+    aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits, targets=targets)
+    return loss, aux
+
+
+def train_step(
+    state: TrainState,
+    key: jax.Array,
+    hparams: PIHparams,
+    cfg: PIConfig,
+    traj_cfg: TrajectoryConfig,
+    batch_size: int,
+    full_metrics: bool = True,
+):
+    """One Adam step on a freshly sampled batch (pure; ``cfg``, ``traj_cfg``,
+    ``batch_size``, ``full_metrics`` static).
+
+    Args:
+        state: current :class:`TrainState`.
+        key: PRNG key of this step (consumed by the trajectory sampler).
+        hparams: :class:`PIHparams` of this configuration.
+        cfg: static model config.
+        traj_cfg: static trajectory config.
+        batch_size: trajectories per step.
+        full_metrics: also compute KL and the decoded error (top-k over n_p cells).
+
+    Returns:
+        ``(new_state, metrics)``, metrics a dict of scalars: ``loss``, ``ce``, ``l2``,
+        ``spike_rate`` and, if ``full_metrics``, ``kl`` and ``error_cm``.
+    """
+    traj = sample_trajectories(key, traj_cfg, batch_size)
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params, hparams, cfg, traj
+    )
+    opt = make_optimizer(hparams)
+    updates, opt_state = opt.update(grads, state.opt_state, state.params)
+    params = optim.apply_updates(state.params, updates)
+    metrics = dict(loss=loss, ce=aux["ce"], l2=aux["l2"], spike_rate=aux["spike_rate"])
+    if full_metrics:
+        metrics["kl"] = aux["ce"] - target_entropy(aux["targets"], hparams.place_mask)
+        metrics["error_cm"] = decoded_error_cm(
+            aux["logits"], traj.position[:, 1:], hparams, cfg
+        )
+    return TrainState(params, opt_state, state.step + 1), metrics
+
+
+def train_chunk(
+    state: TrainState,
+    key: jax.Array,
+    hparams: PIHparams,
+    cfg: PIConfig,
+    traj_cfg: TrajectoryConfig,
+    batch_size: int,
+    n_steps: int,
+):
+    """``n_steps`` training steps as one ``lax.scan`` (jit with :func:`make_train_chunk`).
+
+    Step ``s`` (global count) uses ``fold_in(key, s)``; the last step of the chunk also
+    computes the full metrics.
+
+    Returns:
+        ``(state, metrics)``: metrics of the last step plus ``loss_mean`` over the chunk.
+    """
+
+    def body(carry, _):
+        step_key = jax.random.fold_in(key, carry.step)
+        carry, metrics = train_step(
+            carry, step_key, hparams, cfg, traj_cfg, batch_size, full_metrics=False
+        )
+        return carry, metrics["loss"]
+
+    losses = jnp.zeros((0,), jnp.float32)
+    if n_steps > 1:
+        state, losses = jax.lax.scan(body, state, None, length=n_steps - 1)
+    last_key = jax.random.fold_in(key, state.step)
+    state, metrics = train_step(
+        state, last_key, hparams, cfg, traj_cfg, batch_size, full_metrics=True
+    )
+    metrics["loss_mean"] = (jnp.sum(losses) + metrics["loss"]) / n_steps
+    return state, metrics
+
+
+def make_train_chunk(cfg: PIConfig, traj_cfg: TrajectoryConfig, batch_size: int, n_steps: int):
+    """Jitted :func:`train_chunk` with the state donated: ``(state, key, hparams) -> ...``."""
+    return jax.jit(
+        partial(
+            train_chunk, cfg=cfg, traj_cfg=traj_cfg, batch_size=batch_size, n_steps=n_steps
+        ),
+        donate_argnums=(0,),
+    )
+
+
+# ----------------------------------------------------------------------------- host side
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainSettings:
+    """Settings of one training run (host loop).
+
+    Attributes:
+        variant: one of :data:`mpjax.pi.model.VARIANTS`.
+        steps: total training steps (paper default 500k).
+        batch_size: trajectories per step (paper: 200).
+        seed: run seed (parameters and trajectories).
+        chunk_steps: steps per jitted chunk (one metrics.csv row per chunk).
+        checkpoint_every: write ``checkpoint.npz`` every this many chunks (and at the end).
+        alpha, tau_s, threshold_init, surrogate_slope, learning_rate, weight_decay:
+            overrides of the variant's defaults (None = :data:`VARIANT_DEFAULTS`).
+    """
+
+    variant: str = "brain"
+    steps: int = 500_000
+    batch_size: int = 200
+    seed: int = 0
+    chunk_steps: int = 500
+    checkpoint_every: int = 10
+    alpha: float | None = None
+    tau_s: float | None = None
+    threshold_init: float | None = None
+    surrogate_slope: float | None = None
+    learning_rate: float | None = None
+    weight_decay: float | None = None
+
+    def hparam_overrides(self) -> dict[str, float | None]:
+        return {k: getattr(self, k) for k in model.SCALAR_HPARAMS if hasattr(self, k)}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines a run (written to ``RUN_DIR/config.json``)."""
+
+    train: TrainSettings = TrainSettings()
+    model: PIConfig = PIConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+
+
+def validate_run_config(run: RunConfig) -> None:
+    """All host-side checks of a run config (a bad value is a :class:`UserError`)."""
+    t = run.train
+    require(
+        t.variant in model.VARIANTS,
+        f"unknown variant {t.variant!r} (known: {', '.join(model.VARIANTS)})",
+    )
+    for name in ("steps", "batch_size", "chunk_steps", "checkpoint_every"):
+        value = getattr(t, name)
+        require(
+            isinstance(value, int) and value > 0, f"{name} must be a positive integer, got {value}"
+        )
+    require(t.seed >= 0, f"seed must be >= 0, got {t.seed}")
+    model.validate_config(run.model)
+    validate_trajectory_config(run.trajectory)
+    model.validate_hparam_values({k: v for k, v in t.hparam_overrides().items() if v is not None})
+
+
+def run_hparams(run: RunConfig) -> PIHparams:
+    """The :class:`PIHparams` of a run (variant defaults + overrides)."""
+    return model.hparams_for_variant(
+        run.train.variant,
+        run.model,
+        arena_size=run.trajectory.arena_size,
+        **run.train.hparam_overrides(),
+    )
+
+
+def run_keys(seed: int):
+    """``(init_key, data_key)`` of a run."""
+    init_key, data_key = jax.random.split(jax.random.key(seed))
+    return init_key, data_key
+
+
+def config_record(run: RunConfig, hparams: PIHparams) -> dict:
+    """JSON record of a run: configs and the hparams (lists)."""
+    return {
+        "train": to_dict(run.train),
+        "model": to_dict(run.model),
+        "trajectory": to_dict(run.trajectory),
+        "hparams": {k: np.asarray(v).tolist() for k, v in hparams._asdict().items()},
+    }
+
+
+def run_config_from_record(record: dict) -> RunConfig:
+    """Inverse of :func:`config_record` (configs only)."""
+    from mpjax.config import from_dict
+
+    try:
+        return RunConfig(
+            train=from_dict(TrainSettings, record["train"]),
+            model=from_dict(PIConfig, record["model"]),
+            trajectory=from_dict(TrajectoryConfig, record["trajectory"]),
+        )
+    except (KeyError, TypeError) as err:
+        raise UserError(f"config.json is incomplete or malformed: {err}") from None
+
+
+def hparams_from_record(record: dict) -> PIHparams:
+    """The :class:`PIHparams` stored in a config record."""
+    try:
+        values = record["hparams"]
+        return PIHparams(**{k: jnp.asarray(values[k], jnp.float32) for k in PIHparams._fields})
+    except (KeyError, TypeError, ValueError) as err:
+        raise UserError(f"config.json has malformed hparams: {err}") from None
+
+
+METRIC_COLUMNS = ("step", "loss", "loss_mean", "ce", "kl", "l2", "error_cm", "spike_rate",
+                  "wall_s")
+
+
+def _write_metrics(path: Path, rows: list[dict]) -> None:
+    from mpjax.io import atomic_write_text
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=METRIC_COLUMNS)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: row[k] for k in METRIC_COLUMNS})
+    atomic_write_text(path, buffer.getvalue())
+
+
+def read_metrics(path: str | Path) -> list[dict]:
+    """Rows of a ``metrics.csv`` (floats; ``step`` int)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        return [{k: (int(v) if k == "step" else float(v)) for k, v in r.items()} for r in rows]
+    except (TypeError, ValueError) as err:
+        raise UserError(f"corrupt metrics file {path}: {err}") from None
+
+
+def train_run(
+    run: RunConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    log: Any = print,
+) -> tuple[TrainState, list[dict]]:
+    """Train one PI model, writing ``config.json``, ``metrics.csv``, ``checkpoint.npz``.
+
+    Args:
+        run: the run's configs (validated here).
+        out: run directory (created).
+        resume: continue from ``out/checkpoint.npz`` (bit-exact; configs must match).
+        progress: show a tqdm bar.
+        log: function for one-line messages.
+
+    Returns:
+        ``(final_state, metric_rows)``.
+    """
+    from tqdm import tqdm
+
+    from mpjax.io import atomic_write_json, load_checkpoint, save_checkpoint
+
+    validate_run_config(run)
+    out = Path(out)
+    hparams = run_hparams(run)
+    record = config_record(run, hparams)
+    ckpt_path = out / "checkpoint.npz"
+    init_key, data_key = run_keys(run.train.seed)
+    state = init_train_state(init_key, run.model, hparams)
+    rows: list[dict] = []
+    if resume:
+        require(ckpt_path.is_file(), f"--resume: no checkpoint found at {ckpt_path}")
+        config_path = out / "config.json"
+        if config_path.is_file():
+            try:
+                old = json.loads(config_path.read_text())
+            except json.JSONDecodeError as err:
+                raise UserError(f"corrupt {config_path}: {err}") from None
+            for part in ("model", "trajectory"):
+                require(
+                    old.get(part) == record[part],
+                    f"--resume: {part} config differs from the run in {out}",
+                )
+            same_train = {
+                k: v for k, v in old.get("train", {}).items() if k not in ("steps",)
+            } == {k: v for k, v in record["train"].items() if k not in ("steps",)}
+            require(same_train, f"--resume: training settings differ from the run in {out}")
+        state, _ = load_checkpoint(ckpt_path, state)
+        done = int(state.step)
+        rows = [r for r in read_metrics(out / "metrics.csv") if r["step"] <= done]
+        log(f"resuming {out} at step {done}")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", record)
+
+    total = run.train.steps
+    chunk = run.train.chunk_steps
+    chunks: dict[int, Any] = {}
+    done = int(state.step)
+    bar = tqdm(total=total, initial=done, disable=not progress, unit="step", dynamic_ncols=True)
+    t0 = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
+    n_chunks = 0
+    try:
+        while done < total:
+            n = min(chunk, total - done)
+            if n not in chunks:
+                chunks[n] = make_train_chunk(run.model, run.trajectory, run.train.batch_size, n)
+            state, metrics = chunks[n](state, data_key, hparams)
+            metrics = jax.device_get(metrics)
+            done = int(state.step)
+            row = {k: float(metrics[k]) for k in METRIC_COLUMNS if k in metrics}
+            row.update(step=done, wall_s=time.perf_counter() - t0)
+            rows.append(row)
+            n_chunks += 1
+            bar.update(n)
+            bar.set_postfix(loss=f"{row['loss']:.4f}", err_cm=f"{row['error_cm']:.2f}")
+            require(math.isfinite(row["loss"]), f"training diverged at step {done} (loss nan)")
+            if n_chunks % run.train.checkpoint_every == 0 or done >= total:
+                save_checkpoint(ckpt_path, state)
+                _write_metrics(out / "metrics.csv", rows)
+    finally:
+        bar.close()
+    if not rows or n_chunks == 0:
+        _write_metrics(out / "metrics.csv", rows)
+    return state, rows
+
+
+def load_run(run_dir: str | Path) -> tuple[PIConfig, PIHparams, dict]:
+    """Load a trained PI run for downstream use (e.g. a frozen PI in the PC model).
+
+    Args:
+        run_dir: folder with ``config.json`` and ``checkpoint.npz``.
+
+    Returns:
+        ``(cfg, hparams, params)``.
+    """
+    cfg, hparams, state, _ = load_run_full(run_dir)
+    return cfg, hparams, state.params
+
+
+def load_run_full(run_dir: str | Path):
+    """``(PIConfig, PIHparams, TrainState, RunConfig)`` of a run directory."""
+    from mpjax.io import load_checkpoint
+
+    run_dir = Path(run_dir)
+    require(run_dir.is_dir(), f"run directory not found: {run_dir}")
+    config_path = run_dir / "config.json"
+    require(config_path.is_file(), f"no config.json in {run_dir}")
+    try:
+        record = json.loads(config_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise UserError(f"corrupt {config_path}: {err}") from None
+    require(isinstance(record, dict), f"corrupt {config_path}: not a JSON object")
+    run = run_config_from_record(record)
+    hparams = hparams_from_record(record)
+    template = jax.eval_shape(lambda: init_train_state(jax.random.key(0), run.model, hparams))
+    template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
+    state, _ = load_checkpoint(run_dir / "checkpoint.npz", template)
+    return run.model, hparams, state, run
