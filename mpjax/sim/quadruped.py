@@ -88,6 +88,9 @@ class QuadrupedConfig:
         max_heading_error: clip of that integral (rad).
         startup_time: the stride and foot lift ramp in over this time (s).
         attitude_gain: foot height correction per radian of roll/pitch (m/rad per m).
+        attitude_rate_gain: the same per rad/s of roll/pitch rate (m s/rad per m).
+        slope_shift: fraction of ``stand_height * tan(pitch)`` by which the feet
+            shift along x to stay under the centre of mass on slopes.
         max_height_correction: clip of the attitude correction (m).
         max_stride: clip of the stance sweep length per foot (m).
         camera_pos: head camera position in the trunk frame.
@@ -130,6 +133,8 @@ class QuadrupedConfig:
     max_heading_error: float = 0.3
     startup_time: float = 0.6
     attitude_gain: float = 1.0
+    attitude_rate_gain: float = 0.0
+    slope_shift: float = 0.0
     max_height_correction: float = 0.05
     max_stride: float = 0.16
     camera_pos: tuple[float, float, float] = (0.25, 0.0, 0.06)
@@ -173,7 +178,8 @@ def validate_config(cfg: QuadrupedConfig) -> None:
         f"QuadrupedConfig.substeps must be an int >= 1, got {cfg.substeps!r}",
     )
     require(
-        0.2 <= cfg.duty <= 0.8, f"QuadrupedConfig.duty must be in [0.2, 0.8], got {cfg.duty}"
+        0.2 <= cfg.duty <= 0.8,
+        f"QuadrupedConfig.duty must be in [0.2, 0.8], got {cfg.duty}",
     )
     reach = cfg.thigh_length + cfg.shank_length
     require(
@@ -225,7 +231,9 @@ def _leg_ik_numpy(feet, cfg):
     return leg_ik(np.asarray(feet, np.float64), cfg, xp=np)
 
 
-def robot_mjcf(cfg: QuadrupedConfig, *, camera_fovy_deg: float | None = None) -> RobotMJCF:
+def robot_mjcf(
+    cfg: QuadrupedConfig, *, camera_fovy_deg: float | None = None
+) -> RobotMJCF:
     """MJCF fragments for the quadruped (names all start with ``robot``).
 
     Args:
@@ -453,11 +461,15 @@ def controller_step(ctrl_state: GaitState, command, data, cfg: QuadrupedConfig):
 
     # low-pass filtered measurements (time constant ~ one gait cycle)
     smooth = jnp.clip(dt * cfg.gait_frequency * 2.0, 0.0, 1.0)
-    forward_speed = ctrl_state.forward_speed + smooth * (velocity[0] - ctrl_state.forward_speed)
+    forward_speed = ctrl_state.forward_speed + smooth * (
+        velocity[0] - ctrl_state.forward_speed
+    )
     yaw_rate = ctrl_state.yaw_rate + smooth * (gyro[2] - ctrl_state.yaw_rate)
 
     stance_time = cfg.duty / cfg.gait_frequency
-    forward = cfg.stride_scale * command[0] + cfg.velocity_gain * (command[0] - forward_speed)
+    forward = cfg.stride_scale * command[0] + cfg.velocity_gain * (
+        command[0] - forward_speed
+    )
     heading_error = jnp.clip(
         ctrl_state.heading_error + dt * (command[1] - gyro[2]),
         -cfg.max_heading_error,
@@ -489,17 +501,28 @@ def controller_step(ctrl_state: GaitState, command, data, cfg: QuadrupedConfig):
     stance_u = leg_phase / cfg.duty
     swing_u = jnp.clip((leg_phase - cfg.duty) / (1.0 - cfg.duty), 0.0, 1.0)
     # stance: foot moves from +sweep/2 to -sweep/2; swing: back, smoothly, lifted
-    along = jnp.where(in_stance, 0.5 - stance_u, -0.5 + 0.5 * (1.0 - jnp.cos(jnp.pi * swing_u)))
-    lift = jnp.where(in_stance, 0.0, ramp * cfg.swing_height * jnp.sin(jnp.pi * swing_u))
+    along = jnp.where(
+        in_stance, 0.5 - stance_u, -0.5 + 0.5 * (1.0 - jnp.cos(jnp.pi * swing_u))
+    )
+    lift = jnp.where(
+        in_stance, 0.0, ramp * cfg.swing_height * jnp.sin(jnp.pi * swing_u)
+    )
 
     # level the trunk: shorten the legs on the high side
-    height = signs[:, 1] * cfg.hip_y * roll - signs[:, 0] * cfg.hip_x * pitch
+    # (P on roll/pitch, D on the gyro's roll/pitch rates)
+    tilt = signs[:, 1] * cfg.hip_y * roll - signs[:, 0] * cfg.hip_x * pitch
+    tilt_rate = signs[:, 1] * cfg.hip_y * gyro[0] - signs[:, 0] * cfg.hip_x * gyro[1]
     height = jnp.clip(
-        cfg.attitude_gain * height, -cfg.max_height_correction, cfg.max_height_correction
+        cfg.attitude_gain * tilt + cfg.attitude_rate_gain * tilt_rate,
+        -cfg.max_height_correction,
+        cfg.max_height_correction,
     )
-    feet = nominal + jnp.concatenate(
-        [along[:, None] * sweep, (lift + height)[:, None]], axis=-1
-    )  # [4, 3]
+    # keep the support centred under the centre of mass on slopes
+    shift_x = cfg.stand_height * jnp.tan(jnp.clip(pitch, -0.5, 0.5)) * cfg.slope_shift
+    offset = jnp.stack(
+        [along * sweep[:, 0] + shift_x, along * sweep[:, 1], lift + height], axis=-1
+    )
+    feet = nominal + offset  # [4, 3]
     ctrl = leg_ik(feet, cfg).reshape(NU)
     new_state = GaitState(
         phase=phase.astype(jnp.float32),
@@ -555,7 +578,11 @@ def ego_motion(data, cfg: QuadrupedConfig, key=None, noise: EgoNoise | None = No
     del cfg
     sensors = data.sensordata
     velocity = jnp.stack(
-        [sensors[SENSOR_VELOCIMETER][0], sensors[SENSOR_VELOCIMETER][1], sensors[SENSOR_GYRO][2]]
+        [
+            sensors[SENSOR_VELOCIMETER][0],
+            sensors[SENSOR_VELOCIMETER][1],
+            sensors[SENSOR_GYRO][2],
+        ]
     )
     if noise is None:
         return velocity

@@ -46,6 +46,7 @@ from mpjax.errors import UserError, require
 from mpjax.sim import quadruped as qd
 
 TERRAIN_GROUP = 2
+DEFAULT_ROBOT = qd.QuadrupedConfig()
 GLASS_GROUP = 3
 # contype / conaffinity bits: 1 = terrain (feet), 2 = walls (feet + trunk capsule)
 _DEFAULTS = """
@@ -64,7 +65,9 @@ _DEFAULTS = """
     </default>"""
 
 
-def flat_floor_xml(half_size: float = 20.0, rgba=(0.55, 0.55, 0.5, 1.0), name="tiles_floor"):
+def flat_floor_xml(
+    half_size: float = 20.0, rgba=(0.55, 0.55, 0.5, 1.0), name="tiles_floor"
+):
     """A terrain plane (for tests, benchmarks and simple scenes).
 
     Args:
@@ -117,7 +120,7 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
 
 def compose_world(
     scene_xml: str,
-    robot_cfg: qd.QuadrupedConfig = qd.QuadrupedConfig(),
+    robot_cfg: qd.QuadrupedConfig = DEFAULT_ROBOT,
     *,
     assets_xml: str = "",
     spawn=(0.0, 0.0, 0.0),
@@ -178,7 +181,10 @@ def compose_world(
     )
     custom = ""
     if max_geom_pairs is not None:
-        require(max_geom_pairs >= 1, f"compose_world: max_geom_pairs must be >= 1, got {max_geom_pairs}")
+        require(
+            max_geom_pairs >= 1,
+            f"compose_world: max_geom_pairs must be >= 1, got {max_geom_pairs}",
+        )
         custom = f'<custom><numeric name="max_geom_pairs" data="{int(max_geom_pairs)}"/></custom>'
     head = "on" if headlight else "off"
     headlight_xml = (
@@ -232,7 +238,9 @@ def check_layout(mj_model) -> None:
         mj_model.njnt >= 13 and name(mujoco.mjtObj.mjOBJ_JOINT, 0) == "robot_root",
         "world: the robot's free joint must be the first joint (put scene bodies after it)",
     )
-    require(mj_model.nu >= qd.NU, f"world: expected >= {qd.NU} actuators, got {mj_model.nu}")
+    require(
+        mj_model.nu >= qd.NU, f"world: expected >= {qd.NU} actuators, got {mj_model.nu}"
+    )
     for i in range(qd.NU):
         require(
             name(mujoco.mjtObj.mjOBJ_ACTUATOR, i).startswith("robot_"),
@@ -243,7 +251,10 @@ def check_layout(mj_model) -> None:
     require(got == expected, f"world: the robot's sensors must come first, got {got}")
     bad = []
     for g in range(mj_model.ngeom):
-        if mj_model.geom_type[g] in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_HFIELD):
+        if mj_model.geom_type[g] in (
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+            mujoco.mjtGeom.mjGEOM_HFIELD,
+        ):
             bad.append(name(mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}")
     require(
         not bad,
@@ -289,12 +300,18 @@ def ground_height(mjx_model, data, xy, start_height: float = 50.0):
     groups[TERRAIN_GROUP] = 1
     origin = jnp.stack([xy[0], xy[1], jnp.asarray(start_height, xy.dtype)])
     dist, geom = mjx.ray(
-        mjx_model, data, origin, jnp.asarray([0.0, 0.0, -1.0], xy.dtype), geomgroup=tuple(groups)
+        mjx_model,
+        data,
+        origin,
+        jnp.asarray([0.0, 0.0, -1.0], xy.dtype),
+        geomgroup=tuple(groups),
     )
     return jnp.where(geom >= 0, start_height - dist, 0.0)
 
 
-def init(mjx_model, key, spawn, cfg: qd.QuadrupedConfig = qd.QuadrupedConfig(), joint_noise=0.02):
+def init(
+    mjx_model, key, spawn, cfg: qd.QuadrupedConfig = DEFAULT_ROBOT, joint_noise=0.02
+):
     """Data of one robot standing at ``spawn``.
 
     The trunk is placed ``cfg.spawn_height`` (+1 cm) above the terrain found by a
@@ -344,7 +361,7 @@ def _physics_substep(mjx_model, data, _):
     return mjx.step(mjx_model, data), None
 
 
-def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = qd.QuadrupedConfig()):
+def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
     """One control period of one robot: controller, then ``cfg.substeps`` physics steps.
 
     Args:
@@ -367,7 +384,7 @@ def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = qd.Quad
     return data, ctrl_state
 
 
-def make_batched_step(cfg: qd.QuadrupedConfig = qd.QuadrupedConfig()):
+def make_batched_step(cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
     """``jit(vmap(step))`` for B robots: ``(mjx_model, data[B], command[B,2], state[B])``."""
     import jax
 
@@ -386,7 +403,9 @@ def rollout_step(carry, command, mjx_model, cfg: qd.QuadrupedConfig):
     return (data, ctrl_state), (position, heading, velocity)
 
 
-def rollout(mjx_model, data, ctrl_state, commands, cfg: qd.QuadrupedConfig = qd.QuadrupedConfig()):
+def rollout(
+    mjx_model, data, ctrl_state, commands, cfg: qd.QuadrupedConfig = DEFAULT_ROBOT
+):
     """Run one robot for ``T`` control periods.
 
     Args:
