@@ -1,0 +1,327 @@
+"""Evaluation of a trained PI run: test error, ratemaps, gridness, figures, ``eval.json``.
+
+* Test error: mean Euclidean distance (cm) between the top-k decoded prediction and the true
+  position over fresh trajectories (a seed different from training), overall and per step.
+* Ratemaps: mean latent activity ``g`` of every hidden unit in ``bins x bins`` spatial bins,
+  accumulated over many fresh trajectories (jitted, fixed-shape ``segment_sum``).
+* Gridness: hexagonal (60/120 vs 30/90/150 degrees) and square (90 vs 45/135) scores from
+  :mod:`mpjax.metrics.gridness` (standard autocorrelogram + ring mask + rotation method),
+  when that module is available.
+* Figures: ratemap mosaic sorted by hexagonal gridness, true vs decoded trajectories,
+  training curves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mpjax.errors import require
+from mpjax.motion.place_cells import decode
+from mpjax.motion.trajectory import TrajectoryConfig, sample_trajectories
+from mpjax.pi import model
+from mpjax.pi.model import PIConfig, PIHparams
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """Settings of ``mpjax pi eval``.
+
+    Attributes:
+        n_trajectories: test trajectories for the error (per batch of ``batch_size``).
+        ratemap_trajectories: trajectories accumulated into the ratemaps.
+        batch_size: trajectories per jitted batch.
+        bins: ratemap bins per side.
+        seed: seed of the test trajectories (different from any training seed stream).
+        mosaic_units: units shown in the ratemap mosaic.
+        n_plot_trajectories: trajectories drawn in the trajectory figure.
+    """
+
+    n_trajectories: int = 2000
+    ratemap_trajectories: int = 20000
+    batch_size: int = 500
+    bins: int = 32
+    seed: int = 12345
+    mosaic_units: int = 64
+    n_plot_trajectories: int = 4
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name != "seed":
+                require(value > 0, f"{f.name} must be positive, got {value}")
+
+
+def _predict(params, hparams, cfg: PIConfig, traj):
+    from mpjax.pi.train import batch_targets
+
+    start = batch_targets(hparams, cfg, traj.position[:, 0])
+    return jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+        params, hparams, cfg, traj.velocity, start
+    )
+
+
+@partial(jax.jit, static_argnames=("cfg", "traj_cfg", "batch_size"))
+def error_batch(key, params, hparams, cfg, traj_cfg, batch_size):
+    """Per-step decoded error (metres) ``[B, T]`` and the decoded positions ``[B, T, 2]``."""
+    traj = sample_trajectories(key, traj_cfg, batch_size)
+    out = _predict(params, hparams, cfg, traj)
+    decoded = decode(out.logits, hparams.centres, cfg.decode_k)
+    error = jnp.linalg.norm(decoded - traj.position[:, 1:], axis=-1)
+    return error, decoded, traj.position
+
+
+@partial(jax.jit, static_argnames=("cfg", "traj_cfg", "batch_size", "bins"))
+def ratemap_batch(key, params, hparams, cfg, traj_cfg, batch_size, bins):
+    """Sums of latent activity ``[bins*bins, n_h]`` and visit counts ``[bins*bins]``."""
+    traj = sample_trajectories(key, traj_cfg, batch_size)
+    out = _predict(params, hparams, cfg, traj)
+    return ratemap_sums(traj.position, out.latent, traj_cfg.arena_size, bins)
+
+
+def ratemap_sums(position, activity, arena_size: float, bins: int):
+    """Binned sums of ``activity [..., n]`` at ``position [..., 2]`` and visit counts."""
+    n = activity.shape[-1]
+    half = arena_size / 2
+    cell = jnp.clip(((position + half) / arena_size * bins).astype(jnp.int32), 0, bins - 1)
+    index = (cell[..., 1] * bins + cell[..., 0]).reshape(-1)  # row = y, column = x
+    sums = jax.ops.segment_sum(activity.reshape(-1, n), index, num_segments=bins * bins)
+    counts = jax.ops.segment_sum(
+        jnp.ones(index.shape, jnp.float32), index, num_segments=bins * bins
+    )
+    return sums, counts
+
+
+def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings):
+    """Ratemaps ``[n_h, bins(y), bins(x)]`` (mean latent per bin; unvisited bins NaN).
+
+    Same binning as :func:`mpjax.metrics.gridness.ratemaps` (which returns the transpose,
+    ``[unit, x, y]``; grid scores are invariant to it), accumulated batch by batch so the
+    memory stays fixed.
+    """
+    n_batches = max(1, math.ceil(settings.ratemap_trajectories / settings.batch_size))
+    sums, counts = 0.0, 0.0
+    for k in jax.random.split(key, n_batches):
+        s, c = ratemap_batch(
+            k, params, hparams, cfg, traj_cfg, settings.batch_size, settings.bins
+        )
+        sums, counts = sums + np.asarray(s, np.float64), counts + np.asarray(c, np.float64)
+    maps = np.where(counts[:, None] > 0, sums / np.maximum(counts[:, None], 1), np.nan)
+    return maps.T.reshape(-1, settings.bins, settings.bins), counts.reshape(
+        settings.bins, settings.bins
+    )
+
+
+def gridness_scores(ratemaps: np.ndarray):
+    """``(hexagonal [n], square [n])`` scores via :func:`mpjax.metrics.gridness.grid_scores`.
+
+    ``ratemaps`` is ``[n, bins, bins]`` with NaN for unvisited bins. Returns ``None`` if the
+    metrics module is absent.
+    """
+    try:
+        from mpjax.metrics import gridness
+    except ImportError:
+        return None
+    hexa, square = gridness.grid_scores(jnp.asarray(ratemaps, jnp.float32))
+    return np.asarray(hexa, np.float64), np.asarray(square, np.float64)
+
+
+def _save_figure(fig, path: Path) -> None:
+    from mpjax.io import atomic_write_bytes
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def plot_ratemaps(ratemaps, order, scores, path: Path, n_units: int, title: str) -> None:
+    """Mosaic of the ratemaps of ``order[:n_units]`` with their scores."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    units = list(order[:n_units])
+    cols = int(math.ceil(math.sqrt(len(units))))
+    rows = int(math.ceil(len(units) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(1.3 * cols, 1.4 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, unit in zip(axes.ravel(), units, strict=False):
+        ax.imshow(np.nan_to_num(ratemaps[unit]), origin="lower", cmap="jet", interpolation="gaussian")
+        label = f"{unit}" if scores is None else f"{unit}: {scores[unit]:.2f}"
+        ax.set_title(label, fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    _save_figure(fig, path)
+    plt.close(fig)
+
+
+def plot_trajectories(true_pos, decoded, arena_size: float, path: Path) -> None:
+    """True (black) vs decoded (red) trajectories, start marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = true_pos.shape[0]
+    fig, axes = plt.subplots(1, n, figsize=(3 * n, 3), squeeze=False)
+    half = arena_size / 2
+    for i, ax in enumerate(axes[0]):
+        ax.plot(true_pos[i, :, 0], true_pos[i, :, 1], "k.-", lw=1, ms=3, label="true")
+        ax.plot(decoded[i, :, 0], decoded[i, :, 1], "r.-", lw=1, ms=3, label="decoded")
+        ax.plot(true_pos[i, 0, 0], true_pos[i, 0, 1], "go", ms=5)
+        ax.set_xlim(-half, half)
+        ax.set_ylim(-half, half)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0, 0].legend(fontsize=7, loc="upper left")
+    _save_figure(fig, path)
+    plt.close(fig)
+
+
+def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
+    """Loss, KL and decoded error (cm) vs training step from metrics rows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3))
+    for ax, key, label in zip(
+        axes, ("loss_mean", "kl", "error_cm"), ("loss (chunk mean)", "KL (nats)", "error (cm)"),
+        strict=True,
+    ):
+        ax.plot(steps, [r[key] for r in rows])
+        ax.set_xlabel("step")
+        ax.set_ylabel(label)
+        if key == "error_cm":
+            ax.set_yscale("log")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    _save_figure(fig, path)
+    plt.close(fig)
+
+
+def evaluate_params(
+    params: dict,
+    hparams: PIHparams,
+    cfg: PIConfig,
+    traj_cfg: TrajectoryConfig,
+    settings: EvalSettings = EvalSettings(),
+    out_dir: str | Path | None = None,
+    rows: list[dict] | None = None,
+    title: str = "",
+) -> dict:
+    """Evaluate parameters; write figures into ``out_dir`` if given.
+
+    Returns:
+        A JSON-ready dict: ``error_cm``, ``error_cm_per_step``, ``decoding_floor_cm``,
+        gridness summaries (if available) and the settings.
+    """
+    from mpjax.motion.place_cells import decoding_floor
+
+    settings.validate()
+    key = jax.random.key(settings.seed)
+    k_err, k_map, k_floor = jax.random.split(key, 3)
+    n_batches = max(1, math.ceil(settings.n_trajectories / settings.batch_size))
+    errors = []
+    first = None
+    for k in jax.random.split(k_err, n_batches):
+        error, decoded, position = error_batch(
+            k, params, hparams, cfg, traj_cfg, settings.batch_size
+        )
+        errors.append(np.asarray(error, np.float64))
+        if first is None:
+            first = (np.asarray(position), np.asarray(decoded))
+    errors = np.concatenate(errors)
+    real = np.asarray(hparams.place_mask) > 0
+    floor = decoding_floor(
+        k_floor,
+        jnp.asarray(np.asarray(hparams.centres)[real]),
+        cfg.place_cell_config(traj_cfg.arena_size),
+    )
+    result = {
+        "error_cm": float(100 * errors.mean()),
+        "error_cm_per_step": (100 * errors.mean(0)).tolist(),
+        "decoding_floor_cm": float(100 * floor),
+        "n_test_trajectories": int(errors.shape[0]),
+    }
+    ratemaps, counts = compute_ratemaps(k_map, params, hparams, cfg, traj_cfg, settings)
+    real_units = np.flatnonzero(np.asarray(hparams.hidden_mask) > 0)
+    ratemaps = ratemaps[real_units]
+    scores = gridness_scores(ratemaps)
+    if scores is not None:
+        hexa, square = scores
+        result.update(
+            gridness_hexagonal_mean=float(np.nanmean(hexa)),
+            gridness_hexagonal_max=float(np.nanmax(hexa)),
+            gridness_square_mean=float(np.nanmean(square)),
+            gridness_square_max=float(np.nanmax(square)),
+            frac_hexagonal_gt_0_3=float(np.mean(hexa > 0.3)),
+            frac_square_gt_0_3=float(np.mean(square > 0.3)),
+            gridness_hexagonal=hexa.tolist(),
+            gridness_square=square.tolist(),
+        )
+        order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
+    else:
+        result["gridness"] = "unavailable (mpjax.metrics.gridness not installed)"
+        hexa = None
+        order = np.argsort(-np.nanvar(ratemaps.reshape(len(ratemaps), -1), axis=-1))
+    result["settings"] = dataclasses.asdict(settings)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        plot_ratemaps(
+            ratemaps,
+            order,
+            hexa,
+            out_dir / "ratemaps.png",
+            settings.mosaic_units,
+            f"{title} ratemaps (sorted by hexagonal gridness)".strip(),
+        )
+        n = settings.n_plot_trajectories
+        position, decoded = first
+        plot_trajectories(
+            position[:n],
+            np.concatenate([position[:n, :1], decoded[:n]], axis=1),
+            traj_cfg.arena_size,
+            out_dir / "trajectories.png",
+        )
+        if rows:
+            plot_training(rows, out_dir / "training.png", title)
+        from mpjax.io import atomic_save_npz
+
+        atomic_save_npz(out_dir / "ratemaps.npz", ratemaps=ratemaps, counts=counts)
+    return result
+
+
+def evaluate_run(run_dir: str | Path, settings: EvalSettings = EvalSettings()) -> dict:
+    """Evaluate ``RUN_DIR`` and write ``eval.json`` and the figures there."""
+    from mpjax.io import atomic_write_json
+    from mpjax.pi.train import load_run_full, read_metrics
+
+    settings.validate()
+    run_dir = Path(run_dir)
+    cfg, hparams, state, run = load_run_full(run_dir)
+    rows = read_metrics(run_dir / "metrics.csv")
+    result = evaluate_params(
+        state.params,
+        hparams,
+        cfg,
+        run.trajectory,
+        settings,
+        out_dir=run_dir,
+        rows=rows,
+        title=f"{run.train.variant} (n_h={cfg.n_hidden}, n_p={cfg.n_place})",
+    )
+    result = {"variant": run.train.variant, "step": int(state.step), **result}
+    atomic_write_json(run_dir / "eval.json", result)
+    return result
