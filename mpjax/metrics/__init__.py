@@ -4,8 +4,17 @@ Paper, Methods "Metrics" and "Downstream tasks":
 
 - :mod:`~mpjax.metrics.neighborhood`: trustworthiness T(k), continuity C(k), their
   harmonic mean H(k) and LCMC(k), all k from one rank computation.
+- :mod:`~mpjax.metrics.gridness`: rate maps, spatial autocorrelograms, hexagonal and
+  square grid scores.
 """
 
+from mpjax.metrics.gridness import (
+    GridScoreConfig,
+    autocorrelogram,
+    grid_scores,
+    gridness,
+    ratemaps,
+)
 from mpjax.metrics.neighborhood import (
     continuity,
     lcmc,
@@ -13,4 +22,14 @@ from mpjax.metrics.neighborhood import (
     trustworthiness,
 )
 
-__all__ = ["continuity", "lcmc", "neighborhood_scores", "trustworthiness"]
+__all__ = [
+    "GridScoreConfig",
+    "autocorrelogram",
+    "continuity",
+    "grid_scores",
+    "gridness",
+    "lcmc",
+    "neighborhood_scores",
+    "ratemaps",
+    "trustworthiness",
+]
