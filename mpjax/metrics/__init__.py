@@ -5,14 +5,14 @@ Paper, Methods "Metrics" and "Downstream tasks":
 - :mod:`~mpjax.metrics.neighborhood`: trustworthiness T(k), continuity C(k), their
   harmonic mean H(k) and LCMC(k), all k from one rank computation.
 - :mod:`~mpjax.metrics.gridness`: rate maps, spatial autocorrelograms, hexagonal and
-  square grid scores.
+  square grid scores (the per-map function is ``mpjax.metrics.gridness.gridness``; the
+  package attribute ``gridness`` is the module).
 """
 
 from mpjax.metrics.gridness import (
     GridScoreConfig,
     autocorrelogram,
     grid_scores,
-    gridness,
     ratemaps,
 )
 from mpjax.metrics.neighborhood import (
@@ -27,7 +27,6 @@ __all__ = [
     "autocorrelogram",
     "continuity",
     "grid_scores",
-    "gridness",
     "lcmc",
     "neighborhood_scores",
     "ratemaps",
