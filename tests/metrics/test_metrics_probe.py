@@ -1,0 +1,60 @@
+"""The position probe learns position from a noisy nonlinear code of it."""
+
+import jax
+import numpy as np
+import pytest
+
+from mpjax.errors import UserError
+from mpjax.metrics import probe
+
+SMALL = probe.ProbeConfig(conv_channels=8, hidden=64, steps=300, batch_size=128)
+
+
+def place_code(key_seed, n, n_cells=16):
+    rng = np.random.default_rng(key_seed)
+    pos = rng.uniform(0, 2, size=(n, 2)).astype(np.float32)
+    centres = rng.uniform(0, 2, size=(n_cells, 2))
+    d2 = ((pos[:, None, :] - centres[None]) ** 2).sum(-1)
+    code = np.exp(-d2 / (2 * 0.4**2)) + 0.05 * rng.normal(size=d2.shape)
+    return pos, code.astype(np.float32)
+
+
+@pytest.mark.parametrize("as_map", [False, True])
+def test_probe_learns_position_on_held_out_split(as_map):
+    pos, code = place_code(0, 1500)
+    if as_map:
+        code = code.reshape(-1, 2, 2, 4)  # a C x H x W-like latent, NHWC
+    train, test = probe.train_test_split(jax.random.key(0), len(pos), 0.2, block=5)
+    assert len(np.intersect1d(train, test)) == 0 and len(train) + len(test) == len(pos)
+    out = probe.evaluate_probe(
+        jax.random.key(1),
+        code[train],
+        pos[train],
+        code[test],
+        pos[test],
+        config=SMALL,
+        radius=0.2,
+        bounds=(0.0, 2.0, 0.0, 2.0),
+        n_bins=4,
+    )
+    mean_err, baseline = float(out["mean_error_m"]), float(out["baseline_mean_error_m"])
+    assert mean_err < 0.3 * baseline, (mean_err, baseline)
+    assert float(out["fraction_within"]) > 0.5
+    losses = np.asarray(out["train_loss"])
+    assert losses[-20:].mean() < 0.2 * losses[:5].mean()
+    assert out["heatmap"].shape == (4, 4) and np.all(np.isfinite(out["heatmap"]))
+    assert out["predicted"].shape == (len(test), 2)
+
+
+def test_probe_rejects_bad_input():
+    pos, code = place_code(1, 40)
+    with pytest.raises(UserError, match="positions"):
+        probe.evaluate_probe(jax.random.key(0), code, pos[:30], code, pos, config=SMALL)
+    with pytest.raises(UserError, match="differ in shape"):
+        probe.evaluate_probe(
+            jax.random.key(0), code, pos, code[:, :8], pos, config=SMALL
+        )
+    bad = code.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(UserError, match="NaN"):
+        probe.evaluate_probe(jax.random.key(0), bad, pos, code, pos, config=SMALL)
