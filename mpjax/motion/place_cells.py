@@ -15,6 +15,7 @@ most active cells (Sorscher et al., k = 3).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -92,8 +93,13 @@ def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
     return jnp.asarray(np.stack([xs.ravel(), ys.ravel()], axis=-1), dtype=jnp.float32)
 
 
+def _lead(x: jax.Array, ndim: int) -> jax.Array:
+    """Reshape ``x`` with leading unit axes to rank ``ndim`` (explicit broadcasting)."""
+    return x.reshape((1,) * (ndim - x.ndim) + x.shape)
+
+
 def _masked_softmax(logits, mask):
-    logits = jnp.where(mask, logits, -jnp.inf)
+    logits = jnp.where(_lead(mask, logits.ndim), logits, -jnp.inf)
     return jax.nn.softmax(logits, axis=-1)
 
 
@@ -119,16 +125,18 @@ def encode(
         mask = jnp.ones(centres.shape[:1], dtype=bool)
     mask = mask.astype(bool)
     # squared distances [..., n_p]
-    d2 = jnp.sum(jnp.square(position[..., None, :] - centres), axis=-1)
+    diff = position[..., None, :] - _lead(centres, position.ndim + 1)
+    d2 = jnp.sum(jnp.square(diff), axis=-1)
+    mask_b = _lead(mask, d2.ndim)
     excite = _masked_softmax(-d2 / (2 * cfg.sigma1**2), mask)
     inhibit = _masked_softmax(-d2 / (2 * cfg.sigma2**2), mask)
     u = excite - inhibit
     if cfg.nonnegative == "shift":
-        lowest = jnp.min(jnp.where(mask, u, jnp.inf), axis=-1, keepdims=True)
+        lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
         u = u - lowest
     else:
         u = jnp.maximum(u, 0.0)
-    u = jnp.where(mask, u, 0.0)
+    u = jnp.where(mask_b, u, 0.0)
     return u / jnp.sum(u, axis=-1, keepdims=True)
 
 
@@ -147,6 +155,7 @@ def decode(code: jax.Array, centres: jax.Array, k: int = 3) -> jax.Array:
     return jnp.mean(centres[index], axis=-2)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "n_samples", "k"))
 def decoding_floor(
     key: jax.Array,
     centres: jax.Array,

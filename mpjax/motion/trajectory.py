@@ -114,9 +114,8 @@ def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
     normal_angle = nearest.astype(heading.dtype) * (jnp.pi / 2)
     to_wall = jnp.mod(heading - normal_angle + jnp.pi, 2 * jnp.pi) - jnp.pi
     near_wall = (dists[nearest] < cfg.border) & (jnp.abs(to_wall) < jnp.pi / 2)
-    turn = jnp.where(
-        near_wall, jnp.sign(to_wall) * (jnp.pi / 2 - jnp.abs(to_wall)), 0.0
-    )
+    side = jnp.where(to_wall >= 0, 1.0, -1.0)  # head-on (to_wall = 0) turns left
+    turn = jnp.where(near_wall, side * (jnp.pi / 2 - jnp.abs(to_wall)), 0.0)
     return near_wall, turn
 
 

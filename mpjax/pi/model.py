@@ -299,7 +299,8 @@ def initial_latent(
     params: dict, hparams: PIHparams, start_code: jax.Array
 ) -> jax.Array:
     """``g_1 = E(start_code)``: ``[n_p] -> [n_h]``."""
-    return (start_code @ params["encoder"]["w"]) * hparams.hidden_mask
+    mask = hparams.hidden_mask.reshape((1,) * (start_code.ndim - 1) + (-1,))
+    return (start_code @ params["encoder"]["w"]) * mask
 
 
 def decode_logits(params: dict, hparams: PIHparams, cfg: PIConfig, latent: jax.Array):
@@ -313,7 +314,8 @@ def decode_logits(params: dict, hparams: PIHparams, cfg: PIConfig, latent: jax.A
         )
     else:
         logits = latent @ w
-    return jnp.where(hparams.place_mask > 0, logits, -jnp.inf)
+    mask = hparams.place_mask.reshape((1,) * (logits.ndim - 1) + (-1,))
+    return jnp.where(mask > 0, logits, -jnp.inf)
 
 
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -86,17 +87,22 @@ def forward_batch(params, hparams, cfg: PIConfig, traj: Trajectory):
     return outputs, codes
 
 
+def _lead(x, ndim):
+    return x.reshape((1,) * (ndim - x.ndim) + x.shape)
+
+
 def cross_entropy(logits, targets, place_mask):
     """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells 0)."""
     log_probs = jax.nn.log_softmax(logits, axis=-1)
-    terms = jnp.where(place_mask > 0, targets * log_probs, 0.0)
+    terms = jnp.where(_lead(place_mask, logits.ndim) > 0, targets * log_probs, 0.0)
     return -jnp.mean(jnp.sum(terms, axis=-1))
 
 
 def target_entropy(targets, place_mask):
     """Mean entropy ``-sum y log y`` of the target codes (0 log 0 = 0)."""
     safe = jnp.where(targets > 0, targets, 1.0)
-    terms = jnp.where((place_mask > 0) & (targets > 0), targets * jnp.log(safe), 0.0)
+    mask = _lead(place_mask, targets.ndim) > 0
+    terms = jnp.where(mask & (targets > 0), targets * jnp.log(safe), 0.0)
     return -jnp.mean(jnp.sum(terms, axis=-1))
 
 
@@ -197,8 +203,13 @@ def train_chunk(
     return state, metrics
 
 
+@functools.lru_cache(maxsize=32)
 def make_train_chunk(cfg: PIConfig, traj_cfg: TrajectoryConfig, batch_size: int, n_steps: int):
-    """Jitted :func:`train_chunk` with the state donated: ``(state, key, hparams) -> ...``."""
+    """Jitted :func:`train_chunk` with the state donated: ``(state, key, hparams) -> ...``.
+
+    Cached per (configs, batch size, chunk length), so runs in one process share the
+    compiled program.
+    """
     return jax.jit(
         partial(
             train_chunk, cfg=cfg, traj_cfg=traj_cfg, batch_size=batch_size, n_steps=n_steps
