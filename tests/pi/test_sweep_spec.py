@@ -1,0 +1,84 @@
+"""Sweep specs: cartesian products, explicit lists, CLI axes and clear errors (no JAX)."""
+
+import argparse
+
+import pytest
+
+from mpjax.errors import UserError
+from mpjax.pi.sweep_spec import build_spec, load_spec, parse_axis_arg, parse_set_arg
+
+
+def test_product_crossed_with_explicit_list_and_base():
+    spec = build_spec(
+        {
+            "settings": {"steps": 20, "chunk_steps": 10},
+            "base": {"n_place": 16, "alpha": 0.7},
+            "axes": {"variant": ["rate", "brain"], "seed": [0, 1, 2]},
+            "configs": [{"n_hidden": 8}, {"n_hidden": 4, "lambda_pi": 0.01}],
+        }
+    )
+    assert len(spec.configs) == 2 * 2 * 3
+    assert {c["n_hidden"] for c in spec.configs} == {4, 8}
+    assert all(c["n_place"] == 16 and c["alpha"] == 0.7 for c in spec.configs)
+    assert sum(c.get("weight_decay") == 0.01 for c in spec.configs) == 6  # alias
+    names = spec.names()
+    assert len(set(names)) == len(names)
+    assert names[0].startswith("000_") and "variant=rate" in names[0]
+
+
+def test_cli_axes_and_sets_override_the_file(tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text('[settings]\nsteps = 100\nchunk_steps = 50\n[axes]\nvariant = ["rate"]\n')
+    spec = load_spec(
+        str(path),
+        axes=[parse_axis_arg("variant=spike,brain"), parse_axis_arg("hidden=8,16")],
+        sets=[parse_set_arg("steps=200"), parse_set_arg("tau_s=0.25")],
+    )
+    assert spec.settings.steps == 200
+    assert [c["variant"] for c in spec.configs] == ["spike", "spike", "brain", "brain"]
+    assert [c["n_hidden"] for c in spec.configs] == [8, 16, 8, 16]
+    assert all(c["tau_s"] == 0.25 for c in spec.configs)
+    assert spec.settings.all_eval_steps() == (200,)
+
+
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"axes": {"colour": [1]}}, "unknown sweep axis 'colour'"),
+        ({"axes": {"n_place": [400, 401]}}, "perfect square"),
+        ({"axes": {"alpha": [1.5]}}, "alpha must be in"),
+        ({"axes": {"learning_rate": [0.0]}}, "learning_rate must be > 0"),
+        ({"axes": {"seed": [0, 0]}}, "repeats a value"),
+        ({"axes": {"n_hidden": [2.5]}}, "must be a finite int"),
+        ({"settings": {"steps": 105, "chunk_steps": 10}}, "multiple of chunk_steps"),
+        ({"settings": {"stepz": 1}}, "unknown config key 'settings.stepz'"),
+        ({"grid": {}}, "unknown sweep spec table"),
+        ({"configs": [{"n_hidden": 8}, {"n_hidden": 8}]}, "identical"),
+    ],
+)
+def test_bad_specs_name_the_bad_value(data, match):
+    with pytest.raises(UserError, match=match):
+        build_spec(data)
+
+
+def test_command_line_errors_exit_2_with_one_line(capsys, tmp_path):
+    from mpjax.cli import _Parser
+    from mpjax.errors import UserError as Err
+    from mpjax.pi.sweep import register_sweep
+
+    parser = _Parser(prog="mpjax pi")
+    register_sweep(parser.add_subparsers(dest="cmd", parser_class=_Parser))
+    for argv, match in [
+        (["sweep", "--out", str(tmp_path), "--axis", "variant"], "NAME=V1,V2"),
+        (["sweep", "--out", str(tmp_path), "--axis", "nope=1"], "unknown sweep axis"),
+        (["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path)], "not found"),
+        (["sweep", "--out", str(tmp_path), "--steps", "0"], "--steps must be >= 1"),
+    ]:
+        args = parser.parse_args(argv)
+        with pytest.raises(Err, match=match):
+            args.func(args)
+    with pytest.raises(SystemExit) as exit_info:
+        parser.parse_args(["sweep"])  # --out is required
+    assert exit_info.value.code == 2
+    assert "mpjax: error:" in capsys.readouterr().err
+    assert isinstance(parser, argparse.ArgumentParser)
