@@ -125,22 +125,6 @@ def ego_displacements(
     return world * scale
 
 
-def ego_motion_features(velocity: jax.Array, time: jax.Array) -> jax.Array:
-    """Input stream of the ``velocity`` constraint for one window.
-
-    Args:
-        velocity: ``[T, 3]`` body-frame velocities (m/s, m/s, rad/s).
-        time: ``[T]`` frame times (s).
-
-    Returns:
-        ``[T, 3]`` ``velocity[t] * dt_t`` (m, m, rad): the motion from frame ``t`` to
-        ``t+1``; the last frame reuses the previous interval's ``dt``.
-    """
-    dt = time[1:] - time[:-1]
-    dt = jnp.concatenate([dt, dt[-1:]])
-    return velocity * dt[:, None]
-
-
 def true_displacements(
     position: jax.Array, heading: jax.Array, scale: float | jax.Array = 1.0
 ) -> jax.Array:
@@ -154,7 +138,7 @@ def true_displacements(
     Returns:
         ``[T-1, 2]`` ``scale * R(-heading_1) (position_t - position_1)``.
     """
-    rel = position[1:] - position[0]  # [T-1, 2]
+    rel = position[1:] - position[:1]  # [T-1, 2]
     rot = rotation(-heading[0])  # [2, 2]
     return jnp.einsum("ij,tj->ti", rot, rel) * scale
 
@@ -217,8 +201,9 @@ def oracle_target(
     from mpjax import motion
 
     rel = true_displacements(position, heading, cfg.velocity_scale)
-    rel = rel + jnp.asarray(cfg.origin, rel.dtype)
-    code = motion.encode(rel, source.centres, place_cfg)  # [T-1, n_p]
+    rel = rel + jnp.asarray(cfg.origin, rel.dtype)[None, :]
+    # per position (motion.encode broadcasts [..., 1, 2] against [n_p, 2])
+    code = jax.vmap(lambda p: motion.encode(p, source.centres, place_cfg))(rel)
     latent = jnp.zeros((rel.shape[0], cfg.n_latent), rel.dtype)
     return GeoTarget(log_prob_from_code(code), latent)
 
@@ -229,13 +214,20 @@ def load_pi_source(cfg: ConstraintConfig):
     Returns:
         ``(PISource, pi_cfg, place_cfg_or_None)``.
     """
-    from mpjax import motion, pi
+    from mpjax import motion
 
-    pi_cfg, hparams, params = pi.load_run(cfg.pi_run)
+    try:
+        from mpjax.pi import load_run
+    except ImportError:  # package __init__ not exporting it (yet)
+        from mpjax.pi.train import load_run
+    pi_cfg, hparams, params = load_run(cfg.pi_run)
     centres = jnp.asarray(hparams.centres)
-    place_cfg = _place_cfg_for(centres.shape[0])
-    start = jnp.asarray([cfg.origin], centres.dtype)  # [1, 2]
-    start_code = motion.encode(start, centres, place_cfg)[0]
+    if hasattr(pi_cfg, "place_cell_config"):
+        place_cfg = pi_cfg.place_cell_config()
+    else:
+        place_cfg = _place_cfg_for(centres.shape[0])
+    start = jnp.asarray(cfg.origin, centres.dtype)  # [2]
+    start_code = motion.encode(start, centres, place_cfg)  # [n_p]
     return PISource(params, hparams, start_code), pi_cfg, place_cfg
 
 

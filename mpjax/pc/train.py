@@ -412,11 +412,7 @@ def prepare_source(cfg: TrainConfig):
     if kind in constraint_lib.PI_CONSTRAINTS:
         source, pi_cfg, place_cfg = constraint_lib.load_pi_source(cfg.constraint)
         n_place = int(source.start_code.shape[-1])
-        n_latent = (
-            int(np.shape(source.params["recurrent"]["w_rec"])[-1])
-            if (isinstance(source.params, dict) and "recurrent" in source.params)
-            else getattr(pi_cfg, "n_hidden", cfg.model.pos_hidden)
-        )
+        n_latent = int(pi_cfg.n_hidden)
         model = dataclasses.replace(model, n_place=n_place)
         if cfg.geo_loss == "mse-grid":
             model = dataclasses.replace(model, pos_hidden=n_latent)
@@ -562,8 +558,9 @@ def train(
         )
         val_loader.transform = to_device
 
-    key = jax.random.key(cfg.seed)
-    state = init_train_state(key, setup, hparams)
+    # RBG keys: the jitted init compiles ~2x faster than with threefry on CPU.
+    key = jax.random.key(cfg.seed, impl="rbg")
+    state = jax.jit(lambda k, hp: init_train_state(k, setup, hp))(key, hparams)
     sums = np.zeros(len(METRIC_NAMES) + 1, np.float64)  # running epoch sums + count
     ckpt = out_dir / CHECKPOINT
     rows = []

@@ -1,0 +1,342 @@
+"""Evaluation of a trained PC run (paper Methods, "Metrics" and "Downstream tasks").
+
+For every frame ``t >= 2`` of the held-out trajectories (non-overlapping windows), the
+latent ``h_t`` (S's output that predicted frame ``t``, flattened ``h w C``) is paired
+with the frame's true world position. From these:
+
+* ``H(k)``, ``LCMC(k)`` (``mpjax.metrics.neighborhood_scores``) of latents vs positions;
+* the absolute-position probe (conv-pooling block + two linear layers, as Gornet &
+  Thomson) trained on training-trajectory latents, scored on the held-out ones
+  (``mpjax.metrics.probe``; a ridge-regression probe stands in while it is missing,
+  named as such in ``eval.json``);
+* the next-image error (per-frame MSE for ``t >= 2``, eval-mode BatchNorm) and, with a
+  geometric constraint, the position head's distance to its target code;
+* figures: ``neighborhood.png`` (H(k), LCMC(k)), ``predictions.png`` (predicted frames
+  beside the truth), ``probe.png`` (probe error over the environment) and
+  ``latent_pca.png`` (first two principal components coloured by position).
+
+Everything is written to ``RUN_DIR/eval.json`` (atomically) and ``RUN_DIR/figures/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from mpjax.errors import require
+from mpjax.pc import data as data_lib
+from mpjax.pc import train as train_lib
+
+DEFAULT_KS = tuple(range(5, 105, 5))
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Settings of ``mpjax pc eval``.
+
+    Attributes:
+        ks: neighbourhood sizes (those ``>= n/2`` are dropped).
+        max_frames: cap on held-out frames used for H/LCMC (evenly subsampled).
+        probe_frames: cap on training frames used to fit the probe.
+        probe_steps: probe optimisation steps.
+        batch_size: windows per forward pass.
+        seed: probe initialisation / subsampling seed.
+        figures: write figures.
+    """
+
+    ks: tuple[int, ...] = DEFAULT_KS
+    max_frames: int = 20000
+    probe_frames: int = 20000
+    probe_steps: int = 2000
+    batch_size: int = 16
+    seed: int = 0
+    figures: bool = True
+
+
+def collect(setup, state, source, traj, windows, batch_size: int, length: int):
+    """Eval-mode pass over ``windows``.
+
+    Returns:
+        dict of host arrays: ``latent [n, D]``, ``position [n, 2]`` (world m),
+        ``frame_error [n]`` (next-image MSE), ``head_error [n]`` (position head vs
+        target, NaN without a constraint), ``window [n]`` and ``sample`` (a few
+        predicted/true frame pairs for the figure), with ``n = windows x (T - 1)``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from mpjax import motion
+    from mpjax.pc import losses
+    from mpjax.pc import model as model_lib
+
+    cfg = setup.cfg
+    hparams = train_lib.hparams_from_config(cfg)
+
+    @jax.jit
+    def forward(params, model_state, batch, source):
+        frames = batch["frames"].astype(jnp.float32) / 255.0
+        velocity = batch["velocity"] if cfg.model.velocity_input else None
+        out, _ = model_lib.apply(
+            params, model_state, frames, cfg.model, False, velocity
+        )
+        err = jax.vmap(losses.per_frame_image_error)(out.predicted, frames[:, 1:])
+        target = train_lib.geo_targets(setup, source, batch)
+        if target is not None:
+            centres = train_lib._centres(setup, source)
+            head = jnp.linalg.norm(
+                motion.decode(out.logits, centres)
+                - motion.decode(target.log_prob, centres),
+                axis=-1,
+            )
+        else:
+            head = jnp.full(err.shape, jnp.nan)
+        latent = out.latent[:, :-1].reshape(out.latent.shape[0], length - 1, -1)
+        return latent, err, head, out.predicted
+
+    loader = data_lib.Loader(traj, windows, length, batch_size, shuffle=False)
+    latents, positions, errors, heads, sample = [], [], [], [], None
+    for batch in loader.epoch(0):
+        latent, err, head, predicted = jax.device_get(
+            forward(state.params, state.model_state, batch, source)
+        )
+        latents.append(latent.reshape(-1, latent.shape[-1]))
+        positions.append(batch["position"][:, 1:].reshape(-1, 2))
+        errors.append(err.reshape(-1))
+        heads.append(head.reshape(-1))
+        if sample is None:
+            sample = (predicted[0], batch["frames"][0, 1:])
+    del hparams
+    return {
+        "latent": np.concatenate(latents).astype(np.float32),
+        "position": np.concatenate(positions).astype(np.float64),
+        "frame_error": np.concatenate(errors),
+        "head_error": np.concatenate(heads),
+        "sample": sample,
+    }
+
+
+def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
+    if n <= cap:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
+
+
+def ridge_probe(train_x, train_y, test_x, test_y, alpha: float = 1.0) -> dict:
+    """Linear ridge-regression position probe (float64 NumPy): stand-in for
+    ``mpjax.metrics.probe``. Returns mean/median error (m) and per-sample errors."""
+    mu, sd = train_x.mean(0), train_x.std(0) + 1e-6
+    a = (train_x - mu) / sd
+    b = (test_x - mu) / sd
+    y_mu = train_y.mean(0)
+    # dual form when features outnumber samples
+    if a.shape[1] > a.shape[0]:
+        gram = a @ a.T + alpha * np.eye(a.shape[0])
+        coef = a.T @ np.linalg.solve(gram, train_y - y_mu)
+    else:
+        gram = a.T @ a + alpha * np.eye(a.shape[1])
+        coef = np.linalg.solve(gram, a.T @ (train_y - y_mu))
+    pred = b @ coef + y_mu
+    err = np.linalg.norm(pred - test_y, axis=-1)
+    return {
+        "kind": "ridge (stand-in)",
+        "mean_error_m": float(err.mean()),
+        "median_error_m": float(np.median(err)),
+        "errors": err,
+        "predicted": pred,
+    }
+
+
+def position_probe(
+    train_latent, train_pos, test_latent, test_pos, latent_shape, cfg: EvalConfig
+) -> dict:
+    """The paper's absolute-position probe (``mpjax.metrics.probe``), or the ridge
+    stand-in when that module is not available."""
+    try:
+        from mpjax.metrics import probe as probe_lib
+    except ImportError:
+        probe_lib = None
+    if probe_lib is not None and hasattr(probe_lib, "evaluate_probe"):
+        import jax
+
+        h, w, c = latent_shape
+        result = probe_lib.evaluate_probe(
+            jax.random.key(cfg.seed),
+            train_latent.reshape(-1, h, w, c),
+            train_pos.astype(np.float32),
+            test_latent.reshape(-1, h, w, c),
+            test_pos.astype(np.float32),
+            steps=cfg.probe_steps,
+        )
+        out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
+        for k, v in dict(result).items():
+            out[k] = np.asarray(v) if np.ndim(v) else float(v)
+        if "errors" not in out and "predicted" in out:
+            out["errors"] = np.linalg.norm(out["predicted"] - test_pos, axis=-1)
+        if "mean_error_m" not in out and "errors" in out:
+            out["mean_error_m"] = float(np.mean(out["errors"]))
+        return out
+    return ridge_probe(
+        train_latent.astype(np.float64),
+        train_pos,
+        test_latent.astype(np.float64),
+        test_pos,
+    )
+
+
+def evaluate(
+    run_dir: str | Path,
+    data_dir: str | Path | None = None,
+    cfg: EvalConfig = EvalConfig(),
+    progress: bool = True,
+) -> dict:
+    """Evaluate ``run_dir``; writes ``eval.json`` and figures and returns the summary.
+
+    Args:
+        run_dir: a ``mpjax pc train`` run directory.
+        data_dir: dataset to evaluate on (default: the one the run trained on).
+        cfg: evaluation settings.
+        progress: print a line per stage.
+    """
+    from mpjax.io import atomic_write_json
+    from mpjax.metrics.neighborhood import neighborhood_scores
+
+    run_dir = Path(run_dir)
+    tcfg, state, record = train_lib.load_run(run_dir)
+    data_dir = Path(data_dir) if data_dir is not None else Path(record["data"])
+    traj = data_lib.Trajectories(data_dir)
+    length = tcfg.model.seq_len
+    require(
+        traj.resolution == (tcfg.model.image_size,) * 2,
+        f"dataset frames {traj.resolution} do not match the run's image_size "
+        f"{tcfg.model.image_size}",
+    )
+    # The model recorded in config.json is already adapted to its source.
+    _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
+    setup = train_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
+    train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
+    if val_w.robot.size == 0:
+        val_w = train_w
+    log = print if progress else (lambda *a, **k: None)
+    log(f"pc eval: {val_w.robot.size} held-out windows, {train_w.robot.size} training")
+    val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
+    keep = _subsample(
+        train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
+    )
+    train = collect(
+        setup,
+        state,
+        source,
+        traj,
+        data_lib.Windows(train_w.robot[keep], train_w.start[keep]),
+        cfg.batch_size,
+        length,
+    )
+
+    n = val["latent"].shape[0]
+    idx = _subsample(n, cfg.max_frames, cfg.seed)
+    ks = tuple(k for k in cfg.ks if 1 <= k < len(idx) / 2)
+    require(bool(ks), f"too few held-out frames ({len(idx)}) for any k in {cfg.ks}")
+    log(f"pc eval: neighbourhood scores on {len(idx)} frames, k = {ks[0]}..{ks[-1]}")
+    scores = neighborhood_scores(val["position"][idx], val["latent"][idx], ks)
+    scores = {k: np.asarray(v, np.float64) for k, v in scores.items()}
+    log("pc eval: position probe")
+    probe = position_probe(
+        train["latent"],
+        train["position"],
+        val["latent"],
+        val["position"],
+        tcfg.model.latent_shape,
+        cfg,
+    )
+    summary = {
+        "run": str(run_dir),
+        "data": str(data_dir),
+        "constraint": tcfg.constraint.kind,
+        "geo_loss": tcfg.geo_loss,
+        "lambda": tcfg.lambda_geo,
+        "n_frames": int(n),
+        "n_frames_neighborhood": int(len(idx)),
+        "ks": list(ks),
+        "H": scores["H"].tolist(),
+        "LCMC": scores["LCMC"].tolist(),
+        "T": scores["T"].tolist(),
+        "C": scores["C"].tolist(),
+        "H_mean": float(np.mean(scores["H"])),
+        "LCMC_mean": float(np.mean(scores["LCMC"])),
+        "next_image_error": float(np.mean(val["frame_error"])),
+        "position_error_m": float(probe["mean_error_m"]),
+        "position_probe": probe["kind"],
+        "head_error": float(np.nanmean(val["head_error"]))
+        if np.isfinite(val["head_error"]).any()
+        else None,
+    }
+    if cfg.figures:
+        _figures(run_dir / "figures", summary, val, probe)
+    atomic_write_json(run_dir / "eval.json", summary)
+    log(
+        f"pc eval: H mean {summary['H_mean']:.4f}, "
+        f"LCMC mean {summary['LCMC_mean']:.4f}, "
+        f"position error {summary['position_error_m']:.4f} m, next-image error "
+        f"{summary['next_image_error']:.5f}"
+    )
+    return summary
+
+
+def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
+    import io as _io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpjax.io import atomic_write_bytes
+
+    def save(fig, name):
+        buffer = _io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        atomic_write_bytes(folder / name, buffer.getvalue())
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    axes[0].plot(summary["ks"], summary["H"], marker="o")
+    axes[0].set(xlabel="k", ylabel="H(k)", title="trustworthiness/continuity")
+    axes[1].plot(summary["ks"], summary["LCMC"], marker="o")
+    axes[1].set(xlabel="k", ylabel="LCMC(k)", title="local continuity")
+    save(fig, "neighborhood.png")
+
+    predicted, truth = val["sample"]
+    steps = predicted.shape[0]
+    fig, axes = plt.subplots(2, steps, figsize=(1.3 * steps, 2.8), squeeze=False)
+    for t in range(steps):
+        axes[0, t].imshow(np.clip(truth[t], 0, 255).astype(np.uint8))
+        axes[1, t].imshow(np.clip(predicted[t], 0, 1))
+        axes[0, t].set_title(f"t={t + 2}", fontsize=7)
+        for a in axes[:, t]:
+            a.axis("off")
+    axes[0, 0].text(-0.2, 0.5, "true", transform=axes[0, 0].transAxes, ha="right")
+    axes[1, 0].text(-0.2, 0.5, "pred", transform=axes[1, 0].transAxes, ha="right")
+    save(fig, "predictions.png")
+
+    pos = val["position"]
+    fig, ax = plt.subplots(figsize=(4.2, 3.6))
+    sc = ax.scatter(pos[:, 0], pos[:, 1], c=probe["errors"], s=4, cmap="magma")
+    fig.colorbar(sc, ax=ax, label="probe error (m)")
+    ax.set(
+        xlabel="x (m)", ylabel="y (m)", title="absolute-position probe", aspect="equal"
+    )
+    save(fig, "probe.png")
+
+    lat = val["latent"][: min(len(pos), 5000)].astype(np.float64)
+    lat = lat - lat.mean(0)
+    _, _, vt = np.linalg.svd(lat, full_matrices=False)
+    pcs = lat @ vt[:2].T
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    for i, a in enumerate(axes):
+        sc = a.scatter(pcs[:, 0], pcs[:, 1], c=pos[: len(pcs), i], s=3, cmap="viridis")
+        fig.colorbar(sc, ax=a, label=f"{'xy'[i]} (m)")
+        a.set(xlabel="PC 1", ylabel="PC 2", title=f"latent PCA coloured by {'xy'[i]}")
+    save(fig, "latent_pca.png")
