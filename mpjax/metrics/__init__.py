@@ -7,6 +7,10 @@ Paper, Methods "Metrics" and "Downstream tasks":
 - :mod:`~mpjax.metrics.gridness`: rate maps, spatial autocorrelograms, hexagonal and
   square grid scores (the per-map function is ``mpjax.metrics.gridness.gridness``; the
   package attribute ``gridness`` is the module).
+- :mod:`~mpjax.metrics.probe`: absolute-position probe (conv-pool + two linear layers),
+  held-out error, fraction within a radius, error heatmap.
+- :mod:`~mpjax.metrics.prediction`: next-image MSE from ``t >= 2``.
+- :mod:`~mpjax.metrics.landmarks`: memory-bank landmark identification.
 """
 
 from mpjax.metrics.gridness import (

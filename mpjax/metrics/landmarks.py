@@ -1,0 +1,168 @@
+"""Landmark identification from a memory bank of latent states.
+
+Paper, Methods "Downstream tasks": the latent states ``h_t`` recorded at predefined
+landmarks along the training trajectories form a memory bank of reference embeddings; a
+query latent is assigned the landmark of its nearest bank embedding (L2 or cosine), and
+the robot navigates to that landmark. The ground truth of a query is the landmark
+nearest to the robot's true position. Fixed shapes: the bank keeps every recorded
+latent with a label, ``-1`` marking rows that belong to no landmark (masked out of the
+search).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mpjax.errors import require
+
+METRICS = ("l2", "cosine")
+
+
+class MemoryBank(NamedTuple):
+    """Reference embeddings ``[M, D]``; landmark labels ``int32 [M]`` (-1 = none)."""
+
+    embeddings: jax.Array
+    labels: jax.Array
+
+
+def nearest_landmark(positions, landmark_positions):
+    """Index ``int32 [N]`` of the landmark nearest to each position.
+
+    Args:
+        positions: ``[N, 2]`` (metres).
+        landmark_positions: ``[L, 2]`` (metres).
+    """
+    d2 = jnp.sum((positions[:, None, :] - landmark_positions[None, :, :]) ** 2, -1)
+    return jnp.argmin(d2, axis=1).astype(jnp.int32)
+
+
+def landmark_labels(positions, landmark_positions, radius: float):
+    """Label ``int32 [N]`` of each position: its nearest landmark if within ``radius``
+    metres, else -1."""
+    d2 = jnp.sum((positions[:, None, :] - landmark_positions[None, :, :]) ** 2, -1)
+    nearest = jnp.argmin(d2, axis=1).astype(jnp.int32)
+    close = jnp.min(d2, axis=1) <= radius**2
+    return jnp.where(close, nearest, -1)
+
+
+def build_memory_bank(latents, positions, landmark_positions, radius: float):
+    """Memory bank of the latents recorded within ``radius`` of a landmark.
+
+    Args:
+        latents: ``[N, ...]`` training latents (flattened to ``[N, D]``).
+        positions: ``[N, 2]`` their positions (metres).
+        landmark_positions: ``[L, 2]``.
+        radius: metres.
+    """
+    latents = jnp.asarray(latents)
+    embeddings = latents.reshape(latents.shape[0], -1)
+    labels = landmark_labels(
+        jnp.asarray(positions), jnp.asarray(landmark_positions), radius
+    )
+    return MemoryBank(embeddings, labels)
+
+
+@functools.partial(jax.jit, static_argnames=("metric",))
+def identify(bank: MemoryBank, queries, metric: str = "l2"):
+    """Landmark of the nearest bank embedding for each query.
+
+    Args:
+        bank: :class:`MemoryBank` ``([M, D], [M])``.
+        queries: ``[Q, ...]`` query latents (flattened to ``[Q, D]``).
+        metric: ``"l2"`` (Euclidean) or ``"cosine"`` (static).
+
+    Returns:
+        ``(labels int32 [Q], bank_index int32 [Q])``: the predicted landmark and the
+        matched bank row. ``labels`` is -1 if the bank holds no labelled row.
+    """
+    dtype = jnp.result_type(float)
+    emb = jnp.asarray(bank.embeddings, dtype)
+    q = jnp.asarray(queries, dtype).reshape(queries.shape[0], -1)
+    if metric == "cosine":
+        emb = emb / jnp.maximum(jnp.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
+        q = q / jnp.maximum(jnp.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+        score = -(q @ emb.T)  # [Q, M], smaller = nearer
+    else:  # ||q||^2 is the same for every bank row
+        score = jnp.sum(emb * emb, axis=1)[None, :] - 2.0 * (q @ emb.T)
+    score = jnp.where(bank.labels[None, :] >= 0, score, jnp.inf)
+    index = jnp.argmin(score, axis=1).astype(jnp.int32)
+    labels = jnp.where(jnp.any(bank.labels >= 0), bank.labels[index], -1)
+    return labels.astype(jnp.int32), index
+
+
+def identification_report(predicted, true, n_landmarks: int):
+    """Success rate and confusion matrix.
+
+    Args:
+        predicted: ``int32 [Q]`` predicted landmarks (-1 = none).
+        true: ``int32 [Q]`` true landmarks; queries with -1 are ignored.
+        n_landmarks: ``L``.
+
+    Returns:
+        dict: ``success_rate`` (fraction of scored queries identified correctly),
+        ``confusion [L, L]`` (rows = true, columns = predicted; a -1 prediction counts
+        as an error and appears in no column), ``recall [L]`` (NaN for a landmark that
+        no query has) and ``n_queries``.
+    """
+    predicted = jnp.asarray(predicted, jnp.int32)
+    true = jnp.asarray(true, jnp.int32)
+    scored = true >= 0
+    hit = scored & (predicted == true)
+    n = jnp.sum(scored)
+    in_range = scored & (predicted >= 0)
+    flat = jnp.where(in_range, true * n_landmarks + predicted, 0)
+    confusion = jax.ops.segment_sum(
+        in_range.astype(jnp.int32), flat, num_segments=n_landmarks * n_landmarks
+    ).reshape(n_landmarks, n_landmarks)
+    per_true = jax.ops.segment_sum(
+        scored.astype(jnp.int32), jnp.where(scored, true, 0), num_segments=n_landmarks
+    )
+    diag = jnp.diagonal(confusion)
+    recall = jnp.where(per_true > 0, diag / jnp.maximum(per_true, 1), jnp.nan)
+    rate = jnp.sum(hit) / jnp.maximum(n, 1)
+    return {
+        "success_rate": rate,
+        "confusion": confusion,
+        "recall": recall,
+        "n_queries": n,
+    }
+
+
+def landmark_identification(
+    bank: MemoryBank,
+    queries,
+    query_positions,
+    landmark_positions,
+    metric: str = "l2",
+):
+    """Identify each query's landmark and score against the nearest true landmark.
+
+    Args:
+        bank: :class:`MemoryBank`.
+        queries: ``[Q, ...]`` query latents.
+        query_positions: ``[Q, 2]`` true positions of the queries (metres).
+        landmark_positions: ``[L, 2]``.
+        metric: ``"l2"`` or ``"cosine"``.
+
+    Returns:
+        :func:`identification_report` dict plus ``predicted [Q]`` and ``true [Q]``.
+    """
+    require(metric in METRICS, f"metric must be one of {METRICS}, got {metric!r}")
+    q_shape, b_shape = np.shape(queries), np.shape(bank.embeddings)
+    require(
+        int(np.prod(q_shape[1:])) == b_shape[1],
+        f"query latents {q_shape[1:]} do not match bank embeddings of size "
+        f"{b_shape[1]}",
+    )
+    predicted, _ = identify(bank, jnp.asarray(queries), metric)
+    true = nearest_landmark(
+        jnp.asarray(query_positions), jnp.asarray(landmark_positions)
+    )
+    out = identification_report(predicted, true, int(np.shape(landmark_positions)[0]))
+    out.update(predicted=predicted, true=true)
+    return out
