@@ -205,7 +205,7 @@ class Transformer(nn.Module):
     def forward(self, x):
         length = x.shape[1]
         if self.cfg.pos_encoding == "sinusoidal":
-            table = np.asarray(sinusoidal_encoding(length, self.cfg.dim))
+            table = np.array(sinusoidal_encoding(length, self.cfg.dim), copy=True)
             x = x + torch.from_numpy(table).to(x)
         elif self.cfg.pos_encoding == "learned":
             x = x + self.pos[:length]

@@ -33,6 +33,9 @@ def _mha_params(seed):
     }
 
 
+_jit_mha = jax.jit(attention.mha, static_argnames=("num_heads", "causal"))
+
+
 def _f32(tree):
     return jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), tree)
 
@@ -56,7 +59,7 @@ def test_mha_matches_numpy_loops(causal):
             H,
             allowed,
         )
-        out = attention.mha(
+        out = _jit_mha(
             _f32(params),
             jnp.asarray(x, jnp.float32),
             H,
@@ -67,20 +70,25 @@ def test_mha_matches_numpy_loops(causal):
 
 
 def test_mha_fully_masked_row_is_finite():
-    params = _mha_params(0)
+    params = _f32(_mha_params(0))
     mask = np.ones((T, T), bool)
     mask[2] = False
     x = jnp.asarray(np.random.default_rng(1).standard_normal((T, D)), jnp.float32)
-    out, weights = attention.mha(
-        _f32(params), x, H, mask=jnp.asarray(mask), return_weights=True
-    )
-    assert bool(jnp.all(jnp.isfinite(out)))
+
+    @jax.jit
+    def run(x):
+        def total(v):
+            out, weights = attention.mha(
+                params, v, H, mask=jnp.asarray(mask), return_weights=True
+            )
+            return jnp.sum(out), (out, weights)
+
+        return jax.grad(total, has_aux=True)(x)
+
+    grad, (out, weights) = run(x)
+    assert bool(jnp.all(jnp.isfinite(out))) and bool(jnp.all(jnp.isfinite(grad)))
     np.testing.assert_allclose(weights[:, 2], 0.0)
     np.testing.assert_allclose(out[2], params["out_proj"]["b"], rtol=1e-5)
-    grad = jax.grad(
-        lambda v: jnp.sum(attention.mha(_f32(params), v, H, mask=jnp.asarray(mask)))
-    )(x)
-    assert bool(jnp.all(jnp.isfinite(grad)))
 
 
 CFG = attention.TransformerConfig(
@@ -96,44 +104,60 @@ CFG = attention.TransformerConfig(
 
 @pytest.fixture(scope="module")
 def transformer_params():
-    return jax.jit(attention.transformer_init, static_argnums=1)(_key(0), CFG)
+    """init's structure, values from NumPy (non-zero biases, non-unit LayerNorms)."""
+    rng = np.random.default_rng(0)
+    shapes = jax.eval_shape(
+        functools.partial(attention.transformer_init, cfg=CFG), _key(0)
+    )
+    return jax.tree.map(
+        lambda a: jnp.asarray(0.5 * rng.standard_normal(a.shape), jnp.float32), shapes
+    )
 
 
 def test_causal_transformer_future_frames_do_not_change_the_past(transformer_params):
-    """Changing frame t0 leaves outputs < t0 bit-identical (and gradients of earlier
-    outputs w.r.t. later inputs are exactly zero)."""
-    apply = jax.jit(functools.partial(attention.transformer_apply, cfg=CFG))
+    """Changing frames >= t0 leaves outputs < t0 bit-identical, and the Jacobian of
+    output t w.r.t. input s > t is exactly zero; a non-causal model sees the future."""
+
+    def apply(x, cfg):
+        return attention.transformer_apply(transformer_params, x, cfg)
+
+    @jax.jit
+    def causal_with_jacobian(x):
+        return jax.jacrev(lambda v: (apply(v, CFG), apply(v, CFG)), has_aux=True)(x)
+
     x = jnp.asarray(np.random.default_rng(5).standard_normal((T, D)), jnp.float32)
     t0 = 3
     # A random (not constant-over-D: LayerNorm would remove that) change of the future.
     noise = np.random.default_rng(8).standard_normal((T - t0, D))
     x_changed = x.at[t0:].add(jnp.asarray(3.0 * noise, jnp.float32))
-    y, y_changed = apply(transformer_params, x), apply(transformer_params, x_changed)
+    jac, y = jax.tree.map(np.asarray, causal_with_jacobian(x))  # jac: [T, D, T, D]
+    y_changed = np.asarray(causal_with_jacobian(x_changed)[1])
     np.testing.assert_array_equal(y[:t0], y_changed[:t0])
-    assert float(jnp.max(jnp.abs(y[t0:] - y_changed[t0:]))) > 1e-3
-    jac = jax.jacrev(lambda v: apply(transformer_params, v))(x)  # [T, D, T, D]
+    assert np.abs(y[t0:] - y_changed[t0:]).max() > 1e-3
     upper = np.triu(np.ones((T, T), bool), k=1)  # output t, input s > t
-    assert float(jnp.max(jnp.abs(jac.transpose(0, 2, 1, 3)[upper]))) == 0.0
-    # A non-causal model does see the future.
-    acausal = dataclasses.replace(CFG, causal=False)
-    y_a = attention.transformer_apply(transformer_params, x, acausal)
-    y_a2 = attention.transformer_apply(transformer_params, x_changed, acausal)
-    assert float(jnp.max(jnp.abs(y_a[:t0] - y_a2[:t0]))) > 1e-3
+    assert np.abs(jac.transpose(0, 2, 1, 3)[upper]).max() == 0.0
+    assert np.abs(jac.transpose(0, 2, 1, 3)[~upper]).max() > 0.0
+    acausal = jax.jit(
+        functools.partial(apply, cfg=dataclasses.replace(CFG, causal=False))
+    )
+    y_a, y_a_changed = np.asarray(acausal(x)), np.asarray(acausal(x_changed))
+    assert np.abs(y_a[:t0] - y_a_changed[:t0]).max() > 1e-3
 
 
-def test_transformer_vmaps_over_batch(transformer_params):
+def test_transformer_vmaps_over_batch_and_block_matches_numpy(transformer_params):
+    """vmap over a batch equals per-sequence calls; one pre-LN block equals
+    x + MHA(LN(x)), then x + W2 GELU(W1 LN(x)) in float64 NumPy."""
+    from math import erf
+
     batch = jnp.asarray(
         np.random.default_rng(6).standard_normal((3, T, D)), jnp.float32
     )
-    apply = functools.partial(attention.transformer_apply, transformer_params, cfg=CFG)
-    batched = jax.jit(jax.vmap(apply))(batch)
+    apply = jax.jit(functools.partial(attention.transformer_apply, cfg=CFG))
+    batched = jax.jit(jax.vmap(apply, in_axes=(None, 0)))(transformer_params, batch)
     assert batched.shape == (3, T, D)
-    np.testing.assert_allclose(batched[1], apply(batch[1]), rtol=1e-5, atol=1e-5)
-
-
-def test_transformer_block_matches_numpy(transformer_params):
-    """Pre-LN block: x + MHA(LN(x)), then x + W2 GELU(W1 LN(x))."""
-    from math import erf
+    np.testing.assert_allclose(
+        batched[1], apply(transformer_params, batch[1]), rtol=1e-5, atol=1e-5
+    )
 
     cfg = dataclasses.replace(CFG, num_layers=1, pos_encoding="none", final_norm=False)
     block = jax.tree.map(
@@ -141,22 +165,24 @@ def test_transformer_block_matches_numpy(transformer_params):
     )
     x = np.random.default_rng(7).standard_normal((T, D))
     h = ref_np.layer_norm(x, block["ln1"]["scale"], block["ln1"]["bias"])
-    allowed = np.tril(np.ones((T, T), bool))
+    attn = block["attn"]
     x1 = x + ref_np.mha(
         h,
-        block["attn"]["in_proj"]["w"],
-        block["attn"]["in_proj"]["b"],
-        block["attn"]["out_proj"]["w"],
-        block["attn"]["out_proj"]["b"],
+        attn["in_proj"]["w"],
+        attn["in_proj"]["b"],
+        attn["out_proj"]["w"],
+        attn["out_proj"]["b"],
         H,
-        allowed,
+        np.tril(np.ones((T, T), bool)),
     )
     h = ref_np.layer_norm(x1, block["ln2"]["scale"], block["ln2"]["bias"])
     pre = h @ block["fc1"]["w"] + block["fc1"]["b"]
     gelu = pre * 0.5 * (1 + np.vectorize(erf)(pre / np.sqrt(2)))
     ref = x1 + gelu @ block["fc2"]["w"] + block["fc2"]["b"]
     params = {"blocks": {"0": transformer_params["blocks"]["0"]}}
-    out = attention.transformer_apply(params, jnp.asarray(x, jnp.float32), cfg)
+    out = jax.jit(functools.partial(attention.transformer_apply, cfg=cfg))(
+        params, jnp.asarray(x, jnp.float32)
+    )
     np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)
 
 

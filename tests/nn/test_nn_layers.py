@@ -124,20 +124,27 @@ def test_dense_and_torch_default_init_bounds():
     np.testing.assert_allclose(
         layers.dense(params, jnp.asarray(x, jnp.float32)), ref, rtol=RTOL, atol=ATOL
     )
-    params = layers.dense_init(_key(0), 50, 7)
+
+    @jax.jit
+    def all_inits(key):  # one compile for every initialiser
+        keys = jax.random.split(key, 4)
+        return (
+            layers.dense_init(keys[0], 50, 7),
+            layers.conv2d_init(keys[1], 8, 16, 3),
+            layers.conv_transpose2d_init(keys[2], 16, 8, 3),
+            layers.conv2d_init(keys[3], 64, 128, 3, init="kaiming_normal_fan_out"),
+        )
+
+    dense, conv, tconv, normal = all_inits(_key(0))
     bound = 1 / np.sqrt(50)
-    assert (
-        np.abs(params["w"]).max() <= bound and np.abs(params["w"]).max() > 0.9 * bound
-    )
+    for leaf in (dense["w"], dense["b"]):
+        assert 0.9 * bound < float(jnp.max(jnp.abs(leaf))) <= bound
     # conv: fan_in = kh * kw * in; conv-transpose: fan_in = kh * kw * out (as PyTorch).
-    conv = layers.conv2d_init(_key(1), 8, 16, 3)
-    assert np.abs(conv["w"]).max() <= 1 / np.sqrt(72)
-    assert np.abs(conv["w"]).max() > 0.95 / np.sqrt(72)
-    tconv = layers.conv_transpose2d_init(_key(2), 16, 8, 3)
-    assert np.abs(tconv["w"]).max() <= 1 / np.sqrt(72)
-    assert np.abs(tconv["w"]).max() > 0.95 / np.sqrt(72)
-    normal = layers.conv2d_init(_key(3), 64, 128, 3, init="kaiming_normal_fan_out")
+    for leaf in (conv["w"], tconv["w"]):
+        assert 0.95 / np.sqrt(72) < float(jnp.max(jnp.abs(leaf))) <= 1 / np.sqrt(72)
+    assert tconv["w"].shape == (3, 3, 16, 8)
     np.testing.assert_allclose(np.std(normal["w"]), np.sqrt(2 / (9 * 128)), rtol=0.02)
+    np.testing.assert_array_equal(normal["b"], 0.0)
 
 
 def test_max_pool_and_avg_pools_match_loops():

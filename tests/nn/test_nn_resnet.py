@@ -1,6 +1,5 @@
 """ResNet encoder / mirrored decoder: shape contracts and float64 NumPy parity."""
 
-import dataclasses
 import functools
 
 import jax
@@ -13,6 +12,10 @@ from mpjax.errors import UserError
 from mpjax.nn import resnet
 
 TINY = resnet.ResNetConfig(stages=(2, 1), widths=(4, 6), num_stages=2)
+# Shared jitted entry points: tests reuse one compile per (cfg, train, shape).
+APPLY = jax.jit(resnet.apply, static_argnames=("cfg", "train"))
+DECODE = jax.jit(resnet.decoder_apply, static_argnames=("cfg", "train", "logits"))
+BATCH = np.random.default_rng(3).uniform(0, 1, (32, 16, 16, 3)).astype(np.float32)
 
 
 def _key(seed):
@@ -121,19 +124,17 @@ def _f64(tree):
 
 def test_encoder_and_decoder_match_numpy_reference(tiny_model):
     (params, state), (dec_params, dec_state) = tiny_model
-    x = np.random.default_rng(3).uniform(0, 1, (2, 16, 16, 3))
-    fwd = jax.jit(functools.partial(resnet.apply, cfg=TINY, train=True))
-    z, new_state = fwd(params, state, jnp.asarray(x, jnp.float32))
+    x = BATCH.astype(np.float64)
+    z, new_state = APPLY(params, state, jnp.asarray(BATCH), cfg=TINY, train=True)
     z_ref = ref_np.resnet_encoder(_f64(params), x, TINY.stages)
-    assert z.shape == z_ref.shape == (2, 2, 2, 6)
+    assert z.shape == z_ref.shape == (32, 2, 2, 6)
     np.testing.assert_allclose(z, z_ref, rtol=1e-3, atol=1e-4)
     # Running statistics moved towards the batch statistics of the stem BN.
     stem = ref_np.conv2d(x, np.asarray(params["conv1"]["w"], np.float64), None, 2, 3)
     np.testing.assert_allclose(
         new_state["bn1"]["mean"], 0.1 * stem.mean(axis=(0, 1, 2)), rtol=1e-4, atol=1e-6
     )
-    dec = jax.jit(functools.partial(resnet.decoder_apply, cfg=TINY, train=True))
-    image, _ = dec(dec_params, dec_state, z)
+    image, _ = DECODE(dec_params, dec_state, z, cfg=TINY, train=True)
     image_ref = ref_np.resnet_decoder(
         _f64(dec_params), np.asarray(z, np.float64), TINY.stages
     )
@@ -146,30 +147,27 @@ def test_eval_mode_uses_running_stats_and_matches_train_after_warmup(tiny_model)
     """BN train/eval consistency: running stats follow a fixed batch, so after warm-up
     eval-mode output equals train-mode output on that batch; eval leaves state as is."""
     (params, state), _ = tiny_model
-    x = jnp.asarray(
-        np.random.default_rng(4).uniform(0, 1, (64, 16, 16, 3)), jnp.float32
-    )
-    cfg = dataclasses.replace(TINY, bn_momentum=0.5)
-    train_fn = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=True))
-    eval_fn = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=False))
-    z_eval0, same = eval_fn(params, state, x)
+    x = jnp.asarray(BATCH)
+    z_eval0, same = APPLY(params, state, x, cfg=TINY, train=False)
     assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), same, state))
-    z_train, running = train_fn(params, state, x)
-    for _ in range(40):
-        _, running = train_fn(params, running, x)
-    z_eval, _ = eval_fn(params, running, x)
-    # Unbiased vs biased variance differ by n/(n-1) <= 64/63 (deepest BN has n=256).
+    z_train, running = APPLY(params, state, x, cfg=TINY, train=True)
+    for _ in range(100):  # momentum 0.1: 0.9 ** 100 ~ 3e-5 of the init remains
+        _, running = APPLY(params, running, x, cfg=TINY, train=True)
+    z_eval, _ = APPLY(params, running, x, cfg=TINY, train=False)
+    # Unbiased vs biased variance differ by n/(n-1) <= 128/127 (deepest BN: n=128).
     np.testing.assert_allclose(z_eval, z_train, rtol=2e-2, atol=2e-2)
     assert float(jnp.max(jnp.abs(z_eval0 - z_train))) > 0.1
 
 
-def test_tiny_autoencoder_learns_under_jit_grad(tiny_model):
+def test_tiny_autoencoder_learns_under_jit_grad():
     """jit(grad) through encoder (incl. max-pool) and decoder in train mode: every
     gradient leaf is finite and non-zero, and 40 Adam steps on 8 fixed smooth images cut
-    the reconstruction MSE by >= 3x (measured: 0.101 -> 0.023)."""
+    the reconstruction MSE by >= 4x (measured: 0.110 -> 0.012)."""
     from mpjax import optim
 
-    (enc, enc_state), (dec, dec_state) = tiny_model
+    cfg = resnet.ResNetConfig(stages=(1, 1), widths=(4, 6))
+    enc, enc_state = _numpy_filled(functools.partial(resnet.init, cfg=cfg), 5)
+    dec, dec_state = _numpy_filled(functools.partial(resnet.decoder_init, cfg=cfg), 6)
     rng = np.random.default_rng(9)
     ramp = np.linspace(0, 1, 16)
     colours = rng.uniform(0.1, 0.9, (8, 1, 1, 3))
@@ -177,8 +175,8 @@ def test_tiny_autoencoder_learns_under_jit_grad(tiny_model):
     x = jnp.asarray(x, jnp.float32)
 
     def loss_fn(params, states):
-        z, enc_s = resnet.apply(params["enc"], states["enc"], x, TINY, train=True)
-        image, dec_s = resnet.decoder_apply(params["dec"], states["dec"], z, TINY, True)
+        z, enc_s = resnet.apply(params["enc"], states["enc"], x, cfg, train=True)
+        image, dec_s = resnet.decoder_apply(params["dec"], states["dec"], z, cfg, True)
         return jnp.mean(jnp.square(image - x)), {"enc": enc_s, "dec": dec_s}
 
     opt = optim.adam(1e-2)
@@ -198,4 +196,4 @@ def test_tiny_autoencoder_learns_under_jit_grad(tiny_model):
     run = jax.jit(lambda c: jax.lax.scan(step, c, None, length=40))
     _, (losses, ok) = run((params, states, opt.init(params)))
     assert bool(jnp.all(ok[0])), "a gradient leaf is zero or non-finite"
-    assert float(losses[-1]) < float(losses[0]) / 3, losses
+    assert float(losses[-1]) < float(losses[0]) / 4, losses

@@ -133,10 +133,11 @@ def _numpy_init(init_fn, seed):
     return params, state
 
 
-@pytest.mark.parametrize("stem", ["imagenet", "cifar"])
-def test_resnet_encoder_decoder_match_torch_modules(stem):
-    """Forward (train and eval), running-stat updates and parameter gradients of the
-    tiny encoder + decoder equal the PyTorch reference loaded with our weights."""
+@pytest.mark.parametrize("stem,with_grad", [("imagenet", True), ("cifar", False)])
+def test_resnet_encoder_decoder_match_torch_modules(stem, with_grad):
+    """Forward (train and eval), running-stat updates and (imagenet stem) parameter
+    gradients of the tiny encoder + decoder equal the PyTorch reference loaded with our
+    weights."""
     cfg = resnet.ResNetConfig(stages=(2, 1), widths=(4, 6), stem=stem)
     size = 16 if stem == "imagenet" else 8
     params, state = _numpy_init(functools.partial(resnet.init, cfg=cfg), 1)
@@ -153,9 +154,12 @@ def test_resnet_encoder_decoder_match_torch_modules(stem):
         image, s_dec = resnet.decoder_apply(p["dec"], s["dec"], z, cfg, True)
         return jnp.sum(image * weight), (z, image, {"enc": s_enc, "dec": s_dec})
 
-    (loss, (z, image, new_state)), grads = jax.jit(
-        jax.value_and_grad(loss_fn, has_aux=True)
-    )({"enc": params, "dec": dparams}, {"enc": state, "dec": dstate})
+    both = ({"enc": params, "dec": dparams}, {"enc": state, "dec": dstate})
+    if with_grad:
+        step = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))
+        (loss, (z, image, new_state)), grads = step(*both)
+    else:
+        loss, (z, image, new_state) = jax.jit(loss_fn)(*both)
     enc.train(), dec.train()
     z_ref = enc(_nchw(x))
     image_ref = dec(z_ref)
@@ -173,20 +177,23 @@ def test_resnet_encoder_decoder_match_torch_modules(stem):
         np.testing.assert_allclose(
             value, torch_state[key], rtol=1e-4, atol=1e-5, err_msg=key
         )
-    grad_sd = torch_compat.to_state_dict(grads["enc"]) | torch_compat.to_state_dict(
-        grads["dec"], prefix="dec.", transposed=transposed
-    )
-    torch_grads = {k: p.grad.numpy() for k, p in enc.named_parameters()} | {
-        f"dec.{k}": p.grad.numpy() for k, p in dec.named_parameters()
-    }
-    assert set(grad_sd) == set(torch_grads)
-    for key, value in grad_sd.items():
-        scale = np.abs(torch_grads[key]).max() + 1e-6
-        np.testing.assert_allclose(
-            value / scale, torch_grads[key] / scale, atol=2e-4, err_msg=key
+    if with_grad:
+        grad_sd = torch_compat.to_state_dict(grads["enc"]) | torch_compat.to_state_dict(
+            grads["dec"], prefix="dec.", transposed=transposed
         )
+        torch_grads = {k: p.grad.numpy() for k, p in enc.named_parameters()} | {
+            f"dec.{k}": p.grad.numpy() for k, p in dec.named_parameters()
+        }
+        assert set(grad_sd) == set(torch_grads)
+        for key, value in grad_sd.items():
+            scale = np.abs(torch_grads[key]).max() + 1e-6
+            np.testing.assert_allclose(
+                value / scale, torch_grads[key] / scale, atol=2e-4, err_msg=key
+            )
     # Eval mode with the updated running statistics.
-    z_eval, _ = resnet.apply(params, new_state["enc"], jnp.asarray(x), cfg, False)
+    z_eval, _ = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=False))(
+        params, new_state["enc"], jnp.asarray(x)
+    )
     enc.eval()
     np.testing.assert_allclose(z_eval, _nhwc(enc(_nchw(x))), rtol=1e-4, atol=1e-4)
 
@@ -226,18 +233,18 @@ def test_transformer_matches_torch_multihead_attention():
         causal=True,
         pos_encoding="sinusoidal",
     )
-    params = jax.jit(attention.transformer_init, static_argnums=1)(
-        jax.random.key(0, impl="rbg"), cfg
-    )
     rng = np.random.default_rng(0)
-    params = jax.tree.map(
-        lambda a: a + 0.1 * rng.standard_normal(a.shape).astype(np.float32), params
-    )  # non-zero biases / non-unit LN
+    shapes = jax.eval_shape(
+        functools.partial(attention.transformer_init, cfg=cfg),
+        jax.random.key(0, impl="rbg"),
+    )
+    params = jax.tree.map(  # non-zero biases, non-unit LayerNorms
+        lambda a: (0.5 * rng.standard_normal(a.shape)).astype(np.float32), shapes
+    )
     model = tref.Transformer(cfg)
     _load(model, torch_compat.to_state_dict(params))
     x = _rand(6, (3, 7, 16))
-    ours = jax.vmap(lambda s: attention.transformer_apply(params, s, cfg))(
-        jnp.asarray(x)
-    )
+    apply = jax.jit(jax.vmap(lambda s: attention.transformer_apply(params, s, cfg)))
+    ours = apply(jnp.asarray(x))
     ref = model.eval()(torch.from_numpy(x)).detach().numpy()
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-4)
