@@ -28,7 +28,9 @@ def test_product_crossed_with_explicit_list_and_base():
 
 def test_cli_axes_and_sets_override_the_file(tmp_path):
     path = tmp_path / "spec.toml"
-    path.write_text('[settings]\nsteps = 100\nchunk_steps = 50\n[axes]\nvariant = ["rate"]\n')
+    path.write_text(
+        '[settings]\nsteps = 100\nchunk_steps = 50\n[axes]\nvariant = ["rate"]\n'
+    )
     spec = load_spec(
         str(path),
         axes=[parse_axis_arg("variant=spike,brain"), parse_axis_arg("hidden=8,16")],
@@ -71,7 +73,10 @@ def test_command_line_errors_exit_2_with_one_line(capsys, tmp_path):
     for argv, match in [
         (["sweep", "--out", str(tmp_path), "--axis", "variant"], "NAME=V1,V2"),
         (["sweep", "--out", str(tmp_path), "--axis", "nope=1"], "unknown sweep axis"),
-        (["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path)], "not found"),
+        (
+            ["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path)],
+            "not found",
+        ),
         (["sweep", "--out", str(tmp_path), "--steps", "0"], "--steps must be >= 1"),
     ]:
         args = parser.parse_args(argv)

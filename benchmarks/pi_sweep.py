@@ -1,0 +1,252 @@
+"""Benchmark: PI sweeps as one vmapped program vs the same configurations one by one.
+
+For sweeps of 1, 8, 32 and 64 configurations (default 256 hidden / 3600 place cells,
+batch 200, 20-step trajectories; variants cycled, so the program is the general,
+variant-as-data one) on ONE device:
+
+* vmapped: ``mpjax.pi.sweep`` program, one call per chunk for all configurations;
+* sequential (baseline, same process): ``mpjax.pi.train.make_train_chunk`` for each
+  configuration, one after another.
+
+Reports compile time apart from steady state (median of repeats after
+``block_until_ready``), configuration-steps/s, the step's FLOPs (XLA cost analysis and
+an analytic matmul count) and the fraction of the matmul roofline, taken as the
+FLOP/s of a large square float32 matmul measured in the same run (so it reflects the
+card and JAX's default matmul precision). Finally it projects the time of the whole PI
+study (Fig. 3, Fig. 4, Supp. Figs. 1-2: 32 distinct configurations x 3 seeds x 500k
+steps) at the best measured rate.
+
+    python benchmarks/pi_sweep.py            # full sizes (GPU)
+    python benchmarks/pi_sweep.py --smoke    # tiny CPU check
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+STUDY_CONFIGS = 32  # fig4 24 + fig3 {spike-lt, spike-am} + figS2 6 alphas (pi_study.py)
+STUDY_SEEDS = 3
+STUDY_STEPS = 500_000
+VARIANT_CYCLE = ("brain", "rate", "spike", "spike-lt", "spike-am")
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def matmul_peak(n: int, repeats: int) -> float:
+    """FLOP/s of an ``[n, n] @ [n, n]`` float32 matmul (JAX default precision)."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
+    f = jax.jit(lambda x, y: x @ y)
+    f(a, b).block_until_ready()
+    t = _median_time(lambda: f(a, b).block_until_ready(), repeats)
+    return 2.0 * n**3 / t
+
+
+def analytic_step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> float:
+    """Matmul FLOPs of one training step: forward x 3 (forward + two backward matmuls)."""
+    forward = (
+        2
+        * batch
+        * (
+            n_place * n_hidden  # encoder E on the start code
+            + steps * 2 * n_hidden  # W_in v_t
+            + steps * n_hidden * n_hidden  # W_rec g_t
+            + steps * n_hidden * n_place  # decoder D
+        )
+    )
+    return 3.0 * forward
+
+
+def spec_for(n_configs: int, args):
+    from mpjax.pi.sweep_spec import build_spec
+
+    configs = [
+        {
+            "variant": VARIANT_CYCLE[i % len(VARIANT_CYCLE)],
+            "seed": i // len(VARIANT_CYCLE),
+            "n_hidden": args.hidden,
+            "n_place": args.cells,
+        }
+        for i in range(n_configs)
+    ]
+    return build_spec(
+        {
+            "settings": {
+                "steps": args.chunk,
+                "chunk_steps": args.chunk,
+                "batch_size": args.batch,
+                "model": {"decoder_dtype": args.decoder_dtype},
+            },
+            "configs": configs,
+        }
+    )
+
+
+def bench_vmapped(n_configs: int, args) -> dict:
+    import jax
+
+    from mpjax.pi import sweep
+
+    plan = sweep.plan_sweep(spec_for(n_configs, args), n_devices=1)
+    carry = sweep.init_sweep_carry(plan)
+    program = sweep.make_train_program(plan)
+    t0 = time.perf_counter()
+    compiled = program.lower(carry, plan.hparams).compile()
+    compile_s = time.perf_counter() - t0
+    state = {"carry": carry}
+
+    def run():
+        state["carry"], metrics = compiled(state["carry"], plan.hparams)
+        jax.block_until_ready(state["carry"])
+
+    run()  # warm-up
+    step_s = _median_time(run, args.repeats)
+    flops = _cost_flops(compiled)
+    return {
+        "compile_s": compile_s,
+        "chunk_s": step_s,
+        "config_steps_per_s": n_configs * args.chunk / step_s,
+        "xla_flops_per_config_step": flops / (n_configs * args.chunk)
+        if flops
+        else None,
+    }
+
+
+def bench_sequential(n_configs: int, args) -> dict:
+    import jax
+
+    from mpjax.pi import sweep, train
+
+    plan = sweep.plan_sweep(spec_for(n_configs, args), n_devices=1)
+    chunk = train.make_train_chunk(plan.cfg, plan.traj_cfg, args.batch, args.chunk)
+    states, keys = [], []
+    for i, config in enumerate(plan.spec.configs):
+        init_key, data_key = train.run_keys(config["seed"])
+        states.append(
+            train.init_train_state(init_key, plan.own_cfgs[i], plan.own_hparams[i])
+        )
+        keys.append(data_key)
+    t0 = time.perf_counter()
+    compiled = chunk.lower(states[0], keys[0], plan.own_hparams[0]).compile()
+    compile_s = time.perf_counter() - t0
+
+    def run():
+        for i in range(n_configs):
+            states[i], _ = compiled(states[i], keys[i], plan.own_hparams[i])
+        jax.block_until_ready(states)
+
+    run()
+    step_s = _median_time(run, args.repeats)
+    return {
+        "compile_s": compile_s,
+        "chunk_s": step_s,
+        "config_steps_per_s": n_configs * args.chunk / step_s,
+    }
+
+
+def _cost_flops(compiled) -> float | None:
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - not every backend reports costs
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    if not cost:
+        return None
+    return float(cost.get("flops", 0.0)) or None
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--smoke", action="store_true", help="tiny CPU sizes")
+    p.add_argument("--sizes", default=None, help="sweep sizes (default 1,8,32,64)")
+    p.add_argument("--hidden", type=int, default=None)
+    p.add_argument("--cells", type=int, default=None)
+    p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--chunk", type=int, default=None, help="steps per timed chunk")
+    p.add_argument("--repeats", type=int, default=None)
+    p.add_argument(
+        "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
+    )
+    p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
+    args = p.parse_args(argv)
+    full = not args.smoke
+    args.sizes = [
+        int(s) for s in (args.sizes or ("1,8,32,64" if full else "1,4")).split(",")
+    ]
+    args.hidden = args.hidden or (256 if full else 16)
+    args.cells = args.cells or (3600 if full else 36)
+    args.batch = args.batch or (200 if full else 16)
+    args.chunk = args.chunk or (100 if full else 5)
+    args.repeats = args.repeats or (5 if full else 3)
+
+    import jax
+
+    device = jax.devices()[0]
+    peak = matmul_peak(8192 if full else 512, args.repeats)
+    analytic = analytic_step_flops(args.hidden, args.cells, args.batch, 20)
+    print(
+        f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}; "
+        f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk {args.chunk} "
+        f"steps, decoder {args.decoder_dtype}; float32 matmul peak measured "
+        f"{peak / 1e12:.2f} TFLOP/s"
+    )
+    print()
+    print(
+        "| configs | mode | compile (s) | chunk (s, median) | config-steps/s | speed-up "
+        "| FLOP/s (analytic) | roofline fraction |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    best = 0.0
+    for n in args.sizes:
+        v = bench_vmapped(n, args)
+        s = None if args.no_sequential else bench_sequential(n, args)
+        rate = v["config_steps_per_s"]
+        best = max(best, rate)
+        flops = rate * analytic
+        speedup = f"{rate / s['config_steps_per_s']:.2f}x" if s else "n/a"
+        print(
+            f"| {n} | vmapped sweep | {v['compile_s']:.1f} | {v['chunk_s']:.4f} | {rate:,.0f} "
+            f"| {speedup} | {flops / 1e12:.2f} T | {flops / peak:.1%} |"
+        )
+        if s:
+            sflops = s["config_steps_per_s"] * analytic
+            print(
+                f"| {n} | sequential | {s['compile_s']:.1f} | {s['chunk_s']:.4f} "
+                f"| {s['config_steps_per_s']:,.0f} | 1.00x | {sflops / 1e12:.2f} T "
+                f"| {sflops / peak:.1%} |"
+            )
+        if v["xla_flops_per_config_step"]:
+            print(
+                f"|  | (XLA cost analysis: {v['xla_flops_per_config_step'] / 1e9:.2f} GFLOP "
+                f"per config-step; analytic matmuls {analytic / 1e9:.2f} GFLOP) | | | | | | |"
+            )
+    total = STUDY_CONFIGS * STUDY_SEEDS * STUDY_STEPS
+    print()
+    print(
+        f"Projected whole PI study ({STUDY_CONFIGS} configs x {STUDY_SEEDS} seeds x "
+        f"{STUDY_STEPS:,} steps = {total / 1e6:.1f}M config-steps, all padded to "
+        f"{args.hidden}/{args.cells}) at {best:,.0f} config-steps/s: "
+        f"{total / best / 3600:.2f} device-hours (goal: 1 GPU-hour on an H100)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

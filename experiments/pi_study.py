@@ -1,0 +1,77 @@
+"""The whole PI study of the paper as ONE compiled sweep: Fig. 3, Fig. 4, Supp. Figs. 1-2.
+
+The union of the four experiments' configurations (32 distinct configurations x 3
+seeds = 96 trainings, all padded to 256 hidden / 3600 place cells) runs as one
+jitted, vmapped, sharded program, evaluated at the Supp. Fig. 1 checkpoints; then each
+figure's report is written from its subset of the results, exactly as the single
+scripts would. Re-running the same command resumes.
+
+    python experiments/pi_study.py                 # full (GPU)
+    python experiments/pi_study.py --steps 50000   # as far as the GPU time allows
+    python experiments/pi_study.py --smoke         # CPU pipeline check
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import _common as C  # noqa: E402
+from experiments import (  # noqa: E402
+    fig3_pi_variants,
+    fig4_capacity,
+    figS1_convergence,
+    figS2_alpha,
+)
+
+NAME = "pi_study"
+EXPERIMENTS = (fig3_pi_variants, fig4_capacity, figS1_convergence, figS2_alpha)
+
+
+def union_configs() -> list[dict]:
+    seen, out = set(), []
+    for exp in EXPERIMENTS:
+        for c in exp.configs():
+            key = repr(sorted(c.items()))
+            if key not in seen:
+                seen.add(key)
+                out.append(c)
+    return out
+
+
+def subset(results: list, configs: list[dict], smoke: bool) -> list:
+    """Results whose configuration (without the seed) is one of ``configs``."""
+    wanted = [C.smoke_size(c) if smoke else c for c in configs]
+    keys = {repr(sorted(c.items())) for c in wanted}
+    out = []
+    for r in results:
+        c = {k: v for k, v in r.config.items() if k != "seed"}
+        c = {k: v for k, v in c.items() if v is not None}
+        if repr(sorted(c.items())) in keys:
+            out.append(r)
+    return out
+
+
+def main(argv=None) -> int:
+    args = C.parser(NAME, __doc__.splitlines()[0]).parse_args(argv)
+    steps, _, chunk, _ = C.sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
+    wanted = [-(-s // chunk) * chunk for s in figS1_convergence.eval_steps(steps)]
+    result, results, meta = C.run(NAME, union_configs(), args, eval_steps=wanted)
+    for exp in EXPERIMENTS:
+        part = subset(results, exp.configs(), args.smoke)
+        sub_meta = dict(
+            meta, n_configs=f"{len(part)} (of {meta['n_configs']} in the study sweep)"
+        )
+        out_dir = C.report_dir(exp.NAME, args)
+        if exp is fig4_capacity:
+            text = exp.report(part, sub_meta, out_dir, sweep_result=result)
+        else:
+            text = exp.report(part, sub_meta, out_dir)
+        print(text.split("## Figures")[0])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
