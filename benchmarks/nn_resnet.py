@@ -1,0 +1,250 @@
+"""Benchmark: ResNet encoder + mirrored decoder training step, JAX vs PyTorch.
+
+The predictive coder's convolutional part (``mpjax.nn.resnet``, default config: stem
++ two stages, 64 x 64 RGB -> 8 x 8 x 128 -> 64 x 64) on the paper's batch of 16
+windows x 10 frames = 160 frames: one step = forward (BatchNorm in train mode),
+reconstruction MSE, backward and an SGD update. The baseline is the PyTorch reference
+of the same architecture (``mpjax.nn.torch_reference``) loaded with the same weights,
+in the same run on the same device.
+
+Full size (the lead runs it on GPU)::
+
+    python benchmarks/nn_resnet.py                       # 160 frames, 64 x 64, float32
+    python benchmarks/nn_resnet.py --num-stages 4        # full ResNet-18 trunk
+    python benchmarks/nn_resnet.py --dtype bfloat16      # bf16 activations (both sides)
+
+CPU smoke run (about a minute)::
+
+    python benchmarks/nn_resnet.py --smoke
+
+Prints a markdown table: device, dtype, batch, compile time apart from steady state
+(median of ``--repeats`` after ``block_until_ready`` / ``torch.cuda.synchronize``),
+ms per step, frames/s and the speed-up over PyTorch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import statistics
+import time
+
+import numpy as np
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="tiny CPU run")
+    parser.add_argument("--batch", type=int, default=160, help="frames per step")
+    parser.add_argument("--size", type=int, default=64, help="image side (pixels)")
+    parser.add_argument("--num-stages", type=int, default=2, choices=(1, 2, 3, 4))
+    parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    parser.add_argument(
+        "--torch-channels-last",
+        action="store_true",
+        help="PyTorch baseline in channels_last memory format",
+    )
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.batch, args.size, args.repeats = 8, 32, 3
+    from mpjax.errors import require
+
+    require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
+    require(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
+    return args
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def bench_jax(cfg, images, dtype, repeats, lr=0.01):
+    import jax
+    import jax.numpy as jnp
+
+    from mpjax.nn import resnet
+
+    key_enc, key_dec = jax.random.split(jax.random.key(0))
+    enc = resnet.init(key_enc, cfg)
+    dec = resnet.decoder_init(key_dec, cfg)
+    params = {"enc": enc[0], "dec": dec[0]}
+    state = {"enc": enc[1], "dec": dec[1]}
+    compute_dtype = jnp.dtype(dtype)
+
+    def loss_fn(params, state, x):
+        xc = x.astype(compute_dtype)
+        z, enc_state = resnet.apply(params["enc"], state["enc"], xc, cfg, train=True)
+        image, dec_state = resnet.decoder_apply(
+            params["dec"], state["dec"], z, cfg, train=True
+        )
+        loss = jnp.mean(jnp.square(image.astype(jnp.float32) - x))
+        return loss, {"enc": enc_state, "dec": dec_state}
+
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
+    def step(params, state, x):
+        (loss, state), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            params, state, x
+        )
+        params = jax.tree.map(lambda p, g: p - lr * g.astype(p.dtype), params, grads)
+        return params, state, loss
+
+    weights = (params_to_numpy(enc), params_to_numpy(dec))  # before donation
+    x = jax.device_put(jnp.asarray(images))
+    start = time.perf_counter()
+    compiled = step.lower(params, state, x).compile()
+    compile_s = time.perf_counter() - start
+    carry = {"params": params, "state": state}
+
+    def run():
+        carry["params"], carry["state"], loss = compiled(
+            carry["params"], carry["state"], x
+        )
+        jax.block_until_ready(loss)
+
+    run()  # warm-up (first execution allocates)
+    steady = _median_time(run, repeats)
+    memory = None
+    try:
+        stats = compiled.memory_analysis()
+        memory = (stats.temp_size_in_bytes + stats.argument_size_in_bytes) / 2**20
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        pass
+    return {
+        "compile_s": compile_s,
+        "step_s": steady,
+        "memory_mib": memory,
+        "device": str(jax.devices()[0].device_kind),
+        "weights": weights,
+    }
+
+
+def params_to_numpy(tree_pair):
+    import jax
+
+    return jax.tree.map(np.asarray, tree_pair)
+
+
+def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
+    import torch
+
+    from mpjax.nn import torch_compat, torch_reference
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    enc = torch_reference.ResNetEncoder(cfg)
+    dec = torch_reference.ResNetDecoder(cfg)
+    (enc_p, enc_s), (dec_p, dec_s) = weights
+    for module, sd in (
+        (enc, torch_compat.to_state_dict(enc_p, enc_s)),
+        (
+            dec,
+            torch_compat.to_state_dict(
+                dec_p, dec_s, transposed=torch_compat.resnet_decoder_transposed(cfg)
+            ),
+        ),
+    ):
+        module.load_state_dict(
+            {k: torch.from_numpy(v) for k, v in sd.items()}, strict=False
+        )
+    model = torch.nn.Sequential(enc, dec).to(device).train()
+    memory_format = torch.channels_last if channels_last else torch.contiguous_format
+    model = model.to(memory_format=memory_format)
+    opt = torch.optim.SGD(model.parameters(), lr=lr)
+    x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))).to(device)
+    x = x.contiguous(memory_format=memory_format)
+    autocast = dtype == "bfloat16"
+
+    def sync():
+        if device == "cuda":
+            torch.cuda.synchronize()
+
+    def run():
+        opt.zero_grad(set_to_none=True)
+        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
+            image = model(x)
+        loss = torch.mean(torch.square(image.float() - x))
+        loss.backward()
+        opt.step()
+        sync()
+
+    start = time.perf_counter()
+    run()
+    first = time.perf_counter() - start
+    steady = _median_time(run, repeats)
+    memory = None
+    if device == "cuda":
+        memory = torch.cuda.max_memory_allocated() / 2**20
+    name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
+    return {
+        "compile_s": max(first - steady, 0.0),
+        "step_s": steady,
+        "memory_mib": memory,
+        "device": name,
+    }
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    import jax
+
+    from mpjax.nn import resnet
+
+    cfg = dataclasses.replace(resnet.ResNetConfig(), num_stages=args.num_stages)
+    if args.smoke:
+        cfg = dataclasses.replace(cfg, widths=(16, 32, 64, 128))
+    resnet.latent_shape(cfg, args.size, args.size)
+    rng = np.random.default_rng(0)
+    images = rng.uniform(0, 1, (args.batch, args.size, args.size, 3)).astype(np.float32)
+    ours = bench_jax(cfg, images, args.dtype, args.repeats)
+    rows = [("mpjax (jit)", ours)]
+    if not args.no_torch:
+        try:
+            import torch  # noqa: F401
+        except ImportError:
+            print("torch not installed: baseline skipped (pip install '.[bench]')")
+        else:
+            rows.append(
+                (
+                    "PyTorch reference (eager)",
+                    bench_torch(
+                        cfg,
+                        images,
+                        args.dtype,
+                        args.repeats,
+                        ours["weights"],
+                        args.torch_channels_last,
+                    ),
+                )
+            )
+    print(
+        f"\nResNet enc+dec train step: {args.batch} frames of "
+        f"{args.size}x{args.size}x3,"
+        f" num_stages={cfg.num_stages}, widths={cfg.widths[: cfg.num_stages]}, "
+        f"dtype={args.dtype}, jax {jax.__version__} on {jax.default_backend()}, "
+        f"median of {args.repeats}\n"
+    )
+    print(
+        "| implementation | device | compile (s) | step (ms) | frames/s | memory (MiB) "
+        "| speed-up vs PyTorch |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    base = rows[-1][1]["step_s"] if len(rows) > 1 else None
+    for name, r in rows:
+        mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
+        speed = "n/a" if base is None else f"{base / r['step_s']:.2f}x"
+        print(
+            f"| {name} | {r['device']} | {r['compile_s']:.2f} | "
+            f"{1e3 * r['step_s']:.2f} | {args.batch / r['step_s']:.0f} | {mem} | "
+            f"{speed} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
