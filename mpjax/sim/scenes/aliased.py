@@ -82,7 +82,7 @@ class AliasedParams:
     door_b_y: float = 4.6
     flag_jitter: float = 0.2
     flag_height: float = 1.3
-    solid_walls: bool = True
+    solid_walls: bool = False
     resolution: float = 0.1
 
 

@@ -65,7 +65,7 @@ class DynamicIndoorParams:
     day_period: float = 240.0
     cloud_period: float = 40.0
     cloudiness: float = 0.4
-    solid_walls: bool = True
+    solid_walls: bool = False
     resolution: float = 0.1
 
 
@@ -207,7 +207,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
             tag = f"{side}{k}"
             geoms.append(
                 wall(
-                    f"wall_{tag}_a",
+                    f"brick_wall_{tag}_a",
                     (x0, y),
                     (wx0, y),
                     H,
@@ -218,7 +218,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
             )
             geoms.append(
                 wall(
-                    f"wall_{tag}_b",
+                    f"brick_wall_{tag}_b",
                     (wx1, y),
                     (x1, y),
                     H,
@@ -229,7 +229,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
             )
             geoms.append(
                 wall(
-                    f"wall_{tag}_sill",
+                    f"brick_wall_{tag}_sill",
                     (wx0, y),
                     (wx1, y),
                     params.window_sill,
@@ -240,7 +240,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
             )
             geoms.append(
                 wall(
-                    f"wall_{tag}_lintel",
+                    f"brick_wall_{tag}_lintel",
                     (wx0, y),
                     (wx1, y),
                     H - params.window_top,
@@ -264,7 +264,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
     for side, x in (("west", 0.0), ("east", L)):
         geoms.append(
             wall(
-                f"wall_{side}_a",
+                f"brick_wall_{side}_a",
                 (x, 0),
                 (x, 0.35 * Wd),
                 H,
@@ -275,7 +275,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
         )
         geoms.append(
             wall(
-                f"wall_{side}_b",
+                f"brick_wall_{side}_b",
                 (x, 0.65 * Wd),
                 (x, Wd),
                 H,
@@ -286,7 +286,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
         )
         geoms.append(
             wall(
-                f"wall_{side}_sill",
+                f"brick_wall_{side}_sill",
                 (x, 0.35 * Wd),
                 (x, 0.65 * Wd),
                 params.window_sill,
@@ -297,7 +297,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
         )
         geoms.append(
             wall(
-                f"wall_{side}_lintel",
+                f"brick_wall_{side}_lintel",
                 (x, 0.35 * Wd),
                 (x, 0.65 * Wd),
                 H - params.window_top,
