@@ -59,7 +59,8 @@ def matmul_peak(n: int, repeats: int) -> float:
 
 
 def analytic_step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> float:
-    """Matmul FLOPs of one training step: forward x 3 (forward + two backward matmuls)."""
+    """Matmul FLOPs of one training step: forward x 3 (forward + two backward "
+    "matmuls)."""
     forward = (
         2
         * batch
@@ -202,14 +203,17 @@ def main(argv=None) -> int:
     peak = matmul_peak(8192 if full else 512, args.repeats)
     analytic = analytic_step_flops(args.hidden, args.cells, args.batch, 20)
     print(
-        f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}; "
-        f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk {args.chunk} "
+        f"device: {device.device_kind} ({jax.default_backend()}), jax "
+        f"{jax.__version__}; "
+        f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
+        f"{args.chunk} "
         f"steps, decoder {args.decoder_dtype}; float32 matmul peak measured "
         f"{peak / 1e12:.2f} TFLOP/s"
     )
     print()
     print(
-        "| configs | mode | compile (s) | chunk (s, median) | config-steps/s | speed-up "
+        "| configs | mode | compile (s) | chunk (s, median) | config-steps/s | "
+        "speed-up "
         "| FLOP/s (analytic) | roofline fraction |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -222,7 +226,8 @@ def main(argv=None) -> int:
         flops = rate * analytic
         speedup = f"{rate / s['config_steps_per_s']:.2f}x" if s else "n/a"
         print(
-            f"| {n} | vmapped sweep | {v['compile_s']:.1f} | {v['chunk_s']:.4f} | {rate:,.0f} "
+            f"| {n} | vmapped sweep | {v['compile_s']:.1f} | {v['chunk_s']:.4f} | "
+            f"{rate:,.0f} "
             f"| {speedup} | {flops / 1e12:.2f} T | {flops / peak:.1%} |"
         )
         if s:
@@ -234,8 +239,9 @@ def main(argv=None) -> int:
             )
         if v["xla_flops_per_config_step"]:
             print(
-                f"|  | (XLA cost analysis: {v['xla_flops_per_config_step'] / 1e9:.2f} GFLOP "
-                f"per config-step; analytic matmuls {analytic / 1e9:.2f} GFLOP) | | | | | | |"
+                f"|  | (XLA cost analysis: "
+                f"{v['xla_flops_per_config_step'] / 1e9:.2f} GFLOP per config-step; "
+                f"analytic matmuls {analytic / 1e9:.2f} GFLOP) | | | | | | |"
             )
     total = STUDY_CONFIGS * STUDY_SEEDS * STUDY_STEPS
     print()

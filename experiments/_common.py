@@ -34,7 +34,8 @@ VARIANT_LABELS = {
 
 
 def parser(name: str, description: str) -> argparse.ArgumentParser:
-    """Common command line: --smoke, --steps, --seeds, --out, --chunk-steps, --report."""
+    """Common command line: --smoke, --steps, --seeds, --out, --chunk-steps, "
+    "--report."""
     p = argparse.ArgumentParser(prog=f"experiments/{name}.py", description=description)
     p.add_argument("--smoke", action="store_true", help="tiny CPU run (~1-2 min)")
     p.add_argument("--steps", type=int, default=None, help="training steps (500k)")
@@ -131,7 +132,8 @@ def split_results(result) -> list[ConfigResult]:
 
 
 def select(results: list[ConfigResult], **values) -> list[ConfigResult]:
-    """Configurations whose axis values match ``values`` (None matches a missing key)."""
+    """Configurations whose axis values match ``values`` (None matches a missing "
+    "key)."""
     return [r for r in results if all(r.config.get(k) == v for k, v in values.items())]
 
 
@@ -211,7 +213,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         else REPO / "runs" / (name + ("-smoke" if args.smoke else ""))
     )
     resume = (out / "sweep.json").exists()
-    started = datetime.datetime.now(datetime.timezone.utc)
+    started = datetime.datetime.now(datetime.UTC)
     result = sweep.run_sweep(
         spec,
         out,
@@ -227,7 +229,8 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         if sys.argv
         else name,
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
-        "device": f"{jax.devices()[0].device_kind} x{len(jax.devices())} ({jax.default_backend()})",
+        "device": f"{jax.devices()[0].device_kind} x{len(jax.devices())} "
+        "({jax.default_backend()})",
         "jax": jax.__version__,
         "python": platform.python_version(),
         "steps_run": result.steps,
@@ -248,12 +251,15 @@ def report_dir(name: str, args) -> Path:
 
 
 def header(title: str, meta: dict) -> str:
-    """Report header with the provenance the brief asks for (device, command, date, steps)."""
+    """Report header with the provenance the brief asks for (device, command, date, "
+    "steps)."""
     lines = []
     if meta["smoke"]:
         lines.append(
-            "> **SMOKE RUN (CPU, tiny sizes, few steps) — a pipeline check, NOT a result.** "
-            "Sizes are scaled down (hidden 256/128 -> 16/8, place cells 400..3600 -> 9..36)."
+            "> **SMOKE RUN (CPU, tiny sizes, few steps) — a pipeline check, NOT a "
+            "result.** "
+            "Sizes are scaled down (hidden 256/128 -> 16/8, place cells 400..3600 -> "
+            "9..36)."
         )
         lines.append("")
     partial = (
@@ -267,7 +273,8 @@ def header(title: str, meta: dict) -> str:
         f"| device | {meta['device']} |",
         f"| command | `{meta['command']}` |",
         f"| date | {meta['date']} |",
-        f"| steps actually run | {meta['steps_run']:,} of {meta['steps_planned']:,} planned "
+        f"| steps actually run | {meta['steps_run']:,} of {meta['steps_planned']:,} "
+        "planned "
         f"(paper: {PAPER_STEPS:,}) |",
         f"| seeds per configuration | {meta['seeds']} |",
         f"| configurations (one compiled sweep) | {meta['n_configs']} |",
@@ -276,7 +283,8 @@ def header(title: str, meta: dict) -> str:
     ]
     if partial and not meta["smoke"]:
         lines += [
-            f"**Partial run:** {meta['steps_run']:,} of the paper's {PAPER_STEPS:,} steps. "
+            f"**Partial run:** {meta['steps_run']:,} of the paper's {PAPER_STEPS:,} "
+            "steps. "
             "Re-run the same command to continue (the sweep resumes).",
             "",
         ]
@@ -290,7 +298,8 @@ def write_report(directory: Path, text: str) -> Path:
 
 
 def save_figure(fig, path: Path) -> str:
-    """Save a matplotlib figure atomically as PNG; returns the file name for markdown."""
+    """Save a matplotlib figure atomically as PNG; returns the file name for "
+    "markdown."""
     import io as _io
 
     from mpjax.io import atomic_write_bytes

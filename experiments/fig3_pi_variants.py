@@ -49,7 +49,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     lines += [
         "## Test error (held-out trajectories, top-3 decoding, cm)",
         "",
-        "| variant | test error (cm), mean ± sd over seeds | hex gridness (mean / frac > 0.3) "
+        "| variant | test error (cm), mean ± sd over seeds | hex gridness (mean / "
+        "frac > 0.3) "
         "| square gridness (mean / frac > 0.3) |",
         "| --- | --- | --- | --- |",
     ]
@@ -60,7 +61,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         sm = C.mean_sd([g["square_mean"] for g in grid])[0]
         sf = C.mean_sd([g["square_frac"] for g in grid])[0]
         lines.append(
-            f"| {C.VARIANT_LABELS[v]} | {C.fmt(*errors[v])} | {C.fmt(hm)} / {C.fmt(hf)} "
+            f"| {C.VARIANT_LABELS[v]} | {C.fmt(*errors[v])} | {C.fmt(hm)} / "
+            f"{C.fmt(hf)} "
             f"| {C.fmt(sm)} / {C.fmt(sf)} |"
         )
     lines += [
@@ -74,8 +76,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         if a in errors and b in errors:
             ours = C.reduction(errors[a][0], errors[b][0])
             lines.append(
-                f"| {C.VARIANT_LABELS[a]} vs {C.VARIANT_LABELS[b]} | {C.fmt(ours, digits=1)} % "
-                f"| {paper:.1f} % |"
+                f"| {C.VARIANT_LABELS[a]} vs {C.VARIANT_LABELS[b]} "
+                f"| {C.fmt(ours, digits=1)} % | {paper:.1f} % |"
             )
     best = min(errors, key=lambda v: errors[v][0]) if errors else None
     lines += [
@@ -122,7 +124,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         "",
         f"Training curves (mean over seeds): ![curves]({curves})",
         "",
-        "Ratemaps of the 16 most hexagonal units per variant (seed 0, number = hex score;"
+        "Ratemaps of the 16 most hexagonal units per variant (seed 0, number = hex "
+        "score;"
         f" paper Fig. 3d): ![ratemaps]({maps})",
         "",
         f"Gridness distributions over units: ![gridness]({hist})",

@@ -1,4 +1,4 @@
-"""Figure 4a-b: rate / spike / brain-inspired PI x hidden {256, 128} x cells {400..3600}.
+"""Figure 4a-b: rate / spike / brain-inspired PI x hidden {256, 128} x cells 400-3600.
 
 Error grid and convergence per configuration, reconstructed trajectories. Paper: the
 brain-inspired PI has the lowest error everywhere; at 128 hidden / 3600 cells it
@@ -83,8 +83,8 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
             )
             n_brain_best += best == "brain"
             lines.append(
-                f"| {h} | {p} | {C.fmt(vs_spike, digits=1)} % | {C.fmt(vs_rate, digits=1)} % "
-                f"| {C.VARIANT_LABELS[best]} |"
+                f"| {h} | {p} | {C.fmt(vs_spike, digits=1)} % "
+                f"| {C.fmt(vs_rate, digits=1)} % | {C.VARIANT_LABELS[best]} |"
             )
     smallest_h, largest_p = min(hidden), max(cells)
     lines += [
@@ -92,7 +92,8 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
         f"Brain-inspired lowest in {n_brain_best} of {len(hidden) * len(cells)} "
         "configurations (paper: all).",
         "",
-        f"## At {smallest_h} hidden / {largest_p} cells: ours vs the paper (128 / 3600)",
+        f"## At {smallest_h} hidden / {largest_p} cells: ours vs the paper (128 / "
+        "3600)",
         "",
         "| comparison | ours | paper |",
         "| --- | --- | --- |",
@@ -103,8 +104,8 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
                 err[a, smallest_h, largest_p][0], err[b, smallest_h, largest_p][0]
             )
             lines.append(
-                f"| {C.VARIANT_LABELS[a]} vs {C.VARIANT_LABELS[b]} | {C.fmt(ours, digits=1)} % "
-                f"| {paper:.1f} % |"
+                f"| {C.VARIANT_LABELS[a]} vs {C.VARIANT_LABELS[b]} "
+                f"| {C.fmt(ours, digits=1)} % | {paper:.1f} % |"
             )
     lines.append("")
 

@@ -72,7 +72,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             lines.append(f"| {C.VARIANT_LABELS[v]} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "Paper (Supp. Fig. 1a): brain-inspired reaches its low-error regime by ~50k steps; "
+        "Paper (Supp. Fig. 1a): brain-inspired reaches its low-error regime by ~50k "
+        "steps; "
         "rate-based needs ~500k steps for comparable error.",
         "",
     ]
@@ -109,7 +110,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         "",
         f"Error vs steps (Supp. Fig. 1a): ![convergence]({curves})",
         "",
-        "Ratemaps of the 8 most hexagonal units at each evaluation step, seed 0 (Supp. Fig."
+        "Ratemaps of the 8 most hexagonal units at each evaluation step, seed 0 "
+        "(Supp. Fig."
         f" 1b-c): ![ratemaps]({maps})",
         "",
     ]

@@ -40,7 +40,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     lines += [
         "## Test error and spatial structure per alpha",
         "",
-        "| alpha | test error (cm) | hex gridness (mean / frac > 0.3) | square gridness (mean) "
+        "| alpha | test error (cm) | hex gridness (mean / frac > 0.3) | square "
+        "gridness (mean) "
         "| field fraction (place-like = small) |",
         "| --- | --- | --- | --- | --- |",
     ]
@@ -64,10 +65,13 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         )
     lines += [
         "",
-        "Field fraction: mean over units of the fraction of the arena where the ratemap "
-        "exceeds half its range (our measure of place-likeness; the paper shows ratemaps).",
+        "Field fraction: mean over units of the fraction of the arena where the "
+        "ratemap "
+        "exceeds half its range (our measure of place-likeness; the paper shows "
+        "ratemaps).",
         "",
-        "Paper (Supp. Fig. 2a): error stays consistently low across alpha; (2b) responses "
+        "Paper (Supp. Fig. 2a): error stays consistently low across alpha; (2b) "
+        "responses "
         "go smoothly from grid-like to place-like as alpha increases.",
         "",
     ]

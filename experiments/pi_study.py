@@ -1,4 +1,4 @@
-"""The whole PI study of the paper as ONE compiled sweep: Fig. 3, Fig. 4, Supp. Figs. 1-2.
+"""The paper's whole PI study as ONE compiled sweep: Fig. 3, Fig. 4, Supp. Figs. 1-2.
 
 The union of the four experiments' configurations (32 distinct configurations x 3
 seeds = 96 trainings, all padded to 256 hidden / 3600 place cells) runs as one

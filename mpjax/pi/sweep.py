@@ -9,8 +9,8 @@ and place-cell count. All of them run as **one** jitted, vmapped program:
 * **Shapes are padded.** Every configuration is padded to the largest hidden size and
   place-cell count of the sweep. Each configuration is first initialised at its *own*
   size (so its initial weights are exactly those of an unpadded run) and then
-  zero-padded; ``hidden_mask``/``place_mask`` switch the padding off (padded hidden units
-  stay 0 and get zero gradient; padded place cells get -inf logits and zero target
+  zero-padded; ``hidden_mask``/``place_mask`` switch the padding off (padded hidden
+  units stay 0 and get zero gradient; padded place cells get -inf logits and zero target
   mass) and each configuration keeps its own lattice of centres (padded centres sit
   :data:`FAR_CENTRE` metres away, so even an unmasked Gaussian gives them exactly 0).
 * **One compile.** Every chunk has the same length (``chunk_steps``), so the training
@@ -67,7 +67,7 @@ CONFIG_AXIS = "config"
 
 
 class SweepPlan(NamedTuple):
-    """Everything the compiled program needs, built on the host from a :class:`SweepSpec`.
+    """What the compiled program needs, built on the host from a :class:`SweepSpec`.
 
     Attributes:
         spec: the sweep spec.
@@ -133,9 +133,9 @@ def config_hparams(config: dict, spec: SweepSpec, traj_cfg):
 
 
 def pad_hparams(hparams, n_hidden: int, n_place: int):
-    """Pad one configuration's ``PIHparams`` to ``n_hidden`` hidden units / ``n_place`` cells.
+    """Pad one configuration's ``PIHparams`` to ``n_hidden`` units / ``n_place`` cells.
 
-    Masks are padded with 0, centres with :data:`FAR_CENTRE`; scalar fields are unchanged.
+    Masks are padded with 0, centres with :data:`FAR_CENTRE`; scalars are unchanged.
     """
     import jax.numpy as jnp
 
@@ -185,7 +185,7 @@ def pad_tree(tree, like):
 
 
 def unpad_tree(tree, like):
-    """Slice every leaf of ``tree`` down to the shape in ``like`` (inverse of pad_tree)."""
+    """Slice every leaf of ``tree`` down to the shape in ``like`` (undoes pad_tree)."""
     import jax
 
     def cut(x, target):
@@ -197,7 +197,7 @@ def unpad_tree(tree, like):
 
 
 def make_mesh(n_devices: int | None = None):
-    """1-D mesh named ``"config"`` over the first ``n_devices`` devices (default: all)."""
+    """1-D mesh ``"config"`` over the first ``n_devices`` devices (default: all)."""
     import jax
     import numpy as np
 
@@ -399,7 +399,7 @@ def _init_program():
 
 
 def init_sweep_carry(plan: SweepPlan) -> SweepCarry:
-    """Stacked, padded, sharded initial carry of every configuration (seeded per config)."""
+    """Stacked, padded, sharded initial carry of every configuration (own seeds)."""
     import jax
     import jax.numpy as jnp
 
@@ -439,7 +439,7 @@ def evaluate_config(
     arena_size: float,
     batch: int = 100,
 ):
-    """Test error, latent ratemaps and gridness of ONE configuration (vmap over configs).
+    """Test error, latent ratemaps and gridness of ONE configuration (vmap over them).
 
     Args:
         params: padded PI params of the configuration.
@@ -520,7 +520,7 @@ def _gridness_module():
 
 
 def _plain_ratemaps(position, activation, half, n_bins):
-    """Mean activation per bin ``[U, n_bins, n_bins]`` (only if mpjax.metrics is absent)."""
+    """Mean activation per bin ``[U, n_bins, n_bins]`` (if mpjax.metrics is absent)."""
     import jax
     import jax.numpy as jnp
 
@@ -618,7 +618,7 @@ class SweepResult(NamedTuple):
     Attributes:
         names: run-directory name of each configuration.
         steps: steps completed.
-        history: metric name -> ``[n_chunks, n_configs]`` chunk means; ``step`` [n_chunks].
+        history: metric -> ``[n_chunks, n_configs]`` per chunk; ``step`` [n_chunks].
         evals: list of ``(step, {error_cm [C], hex_* [C], ...})``.
         carry: final stacked, padded carry (device arrays, includes padding copies).
         plan: the :class:`SweepPlan`.
@@ -674,7 +674,7 @@ def run_sweep(
     dtype: Any = None,
     evaluate: bool = True,
 ) -> SweepResult:
-    """Train every configuration of ``spec`` as one sharded program, writing ``out_dir``.
+    """Train every configuration of ``spec`` as one sharded program into ``out_dir``.
 
     Args:
         spec: the sweep.
@@ -682,10 +682,10 @@ def run_sweep(
         resume: continue from ``out_dir/state.npz`` (the spec must match, except that
             ``steps``/``eval_steps`` may grow).
         n_devices: devices of the configuration mesh (default: all visible).
-        stop_after_chunks: stop after this many chunks of THIS call (tests, budgets); the
-            checkpoint is written so ``resume=True`` continues.
+        stop_after_chunks: stop after this many chunks of THIS call (tests, budgets);
+            the checkpoint is written so ``resume=True`` continues.
         progress: show a tqdm bar over chunks.
-        write_runs: write per-configuration run directories and ``sweep.csv`` at the end.
+        write_runs: write per-configuration run directories and ``sweep.csv``.
         dtype: float dtype of the training state (see :func:`plan_sweep`).
         evaluate: run the evaluations at ``eval_steps`` (off: training only).
 
@@ -820,7 +820,7 @@ def _write_ratemaps(out_dir: Path, names, step: int, values: dict) -> None:
 
 
 def config_state(result: SweepResult, index: int):
-    """Unpadded ``TrainState`` of configuration ``index`` (host-side slice of the carry)."""
+    """Unpadded ``TrainState`` of configuration ``index`` (a slice of the carry)."""
     import jax
 
     from mpjax.pi import train
@@ -951,13 +951,14 @@ def write_run_dirs(
 
 
 def register_sweep(pi_subparsers) -> None:
-    """Add ``mpjax pi sweep`` to the ``mpjax pi`` sub-parsers (called by mpjax.pi.cli)."""
+    """Add ``mpjax pi sweep`` to the ``mpjax pi`` sub-parsers (from mpjax.pi.cli)."""
     parser = pi_subparsers.add_parser(
         "sweep",
         help="train a grid of PI configurations as one compiled, sharded program",
         description=(
-            "Train every configuration of a sweep spec (TOML and/or --axis) as one jitted, "
-            "vmapped program sharded over all visible devices. Writes SWEEP_DIR/runs/NAME/ "
+            "Train every configuration of a sweep spec (TOML and/or --axis) as one "
+            "jitted, vmapped program sharded over all visible devices. Writes "
+            "SWEEP_DIR/runs/NAME/ "
             "per configuration and SWEEP_DIR/sweep.csv."
         ),
     )
@@ -978,7 +979,8 @@ def register_sweep(pi_subparsers) -> None:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="override a setting (steps, batch_size, chunk_steps, ...) or a base axis value",
+        help="override a setting (steps, batch_size, chunk_steps, ...) or a base "
+        "axis value",
     )
     parser.add_argument(
         "--steps", type=int, default=None, help="training steps per config"
@@ -1037,7 +1039,8 @@ def _sweep_command(args) -> int:
         spec = smoke_spec(spec)
     result = run_sweep(spec, args.out, resume=args.resume, n_devices=args.devices)
     print(
-        f"sweep: {result.plan.n_configs} configurations, {result.steps} steps -> {args.out}"
+        f"sweep: {result.plan.n_configs} configurations, {result.steps} steps "
+        f"-> {args.out}"
     )
     if result.evals:
         step, values = result.evals[-1]

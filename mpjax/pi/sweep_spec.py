@@ -20,7 +20,7 @@ A spec comes from a TOML file and/or the command line::
     variant = ["rate", "spike", "brain"]
     seed = [0, 1, 2]
 
-    [[configs]]                # ... crossed with an explicit list (default: one empty entry)
+    [[configs]]                # ... crossed with an explicit list (default: one entry)
     n_hidden = 128
 
 The configurations are ``[base | entry | point for entry in configs for point in
@@ -80,19 +80,22 @@ DEFAULT_BASE = {"variant": "brain", "seed": 0, "n_hidden": 256, "n_place": 3600}
 
 @dataclasses.dataclass(frozen=True)
 class SweepSettings:
-    """Settings shared by every configuration of a sweep (static: they shape the program).
+    """Settings shared by every configuration of a sweep (static: shape the program).
 
     Attributes:
-        steps: training steps per configuration (Adam steps of ``batch_size`` trajectories).
+        steps: training steps per configuration (Adam steps of ``batch_size``
+            trajectories).
         batch_size: trajectories per step (paper: 200).
-        chunk_steps: steps per compiled chunk; host logging/checkpoints happen between chunks.
+        chunk_steps: steps per compiled chunk; host logging/checkpoints happen between
+            chunks.
             ``steps`` and every ``eval_steps`` entry must be multiples of it.
         eval_steps: steps after which every configuration is evaluated (test error,
             ratemaps, gridness); ``steps`` itself is always evaluated.
         eval_trajectories: held-out trajectories per evaluation (same for all configs).
         eval_seed: seed of the held-out trajectories.
         ratemap_bins: ratemap resolution (bins per side) for gridness.
-        checkpoint_every: write the sweep checkpoint every this many chunks (and at the end).
+        checkpoint_every: write the sweep checkpoint every this many chunks (and at
+            the end).
         trajectory: overrides of ``mpjax.motion.TrajectoryConfig`` fields.
         model: overrides of other ``mpjax.pi.model.PIConfig`` fields (place-field
             widths, surrogate shape, init scales, ``decoder_dtype``, ``unroll``; not the
@@ -129,7 +132,9 @@ class SweepSpec:
         varying = [k for k in AXES if len({repr(c.get(k)) for c in self.configs}) > 1]
         names = []
         for i, c in enumerate(self.configs):
-            parts = [f"{i:03d}"] + [f"{k}={_fmt(c.get(k))}" for k in varying]
+            parts = [f"{i:03d}"] + [
+                f"{k}={_fmt(c[k])}" for k in varying if c.get(k) is not None
+            ]
             names.append("_".join(parts))
         return names
 
@@ -206,7 +211,8 @@ def validate_config(config: dict, where: str = "") -> dict:
         side = math.isqrt(n) if n > 0 else 0
         require(
             n >= 1 and side * side == n,
-            f"n_place must be a positive perfect square (a uniform lattice), got {n}{tag}",
+            f"n_place must be a positive perfect square (a uniform lattice), "
+            f"got {n}{tag}",
         )
     for axis, low, high in (("alpha", 0.0, 1.0), ("tau_s", 0.0, 1.0)):
         v = out.get(axis)
@@ -299,10 +305,10 @@ def build_spec(
     """Resolve a spec from a TOML-like dict plus command-line axes and overrides.
 
     Args:
-        data: parsed TOML (tables ``settings``, ``base``, ``axes``, ``configs``) or None.
-        axes: ``(axis, values)`` pairs from ``--axis`` (replace the TOML axis of that name).
-        sets: ``(name, value)`` pairs from ``--set``: a :class:`SweepSettings` field or an
-            axis name (then it sets the base value of every configuration).
+        data: parsed TOML (tables ``settings``, ``base``, ``axes``, ``configs``).
+        axes: ``(axis, values)`` pairs from ``--axis`` (replace that TOML axis).
+        sets: ``(name, value)`` pairs from ``--set``: a :class:`SweepSettings` field or
+            an axis name (then it sets the base value of every configuration).
 
     Returns:
         The validated :class:`SweepSpec`.
@@ -311,7 +317,8 @@ def build_spec(
     unknown = set(data) - {"settings", "base", "axes", "configs"}
     require(
         not unknown,
-        f"unknown sweep spec table(s) {sorted(unknown)} (known: settings, base, axes, configs)",
+        f"unknown sweep spec table(s) {sorted(unknown)} "
+        "(known: settings, base, axes, configs)",
     )
     for table in ("settings", "base", "axes"):
         require(

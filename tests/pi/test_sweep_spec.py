@@ -1,6 +1,4 @@
-"""Sweep specs: cartesian products, explicit lists, CLI axes and clear errors (no JAX)."""
-
-import argparse
+"""Sweep specs: products, explicit lists, CLI axes and clear errors (no JAX)."""
 
 import pytest
 
@@ -64,26 +62,20 @@ def test_bad_specs_name_the_bad_value(data, match):
 
 
 def test_command_line_errors_exit_2_with_one_line(capsys, tmp_path):
-    from mpjax.cli import _Parser
-    from mpjax.errors import UserError as Err
-    from mpjax.pi.sweep import register_sweep
+    from mpjax.cli import main
 
-    parser = _Parser(prog="mpjax pi")
-    register_sweep(parser.add_subparsers(dest="cmd", parser_class=_Parser))
+    out = str(tmp_path / "sweep")
     for argv, match in [
-        (["sweep", "--out", str(tmp_path), "--axis", "variant"], "NAME=V1,V2"),
-        (["sweep", "--out", str(tmp_path), "--axis", "nope=1"], "unknown sweep axis"),
-        (
-            ["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path)],
-            "not found",
-        ),
-        (["sweep", "--out", str(tmp_path), "--steps", "0"], "--steps must be >= 1"),
+        (["--out", out, "--axis", "variant"], "NAME=V1,V2"),
+        (["--out", out, "--axis", "nope=1"], "unknown sweep axis 'nope'"),
+        ([str(tmp_path / "missing.toml"), "--out", out], "not found"),
+        (["--out", out, "--steps", "0"], "--steps must be >= 1"),
+        (["--out", out, "--axis", "n_place=400,401"], "perfect square"),
+        (["--out", out, "--set", "chunk_steps=7"], "multiple of chunk_steps"),
     ]:
-        args = parser.parse_args(argv)
-        with pytest.raises(Err, match=match):
-            args.func(args)
+        assert main(["pi", "sweep", *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("mpjax: error:") and match in err[0]
     with pytest.raises(SystemExit) as exit_info:
-        parser.parse_args(["sweep"])  # --out is required
+        main(["pi", "sweep"])  # --out is required
     assert exit_info.value.code == 2
-    assert "mpjax: error:" in capsys.readouterr().err
-    assert isinstance(parser, argparse.ArgumentParser)

@@ -1,0 +1,239 @@
+"""PI sweeps: padded == unpadded (every variant), compile-once, sharding, resume.
+
+Tiny sizes (hidden 4/6, 9/16 place cells, 5-step trajectories, batch 4) keep this file
+within its CPU budget; the properties do not depend on size.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpjax.pi import model, sweep, train
+from mpjax.pi.sweep_spec import build_spec
+
+SMALL = {"n_hidden": 4, "n_place": 9}
+BIG = {"n_hidden": 6, "n_place": 16}
+TRAJ = {"n_steps": 5}
+
+
+def _spec(configs, steps=30, chunk=10, **settings):
+    return build_spec(
+        {
+            "settings": {
+                "steps": steps,
+                "chunk_steps": chunk,
+                "batch_size": 4,
+                "eval_trajectories": 6,
+                "ratemap_bins": 6,
+                "trajectory": TRAJ,
+                **settings,
+            },
+            "configs": configs,
+        }
+    )
+
+
+def _reference_run(plan, index, n_chunks, dtype):
+    """The same configuration trained UNPADDED with mpjax.pi.train's own chunk."""
+    cfg, hp = plan.own_cfgs[index], plan.own_hparams[index]
+    init_key, data_key = train.run_keys(plan.spec.configs[index]["seed"])
+    state = sweep._cast_floats(train.init_train_state(init_key, cfg, hp), dtype)
+    chunk = jax.jit(
+        train.train_chunk,
+        static_argnames=("cfg", "traj_cfg", "batch_size", "n_steps"),
+    )
+    losses = []
+    for _ in range(n_chunks):
+        state, metrics = chunk(
+            state,
+            data_key,
+            hp,
+            cfg=cfg,
+            traj_cfg=plan.traj_cfg,
+            batch_size=plan.spec.settings.batch_size,
+            n_steps=plan.spec.settings.chunk_steps,
+        )
+        losses.append([metrics["loss"], metrics["loss_mean"]])
+    return state, np.asarray(losses, np.float64)
+
+
+def _padded_vs_unpadded(dtype):
+    """Max relative differences (losses, params) of every variant padded vs unpadded."""
+    configs = [{"variant": v, **SMALL} for v in model.VARIANTS]
+    configs.append({"variant": "brain", "seed": 1, **BIG})  # forces the padding
+    spec = _spec(configs, steps=50, chunk=10)
+    plan = sweep.plan_sweep(spec, n_devices=1, dtype=dtype)
+    assert (plan.cfg.n_hidden, plan.cfg.n_place) == (6, 16)
+    carry = sweep.init_sweep_carry(plan)
+    program = sweep.make_train_program(plan)
+    losses = []
+    for _ in range(5):
+        carry, metrics = program(carry, plan.hparams)
+        losses.append([metrics["loss"], metrics["loss_mean"]])
+    losses = np.asarray(losses, np.float64)  # [chunk, 2, config]
+    gaps = {}
+    for i, variant in enumerate(model.VARIANTS):
+        ref_state, ref_losses = _reference_run(plan, i, 5, dtype)
+        got = jax.device_get(jax.tree_util.tree_map(lambda x, i=i: x[i], carry.state))
+        like = jax.eval_shape(lambda r=ref_state: r)
+        real = sweep.unpad_tree(got, like)
+        # padded hidden units / place cells stayed exactly zero (all 50 steps)
+        for leaf, ref in zip(
+            jax.tree_util.tree_leaves(got.params),
+            jax.tree_util.tree_leaves(ref_state.params),
+            strict=True,
+        ):
+            outside = np.array(leaf)
+            outside[tuple(slice(0, n) for n in ref.shape)] = 0.0
+            assert not np.any(outside), "a padded weight moved away from zero"
+        loss_gap = np.max(np.abs(losses[:, :, i] - ref_losses) / np.abs(ref_losses))
+        param_gap = max(
+            float(np.max(np.abs(a - b)) / (np.max(np.abs(b)) + 1e-30))
+            for a, b in zip(
+                jax.tree_util.tree_leaves(real.params),
+                jax.tree_util.tree_leaves(ref_state.params),
+                strict=True,
+            )
+        )
+        assert int(real.step) == int(ref_state.step) == 50
+        gaps[variant] = (float(loss_gap), param_gap)
+    return gaps
+
+
+def test_padded_training_equals_unpadded_for_every_variant_float64():
+    with jax.enable_x64(True):
+        gaps = _padded_vs_unpadded(jnp.float64)
+    print("float64 padded-vs-unpadded max rel. gap (loss, params):", gaps)
+    for variant, (loss_gap, param_gap) in gaps.items():
+        assert loss_gap < 1e-6, (variant, loss_gap)
+        assert param_gap < 1e-6, (variant, param_gap)
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    """One sweep run three ways: 4 devices, 1 device, and stopped + resumed."""
+    configs = [
+        {"variant": "rate", **SMALL},
+        {"variant": "brain", **SMALL, "alpha": 0.3},
+        {"variant": "spike-lt", **BIG, "seed": 2},
+    ]
+    spec = _spec(configs, steps=30, chunk=10, eval_steps=[10])
+    root = tmp_path_factory.mktemp("sweeps")
+    before = dict(sweep.TRACE_COUNTS)
+    full = sweep.run_sweep(spec, root / "full", progress=False)
+    traces = {k: sweep.TRACE_COUNTS[k] - before[k] for k in before}
+    single = sweep.run_sweep(
+        spec, root / "single", n_devices=1, progress=False, evaluate=False
+    )
+    stopped = sweep.run_sweep(
+        spec, root / "resumed", stop_after_chunks=1, progress=False
+    )
+    before_resume = dict(sweep.TRACE_COUNTS)
+    resumed = sweep.run_sweep(spec, root / "resumed", resume=True, progress=False)
+    resume_traces = {k: sweep.TRACE_COUNTS[k] - before_resume[k] for k in before}
+    return dict(
+        spec=spec,
+        root=root,
+        full=full,
+        single=single,
+        stopped=stopped,
+        resumed=resumed,
+        traces=traces,
+        resume_traces=resume_traces,
+    )
+
+
+def test_whole_sweep_compiles_once(sweeps):
+    full = sweeps["full"]
+    assert jax.device_count() == 4 and full.plan.n_total == 4  # 3 configs + 1 copy
+    assert full.steps == 30 and len(full.history["step"]) == 3
+    assert sweeps["traces"] == {"train": 1, "eval": 1}  # 3 chunks, 2 evaluations
+    assert sweeps["resume_traces"] == {"train": 0, "eval": 0}  # cached program reused
+    assert [s for s, _ in full.evals] == [10, 30]
+    assert full.carry.state.params["decoder"]["w"].sharding.spec[0] == "config"
+
+
+def test_padded_training_stays_close_in_float32(sweeps):
+    """float32: padded configs (4->6 units, 9->16 cells) vs unpadded over 30 steps."""
+    full = sweeps["full"]
+    for i in (0, 1):  # rate and brain at the small size, padded in the sweep
+        ref_state, ref_losses = _reference_run(full.plan, i, 3, None)
+        got = sweep.config_state(full, i)
+        loss = np.stack(
+            [full.history["loss"][:, i], full.history["loss_mean"][:, i]], 1
+        )
+        loss_gap = np.max(np.abs(loss - ref_losses) / np.abs(ref_losses))
+        param_gap = max(
+            float(np.max(np.abs(a - b)) / (np.max(np.abs(b)) + 1e-30))
+            for a, b in zip(
+                jax.tree_util.tree_leaves(got.params),
+                jax.tree_util.tree_leaves(ref_state.params),
+                strict=True,
+            )
+        )
+        print(
+            f"float32 gap {full.names[i]}: loss {loss_gap:.2e}, params {param_gap:.2e}"
+        )
+        assert loss_gap < 1e-4 and param_gap < 1e-3
+
+
+def _leaves(result):
+    return jax.tree_util.tree_leaves(jax.device_get(result.carry.state))
+
+
+def test_sharded_equals_one_device(sweeps):
+    full, single = sweeps["full"], sweeps["single"]
+    assert single.plan.n_total == 3
+    for a, b in zip(_leaves(full), _leaves(single), strict=True):
+        np.testing.assert_allclose(a[:3], b, rtol=1e-6, atol=1e-7)
+    for key in full.history:
+        np.testing.assert_allclose(full.history[key], single.history[key], rtol=1e-6)
+
+
+def test_resume_continues_to_the_same_results(sweeps):
+    full, stopped, resumed = sweeps["full"], sweeps["stopped"], sweeps["resumed"]
+    assert stopped.steps == 10 and resumed.steps == 30
+    for a, b in zip(_leaves(full), _leaves(resumed), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for key in full.history:
+        np.testing.assert_array_equal(full.history[key], resumed.history[key])
+    for (s1, v1), (s2, v2) in zip(full.evals, resumed.evals, strict=True):
+        assert s1 == s2
+        np.testing.assert_array_equal(v1["error_cm"], v2["error_cm"])
+
+
+def test_run_dirs_load_unpadded_and_csv_summarises(sweeps):
+    root, full = sweeps["root"], sweeps["full"]
+    rows = (root / "full" / "sweep.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3 and rows[0].startswith("name,")
+    for i, name in enumerate(full.names):
+        run = root / "full" / "runs" / name
+        cfg, hparams, params = train.load_run(run)
+        own = full.plan.own_cfgs[i]
+        assert (cfg.n_hidden, cfg.n_place) == (own.n_hidden, own.n_place)
+        assert params["decoder"]["w"].shape == (own.n_hidden, own.n_place)
+        np.testing.assert_array_equal(
+            params["decoder"]["w"],
+            np.asarray(full.carry.state.params["decoder"]["w"])[i][
+                : own.n_hidden, : own.n_place
+            ],
+        )
+        evals = json.loads((run / "eval.json").read_text())["evals"]
+        assert [e["step"] for e in evals] == [10, 30]
+        assert np.isfinite(evals[-1]["error_cm"])
+        assert (run / "ratemaps_30.npz").is_file()
+        assert len((run / "metrics.csv").read_text().strip().splitlines()) == 1 + 3
+
+
+def test_existing_sweep_needs_resume_and_the_same_spec(sweeps):
+    from mpjax.errors import UserError
+
+    spec, root = sweeps["spec"], sweeps["root"]
+    with pytest.raises(UserError, match="--resume"):
+        sweep.run_sweep(spec, root / "full", progress=False)
+    other = _spec([{"variant": "rate", **SMALL}], steps=30, chunk=10)
+    with pytest.raises(UserError, match="different sweep"):
+        sweep.run_sweep(other, root / "full", resume=True, progress=False)
