@@ -49,6 +49,28 @@ def test_conv2d_matches_loops(stride, pad, kernel, bias, dilation):
     np.testing.assert_allclose(np.asarray(y), ref, rtol=RTOL, atol=ATOL)
 
 
+def test_grouped_conv2d_is_per_group_conv():
+    params = _params(0, (3, 3, 2, 6))  # 4 input channels in 2 groups of 2 -> 6 outputs
+    x = _rand(1, (2, 6, 5, 4))
+    y = layers.conv2d(params, jnp.asarray(x, jnp.float32), 1, 1, groups=2)
+    w = np.asarray(params["w"], np.float64)
+    b = np.asarray(params["b"], np.float64)
+    ref = np.concatenate(
+        [
+            ref_np.conv2d(
+                x[..., 2 * g : 2 * g + 2],
+                w[..., 3 * g : 3 * g + 3],
+                b[3 * g : 3 * g + 3],
+                1,
+                1,
+            )
+            for g in range(2)
+        ],
+        axis=-1,
+    )
+    np.testing.assert_allclose(y, ref, rtol=RTOL, atol=ATOL)
+
+
 def test_conv2d_same_valid_padding_shapes():
     params = _params(0, (3, 3, 2, 4))
     x = jnp.ones((1, 7, 6, 2))

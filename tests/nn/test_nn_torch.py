@@ -248,3 +248,28 @@ def test_transformer_matches_torch_multihead_attention():
     ours = apply(jnp.asarray(x))
     ref = model.eval()(torch.from_numpy(x)).detach().numpy()
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-4)
+
+
+def test_torch_initialised_weights_load_into_our_encoder():
+    """The reverse direction: a PyTorch ``state_dict`` (torch's own init, extra
+    ``num_batches_tracked`` keys) loads into our trees; eval outputs agree."""
+    cfg = resnet.ResNetConfig(stages=(1, 1), widths=(4, 8), stem="cifar")
+    torch.manual_seed(0)
+    enc = tref.ResNetEncoder(cfg)
+    with torch.no_grad():  # non-trivial running statistics and BN affine parameters
+        for module in enc.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 1.5)
+                module.weight.uniform_(0.5, 1.5)
+                module.bias.uniform_(-0.5, 0.5)
+    sd = {k: v.numpy() for k, v in enc.state_dict().items()}
+    template = jax.eval_shape(
+        functools.partial(resnet.init, cfg=cfg), jax.random.key(0, impl="rbg")
+    )
+    params, state = torch_compat.from_state_dict(sd, *template)
+    x = np.random.default_rng(1).uniform(0, 1, (2, 8, 8, 3)).astype(np.float32)
+    ours, _ = jax.jit(functools.partial(resnet.apply, cfg=cfg, train=False))(
+        params, state, jnp.asarray(x)
+    )
+    np.testing.assert_allclose(ours, _nhwc(enc.eval()(_nchw(x))), rtol=1e-4, atol=1e-5)
