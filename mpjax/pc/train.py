@@ -269,6 +269,17 @@ def make_optimizer(setup: Setup, hparams: PCHparams):
     return optim.adam(lr, weight_decay=hparams.weight_decay)
 
 
+@functools.lru_cache(maxsize=8)
+def make_init(model_cfg: model_lib.PCConfig, optimizer: str):
+    """Jitted ``init(key, hparams) -> TrainState``, compiled once per architecture and
+    optimizer type (the optimizer state's structure depends on nothing else)."""
+    import jax
+
+    base = dataclasses.replace(TrainConfig(), model=model_cfg, optimizer=optimizer)
+    setup = Setup(base, 2)
+    return jax.jit(lambda key, hparams: init_train_state(key, setup, hparams))
+
+
 def init_train_state(key, setup: Setup, hparams: PCHparams) -> TrainState:
     """Fresh params, BatchNorm state, optimizer state and step 0."""
     import jax.numpy as jnp
@@ -560,7 +571,7 @@ def train(
 
     # RBG keys: the jitted init compiles ~2x faster than with threefry on CPU.
     key = jax.random.key(cfg.seed, impl="rbg")
-    state = jax.jit(lambda k, hp: init_train_state(k, setup, hp))(key, hparams)
+    state = make_init(cfg.model, cfg.optimizer)(key, hparams)
     sums = np.zeros(len(METRIC_NAMES) + 1, np.float64)  # running epoch sums + count
     ckpt = out_dir / CHECKPOINT
     rows = []

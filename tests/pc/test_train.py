@@ -1,0 +1,203 @@
+"""Training: a tiny model learns, exact resume, the constrained head tracks the PI, CLI
+errors. All runs share one architecture so the jitted init compiles once."""
+
+import csv
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from mpjax.cli import main
+from mpjax.io import load_npz
+from mpjax.pc import data as data_lib
+from mpjax.pc import model, train
+
+
+def tiny_config(**changes) -> train.TrainConfig:
+    cfg = train.TrainConfig(
+        model=dataclasses.replace(
+            model.smoke_config(image_size=16, n_place=64, pos_hidden=32), seq_len=5
+        ),
+        epochs=6,
+        batch_size=4,
+        checkpoint_every=7,
+        log_every=5,
+        prefetch=2,
+    )
+    return dataclasses.replace(cfg, **changes)
+
+
+def rows(run):
+    with open(run / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def plain_run(tiny_dataset, tmp_path_factory):
+    run = tmp_path_factory.mktemp("pc") / "plain"
+    summary = train.train(tiny_config(), tiny_dataset, run, progress=False)
+    return run, summary
+
+
+def mean_frame_baseline(dataset, length=5):
+    traj = data_lib.Trajectories(dataset)
+    tr = data_lib.split_windows(traj, length, "train", 0.1)
+    va = data_lib.split_windows(traj, length, "val", 0.1)
+    mean = data_lib.read_batch(traj, tr, np.arange(tr.robot.size), length)["frames"]
+    mean = mean.astype(np.float64).mean(axis=(0, 1)) / 255
+    val = data_lib.read_batch(traj, va, np.arange(va.robot.size), length)["frames"]
+    return float(np.mean((val[:, 1:] / 255 - mean) ** 2))
+
+
+def test_tiny_model_learns_next_frame(plain_run, tiny_dataset):
+    run, summary = plain_run
+    assert summary["steps"] == summary["total_steps"] == 6 * 15
+    history = rows(run)
+    assert [int(r["epoch"]) for r in history] == [1, 2, 3, 4, 5, 6]
+    first, last = float(history[0]["train_img"]), float(history[-1]["train_img"])
+    # stated factors: the training MSE falls 4x over the run (epoch means), and the
+    # held-out robot's next-frame error is below 0.8x that of predicting the mean
+    # training frame (measured: ~6x and ~0.7x)
+    assert last < 0.25 * first, (first, last)
+    baseline = mean_frame_baseline(tiny_dataset)
+    assert float(history[-1]["val_img"]) < 0.8 * baseline, (history[-1], baseline)
+
+
+def test_resume_equals_uninterrupted(plain_run, tiny_dataset, tmp_path):
+    run, _ = plain_run
+    split = tmp_path / "split"
+    first = train.train(
+        tiny_config(), tiny_dataset, split, progress=False, stop_after=17
+    )
+    assert first["steps"] == 17  # interrupted in epoch 2 (checkpoints at 14, 15, 17)
+    train.train(tiny_config(), tiny_dataset, split, progress=False)
+    a, b = load_npz(run / "checkpoint.npz"), load_npz(split / "checkpoint.npz")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    for ra, rb in zip(rows(run), rows(split), strict=True):
+        for k in ra:
+            if k != "wall_s":
+                assert ra[k] == rb[k], k
+
+
+@pytest.fixture(scope="module")
+def pi_run(tmp_path_factory):
+    from mpjax.pi import model as pi_model
+    from mpjax.pi import train as pi_train
+
+    out = tmp_path_factory.mktemp("pi") / "brain"
+    run = pi_train.RunConfig(
+        train=pi_train.TrainSettings(
+            variant="brain", steps=200, batch_size=64, chunk_steps=100
+        ),
+        model=pi_model.PIConfig(n_hidden=32, n_place=64),
+    )
+    pi_train.train_run(run, out, progress=False, log=lambda *a: None)
+    return out
+
+
+def test_constrained_head_tracks_the_pi_code(tiny_dataset, pi_run, tmp_path):
+    cfg = tiny_config(
+        constraint=train.constraint_lib.ConstraintConfig(
+            kind="brain-pi", pi_run=str(pi_run)
+        ),
+        lambda_geo=1.0,
+        epochs=4,
+    )
+    run = tmp_path / "brain"
+    train.train(cfg, tiny_dataset, run, progress=False)
+    history = rows(run)
+    # decoded head position vs decoded PI code (PI units = m): well below chance and
+    # falling; chance for random codes over the 1.2 m arena is ~0.6 m
+    first, last = (
+        float(history[0]["val_head_error"]),
+        float(history[-1]["val_head_error"]),
+    )
+    assert last < 0.2 and last < 0.7 * first, (first, last)
+    assert float(history[-1]["val_geo"]) < float(history[0]["val_geo"])
+    record = json.loads((run / "config.json").read_text())
+    assert record["config"]["model"]["n_place"] == 64
+
+
+def test_causal_outputs_of_a_trained_model(plain_run):
+    """Eval-mode BatchNorm: perturbing frame t leaves all outputs of steps < t fixed."""
+    run, _ = plain_run
+    cfg, state, _ = train.load_run(run)
+    frames = jax.random.uniform(jax.random.key(3), (2, 5, 16, 16, 3))
+    apply = jax.jit(
+        lambda f: model.apply(state.params, state.model_state, f, cfg.model, False)[0]
+    )
+    base, moved = apply(frames), apply(frames.at[:, 2].set(0.0))
+    np.testing.assert_array_equal(base.latent[:, :2], moved.latent[:, :2])
+    np.testing.assert_array_equal(base.predicted[:, :2], moved.predicted[:, :2])
+    assert float(abs(base.latent[:, 2] - moved.latent[:, 2]).max()) > 1e-5
+    # per-step LayerNorm: every step's map is normalised on its own
+    flat = base.latent.reshape(2, 5, -1)
+    np.testing.assert_allclose(flat.mean(-1), 0.0, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--constraint", "gps"], "unknown constraint 'gps'"),
+        (["--constraint", "brain-pi"], "needs --pi"),
+        (["--geo-loss", "cosine"], "unknown geo loss 'cosine'"),
+        (["--lambda", "-1"], "lambda must be >= 0"),
+        (["--recipe", "lab"], "recipe must be one of"),
+    ],
+)
+def test_cli_bad_values_exit_2(tiny_dataset, tmp_path, capsys, extra, message):
+    status = main(
+        [
+            "pc",
+            "train",
+            "--data",
+            str(tiny_dataset),
+            "--out",
+            str(tmp_path / "r"),
+            *extra,
+        ]
+    )
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_cli_bad_files_exit_2(tmp_path, capsys):
+    bad_toml = tmp_path / "c.toml"
+    bad_toml.write_text("colour = 1\n")
+    (tmp_path / "empty").mkdir()
+    cases = [
+        (
+            [
+                "pc",
+                "train",
+                "--data",
+                str(tmp_path / "nope"),
+                "--out",
+                str(tmp_path / "r"),
+            ],
+            "dataset directory not found",
+        ),
+        (
+            [
+                "pc",
+                "train",
+                "--data",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "r"),
+                "--config",
+                str(bad_toml),
+            ],
+            "unknown config key 'colour'",
+        ),
+        (["pc", "eval", str(tmp_path / "empty")], "not a PC run directory"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
