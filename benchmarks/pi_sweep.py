@@ -36,6 +36,14 @@ STUDY_STEPS = 500_000
 VARIANT_CYCLE = ("brain", "rate", "spike", "spike-lt", "spike-am")
 
 
+def _si(x: float, unit: str) -> str:
+    """``1.23e12, "FLOP/s" -> "1.23 TFLOP/s"``."""
+    for scale, prefix in ((1e12, "T"), (1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:.2f} {prefix}{unit}"
+    return f"{x:.2f} {unit}"
+
+
 def _median_time(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -208,7 +216,7 @@ def main(argv=None) -> int:
         f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
         f"{args.chunk} "
         f"steps, decoder {args.decoder_dtype}; float32 matmul peak measured "
-        f"{peak / 1e12:.2f} TFLOP/s"
+        f"{_si(peak, 'FLOP/s')}"
     )
     print()
     print(
@@ -228,20 +236,20 @@ def main(argv=None) -> int:
         print(
             f"| {n} | vmapped sweep | {v['compile_s']:.1f} | {v['chunk_s']:.4f} | "
             f"{rate:,.0f} "
-            f"| {speedup} | {flops / 1e12:.2f} T | {flops / peak:.1%} |"
+            f"| {speedup} | {_si(flops, 'FLOP/s')} | {flops / peak:.1%} |"
         )
         if s:
             sflops = s["config_steps_per_s"] * analytic
             print(
                 f"| {n} | sequential | {s['compile_s']:.1f} | {s['chunk_s']:.4f} "
-                f"| {s['config_steps_per_s']:,.0f} | 1.00x | {sflops / 1e12:.2f} T "
+                f"| {s['config_steps_per_s']:,.0f} | 1.00x | {_si(sflops, 'FLOP/s')} "
                 f"| {sflops / peak:.1%} |"
             )
         if v["xla_flops_per_config_step"]:
             print(
                 f"|  | (XLA cost analysis: "
-                f"{v['xla_flops_per_config_step'] / 1e9:.2f} GFLOP per config-step; "
-                f"analytic matmuls {analytic / 1e9:.2f} GFLOP) | | | | | | |"
+                f"{_si(v['xla_flops_per_config_step'], 'FLOP')} per config-step; "
+                f"analytic matmuls {_si(analytic, 'FLOP')}) | | | | | | |"
             )
     total = STUDY_CONFIGS * STUDY_SEEDS * STUDY_STEPS
     print()

@@ -201,7 +201,9 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
                 "steps": steps,
                 "chunk_steps": chunk,
                 "eval_steps": eval_steps,
-                "checkpoint_every": 1 if args.smoke else 10,
+                # full: every 50 chunks (the stacked state of ~100 configs at
+                # 256/3600 is ~2 GB; writing it often would cost GPU time)
+                "checkpoint_every": 1 if args.smoke else 50,
                 **settings,
             },
             "configs": unique,
