@@ -156,27 +156,26 @@ def trajectory_step(carry, noise, cfg: TrajectoryConfig):
     return (new_position, new_heading), (displacement, new_position, new_heading)
 
 
-def sample_trajectory(
-    key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()
-) -> Trajectory:
-    """Sample ONE trajectory (vmap or use :func:`sample_trajectories` for a batch).
+def n_uniforms(cfg: TrajectoryConfig) -> int:
+    """Uniform numbers one trajectory consumes: start (2), heading (1), speeds and turns."""
+    return 3 + 2 * cfg.n_steps
 
-    The start position is uniform in the arena (``margin`` from the walls), the start heading
-    uniform in [0, 2 pi).
 
-    Args:
-        key: PRNG key.
-        cfg: trajectory config.
+def trajectory_from_uniforms(uniforms: jax.Array, cfg: TrajectoryConfig) -> Trajectory:
+    """ONE trajectory from ``uniforms [3 + 2 T]`` in (0, 1) (the generator's only input).
 
-    Returns:
-        :class:`Trajectory` with ``velocity [T, 2]``, ``position [T+1, 2]``, ``heading [T+1]``.
+    Transforms (exact in distribution): start ``(u - 1/2) * 2 bound``, heading
+    ``2 pi u``, speed ``speed_scale * sqrt(-2 ln(1 - u))`` (Rayleigh inverse CDF),
+    angular velocity ``turn_mean + turn_std * ndtri(u)`` (normal inverse CDF). Drawing all
+    randomness with one call keeps the compiled program small (each threefry call costs
+    seconds of CPU compile) and the GPU kernel count low.
     """
-    k_start, k_head, k_speed, k_turn = jax.random.split(key, 4)
+    n = cfg.n_steps
     bound = cfg.arena_size / 2 - cfg.margin
-    start = jax.random.uniform(k_start, (2,), minval=-bound, maxval=bound)
-    heading0 = jax.random.uniform(k_head, (), minval=0.0, maxval=2 * jnp.pi)
-    speeds = cfg.speed_scale * jax.random.rayleigh(k_speed, 1.0, (cfg.n_steps,))
-    omegas = cfg.turn_mean + cfg.turn_std * jax.random.normal(k_turn, (cfg.n_steps,))
+    start = (uniforms[0:2] - 0.5) * (2 * bound)
+    heading0 = 2 * jnp.pi * uniforms[2]
+    speeds = cfg.speed_scale * jnp.sqrt(-2.0 * jnp.log1p(-uniforms[3 : 3 + n]))
+    omegas = cfg.turn_mean + cfg.turn_std * jax.scipy.special.ndtri(uniforms[3 + n :])
 
     def step(carry, noise):
         return trajectory_step(carry, noise, cfg)
@@ -189,14 +188,40 @@ def sample_trajectory(
     return Trajectory(velocity=velocity, position=position, heading=heading)
 
 
+def _uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    # open interval (0, 1): ndtri and log1p stay finite
+    tiny = float(jnp.finfo(jnp.float32).eps) / 2
+    return jax.random.uniform(key, shape, minval=tiny, maxval=1.0 - tiny)
+
+
+def sample_trajectory(key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()) -> Trajectory:
+    """Sample ONE trajectory (vmap it, or use :func:`sample_trajectories` for a batch).
+
+    The start position is uniform in the arena (``margin`` from the walls), the start
+    heading uniform in [0, 2 pi).
+
+    Args:
+        key: PRNG key.
+        cfg: trajectory config.
+
+    Returns:
+        :class:`Trajectory`: ``velocity [T, 2]``, ``position [T+1, 2]``, ``heading [T+1]``.
+    """
+    return trajectory_from_uniforms(_uniforms(key, (n_uniforms(cfg),)), cfg)
+
+
 def sample_trajectories(
     key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig(), batch_size: int = 200
 ) -> Trajectory:
-    """Sample a batch of trajectories on device (jittable; ``cfg``/``batch_size`` static).
+    """Sample a batch on device (jittable; ``cfg`` and ``batch_size`` static).
+
+    One uniform draw ``[B, 3 + 2T]`` feeds :func:`trajectory_from_uniforms` vmapped over
+    the batch (a different stream than ``vmap(sample_trajectory)`` over split keys, with
+    the same distribution).
 
     Returns:
         :class:`Trajectory` with ``velocity [B, T, 2]``, ``position [B, T+1, 2]``,
         ``heading [B, T+1]``.
     """
-    keys = jax.random.split(key, batch_size)
-    return jax.vmap(sample_trajectory, in_axes=(0, None))(keys, cfg)
+    uniforms = _uniforms(key, (batch_size, n_uniforms(cfg)))
+    return jax.vmap(trajectory_from_uniforms, in_axes=(0, None))(uniforms, cfg)

@@ -167,6 +167,19 @@ def train_step(
     return TrainState(params, opt_state, state.step + 1), metrics
 
 
+def batch_metrics(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> dict:
+    """Loss terms, KL, decoded error (cm) and spike rate of ``params`` on a batch."""
+    loss, aux = loss_fn(params, hparams, cfg, traj)
+    return dict(
+        loss=loss,
+        ce=aux["ce"],
+        l2=aux["l2"],
+        spike_rate=aux["spike_rate"],
+        kl=aux["ce"] - target_entropy(aux["targets"], hparams.place_mask),
+        error_cm=decoded_error_cm(aux["logits"], traj.position[:, 1:], hparams, cfg),
+    )
+
+
 def train_chunk(
     state: TrainState,
     key: jax.Array,
@@ -178,11 +191,14 @@ def train_chunk(
 ):
     """``n_steps`` training steps as one ``lax.scan`` (jit with :func:`make_train_chunk`).
 
-    Step ``s`` (global count) uses ``fold_in(key, s)``; the last step of the chunk also
-    computes the full metrics.
+    Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``. After
+    the scan, the full metrics are computed once (forward only) for the updated
+    parameters on the chunk's last training batch, so the top-k decoding is not paid
+    every step.
 
     Returns:
-        ``(state, metrics)``: metrics of the last step plus ``loss_mean`` over the chunk.
+        ``(state, metrics)``: :func:`batch_metrics` after the chunk, plus ``loss_mean``
+        (mean training loss over the chunk's steps).
     """
 
     def body(carry, _):
@@ -192,14 +208,10 @@ def train_chunk(
         )
         return carry, metrics["loss"]
 
-    losses = jnp.zeros((0,), jnp.float32)
-    if n_steps > 1:
-        state, losses = jax.lax.scan(body, state, None, length=n_steps - 1)
-    last_key = jax.random.fold_in(key, state.step)
-    state, metrics = train_step(
-        state, last_key, hparams, cfg, traj_cfg, batch_size, full_metrics=True
-    )
-    metrics["loss_mean"] = (jnp.sum(losses) + metrics["loss"]) / n_steps
+    state, losses = jax.lax.scan(body, state, None, length=n_steps)
+    last = sample_trajectories(jax.random.fold_in(key, state.step - 1), traj_cfg, batch_size)
+    metrics = batch_metrics(state.params, hparams, cfg, last)
+    metrics["loss_mean"] = jnp.mean(losses)
     return state, metrics
 
 

@@ -1,0 +1,150 @@
+"""PI training: every variant learns with ONE compiled program, resume is bit-exact,
+the CLI trains/evaluates and rejects bad input with one line."""
+
+import json
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpjax.cli import main
+from mpjax.io import load_npz
+from mpjax.motion import TrajectoryConfig, decode, sample_trajectories
+from mpjax.pi import load_run, model, train
+from mpjax.pi.model import VARIANTS, PIConfig
+
+CFG = PIConfig(n_hidden=32, n_place=64)
+TRAJ = TrajectoryConfig(n_steps=10)
+BATCH = 64
+CHUNK = 50
+# the same sizes through the CLI, so its runs reuse the compiled chunk (lru_cache)
+CLI_SIZES = [
+    "--hidden=32",
+    "--place-cells=64",
+    "--batch=64",
+    "--chunk-steps=50",
+    "--set=trajectory.n_steps=10",
+    "--no-progress",
+]
+
+
+@partial(jax.jit, static_argnums=(3,))
+def _test_error_cm(key, params, hparams, n):
+    traj = sample_trajectories(key, TRAJ, n)
+    outputs, _ = train.forward_batch(params, hparams, CFG, traj)
+    decoded = decode(outputs.logits, hparams.centres, CFG.decode_k)
+    return 100 * jnp.mean(jnp.linalg.norm(decoded - traj.position[:, 1:], axis=-1))
+
+
+def test_every_variant_lowers_its_decoded_error():
+    # the paper's per-variant defaults, except one shared, larger learning rate so that
+    # 250 steps suffice on CPU (the paper's rate lr 1e-4 needs ~100x more steps).
+    # The variants are data: one compiled chunk serves all five.
+    chunk = train.make_train_chunk(CFG, TRAJ, BATCH, CHUNK)
+    results = {}
+    for i, name in enumerate(VARIANTS):
+        hparams = model.hparams_for_variant(name, CFG, learning_rate=3e-3)
+        state = train.init_train_state(jax.random.key(i), CFG, hparams)
+        before = float(_test_error_cm(jax.random.key(99), state.params, hparams, 256))
+        data_key = jax.random.key(100 + i)
+        for _ in range(5):
+            state, metrics = chunk(state, data_key, hparams)
+        after = float(_test_error_cm(jax.random.key(99), state.params, hparams, 256))
+        results[name] = (before, after)
+        assert int(state.step) == 5 * CHUNK
+        assert np.isfinite(float(metrics["loss"])) and float(metrics["kl"]) > -1e-4
+        assert 0 < float(metrics["spike_rate"]) < 1
+        assert after < 0.75 * before, f"{name}: error {before:.1f} -> {after:.1f} cm"
+    assert chunk._cache_size() == 1  # compiled once for all variants
+
+
+def _checkpoint(run_dir):
+    return load_npz(run_dir / "checkpoint.npz")
+
+
+def test_resume_equals_uninterrupted_run_and_eval(tmp_path):
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    assert main(["pi", "train", "--steps=100", f"--out={straight}", *CLI_SIZES]) == 0
+    assert main(["pi", "train", "--steps=50", f"--out={resumed}", *CLI_SIZES]) == 0
+    assert main(["pi", "train", "--steps=100", "--resume", f"--out={resumed}", *CLI_SIZES]) == 0
+    a, b = _checkpoint(straight), _checkpoint(resumed)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    rows_a = train.read_metrics(straight / "metrics.csv")
+    rows_b = train.read_metrics(resumed / "metrics.csv")
+    assert [r["step"] for r in rows_a] == [r["step"] for r in rows_b] == [50, 100]
+    assert [r["loss"] for r in rows_a] == [r["loss"] for r in rows_b]
+    # the frozen-PI loader
+    cfg, hparams, params = load_run(straight)
+    assert cfg.n_hidden == 32 and cfg.n_place == 64
+    assert params["recurrent"]["w_rec"].shape == (32, 32)
+    assert float(hparams.spiking) == 1.0 and float(hparams.analog) == 1.0
+    # evaluation: eval.json + figures
+    assert main(["pi", "eval", str(straight), "--smoke", "--bins=12"]) == 0
+    result = json.loads((straight / "eval.json").read_text())
+    assert result["step"] == 100 and np.isfinite(result["error_cm"])
+    assert len(result["error_cm_per_step"]) == 10
+    assert 0 < result["decoding_floor_cm"] < result["error_cm"]
+    for figure in ("ratemaps.png", "trajectories.png", "training.png"):
+        assert (straight / figure).stat().st_size > 1000
+
+
+def _fails(capsys, argv, *words):
+    before = capsys.readouterr()
+    status = main(argv)
+    err = capsys.readouterr().err
+    assert status == 2, err
+    lines = [line for line in err.strip().splitlines() if line]
+    assert len(lines) == 1 and lines[0].startswith("mpjax: error:"), err
+    for word in words:
+        assert word in lines[0], lines[0]
+    return before
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--variant=lstm"], ["lstm", "variant"]),
+        (["--place-cells=1000"], ["1000", "perfect square"]),
+        (["--hidden=0"], ["n_hidden", "0"]),
+        (["--steps=-5"], ["steps", "-5"]),
+        (["--batch=0"], ["batch_size"]),
+        (["--alpha=1.5"], ["alpha", "1.5"]),
+        (["--set=model.nonsense=3"], ["nonsense"]),
+        (["--set=arena.size=3"], ["arena"]),
+        (["--surrogate=sigmoidal"], ["sigmoidal"]),
+    ],
+)
+def test_cli_rejects_bad_training_input(tmp_path, capsys, argv, words):
+    out = tmp_path / "run"
+    _fails(capsys, ["pi", "train", f"--out={out}", *argv], *words)
+    assert not out.exists()  # nothing written before validation
+
+
+def test_cli_rejects_bad_files(tmp_path, capsys):
+    toml = tmp_path / "bad.toml"
+    toml.write_text("[model]\nn_hiden = 12\n")
+    _fails(capsys, ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"], "n_hiden")
+    toml.write_text("[optimizer]\nlr = 1\n")
+    _fails(capsys, ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"], "optimizer")
+    _fails(capsys, ["pi", "eval", str(tmp_path / "missing")], "missing")
+    # a run directory whose checkpoint is missing, then corrupt
+    run = tmp_path / "run"
+    run.mkdir()
+    hparams = model.hparams_for_variant("brain", CFG)
+    settings = train.TrainSettings(batch_size=BATCH, chunk_steps=CHUNK)
+    record = train.config_record(train.RunConfig(settings, CFG, TRAJ), hparams)
+    (run / "config.json").write_text(json.dumps(record))
+    _fails(capsys, ["pi", "eval", str(run)], "checkpoint.npz")
+    _fails(capsys, ["pi", "train", f"--out={run}", "--resume", *CLI_SIZES], "checkpoint")
+    (run / "checkpoint.npz").write_bytes(b"not a zip file")
+    config_before = (run / "config.json").read_bytes()
+    _fails(capsys, ["pi", "eval", str(run)], "corrupt")
+    _fails(capsys, ["pi", "train", f"--out={run}", "--resume", *CLI_SIZES], "corrupt")
+    assert (run / "checkpoint.npz").read_bytes() == b"not a zip file"  # left as it was
+    assert (run / "config.json").read_bytes() == config_before
+    (run / "config.json").write_text("{not json")
+    _fails(capsys, ["pi", "eval", str(run)], "config.json")
