@@ -259,6 +259,20 @@ def main(argv=None) -> int:
         f"{args.hidden}/{args.cells}) at {best:,.0f} config-steps/s: "
         f"{total / best / 3600:.2f} device-hours (goal: 1 GPU-hour on an H100)"
     )
+    if full:
+        from experiments.pi_study import union_configs
+
+        shapes = [(c["n_hidden"], c["n_place"]) for c in union_configs()]
+        padded = len(shapes) * analytic_step_flops(
+            args.hidden, args.cells, args.batch, 20
+        )
+        true = sum(analytic_step_flops(h, p, args.batch, 20) for h, p in shapes)
+        print(
+            f"With `experiments/pi_study.py --buckets` (one program per shape) the "
+            f"analytic matmul work is {true / padded:.2f}x of the padded study: "
+            f"~{total / best / 3600 * true / padded:.2f} device-hours if throughput "
+            "scaled with FLOPs (an estimate, not measured; plus one compile per shape)"
+        )
     return 0
 
 

@@ -45,6 +45,13 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--report", default=None, help="report directory")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="seconds of training for this call; stops (resumable), evaluates at the "
+        "step reached and writes the report for it",
+    )
+    p.add_argument(
         "--max-chunks",
         type=int,
         default=None,
@@ -97,6 +104,7 @@ class ConfigResult(NamedTuple):
         history: metric -> ``[n_chunks]`` (last step of each chunk; ``loss_mean``).
         evals: list of ``(step, dict)`` with ``error_cm``, ``error_cm_t``, ``ratemaps``,
             ``hex``, ``square`` of this configuration.
+        sweep: the :class:`mpjax.pi.sweep.SweepResult` it belongs to (``index`` in it).
     """
 
     index: int
@@ -105,6 +113,7 @@ class ConfigResult(NamedTuple):
     step: np.ndarray
     history: dict
     evals: list
+    sweep: Any = None
 
 
 def split_results(result) -> list[ConfigResult]:
@@ -126,6 +135,7 @@ def split_results(result) -> list[ConfigResult]:
                 step=np.asarray(result.history.get("step", np.zeros(0))),
                 history=history,
                 evals=evals,
+                sweep=result,
             )
         )
     return out
@@ -222,6 +232,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         resume=resume,
         n_devices=args.devices,
         stop_after_chunks=args.max_chunks,
+        time_budget_s=args.time_budget,
     )
     import jax
 
@@ -232,7 +243,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         else name,
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
         "device": f"{jax.devices()[0].device_kind} x{len(jax.devices())} "
-        "({jax.default_backend()})",
+        f"({jax.default_backend()})",
         "jax": jax.__version__,
         "python": platform.python_version(),
         "steps_run": result.steps,
@@ -378,8 +389,8 @@ def place_field_fraction(values: dict) -> float:
     return float(np.mean(fractions)) if fractions else math.nan
 
 
-def reconstruct(result, index: int, n_trajectories: int = 1):
-    """Decoded positions of configuration ``index`` on held-out trajectories.
+def reconstruct(r: ConfigResult, n_trajectories: int = 1):
+    """Decoded positions of configuration ``r`` on held-out trajectories.
 
     Returns:
         ``(true [n, T+1, 2], decoded [n, T, 2])`` in metres.
@@ -389,6 +400,7 @@ def reconstruct(result, index: int, n_trajectories: int = 1):
     from mpjax import motion
     from mpjax.pi import model, sweep, train
 
+    result, index = r.sweep, r.index
     plan = result.plan
     cfg, hparams = plan.own_cfgs[index], plan.own_hparams[index]
     state = sweep.config_state(result, index)

@@ -39,7 +39,7 @@ def configs() -> list[dict]:
     ]
 
 
-def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
+def report(results: list, meta: dict, out_dir: Path) -> str:
     plt = C.pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     hidden = sorted({r.config["n_hidden"] for r in results}, reverse=True)
@@ -163,7 +163,7 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
         f"Convergence (paper Fig. 4a right): ![convergence]({conv})",
         "",
     ]
-    if sweep_result is not None:
+    if results and results[0].sweep is not None:
         fig, axes = plt.subplots(
             len(hidden),
             len(cells),
@@ -178,7 +178,7 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
                     rs = C.select(results, variant=v, n_hidden=h, n_place=p, seed=0)
                     if not rs:
                         continue
-                    true, decoded = C.reconstruct(sweep_result, rs[0].index, 1)
+                    true, decoded = C.reconstruct(rs[0], 1)
                     if not drawn_truth:
                         ax.plot(true[0, :, 0], true[0, :, 1], "k-", lw=2, label="true")
                         drawn_truth = True
@@ -189,7 +189,7 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
                         lw=1,
                         label=C.VARIANT_LABELS[v],
                     )
-                half = sweep_result.plan.traj_cfg.arena_size / 2
+                half = results[0].sweep.plan.traj_cfg.arena_size / 2
                 ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal")
                 ax.set_title(f"{h} hidden / {p} cells", fontsize=8)
                 ax.set_xticks([])
@@ -209,7 +209,7 @@ def report(results: list, meta: dict, out_dir: Path, sweep_result=None) -> str:
 def main(argv=None) -> int:
     args = C.parser(NAME, __doc__.splitlines()[0]).parse_args(argv)
     result, results, meta = C.run(NAME, configs(), args)
-    text = report(results, meta, C.report_dir(NAME, args), sweep_result=result)
+    text = report(results, meta, C.report_dir(NAME, args))
     print(text.split("## Figures")[0])
     return 0
 

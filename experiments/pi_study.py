@@ -55,20 +55,58 @@ def subset(results: list, configs: list[dict], smoke: bool) -> list:
 
 
 def main(argv=None) -> int:
-    args = C.parser(NAME, __doc__.splitlines()[0]).parse_args(argv)
+    p = C.parser(NAME, __doc__.splitlines()[0])
+    p.add_argument(
+        "--buckets",
+        action="store_true",
+        help="one compiled sweep per (hidden, cells) shape instead of one for all: "
+        "fewer padded FLOPs (~2x less work for this study), one compile per shape",
+    )
+    args = p.parse_args(argv)
     steps, _, chunk, _ = C.sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
     wanted = [-(-s // chunk) * chunk for s in figS1_convergence.eval_steps(steps)]
-    result, results, meta = C.run(NAME, union_configs(), args, eval_steps=wanted)
+    configs = union_configs()
+    if not args.buckets:
+        _, results, meta = C.run(NAME, configs, args, eval_steps=wanted)
+    else:
+        import copy
+        import time
+
+        groups: dict[tuple, list] = {}
+        for c in configs:
+            groups.setdefault((c["n_hidden"], c["n_place"]), []).append(c)
+        base_out = (
+            Path(args.out)
+            if args.out
+            else C.REPO
+            / "runs"
+            / (NAME + ("-buckets-smoke" if args.smoke else "-buckets"))
+        )
+        t0 = time.perf_counter()
+        results, metas = [], []
+        for i, ((h, n_p), group) in enumerate(sorted(groups.items(), reverse=True)):
+            sub = copy.copy(args)
+            sub.out = str(base_out / f"h{h}_p{n_p}")
+            if args.time_budget is not None:  # share what is left between the rest
+                left = args.time_budget - (time.perf_counter() - t0)
+                sub.time_budget = max(0.0, left / (len(groups) - i))
+            _, rs, m = C.run(NAME, group, sub, eval_steps=wanted)
+            results += rs
+            metas.append(m)
+        meta = dict(metas[0])
+        meta["n_configs"] = sum(m["n_configs"] for m in metas)
+        meta["steps_run"] = min(m["steps_run"] for m in metas)
+        meta["sweep_dir"] = str(base_out)
     for exp in EXPERIMENTS:
         part = subset(results, exp.configs(), args.smoke)
-        sub_meta = dict(
-            meta, n_configs=f"{len(part)} (of {meta['n_configs']} in the study sweep)"
-        )
-        out_dir = C.report_dir(exp.NAME, args)
-        if exp is fig4_capacity:
-            text = exp.report(part, sub_meta, out_dir, sweep_result=result)
-        else:
-            text = exp.report(part, sub_meta, out_dir)
+        n_cfg = f"{len(part)} (of {meta['n_configs']} in the study sweep"
+        n_cfg += ", bucketed by shape)" if args.buckets else ")"
+        sub_meta = dict(meta, n_configs=n_cfg)
+        if args.buckets:  # each figure's configurations share one bucket per shape
+            sub_meta["steps_run"] = min(
+                (int(r.step[-1]) for r in part if len(r.step)), default=0
+            )
+        text = exp.report(part, sub_meta, C.report_dir(exp.NAME, args))
         print(text.split("## Figures")[0])
     return 0
 

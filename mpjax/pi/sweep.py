@@ -673,6 +673,7 @@ def run_sweep(
     write_runs: bool = True,
     dtype: Any = None,
     evaluate: bool = True,
+    time_budget_s: float | None = None,
 ) -> SweepResult:
     """Train every configuration of ``spec`` as one sharded program into ``out_dir``.
 
@@ -688,6 +689,9 @@ def run_sweep(
         write_runs: write per-configuration run directories and ``sweep.csv``.
         dtype: float dtype of the training state (see :func:`plan_sweep`).
         evaluate: run the evaluations at ``eval_steps`` (off: training only).
+        time_budget_s: stop before a chunk that would end after this many seconds of
+            this call (judged by the mean chunk time so far); the sweep is then also
+            evaluated at the step reached and checkpointed, so a later call resumes.
 
     Returns:
         :class:`SweepResult`.
@@ -751,22 +755,35 @@ def run_sweep(
     def save():
         save_checkpoint(state_path, carry, **_history_to_arrays(history, evals))
 
+    def evaluate_now(step):
+        nonlocal eval_program
+        eval_program = eval_program or make_eval_program(plan)
+        out = jax.device_get(eval_program(carry.state.params, plan.hparams))
+        values = {k: np.asarray(v)[: plan.n_configs] for k, v in out.items()}
+        evals.append((step, values))
+        if write_runs:
+            _write_ratemaps(out_dir, names, step, values)
+
+    out_of_time = False
+    t_chunks = 0.0
     for chunk in range(chunk0, total_chunks):
         if stop_after_chunks is not None and chunks_run >= stop_after_chunks:
             break
+        if time_budget_s is not None and chunks_run:
+            projected = time.perf_counter() - t_start + t_chunks / chunks_run
+            if projected > time_budget_s:
+                out_of_time = True
+                break
+        t_chunk = time.perf_counter()
         carry, metrics = train_program(carry, plan.hparams)
         metrics = jax.device_get(metrics)
         step = (chunk + 1) * settings.chunk_steps
         history.setdefault("step", []).append(np.asarray(step))
         for k, v in metrics.items():
             history.setdefault(k, []).append(np.asarray(v)[: plan.n_configs])
+        t_chunks += time.perf_counter() - t_chunk
         if evaluate and step in eval_at and not any(s == step for s, _ in evals):
-            eval_program = eval_program or make_eval_program(plan)
-            out = jax.device_get(eval_program(carry.state.params, plan.hparams))
-            values = {k: np.asarray(v)[: plan.n_configs] for k, v in out.items()}
-            evals.append((step, values))
-            if write_runs:
-                _write_ratemaps(out_dir, names, step, values)
+            evaluate_now(step)
         chunks_run += 1
         bar.update(1)
         loss = metrics.get("loss")
@@ -777,7 +794,11 @@ def run_sweep(
         if chunks_run % settings.checkpoint_every == 0 or chunk + 1 == total_chunks:
             save()
     bar.close()
-    if stop_after_chunks is not None and chunks_run:
+    if out_of_time and evaluate and history.get("step"):
+        last = int(history["step"][-1])
+        if not any(s == last for s, _ in evals):
+            evaluate_now(last)
+    if (stop_after_chunks is not None or out_of_time) and chunks_run:
         save()
     elapsed = time.perf_counter() - t_start
     steps_done = int(history["step"][-1]) if history.get("step") else 0

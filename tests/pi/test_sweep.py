@@ -237,3 +237,15 @@ def test_existing_sweep_needs_resume_and_the_same_spec(sweeps):
     other = _spec([{"variant": "rate", **SMALL}], steps=30, chunk=10)
     with pytest.raises(UserError, match="different sweep"):
         sweep.run_sweep(other, root / "full", resume=True, progress=False)
+
+
+def test_time_budget_stops_resumably(sweeps):
+    spec, root, full = sweeps["spec"], sweeps["root"], sweeps["full"]
+    out = root / "budget"
+    first = sweep.run_sweep(spec, out, time_budget_s=0.0, progress=False)
+    assert first.steps == 10 and [s for s, _ in first.evals] == [10]
+    assert (out / "state.npz").is_file() and not (out / "sweep.csv").exists()
+    rest = sweep.run_sweep(spec, out, resume=True, progress=False)
+    assert rest.steps == 30 and (out / "sweep.csv").is_file()
+    for a, b in zip(_leaves(full), _leaves(rest), strict=True):
+        np.testing.assert_array_equal(a, b)
