@@ -147,3 +147,18 @@ def resnet_decoder(params, z, stages):
     h = np.maximum(_bn_train(params["unpool"]["bn"], h), 0)
     h = conv_transpose2d(h, params["head"]["w"], params["head"]["b"], 2, 3, 1)
     return 1 / (1 + np.exp(-h))
+
+
+def max_pool_grad(x, cotangent, k, s, p):
+    """Cotangent routed to each window's first (row-major) maximum, as PyTorch."""
+    n, h, w, c = x.shape
+    xp = np.pad(x, ((0, 0), (p, p), (p, p), (0, 0)), constant_values=-np.inf)
+    grad = np.zeros_like(xp)
+    for i in range(cotangent.shape[1]):
+        for j in range(cotangent.shape[2]):
+            window = xp[:, i * s : i * s + k, j * s : j * s + k].reshape(n, k * k, c)
+            first = window.argmax(axis=1)  # argmax returns the first maximum
+            rows, cols = i * s + first // k, j * s + first % k
+            for b in range(n):
+                grad[b, rows[b], cols[b], np.arange(c)] += cotangent[b, i, j]
+    return grad[:, p : p + h, p : p + w]

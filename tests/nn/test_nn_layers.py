@@ -290,6 +290,29 @@ def test_dropout_scaling_and_eval_identity():
     assert layers.dropout(_key(1), x, 0.25, train=False) is x
 
 
+def test_max_pool_gradient_goes_to_first_max_and_forward_mode_works():
+    """Overlapping 3x3/2 windows with many ties: the VJP equals the NumPy
+    first-arg-max reference (PyTorch's rule); JVP and VJP are transposes."""
+    x = np.round(_rand(14, (2, 7, 8, 3)))  # integers: lots of ties
+    cot = _rand(15, (2, 4, 4, 3))
+    tangent = _rand(16, x.shape)
+
+    @jax.jit
+    def both(x, cot, tangent):
+        out, vjp = jax.vjp(lambda v: layers.max_pool(v, 3, 2, 1), x)
+        _, jvp = jax.jvp(lambda v: layers.max_pool(v, 3, 2, 1), (x,), (tangent,))
+        return out, vjp(cot)[0], jvp
+
+    out, grad, jvp = both(*(jnp.asarray(a, jnp.float32) for a in (x, cot, tangent)))
+    np.testing.assert_array_equal(out, ref_np.max_pool(x, 3, 2, 1))
+    np.testing.assert_allclose(
+        grad, ref_np.max_pool_grad(x, cot, 3, 2, 1), rtol=1e-6, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        np.sum(np.asarray(jvp) * cot), np.sum(np.asarray(grad) * tangent), rtol=1e-4
+    )
+
+
 def test_pool_gradients_under_jit():
     """max_pool routes the cotangent to each window's arg-max; avg_pool spreads it."""
     x = _rand(13, (1, 4, 4, 2))

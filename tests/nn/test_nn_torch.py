@@ -85,6 +85,15 @@ def test_pools_norms_match_torch():
         rtol=1e-5,
         atol=1e-6,
     )
+    # Gradient with ties (integer inputs): PyTorch routes it to the first maximum.
+    xt = np.round(x)
+    cot = _rand(7, (2, 4, 5, 3))
+    grad = jax.jit(jax.grad(lambda v: jnp.sum(layers.max_pool(v, 3, 2, 1) * cot)))(
+        jnp.asarray(xt)
+    )
+    xt_torch = _nchw(xt).requires_grad_(True)
+    torch.sum(F.max_pool2d(xt_torch, 3, 2, 1) * _nchw(cot)).backward()
+    np.testing.assert_allclose(grad, _nhwc(xt_torch.grad), rtol=1e-6, atol=1e-6)
     bn = torch.nn.BatchNorm2d(3)
     with torch.no_grad():
         bn.weight.copy_(torch.tensor([1.0, 2.0, -0.5]))
