@@ -134,9 +134,13 @@ def test_causal_outputs_of_a_trained_model(plain_run):
     np.testing.assert_array_equal(base.latent[:, :2], moved.latent[:, :2])
     np.testing.assert_array_equal(base.predicted[:, :2], moved.predicted[:, :2])
     assert float(abs(base.latent[:, 2] - moved.latent[:, 2]).max()) > 1e-5
-    # per-step LayerNorm: every step's map is normalised on its own
-    flat = base.latent.reshape(2, 5, -1)
-    np.testing.assert_allclose(flat.mean(-1), 0.0, atol=1e-4)
+    # per-step LayerNorm: undoing the last LN's affine map leaves every step's map
+    # with zero mean and unit variance on its own
+    ln = state.params["sequence"][f"block{cfg.model.num_blocks - 1}"]["ln2"]
+    flat = np.asarray(base.latent).reshape(2, 5, -1)
+    flat = (flat - np.asarray(ln["bias"])) / np.asarray(ln["scale"])
+    np.testing.assert_allclose(flat.mean(-1), 0.0, atol=1e-3)
+    np.testing.assert_allclose(flat.var(-1), 1.0, atol=1e-2)
 
 
 @pytest.mark.parametrize(
