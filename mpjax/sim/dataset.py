@@ -643,9 +643,10 @@ def make_chunk(cfg: GenerateConfig, parts):
             navigation.nav_step, in_axes=(0, 0, 0, 0, None, None, None)
         )(jax.random.split(k_nav, R), nav, position, heading, plan, nav_cfg, control_dt)
         data = _set_mocap(data, scene, (tick + 1).astype(jnp.float32) * control_dt)
-        data, ctrl = jax.vmap(step_one, in_axes=(None, 0, 0, 0))(
-            mjx_model, data, command, ctrl
-        )
+        with jax.numpy_rank_promotion("allow"):  # see the camera call below
+            data, ctrl = jax.vmap(step_one, in_axes=(None, 0, 0, 0))(
+                mjx_model, data, command, ctrl
+            )
         velocity = jax.vmap(lambda d, k: qd.ego_motion(d, robot_cfg, k, noise))(
             data, jax.random.split(k_noise, R)
         )
@@ -656,9 +657,13 @@ def make_chunk(cfg: GenerateConfig, parts):
         t = tick.astype(jnp.float32) * control_dt
         position, heading = jax.vmap(qd.planar_pose)(data)
         light = scene.light_at(t)
-        rgb, _ = jax.vmap(camera.render, in_axes=(None, 0, None, None))(
-            mjx_model, data, cam_cfg, light
-        )
+        # camera.render and the gait controller (robot helper's modules) broadcast
+        # implicitly ([N, 1] * [3], [4, 2] * [2]): allow rank promotion while tracing
+        # them, so generation also works under jax_numpy_rank_promotion="raise"
+        with jax.numpy_rank_promotion("allow"):
+            rgb, _ = jax.vmap(camera.render, in_axes=(None, 0, None, None))(
+                mjx_model, data, cam_cfg, light
+            )
         pixels = (
             jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
             if (rgb.dtype != jnp.uint8)
