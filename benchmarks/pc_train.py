@@ -1,0 +1,358 @@
+"""Benchmark: one PC training step (paper recipe), JAX vs a PyTorch reference.
+
+One step = encoder on all B x T frames (BatchNorm in train mode), the causal map
+attention S, image decoder on the T - 1 predicted frames, position head (3600 place
+cells), ``L_img + lambda KL`` against the oracle place code of the window's true
+displacement, backward, SGD with Nesterov momentum + weight decay + OneCycle. The JAX
+side is exactly ``mpjax.pc.train.make_train_step`` (oracle constraint, so the target is
+computed inside the step from the batch positions). The baseline is a PyTorch model of
+the same architecture (``mpjax.nn.torch_reference`` encoder/decoder loaded with the same
+weights, plus the same map attention and position head written below) doing the same
+work, in the same run on the same device. Data: random frames/velocities, fixed across
+steps (host->device transfer excluded on both sides).
+
+Full size (the lead runs it on GPU)::
+
+    python benchmarks/pc_train.py                    # batch 16 x 10 frames of 64 x 64
+    python benchmarks/pc_train.py --dtype bfloat16   # bf16 activations (both sides)
+
+CPU smoke run (about a minute)::
+
+    python benchmarks/pc_train.py --smoke
+
+Prints a markdown table: device, dtype, batch, compile time apart from the steady state
+(median of ``--repeats`` steps after ``block_until_ready`` / ``cuda.synchronize``),
+ms/step, steps/s, peak device memory and the speed-up over PyTorch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import statistics
+import time
+
+import numpy as np
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--smoke", action="store_true", help="tiny CPU run")
+    p.add_argument("--batch", type=int, default=16, help="windows per step")
+    p.add_argument("--seq", type=int, default=10, help="frames per window")
+    p.add_argument("--size", type=int, default=64, help="frame side (pixels)")
+    p.add_argument("--n-place", type=int, default=3600)
+    p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    args = p.parse_args(argv)
+    if args.smoke:
+        args.batch, args.seq, args.size, args.n_place, args.repeats = 4, 5, 32, 400, 3
+    from mpjax.errors import require
+
+    require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
+    require(args.seq >= 2, f"--seq must be >= 2, got {args.seq}")
+    require(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
+    require(
+        math.isqrt(args.n_place) ** 2 == args.n_place,
+        f"--n-place must be a perfect square, got {args.n_place}",
+    )
+    return args
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def make_batch(args, seed=0):
+    rng = np.random.default_rng(seed)
+    b, t, s = args.batch, args.seq, args.size
+    heading = np.cumsum(rng.normal(0, 0.05, (b, t)), axis=1).astype(np.float32)
+    step = 0.03 * np.stack([np.cos(heading), np.sin(heading)], -1)
+    position = np.cumsum(step, axis=1).astype(np.float32)
+    return {
+        "frames": rng.integers(0, 256, (b, t, s, s, 3), dtype=np.uint8),
+        "velocity": rng.normal(0, 0.3, (b, t, 3)).astype(np.float32),
+        "position": position,
+        "heading": heading,
+        "time": np.tile(np.arange(t, dtype=np.float32) * 0.1, (b, 1)),
+    }
+
+
+def train_config(args):
+    from mpjax.pc import constraint, model, train
+
+    pc = model.PCConfig(
+        image_size=args.size,
+        seq_len=args.seq,
+        n_place=args.n_place,
+        compute_dtype=args.dtype,
+    )
+    if args.smoke:
+        pc = dataclasses.replace(
+            model.smoke_config(args.size, args.n_place, 32),
+            seq_len=args.seq,
+            compute_dtype=args.dtype,
+        )
+    return train.TrainConfig(
+        model=pc,
+        constraint=constraint.ConstraintConfig(kind="oracle", n_place=args.n_place),
+        geo_loss="kl",
+        kl_direction="forward",
+        lambda_geo=0.2,
+        batch_size=args.batch,
+    )
+
+
+def bench_jax(args, batch):
+    import jax
+
+    from mpjax.pc import train
+
+    cfg = train_config(args)
+    cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
+    setup = train.Setup(cfg, 10_000, pi_cfg, place_cfg)
+    hparams = train.hparams_from_config(cfg)
+    state = train.make_init(cfg.model, cfg.optimizer)(
+        jax.random.key(0, impl="rbg"), hparams
+    )
+    weights = jax.tree.map(np.asarray, (state.params, state.model_state))
+    step = train.make_train_step(setup)
+    device_batch = jax.device_put(batch)
+    start = time.perf_counter()
+    compiled = step.lower(state, device_batch, source, hparams).compile()
+    compile_s = time.perf_counter() - start
+    carry = {"state": state}
+
+    def run():
+        carry["state"], metrics = compiled(
+            carry["state"], device_batch, source, hparams
+        )
+        jax.block_until_ready(metrics["loss"])
+
+    run()
+    steady = _median_time(run, args.repeats)
+    memory = None
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+        if "peak_bytes_in_use" in stats:
+            memory = stats["peak_bytes_in_use"] / 2**20
+    except Exception:  # noqa: BLE001 - CPU reports nothing
+        pass
+    if memory is None:
+        try:
+            ma = compiled.memory_analysis()
+            memory = (ma.temp_size_in_bytes + ma.argument_size_in_bytes) / 2**20
+        except Exception:  # noqa: BLE001
+            pass
+    return {
+        "compile_s": compile_s,
+        "step_s": steady,
+        "memory_mib": memory,
+        "device": str(jax.devices()[0].device_kind),
+        "weights": weights,
+        "cfg": cfg,
+    }
+
+
+def bench_torch(args, batch, weights, cfg):
+    import torch
+    from torch import nn
+
+    from mpjax.nn import torch_compat, torch_reference
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    mcfg = cfg.model
+    h, w, c = mcfg.latent_shape
+    heads = mcfg.num_heads
+
+    class MapAttention(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.in_proj = nn.Linear(c, 3 * c)
+            self.out_proj = nn.Linear(c, c)
+
+        def forward(self, x):  # [B, T, P, C]
+            b, t, p, _ = x.shape
+            q, k, v = self.in_proj(x).chunk(3, dim=-1)
+            q, k, v = (a.reshape(b, t, p, heads, c // heads) for a in (q, k, v))
+            scores = torch.einsum("btphc,bsphc->bhts", q, k) / math.sqrt(p * c / heads)
+            mask = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
+            weights_ = scores.masked_fill(~mask, float("-inf")).softmax(-1)
+            out = torch.einsum("bhts,bsphc->btphc", weights_, v).reshape(b, t, p, c)
+            return self.out_proj(out)
+
+    class Block(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.attn = MapAttention()
+            self.ln1 = nn.LayerNorm(h * w * c)
+            self.ffn1, self.ffn2 = nn.Linear(c, c), nn.Linear(c, c)
+            self.ln2 = nn.LayerNorm(h * w * c)
+
+        def step_ln(self, ln, x):
+            b, t = x.shape[:2]
+            return ln(x.reshape(b, t, -1)).reshape(x.shape)
+
+        def forward(self, f):
+            f = self.step_ln(self.ln1, f + self.attn(f))
+            return self.step_ln(self.ln2, f + self.ffn2(torch.relu(self.ffn1(f))))
+
+    class PC(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.encoder = torch_reference.ResNetEncoder(mcfg.encoder)
+            self.decoder = torch_reference.ResNetDecoder(mcfg.encoder)
+            self.blocks = nn.ModuleList(Block() for _ in range(mcfg.num_blocks))
+            self.pos_conv = nn.Conv2d(c, mcfg.pos_conv_channels, 3, padding=1)
+            self.fc1 = nn.Linear(mcfg.pooled_size, mcfg.pos_hidden)
+            self.fc2 = nn.Linear(mcfg.pos_hidden, mcfg.n_place)
+
+        def forward(self, x):  # [B, T, 3, H, W]
+            b, t = x.shape[:2]
+            z = self.encoder(x.flatten(0, 1))  # [B T, C, h, w]
+            f = z.reshape(b, t, c, h * w).transpose(2, 3)  # [B, T, P, C]
+            for block in self.blocks:
+                f = block(f)
+            used = f[:, :-1].transpose(2, 3).reshape(b * (t - 1), c, h, w)
+            image = self.decoder(used)
+            pooled = nn.functional.max_pool2d(torch.relu(self.pos_conv(used)), 2)
+            logits = self.fc2(torch.relu(self.fc1(pooled.flatten(1))))
+            return image.reshape(b, t - 1, *image.shape[1:]), logits.reshape(
+                b, t - 1, -1
+            )
+
+    model = PC()
+    params, state = weights
+    model.encoder.load_state_dict(
+        {
+            k: torch.from_numpy(np.array(v))
+            for k, v in torch_compat.to_state_dict(
+                params["encoder"], state["encoder"]
+            ).items()
+        },
+        strict=False,
+    )
+    sd = torch_compat.to_state_dict(
+        params["image_decoder"],
+        state["image_decoder"],
+        transposed=torch_compat.resnet_decoder_transposed(mcfg.encoder),
+    )
+    model.decoder.load_state_dict(
+        {k: torch.from_numpy(np.array(v)) for k, v in sd.items()}, strict=False
+    )
+    model = model.to(device).train()
+    opt = torch.optim.SGD(
+        model.parameters(), lr=0.1, momentum=0.9, nesterov=True, weight_decay=5e-6
+    )
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=0.1, total_steps=10_000)
+    frames = torch.from_numpy(batch["frames"]).to(device)
+    position = torch.from_numpy(batch["position"]).to(device)
+    heading = torch.from_numpy(batch["heading"]).to(device)
+    side = math.isqrt(mcfg.n_place)
+    axis = -0.6 + (torch.arange(side, dtype=torch.float32) + 0.5) * 1.2 / side
+    centres = torch.stack(torch.meshgrid(axis, axis, indexing="xy"), -1).reshape(-1, 2)
+    centres = centres.to(device)
+    autocast = args.dtype == "bfloat16"
+
+    def oracle_log_prob():
+        rel = position[:, 1:] - position[:, :1]
+        c0, s0 = torch.cos(-heading[:, :1, None]), torch.sin(-heading[:, :1, None])
+        rel = torch.cat(
+            [
+                c0 * rel[..., :1] - s0 * rel[..., 1:],
+                s0 * rel[..., :1] + c0 * rel[..., 1:],
+            ],
+            -1,
+        )
+        d2 = ((rel[..., None, :] - centres) ** 2).sum(-1)
+        u = (-d2 / (2 * 0.06**2)).softmax(-1) - (-d2 / (2 * 0.12**2)).softmax(-1)
+        u = u - u.min(-1, keepdim=True).values
+        code = (u / u.sum(-1, keepdim=True)).clamp_min(1e-8)
+        return code.log() - code.sum(-1, keepdim=True).log()
+
+    def sync():
+        if device == "cuda":
+            torch.cuda.synchronize()
+
+    def run():
+        opt.zero_grad(set_to_none=True)
+        x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
+        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
+            image, logits = model(x)
+        l_img = ((image.float() - x[:, 1:]) ** 2).mean((2, 3, 4)).sum(1).mean()
+        log_p = oracle_log_prob()
+        log_q = logits.float().log_softmax(-1)
+        l_geo = (log_p.exp() * (log_p - log_q)).sum(-1).sum(1).mean()
+        (l_img + 0.2 * l_geo).backward()
+        opt.step()
+        sched.step()
+        sync()
+
+    start = time.perf_counter()
+    run()
+    first = time.perf_counter() - start
+    steady = _median_time(run, args.repeats)
+    memory = torch.cuda.max_memory_allocated() / 2**20 if device == "cuda" else None
+    name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
+    return {
+        "compile_s": max(first - steady, 0.0),
+        "step_s": steady,
+        "memory_mib": memory,
+        "device": name,
+    }
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    import jax
+
+    batch = make_batch(args)
+    jax_res = bench_jax(args, batch)
+    torch_res = None
+    if not args.no_torch:
+        try:
+            import torch  # noqa: F401
+        except ImportError:
+            print("(torch not installed: PyTorch baseline skipped)")
+        else:
+            torch_res = bench_torch(args, batch, jax_res["weights"], jax_res["cfg"])
+    frames = args.batch * args.seq
+    print(
+        f"\nPC train step: batch {args.batch} x {args.seq} frames of {args.size}x"
+        f"{args.size}, {args.n_place} place cells, {args.dtype}"
+        f"{' (smoke)' if args.smoke else ''}\n"
+    )
+    print(
+        "| impl | device | compile s | ms/step | steps/s | frames/s | peak MiB |"
+        " speed-up |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+
+    def row(name, r, base):
+        mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
+        speed = "" if base is None else f"{base['step_s'] / r['step_s']:.2f}x"
+        print(
+            f"| {name} | {r['device']} | {r['compile_s']:.1f} "
+            f"| {1e3 * r['step_s']:.1f} | {1 / r['step_s']:.1f} "
+            f"| {frames / r['step_s']:.0f} | {mem} | {speed} |"
+        )
+
+    row("mpjax (JAX)", jax_res, torch_res)
+    if torch_res is not None:
+        row("PyTorch reference", torch_res, None)
+    print(
+        f"\nJAX {jax.__version__}; compile = lower+compile (JAX), first-step excess "
+        "(PyTorch eager); steady state = median of "
+        f"{args.repeats} steps."
+    )
+
+
+if __name__ == "__main__":
+    main()
