@@ -1,8 +1,11 @@
-"""``mpjax metrics ...``: neighbourhood preservation of any latents a user brings.
+"""``mpjax metrics ...``: map metrics on any arrays a user brings.
 
-``mpjax metrics neighborhood LATENTS.npy POSITIONS.npy --k 5,10,20`` prints a table of
-T(k), C(k), H(k) and LCMC(k) and writes ``neighborhood.json``, ``neighborhood.csv`` and
-``neighborhood.png`` (H(k) and LCMC(k) curves) to ``--out``.
+- ``mpjax metrics neighborhood LATENTS.npy POSITIONS.npy --k 5,10,20`` prints a table of
+  T(k), C(k), H(k) and LCMC(k) and writes ``neighborhood.json``, ``neighborhood.csv``
+  and ``neighborhood.png`` (H(k) and LCMC(k) curves) to ``--out``.
+- ``mpjax metrics gridness POSITIONS.npy ACTIVATIONS.npy`` bins the activations into
+  rate maps, prints the units with the highest hexagonal grid scores and writes
+  ``gridness.json`` and ``gridness.png`` (rate maps of the top units) to ``--out``.
 """
 
 from __future__ import annotations
@@ -173,6 +176,104 @@ def run_neighborhood(args) -> int:
     return 0
 
 
+def parse_bounds(text: str | None, positions: np.ndarray):
+    """``"xmin,xmax,ymin,ymax"`` (metres) or, if None, the positions' extent."""
+    if text is None:
+        finite = positions[np.all(np.isfinite(positions), axis=1)]
+        require(len(finite) > 0, "positions contain no finite sample")
+        lo, hi = finite.min(0), finite.max(0)
+        return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    require(
+        len(values) == 4 and values[0] < values[1] and values[2] < values[3],
+        f"--bounds must be xmin,xmax,ymin,ymax with min < max, got {text!r}",
+    )
+    return values
+
+
+def _plot_maps(path: Path, maps, hexagonal, square, order) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpjax.io import atomic_write_bytes
+
+    cols = min(8, len(order))
+    rows = -(-len(order) // cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(1.6 * cols, 1.8 * rows), squeeze=False
+    )
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, u in zip(axes.ravel(), order, strict=False):
+        ax.imshow(maps[u].T, origin="lower", cmap="jet")
+        ax.set_title(f"{u}: {hexagonal[u]:.2f}/{square[u]:.2f}", fontsize=7)
+    fig.suptitle("unit: hexagonal/square grid score", fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def run_gridness(args) -> int:
+    from mpjax.io import atomic_write_json
+
+    positions = load_array(args.positions, "positions")
+    activations = load_array(args.activations, "activations")
+    require(
+        positions.ndim == 2 and positions.shape[1] == 2,
+        f"positions must be [N, 2], got shape {positions.shape}",
+    )
+    if activations.ndim == 1:
+        activations = activations[:, None]
+    require(
+        activations.ndim == 2 and activations.shape[0] == positions.shape[0],
+        f"activations must be [N, U] with N = {positions.shape[0]}, got shape "
+        f"{activations.shape}",
+    )
+    n_bins = 10 if args.smoke else args.bins
+    require(n_bins >= 4, f"--bins must be >= 4, got {n_bins}")
+    require(args.top >= 1, f"--top must be >= 1, got {args.top}")
+    if args.smoke:
+        activations = activations[:, :16]
+    bounds = parse_bounds(args.bounds, positions)
+
+    from mpjax.metrics import gridness
+
+    maps = gridness.ratemaps(positions, activations, bounds, n_bins)
+    hexagonal, square = (np.asarray(v, np.float64) for v in gridness.grid_scores(maps))
+    maps = np.asarray(maps)
+    order = np.argsort(-hexagonal, kind="stable")[: args.top]
+    print(f"{activations.shape[1]} units, {n_bins} x {n_bins} bins, bounds {bounds}")
+    print("| unit | hexagonal | square |\n|---:|---:|---:|")
+    for u in order:
+        print(f"| {u} | {hexagonal[u]:.3f} | {square[u]:.3f} |")
+    frac = float(np.mean(hexagonal > args.threshold))
+    print(f"\nfraction of units with hexagonal score > {args.threshold}: {frac:.3f}")
+    out = Path(args.out)
+    atomic_write_json(
+        out / "gridness.json",
+        {
+            "bounds": list(bounds),
+            "n_bins": n_bins,
+            "hexagonal": hexagonal.tolist(),
+            "square": square.tolist(),
+            "threshold": args.threshold,
+            "fraction_above_threshold": frac,
+        },
+    )
+    _plot_maps(out / "gridness.png", maps, hexagonal, square, order)
+    print(f"wrote {out / 'gridness.json'} and gridness.png")
+    return 0
+
+
 def register(subparsers) -> None:
     """Add ``mpjax metrics ...`` to the ``mpjax`` command."""
     parser = subparsers.add_parser(
@@ -216,3 +317,24 @@ def register(subparsers) -> None:
         "--smoke", action="store_true", help="tiny run: a random subset of 500 samples"
     )
     nb.set_defaults(func=run_neighborhood)
+
+    gr = sub.add_parser(
+        "gridness",
+        help="rate maps and hexagonal/square grid scores of unit activations",
+        description=(
+            "Bin ACTIVATIONS [N, U] at POSITIONS [N, 2] into rate maps and score each "
+            "unit (Banino et al. 2018 ring-mask method); prints the top units and "
+            "writes gridness.json/.png to --out."
+        ),
+    )
+    gr.add_argument("positions", help="positions, .npy/.npz, shape [N, 2] (metres)")
+    gr.add_argument("activations", help="activations, .npy/.npz, shape [N, U]")
+    gr.add_argument(
+        "--bounds", default=None, help="xmin,xmax,ymin,ymax (default: data extent)"
+    )
+    gr.add_argument("--bins", type=int, default=20, help="bins per axis")
+    gr.add_argument("--top", type=int, default=16, help="units to list and plot")
+    gr.add_argument("--threshold", type=float, default=0.3, help="grid-cell cut-off")
+    gr.add_argument("--out", default="mpjax-metrics", help="output folder")
+    gr.add_argument("--smoke", action="store_true", help="16 units, 10 x 10 bins")
+    gr.set_defaults(func=run_gridness)

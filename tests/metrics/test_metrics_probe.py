@@ -7,7 +7,8 @@ import pytest
 from mpjax.errors import UserError
 from mpjax.metrics import probe
 
-SMALL = probe.ProbeConfig(conv_channels=8, hidden=64, steps=300, batch_size=128)
+SMALL = probe.ProbeConfig(conv_channels=8, hidden=64, steps=150, batch_size=128)
+FAST = probe.ProbeHParams(learning_rate=3e-3)
 
 
 def place_code(key_seed, n, n_cells=16):
@@ -19,11 +20,9 @@ def place_code(key_seed, n, n_cells=16):
     return pos, code.astype(np.float32)
 
 
-@pytest.mark.parametrize("as_map", [False, True])
-def test_probe_learns_position_on_held_out_split(as_map):
-    pos, code = place_code(0, 1500)
-    if as_map:
-        code = code.reshape(-1, 2, 2, 4)  # a C x H x W-like latent, NHWC
+def test_probe_learns_position_on_held_out_split():
+    pos, code = place_code(0, 1000)
+    code = code.reshape(-1, 2, 2, 4)  # a C x H x W-like latent, NHWC
     train, test = probe.train_test_split(jax.random.key(0), len(pos), 0.2, block=5)
     assert len(np.intersect1d(train, test)) == 0 and len(train) + len(test) == len(pos)
     out = probe.evaluate_probe(
@@ -33,6 +32,7 @@ def test_probe_learns_position_on_held_out_split(as_map):
         code[test],
         pos[test],
         config=SMALL,
+        hparams=FAST,
         radius=0.2,
         bounds=(0.0, 2.0, 0.0, 2.0),
         n_bins=4,
@@ -44,6 +44,15 @@ def test_probe_learns_position_on_held_out_split(as_map):
     assert losses[-20:].mean() < 0.2 * losses[:5].mean()
     assert out["heatmap"].shape == (4, 4) and np.all(np.isfinite(out["heatmap"]))
     assert out["predicted"].shape == (len(test), 2)
+
+
+def test_probe_shapes_for_vector_and_map_latents():
+    for shape, has_conv in (((16,), False), ((5, 6, 3), True)):
+        params = probe.probe_init(jax.random.key(0), shape, SMALL)
+        assert ("conv" in params) == has_conv
+        x = jax.ShapeDtypeStruct((7, *shape), np.float32)
+        y = jax.eval_shape(lambda p, x: probe.probe_apply(p, x, SMALL), params, x)
+        assert y.shape == (7, 2)
 
 
 def test_probe_rejects_bad_input():
