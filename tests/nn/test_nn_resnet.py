@@ -197,3 +197,15 @@ def test_tiny_autoencoder_learns_under_jit_grad():
     _, (losses, ok) = run((params, states, opt.init(params)))
     assert bool(jnp.all(ok[0])), "a gradient leaf is zero or non-finite"
     assert float(losses[-1]) < float(losses[0]) / 4, losses
+
+
+def test_bfloat16_activations_follow_float32(tiny_model):
+    """bf16 images through f32 parameters: outputs stay bf16 (BN statistics in f32)
+    and close to the f32 forward (same batch as the eval test: that compile is reused).
+    """
+    (params, state), _ = tiny_model
+    x = jnp.asarray(BATCH)
+    z32, _ = APPLY(params, state, x, cfg=TINY, train=False)
+    z16, _ = APPLY(params, state, x.astype(jnp.bfloat16), cfg=TINY, train=False)
+    assert z16.dtype == jnp.bfloat16
+    np.testing.assert_allclose(np.asarray(z16, np.float32), z32, rtol=0.1, atol=0.1)
