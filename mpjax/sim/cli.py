@@ -1,8 +1,8 @@
 """``mpjax data generate`` and ``mpjax data show``.
 
-``generate`` writes a dataset (see :mod:`mpjax.sim.dataset`) and resumes an interrupted
-run; ``show`` draws a contact sheet of frames, an MP4 of the first robot (when OpenCV can
-write one) and the robots' trajectories over the scene's top-down map.
+``generate`` writes a dataset (see :mod:`mpjax.sim.dataset`) and resumes an
+interrupted run; ``show`` draws a contact sheet of frames, an MP4 of the first robot
+(when OpenCV can write one) and the robots' trajectories over the scene's map.
 """
 
 from __future__ import annotations
@@ -129,6 +129,13 @@ def run_generate(args) -> int:
         f"goals reached {stats.get('goals_reached', 0)}, "
         f"re-plans {stats.get('replans', 0)}"
     )
+    t = stats.get("last_session")
+    if t:
+        print(
+            f"this session on {stats.get('device')}: compile {t['compile_s']:.1f} s, "
+            f"simulate+render {t['simulate_s']:.1f} s for {t['frames']} frames "
+            f"({t['frames_per_s']} frames/s), write {t['write_s']:.1f} s"
+        )
     return 0
 
 

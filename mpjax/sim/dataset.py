@@ -1,17 +1,19 @@
-"""Synthetic quadruped datasets: batched generation, atomic shards, memory-mapped reading.
+"""Synthetic quadruped datasets: batched generation, atomic shards, mmap reading.
 
 Layout of ``DATA_DIR`` (format version :data:`FORMAT_VERSION`)::
 
-    meta.json             format, scene (name, seed, params, landmarks), config, fps,
-                          resolution, units, shards list (written atomically)
-    shard_00000/          one chunk of ``chunk`` frames of all R robots, a folder written
-      frames.npy          under a temporary name and renamed when complete:
-      velocity.npy          frames   uint8   [R, T_chunk, H, W, 3]
-      position.npy          velocity float32 [R, T_chunk, 3]  forward m/s, lateral m/s,
-      heading.npy                                              yaw rate rad/s (body frame)
-      time.npy              position float32 [R, T_chunk, 2]  world x, y (m)
-      state.npz             heading  float32 [R, T_chunk]     world yaw (rad)
-    shard_00001/ ...        time     float32 [R, T_chunk]     seconds since the start
+    meta.json         format, scene (name, seed, params, landmarks), config, fps,
+                      resolution, units, shards list (written atomically)
+    shard_00000/      ``chunk`` frames of all R robots; a folder written under a
+                      temporary name and renamed when complete, holding
+      frames.npy        uint8   [R, T_chunk, H, W, 3]
+      velocity.npy      float32 [R, T_chunk, 3]  forward m/s, lateral m/s,
+                                                 yaw rate rad/s (body frame)
+      position.npy      float32 [R, T_chunk, 2]  world x, y (m)
+      heading.npy       float32 [R, T_chunk]     world yaw (rad)
+      time.npy          float32 [R, T_chunk]     seconds since the start
+      state.npz         simulation state after this shard (resume point)
+    shard_00001/ ...
 
 ``velocity[r, t]`` is the robot's own ego-motion estimate (velocimeter + gyro, optional
 noise) averaged over the interval ``[time[t], time[t] + 1/fps)`` that *follows* frame
@@ -187,7 +189,8 @@ def write_shard(
 
 
 def check_arrays(arrays: dict[str, np.ndarray], source: str, expect=None) -> None:
-    """Check dtypes and shapes of one shard's arrays (:class:`UserError` naming the file).
+    """Check dtypes and shapes of one shard's arrays (:class:`UserError` naming the
+    file).
 
     Args:
         arrays: field -> array.
@@ -243,7 +246,8 @@ def load_shard(folder, expect=None, mmap: bool = True) -> dict[str, np.ndarray]:
 
 
 def read_meta(root) -> dict:
-    """Parse ``meta.json`` of a dataset folder (missing/corrupt -> :class:`UserError`)."""
+    """Parse ``meta.json`` of a dataset folder (missing/corrupt ->
+    :class:`UserError`)."""
     root = Path(root)
     path = root / "meta.json"
     require(root.is_dir(), f"dataset directory not found: {root}")
@@ -303,7 +307,8 @@ class Dataset:
         )
 
     def array(self, name: str) -> np.ndarray:
-        """The whole ``[R, T, ...]`` array of one field (concatenated: loads into RAM)."""
+        """The whole ``[R, T, ...]`` array of one field (concatenated: loads into
+        RAM)."""
         require(name in FIELDS, f"unknown dataset field {name!r} (known: {FIELDS})")
         return np.concatenate([np.asarray(s[name]) for s in self.shards], axis=1)
 
@@ -328,7 +333,8 @@ class Dataset:
 
     def split_robots(self, split: str, val_fraction: float):
         """``(robots, t_lo, t_hi)`` of a split: held-out robots are the last
-        ``ceil(val_fraction R)``; with one robot the last ``val_fraction`` of its time."""
+        ``ceil(val_fraction R)``; with one robot the last ``val_fraction`` of its
+        time."""
         require(
             split in ("train", "val", "all"),
             f"split must be train, val or all, got {split!r}",
@@ -492,7 +498,8 @@ def frame_every(cfg: GenerateConfig, robot_cfg) -> int:
 def host_init(mj_model, mjx_model, spawns, robot_cfg, seed: int, joint_noise=0.02):
     """Batched ``mjx.Data`` of robots standing at ``spawns``, computed on the host.
 
-    Same state as ``vmap(mpjax.sim.world.init)`` (trunk ``spawn_height`` + 1 cm above the
+    Same state as ``vmap(mpjax.sim.world.init)`` (trunk ``spawn_height`` + 1 cm
+    above the
     terrain under the spawn, nominal joints plus Gaussian jitter, a forward pass), but
     with MuJoCo's C forward pass per robot instead of a jitted ``mjx.forward``, which
     saves a long XLA compilation. The joint jitter comes from ``seed`` (NumPy).
@@ -701,7 +708,8 @@ def make_chunk(cfg: GenerateConfig, parts):
 
 
 def _existing_shards(root: Path, meta: dict, cfg: GenerateConfig) -> int:
-    """Validate the shards already written; returns how many consecutive are complete."""
+    """Validate the shards already written; returns how many consecutive are
+    complete."""
     h = cfg.resolution
     done = 0
     for k, entry in enumerate(meta.get("shards", [])):
@@ -823,25 +831,41 @@ def generate(
         bar = tqdm(total=total, initial=done, unit="shard", desc=f"data {cfg.scene}")
     written = 0
     compiled = _COMPILED.setdefault(json.dumps(record, sort_keys=True), {})
-    t_start = _time.perf_counter()
+    timing = {"compile_s": 0.0, "simulate_s": 0.0, "write_s": 0.0, "frames": 0}
     for k in range(done, total):
         if stop_after is not None and written >= stop_after:
             break
         start, stop = _shard_range(cfg, k)
         n = stop - start
+        t0 = _time.perf_counter()
         if n not in compiled:  # ahead-of-time: one compilation per chunk length
             compiled[n] = chunk.lower(carry, plan, n_frames=n).compile()
+        t1 = _time.perf_counter()
         carry, out = compiled[n](carry, plan)
-        out = jax.device_get(out)
+        out = jax.device_get(out)  # waits for the device
+        t2 = _time.perf_counter()
         times = (np.arange(start, stop, dtype=np.float64) / cfg.fps).astype(np.float32)
         arrays = {name: np.swapaxes(np.asarray(out[name]), 0, 1) for name in FIELDS}
         arrays["time"] = np.broadcast_to(times, (cfg.robots, stop - start)).copy()
         write_shard(root, k, arrays, state=carry)
         shards.append({"name": shard_name(k), "start": start, "stop": stop})
         nav = jax.device_get(carry.nav)
+        t3 = _time.perf_counter()
+        timing["compile_s"] += t1 - t0
+        timing["simulate_s"] += t2 - t1
+        timing["write_s"] += t3 - t2
+        timing["frames"] += n * cfg.robots
         stats = {
             "goals_reached": int(np.sum(nav.reached)),
             "replans": int(np.sum(nav.replans)),
+            "device": str(jax.devices()[0].device_kind),
+            "last_session": {
+                **{k_: round(v, 3) for k_, v in timing.items() if k_ != "frames"},
+                "frames": timing["frames"],
+                "frames_per_s": round(
+                    timing["frames"] / max(timing["simulate_s"], 1e-9)
+                ),
+            },
         }
         atomic_write_json(
             root / "meta.json", _meta(cfg, scene, shards, {"stats": stats})
@@ -849,9 +873,8 @@ def generate(
         written += 1
         if bar is not None:
             bar.update(1)
-            elapsed = _time.perf_counter() - t_start
             bar.set_postfix(
-                frames_per_s=f"{written * cfg.chunk * cfg.robots / elapsed:.0f}"
+                sim_fps=f"{timing['frames'] / max(timing['simulate_s'], 1e-9):.0f}"
             )
     if bar is not None:
         bar.close()

@@ -12,14 +12,15 @@ Host side (NumPy/SciPy, once per scene):
 * :func:`astar` is a plain A* for single queries (tests, plots); descending a distance
   field gives a path of the same cost.
 
-Device side (pure JAX, one robot; vmap at the call site): :func:`nav_step` reads the
-field of the robot's current goal only at the cells it needs (no per-robot copies),
-follows its steepest descent ``lookahead`` metres ahead (the "carrot"), and steers to it:
-yaw rate proportional to the heading error, forward speed reduced while turning. A goal
-is *reached* within ``goal_tolerance``; a robot whose distance-to-goal has not improved
-by ``progress_eps`` for ``stuck_time`` seconds is *stuck*. Either way it draws a new
-random goal from the pool and, since every field is a plan from anywhere, its new plan
-starts where it stands: robots are re-planned, never teleported.
+Device side (pure JAX, one robot; vmap at the call site): :func:`nav_step` reads
+the field of the robot's current goal only at the cells it needs (no per-robot
+copies), follows its steepest descent ``lookahead`` metres ahead (the "carrot") and
+steers to it: yaw rate proportional to the heading error, forward speed reduced while
+turning. A goal is *reached* within ``goal_tolerance``; a robot whose distance-to-goal
+has not improved by ``progress_eps`` for ``stuck_time`` seconds is *stuck*. Either way
+it draws a new random goal from the pool and, since every field is a plan from
+anywhere, its new plan starts where it stands: robots are re-planned, never
+teleported.
 
 Grid conventions follow :class:`mpjax.sim.scenes.base.Occupancy`: cell ``(iy, ix)``,
 world ``x = origin_x + (ix + 0.5) * resolution``. Metres, seconds, radians.
@@ -162,8 +163,8 @@ class NavState(NamedTuple):
 
 
 def inflate(walkable: np.ndarray, radius_cells: float) -> np.ndarray:
-    """Cells of ``walkable`` farther than ``radius_cells`` (cell units) from any non-walkable
-    cell or the grid border."""
+    """Cells of ``walkable`` farther than ``radius_cells`` (cell units) from any
+    non-walkable cell or the grid border."""
     import cv2
 
     walkable = np.asarray(walkable, bool)
@@ -243,7 +244,8 @@ def distance_fields(cost: np.ndarray, resolution: float, goal_cells) -> np.ndarr
 def sample_goals(
     component: np.ndarray, resolution: float, n: int, spacing: float, seed: int
 ) -> np.ndarray:
-    """``n`` distinct cells of ``component`` at least ``spacing`` m apart where possible.
+    """``n`` distinct cells of ``component`` at least ``spacing`` m apart where
+    possible.
 
     Returns:
         int ``[n, 2]`` (iy, ix).

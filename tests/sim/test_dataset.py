@@ -1,5 +1,7 @@
-"""Datasets: atomic shards, memory-mapped reading, windows/batches, corrupt-shard errors,
-and a tiny end-to-end ``mpjax data generate --smoke`` with an interrupted, resumed run."""
+"""Datasets: atomic shards, memory-mapped reading, windows/batches, corrupt-shard
+errors,
+and a tiny end-to-end ``mpjax data generate --smoke`` with an interrupted, resumed
+run."""
 
 import dataclasses
 import json

@@ -121,7 +121,8 @@ def test_aliased_rooms_give_identical_images():
     from mpjax.sim.dataset import host_init
     from mpjax.sim.quadruped import QuadrupedConfig
 
-    # views that see only room A's own part (x in (2, 5)): walls, floor tiles, flag poles
+    # views that see only room A's own part (x in (2, 5)): walls, floor tiles, flag
+    # poles
     poses_a = [(3.5, 1.6, -np.pi / 2), (3.5, 3.0, np.pi / 2)]
     poses = poses_a + [aliased_mod.corresponding_pose(scene.params, p) for p in poses_a]
     data = host_init(

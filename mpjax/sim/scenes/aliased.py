@@ -44,7 +44,8 @@ FLAG_COLOURS = {
     "blue": (0.1, 0.25, 0.85, 1.0),
     "yellow": (0.95, 0.85, 0.1, 1.0),
 }
-#: Room-relative flag positions before jitter (x, y), metres (for the default 7 x 6 room).
+#: Room-relative flag positions before jitter (x, y), metres (for the default 7 x 6
+#: room).
 FLAG_LAYOUT = {
     "red": (2.5, 0.7),
     "green": (4.4, 2.3),
@@ -106,7 +107,8 @@ def _flag(prefix, colour, x, y, height):
 
 
 def _wall_with_door(name, x, y0, y1, door_y, door_width, height, thickness, solid):
-    """A wall along y at ``x`` from ``y0`` to ``y1`` with a door gap centred at door_y."""
+    """A wall along y at ``x`` from ``y0`` to ``y1`` with a door gap centred at
+    door_y."""
     lo, hi = door_y - door_width / 2, door_y + door_width / 2
     out = []
     if lo > y0:
@@ -153,7 +155,7 @@ def build(params: AliasedParams, seed: int = 0) -> Scene:
     scale = np.array([W / 7.0, D / 6.0])
     jitter = rng.uniform(-1, 1, size=(len(FLAG_LAYOUT), 2)) * params.flag_jitter
     flags_rel = {}
-    for (colour, xy), j in zip(FLAG_LAYOUT.items(), jitter):
+    for (colour, xy), j in zip(FLAG_LAYOUT.items(), jitter, strict=True):
         x, y = np.asarray(xy) * scale + j
         x = float(np.clip(x, o + 0.3, W - o - 0.5))  # inside each room's own part
         y = float(np.clip(y, 0.4, D - 0.4))
@@ -167,7 +169,8 @@ def build(params: AliasedParams, seed: int = 0) -> Scene:
             rgba=FLOOR_RGBA,
         )
     ]
-    # Outer walls: south and north split where the rooms meet (x = W), west of A, east of B.
+    # Outer walls: south and north split where the rooms meet (x = W), west of A, east
+    # of B.
     for tag, y in (("south", 0.0), ("north", D)):
         geoms.append(
             wall(f"wall_A_{tag}", (0, y), (W, y), h, th, rgba=WALL_RGBA, solid=solid)
@@ -185,7 +188,8 @@ def build(params: AliasedParams, seed: int = 0) -> Scene:
             "wall_B_east", (dx + W, 0), (dx + W, D), h, th, rgba=WALL_RGBA, solid=solid
         )
     )
-    # The overlap: room B's west wall (door into room A), room A's east wall (door into B).
+    # The overlap: room B's west wall (door into room A), room A's east wall (door into
+    # B).
     geoms += _wall_with_door(
         "wall_B_west", dx, 0.0, D, params.door_a_y, params.door_width, h, th, solid
     )

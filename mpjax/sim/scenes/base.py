@@ -1,8 +1,9 @@
-"""Shared scene machinery: primitive geoms, MJCF text, occupancy grids and top-down maps.
+"""Shared scene machinery: primitive geoms, MJCF text, occupancy grids and top-down
+maps.
 
 A scene is a list of :class:`Geom` records (boxes, spheres, capsules, ellipsoids and
-planes only: ``mjx.ray`` silently misses cylinders and height fields). From that one list
-we derive, so that they can never disagree:
+planes only: ``mjx.ray`` silently misses cylinders and height fields). From that
+one list we derive, so that they can never disagree:
 
 * the MJCF ``<worldbody>`` children (``Scene.worldbody_xml``),
 * the walkable-region grid (``Scene.occupancy``) used by the planner, from each geom's
@@ -41,7 +42,8 @@ TYPES = ("plane", "box", "sphere", "capsule", "ellipsoid")
 
 
 def quat_from_euler(roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0):
-    """Quaternion ``(w, x, y, z)`` of ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (radians)."""
+    """Quaternion ``(w, x, y, z)`` of ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``
+    (radians)."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -54,7 +56,8 @@ def quat_from_euler(roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0):
 
 
 def quat_to_matrix(quat) -> np.ndarray:
-    """Rotation matrix ``[3, 3]`` (local -> world) of a unit quaternion ``(w, x, y, z)``."""
+    """Rotation matrix ``[3, 3]`` (local -> world) of a unit quaternion ``(w, x, y,
+    z)``."""
     w, x, y, z = (float(q) for q in quat)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
@@ -146,7 +149,8 @@ def _fmt(values) -> str:
 
 
 def box(name, center, half, yaw=0.0, pitch=0.0, roll=0.0, **kw) -> Geom:
-    """A box centred at ``center`` with half extents ``half``, rotated by Z-Y-X angles."""
+    """A box centred at ``center`` with half extents ``half``, rotated by Z-Y-X
+    angles."""
     return Geom(
         name,
         "box",
@@ -239,8 +243,8 @@ class Occupancy(NamedTuple):
     """A walkable-region grid.
 
     Attributes:
-        walkable: bool ``[ny, nx]``; ``walkable[iy, ix]`` covers the square with lower-left
-            corner ``origin + (ix, iy) * resolution``.
+        walkable: bool ``[ny, nx]``; ``walkable[iy, ix]`` covers the square with
+            lower-left corner ``origin + (ix, iy) * resolution``.
         resolution: cell size, metres.
         origin: world ``(x, y)`` of the lower-left corner of cell ``(0, 0)``, metres.
     """
@@ -287,8 +291,8 @@ def footprint(geom: Geom, X: np.ndarray, Y: np.ndarray):
         X, Y: ``[...]`` world coordinates, metres.
 
     Returns:
-        ``(hit, top)``: bool ``[...]`` and float ``[...]`` (z of the highest point of the
-        geom on that line, metres; ``-inf`` where not hit).
+        ``(hit, top)``: bool ``[...]`` and float ``[...]`` (z of the highest point
+        of the geom on that line, metres; ``-inf`` where not hit).
     """
     X = np.asarray(X, dtype=np.float64)
     Y = np.asarray(Y, dtype=np.float64)
@@ -379,7 +383,8 @@ def _window(g: Geom, X: np.ndarray, Y: np.ndarray, margin: float):
 
 
 def rasterize_walkable(geoms, bounds, resolution) -> Occupancy:
-    """The walkable grid of ``geoms`` inside ``bounds`` (see module docstring for roles)."""
+    """The walkable grid of ``geoms`` inside ``bounds`` (see module docstring for
+    roles)."""
     X, Y = grid_centres(bounds, resolution)
     floor = np.zeros(X.shape, bool)
     water = np.zeros(X.shape, bool)
@@ -459,7 +464,8 @@ def make_light(direction, colour, intensity, ambient):
 def constant_light(
     direction=(-0.4, -0.3, -1.0), colour=(1.0, 1.0, 1.0), intensity=1.0, ambient=0.35
 ) -> Callable:
-    """A time-independent light: ``light_at(t)`` returns the same light for any ``t``."""
+    """A time-independent light: ``light_at(t)`` returns the same light for any
+    ``t``."""
     import jax.numpy as jnp
 
     d = np.asarray(direction, np.float32)
@@ -478,7 +484,8 @@ def constant_light(
 
 
 def no_mocap(t):
-    """``mocap_at`` of a scene without moving bodies: empty ``[0, 3]`` and ``[0, 4]``."""
+    """``mocap_at`` of a scene without moving bodies: empty ``[0, 3]`` and ``[0,
+    4]``."""
     import jax.numpy as jnp
 
     del t
@@ -490,7 +497,8 @@ class Scene:
     """A generated scene.
 
     Attributes:
-        name: scene name (``aliased``, ``dynamic_indoor``, ``forest_cave_river``, ``eden``).
+        name: scene name (``aliased``, ``dynamic_indoor``, ``forest_cave_river``,
+        ``eden``).
         params: the documented parameters it was generated from (a frozen dataclass).
         seed: the seed of its random layout.
         geoms: the static geoms (world frame).
@@ -579,7 +587,9 @@ def _shift(g: Geom, offset) -> Geom:
                 f[5] + o[2],
             ),
         )
-    return dataclasses.replace(g, pos=tuple(p + o for p, o in zip(g.pos, offset)))
+    return dataclasses.replace(
+        g, pos=tuple(p + o for p, o in zip(g.pos, offset, strict=True))
+    )
 
 
 def finish(

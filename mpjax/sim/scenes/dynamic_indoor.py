@@ -1,15 +1,15 @@
-"""The dynamic indoor scene: a glass-roofed hall, a day/weather light cycle, a moving cart.
+"""The dynamic indoor scene: a glass-roofed hall, a day/weather light cycle, a cart.
 
-A rectangular hall (``length`` x ``width``) whose walls have glass windows between a sill
-and a lintel, and a glass ceiling carried by beams. A central planter island is ringed by
-a looped track (a rounded rectangle) on which a cart (a mocap body) runs at constant
-speed, turning with the track. Seeded crates and pillars stand in the hall.
+A rectangular hall (``length`` x ``width``) whose walls have glass windows between a
+sill and a lintel, and a glass ceiling carried by beams. A central planter island is
+ringed by a looped track (a rounded rectangle) on which a cart (a mocap body) runs at
+constant speed, turning with the track. Seeded crates and pillars stand in the hall.
 
-Illumination (:func:`light_cycle`) follows a time-of-day cycle (period ``day_period``
-seconds: the sun rises, crosses and sets, warm near the horizon, dim blue at night) and a
-seeded weather signal (clouds dim and desaturate the sun and raise the diffuse ambient
-term). Both are smooth jittable functions of time, so the camera sees continuously
-changing light during an episode.
+Illumination (:func:`light_cycle`) follows a time-of-day cycle (period
+``day_period`` seconds: the sun rises, crosses and sets, warm near the horizon, dim
+blue at night) and a seeded weather signal (clouds dim and desaturate the sun and
+raise the diffuse ambient term). Both are smooth jittable functions of time, so the
+camera sees continuously changing light during an episode.
 """
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ class DynamicIndoorParams:
 
     Attributes:
         length: hall x extent. width: hall y extent. height: wall height (glass above).
-        window_sill, window_top: window opening heights. n_windows: windows per long wall.
+        window_sill, window_top: window opening heights. n_windows: windows per long
+        wall.
         island: half extents (x, y) of the central planter island.
         track_margin: distance from the island edge to the track centre line.
         track_corner: corner radius of the track loop.
@@ -142,7 +143,8 @@ def track_point(params: DynamicIndoorParams, s):
 
 
 def light_cycle(params: DynamicIndoorParams, seed: int):
-    """``light_at(t)``: the time-of-day and weather light of the hall (jittable in t)."""
+    """``light_at(t)``: the time-of-day and weather light of the hall (jittable in
+    t)."""
     import jax.numpy as jnp
 
     rng = np.random.default_rng(seed + 7919)
@@ -158,7 +160,10 @@ def light_cycle(params: DynamicIndoorParams, seed: int):
         azimuth = azimuth0 + theta
         sun_up = jnp.clip(jnp.sin(elevation), 0.0, 1.0)
         waves = (
-            sum(jnp.sin(2 * math.pi * t / p + o) for p, o in zip(periods, offsets))
+            sum(
+                jnp.sin(2 * math.pi * t / p + o)
+                for p, o in zip(periods, offsets, strict=True)
+            )
             / 3.0
         )
         cloud = jnp.clip(params.cloudiness + 0.5 * waves, 0.0, 1.0)

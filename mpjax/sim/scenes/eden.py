@@ -67,7 +67,8 @@ class EdenParams:
 
 
 def trail_point(params: EdenParams, u):
-    """Trail centre ``(x, y)`` at parameters ``u`` (array in [0, 1]), metres, ``[..., 2]``."""
+    """Trail centre ``(x, y)`` at parameters ``u`` (array in [0, 1]), metres, ``[...,
+    2]``."""
     u = np.asarray(u, np.float64)
     angle = -0.5 * params.sweep + params.sweep * u
     # a tighter bend: the radius dips around bend_at

@@ -36,7 +36,8 @@ class ForestCaveRiverParams:
         size: side of the square map.
         river_y: y of the river centre line. river_width: its width.
         bridge_x: x of the bridge centre. bridge_width: deck width (railing to railing).
-        bridge_height: deck height above the ground. ramp_length: horizontal ramp length.
+        bridge_height: deck height above the ground. ramp_length: horizontal ramp
+        length.
         n_trees: forest trees. tree_spacing: minimum trunk distance.
         cave_center: (x, y) of the cave's interior centre. cave_size: interior (x, y)
             half extents. cave_height: interior height. mound_height: height of the
