@@ -19,7 +19,8 @@ CPU smoke run (about a minute)::
 
 Prints a markdown table: device, dtype, batch, compile time apart from steady state
 (median of ``--repeats`` after ``block_until_ready`` / ``torch.cuda.synchronize``),
-ms per step, frames/s and the speed-up over PyTorch.
+ms per step, frames/s and the speed-up over PyTorch, then both first-step losses (same
+weights and batch, so they must agree: a check that the baseline is the same model).
 """
 
 from __future__ import annotations
@@ -108,8 +109,9 @@ def bench_jax(cfg, images, dtype, repeats, lr=0.01):
             carry["params"], carry["state"], x
         )
         jax.block_until_ready(loss)
+        return loss
 
-    run()  # warm-up (first execution allocates)
+    first_loss = float(run())  # warm-up (first execution allocates)
     steady = _median_time(run, repeats)
     memory = None
     try:
@@ -123,6 +125,7 @@ def bench_jax(cfg, images, dtype, repeats, lr=0.01):
         "memory_mib": memory,
         "device": str(jax.devices()[0].device_kind),
         "weights": weights,
+        "first_loss": first_loss,
     }
 
 
@@ -173,9 +176,10 @@ def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
         loss.backward()
         opt.step()
         sync()
+        return loss
 
     start = time.perf_counter()
-    run()
+    first_loss = float(run().item())
     first = time.perf_counter() - start
     steady = _median_time(run, repeats)
     memory = None
@@ -187,6 +191,7 @@ def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
         "step_s": steady,
         "memory_mib": memory,
         "device": name,
+        "first_loss": first_loss,
     }
 
 
@@ -244,6 +249,9 @@ def main(argv=None):
             f"{1e3 * r['step_s']:.2f} | {args.batch / r['step_s']:.0f} | {mem} | "
             f"{speed} |"
         )
+    # Same weights, same batch: the first-step losses must agree (same architecture).
+    losses = ", ".join(f"{name}: {r['first_loss']:.6f}" for name, r in rows)
+    print(f"\nfirst-step loss (same weights and batch) - {losses}")
 
 
 if __name__ == "__main__":
