@@ -131,6 +131,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             title=f"{h} hidden",
         )
         ax.set_xticks(cells, [str(p) for p in cells])
+        ax.minorticks_off()
     axes[0, 0].legend(fontsize=7)
     grid = C.save_figure(fig, out_dir / "error_grid.png")
 
