@@ -10,9 +10,10 @@ CPU smoke run (about a minute)::
     python benchmarks/metrics.py --smoke
 
 Prints a markdown table: device, compile time apart from steady state (median of
-repeats after ``block_until_ready``) for each rank kernel, the compiled temporary
-memory, and the sklearn baseline measured in the same run (``trustworthiness`` for T
-and, with the arguments swapped, for C, at one k; ``--sklearn-ks`` times more k values).
+repeats after ``block_until_ready``; wall and process CPU seconds, the latter telling
+more on a shared CPU) for each rank kernel, the compiled temporary memory, and the
+sklearn baseline measured in the same run (``trustworthiness`` for T and, with the
+arguments swapped, for C, at one k; ``--sklearn-ks`` times more k values).
 """
 
 from __future__ import annotations
@@ -46,14 +47,16 @@ def time_ours(X, Z, ks, method, block_size, repeats):
     out = neighborhood_scores(Xd, Zd, ks, block_size=block, method=method)
     jax.block_until_ready(out)
     first = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = neighborhood_scores(Xd, Zd, ks, block_size=block, method=method)
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     steady = statistics.median(times)
-    return {k: np.asarray(v) for k, v in out.items()}, first - steady, steady, block
+    scores = {k: np.asarray(v) for k, v in out.items()}
+    return scores, first - steady, steady, statistics.median(cpu), block
 
 
 def temp_memory_bytes(n, dim, ks, method, block_size):
@@ -106,7 +109,7 @@ def main(argv=None) -> int:
     rows, ours = [], {}
     for method in args.methods.split(","):
         method = resolve_method(method.strip())
-        scores, compile_s, steady_s, block = time_ours(
+        scores, compile_s, steady_s, cpu_s, block = time_ours(
             X, Z, ks, method, args.block_size, args.repeats
         )
         mem = temp_memory_bytes(args.n, args.dim, ks, method, args.block_size)
@@ -114,7 +117,7 @@ def main(argv=None) -> int:
         mem_text = f"{mem / 2**30:.2f} GiB" if mem is not None else "n/a"
         rows.append(
             f"| mpjax `{method}` (block {block}), all 20 k: T, C, H, LCMC "
-            f"| {compile_s:.2f} | {steady_s:.3f} | {mem_text} |"
+            f"| {compile_s:.2f} | {steady_s:.3f} | {cpu_s:.2f} | {mem_text} |"
         )
     sk_rows, parity = [], []
     try:
@@ -128,12 +131,12 @@ def main(argv=None) -> int:
     if not args.no_sklearn:
         total = 0.0
         for k in ks[-args.sklearn_ks :][::-1]:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             t_val = trustworthiness(X, Z, n_neighbors=k)
-            t_time = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            t_time, t_cpu = time.perf_counter() - t0, time.process_time() - c0
+            t0, c0 = time.perf_counter(), time.process_time()
             c_val = trustworthiness(Z, X, n_neighbors=k)
-            c_time = time.perf_counter() - t0
+            c_time, c_cpu = time.perf_counter() - t0, time.process_time() - c0
             total += t_time + c_time
             i = ks.index(k)
             for method, scores in ours.items():
@@ -146,21 +149,25 @@ def main(argv=None) -> int:
                     )
                 )
             sk_rows.append(
-                f"| sklearn, k = {k}: T only | - | {t_time:.3f} | n x n int64 |"
+                f"| sklearn, k = {k}: T only | - | {t_time:.3f} | {t_cpu:.2f} "
+                "| n x n int64 |"
             )
             sk_rows.append(
-                f"| sklearn, k = {k}: T and C | - | {t_time + c_time:.3f} | - |"
+                f"| sklearn, k = {k}: T and C | - | {t_time + c_time:.3f} "
+                f"| {t_cpu + c_cpu:.2f} | - |"
             )
         if args.sklearn_ks < len(ks):
             per_k = total / args.sklearn_ks
             sk_rows.append(
                 f"| sklearn, all 20 k: T and C (extrapolated: 20 x measured mean) "
-                f"| - | {20 * per_k:.1f} (not measured) | - |"
+                f"| - | {20 * per_k:.1f} (not measured) | - | - |"
             )
         else:
-            sk_rows.append(f"| sklearn, all 20 k: T and C | - | {total:.1f} | - |")
-    print("| computation | compile (s) | steady (s) | temp memory |")
-    print("|---|---:|---:|---:|")
+            sk_rows.append(f"| sklearn, all 20 k: T and C | - | {total:.1f} | - | - |")
+    print(
+        "| computation | compile (s) | steady wall (s) | steady CPU (s) | temp memory |"
+    )
+    print("|---|---:|---:|---:|---:|")
     print("\n".join(rows + sk_rows))
     if parity:
         print("\nparity with sklearn (|ours - sklearn|; float32 distances vs float64):")
