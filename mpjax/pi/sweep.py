@@ -1013,6 +1013,13 @@ def register_sweep(pi_subparsers) -> None:
         "--devices", type=int, default=None, help="devices to shard over"
     )
     parser.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="stop before exceeding this training time (resumable with --resume)",
+    )
+    parser.add_argument(
         "--smoke",
         action="store_true",
         help="tiny sizes for a CPU check (hidden 16, 16 cells, 40 steps, chunks of 20)",
@@ -1058,7 +1065,18 @@ def _sweep_command(args) -> int:
     spec = load_spec(args.spec, axes=axes, sets=sets)
     if args.smoke:
         spec = smoke_spec(spec)
-    result = run_sweep(spec, args.out, resume=args.resume, n_devices=args.devices)
+    if args.time_budget is not None:
+        require(
+            args.time_budget >= 0,
+            f"--time-budget must be >= 0 seconds, got {args.time_budget}",
+        )
+    result = run_sweep(
+        spec,
+        args.out,
+        resume=args.resume,
+        n_devices=args.devices,
+        time_budget_s=args.time_budget,
+    )
     print(
         f"sweep: {result.plan.n_configs} configurations, {result.steps} steps "
         f"-> {args.out}"
