@@ -75,6 +75,8 @@ def build_run_config(args: argparse.Namespace):
         value = getattr(args, option)
         if value is not None:
             named.setdefault(section, {})[field] = value
+    if args.unroll is not None:  # the recurrence and the trajectory generator alike
+        named.setdefault("trajectory", {})["unroll"] = args.unroll
     layers.append(named)
     run = RunConfig()
     for layer in layers:
@@ -167,7 +169,9 @@ def register(subparsers) -> None:
     train.add_argument("--lr", type=float, help="Adam learning rate")
     train.add_argument("--weight-decay", type=float, help="lambda_PI on ||W_rec||^2")
     train.add_argument("--surrogate", help="fast_sigmoid | triangle | arctan")
-    train.add_argument("--unroll", type=int, help="scan unroll of the recurrence")
+    train.add_argument(
+        "--unroll", type=int, help="scan unroll of recurrence + trajectories (GPU: 20)"
+    )
     train.add_argument("--decoder-dtype", help="float32 | bfloat16")
     train.add_argument(
         "--set",
