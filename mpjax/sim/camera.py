@@ -41,6 +41,7 @@ import numpy as np
 
 from mpjax.errors import require
 from mpjax.sim import quadruped as qd
+from mpjax.sim.world import _mjx_rank_promotion
 
 TEXTURE_PREFIXES = ("tiles_", "brick_", "bark_", "water_", "grass_", "gravel_")
 _TEX_NONE = 0  # texture kind 0 = plain colour, i + 1 = TEXTURE_PREFIXES[i]
@@ -200,7 +201,8 @@ def _cast(mjx_model, data, origin, dirs, groups):
     from mujoco import mjx
 
     def one(vec):
-        return mjx.ray(mjx_model, data, origin, vec, geomgroup=groups)
+        with _mjx_rank_promotion():
+            return mjx.ray(mjx_model, data, origin, vec, geomgroup=groups)
 
     dist, geom = jax.vmap(one)(dirs)
     hit = geom >= 0
@@ -271,6 +273,7 @@ def _hash(cell):
     import jax.numpy as jnp
 
     weights = jnp.asarray([12.9898, 78.233, 37.719][: cell.shape[-1]], cell.dtype)
+    weights = weights.reshape((1,) * (cell.ndim - 1) + (-1,))
     s = jnp.sin(jnp.sum(jnp.mod(cell, 1024.0) * weights, axis=-1)) * 43758.5453
     return s - jnp.floor(s)
 
@@ -282,7 +285,7 @@ def _value_noise_2d(p):
     cell = jnp.floor(p)
     f = p - cell
     f = f * f * (3.0 - 2.0 * f)
-    corners = [jnp.asarray(c, p.dtype) for c in ((0, 0), (1, 0), (0, 1), (1, 1))]
+    corners = [jnp.asarray([c], p.dtype) for c in ((0, 0), (1, 0), (0, 1), (1, 1))]
     h00, h10, h01, h11 = (_hash(cell + c) for c in corners)
     bottom = h00 + (h10 - h00) * f[..., 0]
     top = h01 + (h11 - h01) * f[..., 0]
@@ -300,7 +303,7 @@ def _value_noise_3d(p):
     for cz in (0, 1):
         for cy in (0, 1):
             for cx in (0, 1):
-                corner = jnp.asarray((cx, cy, cz), p.dtype)
+                corner = jnp.asarray([(cx, cy, cz)], p.dtype)
                 w = (
                     (f[..., 0] if cx else 1.0 - f[..., 0])
                     * (f[..., 1] if cy else 1.0 - f[..., 1])
@@ -438,7 +441,8 @@ def render(
         def shadow_one(p):
             from mujoco import mjx
 
-            return mjx.ray(mjx_model, data, p, to_sun, geomgroup=_opaque_groups())
+            with _mjx_rank_promotion():
+                return mjx.ray(mjx_model, data, p, to_sun, geomgroup=_opaque_groups())
 
         import jax
 
@@ -450,7 +454,9 @@ def render(
 
     # sky
     up = jnp.clip(dirs[:, 2], 0.0, 1.0)[:, None]
-    sky = (1.0 - up) * jnp.asarray(cfg.sky_horizon) + up * jnp.asarray(cfg.sky_zenith)
+    sky = (1.0 - up) * jnp.asarray([cfg.sky_horizon]) + up * jnp.asarray(
+        [cfg.sky_zenith]
+    )
     sky = (
         sky
         * light_colour[None, :]

@@ -118,21 +118,21 @@ class QuadrupedConfig:
     armature: float = 0.02
     max_torque: float = 40.0
     friction: float = 1.0
-    stand_height: float = 0.24
-    foot_splay: float = 0.02
+    stand_height: float = 0.18
+    foot_splay: float = 0.06
     gait_frequency: float = 2.5
     duty: float = 0.6
     swing_height: float = 0.06
     max_forward_speed: float = 0.8
     max_yaw_rate: float = 1.5
-    stride_scale: float = 1.3
+    stride_scale: float = 1.15
     velocity_gain: float = 0.3
     yaw_gain: float = 0.5
     lateral_gain: float = 0.5
     heading_gain: float = 2.0
     max_heading_error: float = 0.3
     startup_time: float = 0.6
-    attitude_gain: float = 1.0
+    attitude_gain: float = 0.5
     attitude_rate_gain: float = 0.0
     slope_shift: float = 0.0
     max_height_correction: float = 0.05
@@ -483,7 +483,7 @@ def controller_step(ctrl_state: GaitState, command, data, cfg: QuadrupedConfig):
     lateral = -cfg.lateral_gain * velocity[1]
 
     signs = jnp.asarray(LEG_SIGNS, jnp.float32)  # [4, 2]
-    hips = signs * jnp.asarray([cfg.hip_x, cfg.hip_y], jnp.float32)  # [4, 2]
+    hips = signs * jnp.asarray([[cfg.hip_x, cfg.hip_y]], jnp.float32)  # [4, 2]
     nominal = jnp.asarray(_nominal_feet_hip_frame(cfg), jnp.float32)  # [4, 3]
     feet_xy = hips + nominal[:, :2]  # [4, 2] relative to trunk centre
     # stance sweep per foot: body displacement over one stance phase

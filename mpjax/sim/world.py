@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import functools
 import re
+from typing import NamedTuple
 
 import numpy as np
 
@@ -63,6 +64,15 @@ _DEFAULTS = """
       </default>
       {robot_default}
     </default>"""
+
+
+def _mjx_rank_promotion():
+    """MJX itself relies on implicit rank promotion (e.g. ``smooth.com_pos``); allow it
+    while tracing MJX calls so that our callers may run with
+    ``jax_numpy_rank_promotion="raise"`` (our own code stays strict)."""
+    import jax
+
+    return jax.numpy_rank_promotion("allow")
 
 
 def flat_floor_xml(
@@ -299,13 +309,14 @@ def ground_height(mjx_model, data, xy, start_height: float = 50.0):
     groups = [0] * 6
     groups[TERRAIN_GROUP] = 1
     origin = jnp.stack([xy[0], xy[1], jnp.asarray(start_height, xy.dtype)])
-    dist, geom = mjx.ray(
-        mjx_model,
-        data,
-        origin,
-        jnp.asarray([0.0, 0.0, -1.0], xy.dtype),
-        geomgroup=tuple(groups),
-    )
+    with _mjx_rank_promotion():
+        dist, geom = mjx.ray(
+            mjx_model,
+            data,
+            origin,
+            jnp.asarray([0.0, 0.0, -1.0], xy.dtype),
+            geomgroup=tuple(groups),
+        )
     return jnp.where(geom >= 0, start_height - dist, 0.0)
 
 
@@ -332,8 +343,9 @@ def init(
     from mujoco import mjx
 
     spawn = jnp.asarray(spawn, jnp.float32)
-    data = mjx.make_data(mjx_model)
-    data = mjx.kinematics(mjx_model, data)
+    with _mjx_rank_promotion():
+        data = mjx.make_data(mjx_model)
+        data = mjx.kinematics(mjx_model, data)
     ground = ground_height(mjx_model, data, spawn[:2])
     nominal = jnp.asarray(qd.nominal_joint_angles(cfg), jnp.float32)
     joints = nominal + joint_noise * jax.random.normal(key, (qd.NU,), jnp.float32)
@@ -352,13 +364,15 @@ def init(
     qpos = data.qpos.at[0:7].set(root).at[7 : 7 + qd.NU].set(joints)
     ctrl = data.ctrl.at[0 : qd.NU].set(nominal)
     data = data.replace(qpos=qpos, ctrl=ctrl)
-    return mjx.forward(mjx_model, data)
+    with _mjx_rank_promotion():
+        return mjx.forward(mjx_model, data)
 
 
 def _physics_substep(mjx_model, data, _):
     from mujoco import mjx
 
-    return mjx.step(mjx_model, data), None
+    with _mjx_rank_promotion():
+        return mjx.step(mjx_model, data), None
 
 
 def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
@@ -391,16 +405,37 @@ def make_batched_step(cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
     return jax.jit(jax.vmap(functools.partial(step, cfg=cfg), in_axes=(None, 0, 0, 0)))
 
 
-def rollout_step(carry, command, mjx_model, cfg: qd.QuadrupedConfig):
-    """``lax.scan`` body: ``((data, ctrl_state), command [2]) -> (carry, (pos, heading, vel))``.
+class Trace(NamedTuple):
+    """Per-step record of one robot (arrays gain a leading time axis under scan).
 
-    Records the ground-truth planar pose and the noise-free ego-motion after the step.
+    Attributes:
+        position: ground-truth trunk position (world x, y), shape [2] (m).
+        heading: ground-truth yaw, shape [] (rad).
+        height: trunk-centre height, shape [] (m).
+        upright: cosine between trunk z and world up, shape [].
+        velocity: noise-free ego-motion (forward, lateral m/s, yaw rate rad/s), [3].
     """
+
+    position: object
+    heading: object
+    height: object
+    upright: object
+    velocity: object
+
+
+def rollout_step(carry, command, mjx_model, cfg: qd.QuadrupedConfig):
+    """``lax.scan`` body: ``((data, ctrl_state), command [2]) -> (carry, Trace)``."""
     data, ctrl_state = carry
     data, ctrl_state = step(mjx_model, data, command, ctrl_state, cfg)
     position, heading = qd.planar_pose(data)
-    velocity = qd.ego_motion(data, cfg)
-    return (data, ctrl_state), (position, heading, velocity)
+    trace = Trace(
+        position=position,
+        heading=heading,
+        height=data.qpos[2],
+        upright=qd.upright(data),
+        velocity=qd.ego_motion(data, cfg),
+    )
+    return (data, ctrl_state), trace
 
 
 def rollout(
@@ -416,12 +451,70 @@ def rollout(
         cfg: robot configuration (static).
 
     Returns:
-        ``((data, ctrl_state), (position [T, 2], heading [T], velocity [T, 3]))``.
+        ``((data, ctrl_state), trace)`` with ``trace`` a :class:`Trace` of [T, ...].
     """
     import jax
 
     body = functools.partial(rollout_step, mjx_model=mjx_model, cfg=cfg)
     return jax.lax.scan(body, (data, ctrl_state), commands)
+
+
+def init_host(
+    mj_model,
+    spawn,
+    cfg: qd.QuadrupedConfig = DEFAULT_ROBOT,
+    rng: np.random.Generator | None = None,
+    joint_noise: float = 0.02,
+):
+    """Host-side twin of :func:`init` (MuJoCo C, no MJX compile): one robot's data.
+
+    Args:
+        mj_model: from :func:`load_world`.
+        spawn: (x, y, yaw) in m, m, rad.
+        cfg: robot configuration the world was composed with.
+        rng: NumPy generator for the joint jitter (no jitter if None).
+        joint_noise: jitter std (rad).
+
+    Returns:
+        ``(mjx_data, mj_data)``: the MJX copy and the MuJoCo data it came from.
+    """
+    import mujoco
+    from mujoco import mjx
+
+    x, y, yaw = (float(v) for v in spawn)
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_kinematics(mj_model, data)
+    groups = np.zeros(6, np.uint8)
+    groups[TERRAIN_GROUP] = 1
+    geom = np.zeros(1, np.int32)
+    top = 50.0
+    dist = mujoco.mj_ray(
+        mj_model,
+        data,
+        np.array([x, y, top]),
+        np.array([0.0, 0.0, -1.0]),
+        groups,
+        1,
+        -1,
+        geom,
+    )
+    ground = top - dist if geom[0] >= 0 else 0.0
+    joints = qd.nominal_joint_angles(cfg)
+    if rng is not None:
+        joints = joints + joint_noise * rng.standard_normal(qd.NU)
+    data.qpos[0:7] = [x, y, ground + cfg.spawn_height + 0.01, *_yaw_quat(yaw)]
+    data.qpos[7 : 7 + qd.NU] = joints
+    data.ctrl[0 : qd.NU] = qd.nominal_joint_angles(cfg)
+    mujoco.mj_forward(mj_model, data)
+    return mjx.put_data(mj_model, data), data
+
+
+def stack_data(datas):
+    """Stack per-robot pytrees (``mjx.Data``, controller states) along a new axis 0."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *datas)
 
 
 def spawn_array(x: float, y: float, yaw: float):
