@@ -122,6 +122,20 @@ class Light(NamedTuple):
     ambient: object
 
 
+def make_light(
+    direction, colour=(1.0, 1.0, 1.0), intensity=0.75, ambient=0.35
+) -> Light:
+    """A :class:`Light` of float32 arrays (consistent dtypes avoid re-compiles)."""
+    import jax.numpy as jnp
+
+    return Light(
+        direction=jnp.asarray(direction, jnp.float32),
+        colour=jnp.asarray(colour, jnp.float32),
+        intensity=jnp.asarray(intensity, jnp.float32),
+        ambient=jnp.asarray(ambient, jnp.float32),
+    )
+
+
 def default_light() -> Light:
     """A high, slightly warm sun with a moderate ambient term."""
     import jax.numpy as jnp
