@@ -261,9 +261,9 @@ def check_layout(mj_model) -> None:
     require(got == expected, f"world: the robot's sensors must come first, got {got}")
     bad = []
     for g in range(mj_model.ngeom):
-        if mj_model.geom_type[g] in (
-            mujoco.mjtGeom.mjGEOM_CYLINDER,
-            mujoco.mjtGeom.mjGEOM_HFIELD,
+        if int(mj_model.geom_type[g]) in (
+            int(mujoco.mjtGeom.mjGEOM_CYLINDER),
+            int(mujoco.mjtGeom.mjGEOM_HFIELD),
         ):
             bad.append(name(mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}")
     require(
