@@ -32,29 +32,35 @@ POS_ENCODINGS = ("none", "sinusoidal", "learned")
 # --------------------------------------------------------------------------------------
 
 
-def mha_init(
-    key: jax.Array, dim: int, num_heads: int, bias: bool = True, dtype=jnp.float32
-) -> dict:
-    """``torch.nn.MultiheadAttention(dim, num_heads)`` init.
-
-    Returns:
-        ``{"in_proj": {"w": [D, 3D], "b": [3D]}, "out_proj": {"w": [D, D], "b": [D]}}``
-        (columns of ``in_proj`` are ``[q | k | v]``).
-    """
+def mha_spec(dim: int, num_heads: int, bias: bool = True, dtype=jnp.float32) -> dict:
+    """:func:`mha_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
     require(
         dim > 0 and num_heads > 0 and dim % num_heads == 0,
         f"attention dim {dim} must be a positive multiple of num_heads {num_heads}",
     )
-    key_in, key_out = jax.random.split(key)
     # torch: xavier_uniform_ on in_proj_weight [3D, D] -> fan_in D, fan_out 3D.
-    in_proj = {"w": layers.xavier_uniform(key_in, (dim, 3 * dim), dim, 3 * dim, dtype)}
+    xavier = math.sqrt(6.0 / (dim + 3 * dim))
+    in_proj = {"w": layers.Init((dim, 3 * dim), "uniform", xavier, dtype)}
     out_proj = {
-        "w": layers.uniform(key_out, (dim, dim), layers.torch_default_bound(dim), dtype)
+        "w": layers.Init((dim, dim), "uniform", layers.torch_default_bound(dim), dtype)
     }
     if bias:
         in_proj["b"] = jnp.zeros((3 * dim,), dtype)
         out_proj["b"] = jnp.zeros((dim,), dtype)
     return {"in_proj": in_proj, "out_proj": out_proj}
+
+
+def mha_init(
+    key: jax.Array, dim: int, num_heads: int, bias: bool = True, dtype=jnp.float32
+) -> dict:
+    """``torch.nn.MultiheadAttention(dim, num_heads)`` init: ``xavier_uniform`` input
+    projection, default-``Linear`` output weight, zero biases.
+
+    Returns:
+        ``{"in_proj": {"w": [D, 3D], "b": [3D]}, "out_proj": {"w": [D, D], "b": [D]}}``
+        (columns of ``in_proj`` are ``[q | k | v]``).
+    """
+    return layers.materialize(key, mha_spec(dim, num_heads, bias, dtype))
 
 
 def causal_mask(length: int) -> jax.Array:
@@ -189,18 +195,22 @@ class TransformerConfig:
         require(self.max_len >= 1, f"max_len must be >= 1, got {self.max_len}")
 
 
-def block_init(key: jax.Array, cfg: TransformerConfig) -> dict:
-    """One pre-LN block: ``x + MHA(LN(x))`` then ``x + MLP(LN(x))`` (GELU MLP)."""
-    key_attn, key_fc1, key_fc2 = jax.random.split(key, 3)
+def block_spec(cfg: TransformerConfig) -> dict:
+    """:func:`block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
     params = {
         "ln1": layers.layer_norm_init(cfg.dim),
-        "attn": mha_init(key_attn, cfg.dim, cfg.num_heads),
+        "attn": mha_spec(cfg.dim, cfg.num_heads),
     }
     if cfg.mlp_hidden > 0:
         params["ln2"] = layers.layer_norm_init(cfg.dim)
-        params["fc1"] = layers.dense_init(key_fc1, cfg.dim, cfg.mlp_hidden)
-        params["fc2"] = layers.dense_init(key_fc2, cfg.mlp_hidden, cfg.dim)
+        params["fc1"] = layers.dense_spec(cfg.dim, cfg.mlp_hidden)
+        params["fc2"] = layers.dense_spec(cfg.mlp_hidden, cfg.dim)
     return params
+
+
+def block_init(key: jax.Array, cfg: TransformerConfig) -> dict:
+    """One pre-LN block: ``x + MHA(LN(x))`` then ``x + MLP(LN(x))`` (GELU MLP)."""
+    return layers.materialize(key, block_spec(cfg))
 
 
 def block_apply(
@@ -217,18 +227,23 @@ def block_apply(
 
 
 def transformer_init(key: jax.Array, cfg: TransformerConfig) -> dict:
-    """Initialises the transformer.
+    """Initialises the transformer (one flat draw per distribution, see
+    :func:`mpjax.nn.layers.materialize`).
 
     Returns:
         ``{"blocks": {"0": block, ...}, "ln_f" (if final_norm), "pos" [max_len, D]
-        (if learned)}``.
+        (if learned, ``N(0, 0.02^2)``)}``.
     """
-    key_pos, *block_keys = jax.random.split(key, 1 + cfg.num_layers)
-    params = {"blocks": {str(i): block_init(k, cfg) for i, k in enumerate(block_keys)}}
+    return layers.materialize(key, transformer_spec(cfg))
+
+
+def transformer_spec(cfg: TransformerConfig) -> dict:
+    """:func:`transformer_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    params = {"blocks": {str(i): block_spec(cfg) for i in range(cfg.num_layers)}}
     if cfg.final_norm:
         params["ln_f"] = layers.layer_norm_init(cfg.dim)
     if cfg.pos_encoding == "learned":
-        params["pos"] = 0.02 * jax.random.normal(key_pos, (cfg.max_len, cfg.dim))
+        params["pos"] = layers.Init((cfg.max_len, cfg.dim), "normal", 0.02)
     return params
 
 

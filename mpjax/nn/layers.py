@@ -18,9 +18,11 @@ Conventions (fixed for the whole package):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -77,9 +79,83 @@ def xavier_uniform(
     return uniform(key, shape, math.sqrt(6.0 / (fan_in + fan_out)), dtype)
 
 
+@dataclasses.dataclass(frozen=True)
+class Init:
+    """A deferred random leaf of a parameter tree: ``scale * N(0, 1)``
+    (``kind="normal"``) or ``U(-scale, scale)`` (``kind="uniform"``) of ``shape``.
+
+    Model inits build trees of these (``*_spec`` functions) and :func:`materialize`
+    samples them all at once.
+    """
+
+    shape: tuple[int, ...]
+    kind: str
+    scale: float
+    dtype: Any = jnp.float32
+
+
+def _is_init(leaf) -> bool:
+    return isinstance(leaf, Init)
+
+
+def materialize(key: jax.Array, tree: Any) -> Any:
+    """Samples every :class:`Init` leaf of ``tree``; other leaves pass through.
+
+    All normal leaves come from ONE flat ``jax.random.normal`` draw and all uniform
+    leaves from ONE flat ``jax.random.uniform`` draw, sliced and reshaped in tree order.
+    Drawing per leaf costs one RNG compile per distinct shape (threefry: ~40 s for a
+    tiny ResNet on a busy CPU); two flat draws compile in a few seconds.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree, is_leaf=_is_init)
+    specs = [leaf for leaf in leaves if _is_init(leaf)]
+    for spec in specs:
+        require(
+            spec.kind in ("normal", "uniform"),
+            f"Init kind must be 'normal' or 'uniform', got {spec.kind!r}",
+        )
+    key_normal, key_uniform = jax.random.split(key)
+    flat = {}
+    for kind, kind_key in (("normal", key_normal), ("uniform", key_uniform)):
+        total = sum(math.prod(s.shape) for s in specs if s.kind == kind)
+        if total:
+            if kind == "normal":
+                flat[kind] = jax.random.normal(kind_key, (total,), jnp.float32)
+            else:
+                flat[kind] = jax.random.uniform(
+                    kind_key, (total,), jnp.float32, minval=-1.0, maxval=1.0
+                )
+    offsets = {"normal": 0, "uniform": 0}
+    out = []
+    for leaf in leaves:
+        if not _is_init(leaf):
+            out.append(leaf)
+            continue
+        size = math.prod(leaf.shape)
+        start = offsets[leaf.kind]
+        offsets[leaf.kind] = start + size
+        values = lax.slice(flat[leaf.kind], (start,), (start + size,))
+        out.append((leaf.scale * values).reshape(leaf.shape).astype(leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
 # --------------------------------------------------------------------------------------
 # Dense
 # --------------------------------------------------------------------------------------
+
+
+def dense_spec(
+    in_features: int, out_features: int, bias: bool = True, dtype=jnp.float32
+) -> dict:
+    """:func:`dense_init` as a tree of deferred :class:`Init` leaves."""
+    require(
+        in_features > 0 and out_features > 0,
+        f"dense sizes must be positive, got in={in_features}, out={out_features}",
+    )
+    bound = torch_default_bound(in_features)
+    params = {"w": Init((in_features, out_features), "uniform", bound, dtype)}
+    if bias:
+        params["b"] = Init((out_features,), "uniform", bound, dtype)
+    return params
 
 
 def dense_init(
@@ -89,21 +165,12 @@ def dense_init(
     bias: bool = True,
     dtype=jnp.float32,
 ) -> dict:
-    """``torch.nn.Linear`` default init.
+    """``torch.nn.Linear`` default init: ``U(±1/sqrt(in))`` for weight and bias.
 
     Returns:
         ``{"w": [in, out]}`` plus ``"b": [out]`` when ``bias``.
     """
-    require(
-        in_features > 0 and out_features > 0,
-        f"dense sizes must be positive, got in={in_features}, out={out_features}",
-    )
-    key_w, key_b = jax.random.split(key)
-    bound = torch_default_bound(in_features)
-    params = {"w": uniform(key_w, (in_features, out_features), bound, dtype)}
-    if bias:
-        params["b"] = uniform(key_b, (out_features,), bound, dtype)
-    return params
+    return materialize(key, dense_spec(in_features, out_features, bias, dtype))
 
 
 def dense(params: dict, x: jax.Array) -> jax.Array:
@@ -149,6 +216,44 @@ def _conv_padding(padding: Padding) -> str | list[tuple[int, int]]:
     return [(ph, ph), (pw, pw)]
 
 
+def _check_conv(kind, in_channels, out_channels, kernel_size, init):
+    kh, kw = _pair(kernel_size, "kernel_size")
+    require(
+        in_channels > 0 and out_channels > 0 and kh > 0 and kw > 0,
+        f"{kind} sizes must be positive, got in={in_channels}, out={out_channels}, "
+        f"kernel={(kh, kw)}",
+    )
+    require(
+        init in ("torch_default", "kaiming_normal_fan_out"),
+        f"conv init must be 'torch_default' or 'kaiming_normal_fan_out', got {init!r}",
+    )
+    return kh, kw
+
+
+def conv2d_spec(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int | tuple[int, int],
+    bias: bool = True,
+    init: str = "torch_default",
+    dtype=jnp.float32,
+) -> dict:
+    """:func:`conv2d_init` as a tree of deferred :class:`Init` leaves."""
+    kh, kw = _check_conv("conv", in_channels, out_channels, kernel_size, init)
+    shape = (kh, kw, in_channels, out_channels)
+    if init == "torch_default":
+        bound = torch_default_bound(kh * kw * in_channels)
+        params = {"w": Init(shape, "uniform", bound, dtype)}
+        if bias:
+            params["b"] = Init((out_channels,), "uniform", bound, dtype)
+    else:
+        std = math.sqrt(2.0 / (kh * kw * out_channels))
+        params = {"w": Init(shape, "normal", std, dtype)}
+        if bias:
+            params["b"] = jnp.zeros((out_channels,), dtype)
+    return params
+
+
 def conv2d_init(
     key: jax.Array,
     in_channels: int,
@@ -158,34 +263,15 @@ def conv2d_init(
     init: str = "torch_default",
     dtype=jnp.float32,
 ) -> dict:
-    """``torch.nn.Conv2d`` init (``init="torch_default"``) or torchvision's ResNet init
-    (``init="kaiming_normal_fan_out"``, bias zero).
+    """``torch.nn.Conv2d`` init (``init="torch_default"``: weight and bias
+    ``U(±1/sqrt(kh kw in))``) or torchvision's ResNet init
+    (``init="kaiming_normal_fan_out"``: ``N(0, 2 / (kh kw out))``, bias zero).
 
     Returns:
         ``{"w": [kh, kw, in, out]}`` plus ``"b": [out]`` when ``bias``.
     """
-    kh, kw = _pair(kernel_size, "kernel_size")
-    require(
-        in_channels > 0 and out_channels > 0 and kh > 0 and kw > 0,
-        f"conv sizes must be positive, got in={in_channels}, out={out_channels}, "
-        f"kernel={(kh, kw)}",
-    )
-    require(
-        init in ("torch_default", "kaiming_normal_fan_out"),
-        f"conv init must be 'torch_default' or 'kaiming_normal_fan_out', got {init!r}",
-    )
-    key_w, key_b = jax.random.split(key)
-    shape = (kh, kw, in_channels, out_channels)
-    bound = torch_default_bound(kh * kw * in_channels)
-    if init == "torch_default":
-        params = {"w": uniform(key_w, shape, bound, dtype)}
-        if bias:
-            params["b"] = uniform(key_b, (out_channels,), bound, dtype)
-    else:
-        params = {"w": kaiming_normal_fan_out(key_w, shape, dtype)}
-        if bias:
-            params["b"] = jnp.zeros((out_channels,), dtype)
-    return params
+    spec = conv2d_spec(in_channels, out_channels, kernel_size, bias, init, dtype)
+    return materialize(key, spec)
 
 
 def conv2d(
@@ -225,6 +311,30 @@ def conv2d(
     return y
 
 
+def conv_transpose2d_spec(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int | tuple[int, int],
+    bias: bool = True,
+    init: str = "torch_default",
+    dtype=jnp.float32,
+) -> dict:
+    """:func:`conv_transpose2d_init` as a tree of deferred :class:`Init` leaves."""
+    kh, kw = _check_conv("conv-transpose", in_channels, out_channels, kernel_size, init)
+    shape = (kh, kw, in_channels, out_channels)
+    if init == "torch_default":
+        bound = torch_default_bound(kh * kw * out_channels)
+        params = {"w": Init(shape, "uniform", bound, dtype)}
+        if bias:
+            params["b"] = Init((out_channels,), "uniform", bound, dtype)
+    else:
+        std = math.sqrt(2.0 / (kh * kw * in_channels))
+        params = {"w": Init(shape, "normal", std, dtype)}
+        if bias:
+            params["b"] = jnp.zeros((out_channels,), dtype)
+    return params
+
+
 def conv_transpose2d_init(
     key: jax.Array,
     in_channels: int,
@@ -245,29 +355,10 @@ def conv_transpose2d_init(
     Returns:
         ``{"w": [kh, kw, in, out]}`` plus ``"b": [out]`` when ``bias``.
     """
-    kh, kw = _pair(kernel_size, "kernel_size")
-    require(
-        in_channels > 0 and out_channels > 0 and kh > 0 and kw > 0,
-        f"conv-transpose sizes must be positive, got in={in_channels}, "
-        f"out={out_channels}, kernel={(kh, kw)}",
+    spec = conv_transpose2d_spec(
+        in_channels, out_channels, kernel_size, bias, init, dtype
     )
-    require(
-        init in ("torch_default", "kaiming_normal_fan_out"),
-        f"conv init must be 'torch_default' or 'kaiming_normal_fan_out', got {init!r}",
-    )
-    key_w, key_b = jax.random.split(key)
-    shape = (kh, kw, in_channels, out_channels)
-    if init == "torch_default":
-        bound = torch_default_bound(kh * kw * out_channels)
-        params = {"w": uniform(key_w, shape, bound, dtype)}
-        if bias:
-            params["b"] = uniform(key_b, (out_channels,), bound, dtype)
-    else:
-        std = math.sqrt(2.0 / (kh * kw * in_channels))
-        params = {"w": std * jax.random.normal(key_w, shape, dtype)}
-        if bias:
-            params["b"] = jnp.zeros((out_channels,), dtype)
-    return params
+    return materialize(key, spec)
 
 
 def conv_transpose2d(

@@ -123,16 +123,16 @@ def latent_shape(cfg: ResNetConfig, height: int, width: int) -> tuple[int, int, 
     return height // factor, width // factor, cfg.latent_channels
 
 
-def _conv_init(key, cfg: ResNetConfig, cin: int, cout: int, k: int) -> dict:
+def _conv_spec(cfg: ResNetConfig, cin: int, cout: int, k: int) -> dict:
     init = "kaiming_normal_fan_out" if cfg.init == "torchvision" else "torch_default"
-    return layers.conv2d_init(key, cin, cout, k, bias=False, init=init)
+    return layers.conv2d_spec(cin, cout, k, bias=False, init=init)
 
 
-def _tconv_init(
-    key, cfg: ResNetConfig, cin: int, cout: int, k: int, bias: bool = False
+def _tconv_spec(
+    cfg: ResNetConfig, cin: int, cout: int, k: int, bias: bool = False
 ) -> dict:
     init = "kaiming_normal_fan_out" if cfg.init == "torchvision" else "torch_default"
-    return layers.conv_transpose2d_init(key, cin, cout, k, bias=bias, init=init)
+    return layers.conv_transpose2d_spec(cin, cout, k, bias=bias, init=init)
 
 
 def _bn_init(channels: int, zero_scale: bool = False):
@@ -153,6 +153,25 @@ def _bn(params, state, x, cfg: ResNetConfig, train: bool):
 # --------------------------------------------------------------------------------------
 
 
+def basic_block_spec(
+    cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
+) -> tuple[dict, dict]:
+    """:func:`basic_block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    params, state = {}, {}
+    params["conv1"] = _conv_spec(cfg, in_channels, out_channels, 3)
+    params["bn1"], state["bn1"] = _bn_init(out_channels)
+    params["conv2"] = _conv_spec(cfg, out_channels, out_channels, 3)
+    params["bn2"], state["bn2"] = _bn_init(out_channels, cfg.zero_init_residual)
+    if stride != 1 or in_channels != out_channels:
+        bn_params, bn_state = _bn_init(out_channels)
+        params["downsample"] = {
+            "conv": _conv_spec(cfg, in_channels, out_channels, 1),
+            "bn": bn_params,
+        }
+        state["downsample"] = {"bn": bn_state}
+    return params, state
+
+
 def basic_block_init(
     key: jax.Array, cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
 ) -> tuple[dict, dict]:
@@ -164,20 +183,8 @@ def basic_block_init(
     Returns:
         ``(params, state)``.
     """
-    keys = jax.random.split(key, 3)
-    params, state = {}, {}
-    params["conv1"] = _conv_init(keys[0], cfg, in_channels, out_channels, 3)
-    params["bn1"], state["bn1"] = _bn_init(out_channels)
-    params["conv2"] = _conv_init(keys[1], cfg, out_channels, out_channels, 3)
-    params["bn2"], state["bn2"] = _bn_init(out_channels, cfg.zero_init_residual)
-    if stride != 1 or in_channels != out_channels:
-        bn_params, bn_state = _bn_init(out_channels)
-        params["downsample"] = {
-            "conv": _conv_init(keys[2], cfg, in_channels, out_channels, 1),
-            "bn": bn_params,
-        }
-        state["downsample"] = {"bn": bn_state}
-    return params, state
+    params, state = basic_block_spec(cfg, in_channels, out_channels, stride)
+    return layers.materialize(key, params), state
 
 
 def basic_block_apply(
@@ -226,25 +233,27 @@ def _stage_plan(cfg: ResNetConfig) -> list[tuple[str, int, int, int, int]]:
 
 
 def init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
-    """Initialises the encoder.
+    """Initialises the encoder (all random leaves from one flat draw per distribution,
+    see :func:`mpjax.nn.layers.materialize`).
 
     Returns:
         ``(params, state)``: params
         ``{"conv1", "bn1", "layer1": {"0": block, ...}, ...}`` and the matching
         BatchNorm running statistics.
     """
-    plan = _stage_plan(cfg)
-    key_stem, *block_keys = jax.random.split(key, 1 + len(plan))
+    params, state = spec(cfg)
+    return layers.materialize(key, params), state
+
+
+def spec(cfg: ResNetConfig) -> tuple[dict, dict]:
+    """:func:`init` with deferred :class:`~mpjax.nn.layers.Init` leaves: compose it
+    into a larger model's spec tree and call ``layers.materialize`` once."""
     stem_kernel = 7 if cfg.stem == "imagenet" else 3
-    params = {
-        "conv1": _conv_init(key_stem, cfg, cfg.in_channels, cfg.widths[0], stem_kernel)
-    }
+    params = {"conv1": _conv_spec(cfg, cfg.in_channels, cfg.widths[0], stem_kernel)}
     state = {}
     params["bn1"], state["bn1"] = _bn_init(cfg.widths[0])
-    for block_key, (name, block, cin, cout, stride) in zip(
-        block_keys, plan, strict=True
-    ):
-        block_params, block_state = basic_block_init(block_key, cfg, cin, cout, stride)
+    for name, block, cin, cout, stride in _stage_plan(cfg):
+        block_params, block_state = basic_block_spec(cfg, cin, cout, stride)
         params.setdefault(name, {})[str(block)] = block_params
         state.setdefault(name, {})[str(block)] = block_state
     return params, state
@@ -294,6 +303,31 @@ def apply(
 # --------------------------------------------------------------------------------------
 
 
+def up_block_spec(
+    cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
+) -> tuple[dict, dict]:
+    """:func:`up_block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    require(stride in (1, 2), f"up-block stride must be 1 or 2, got {stride}")
+    params, state = {}, {}
+    params["conv1"] = _conv_spec(cfg, in_channels, in_channels, 3)
+    params["bn1"], state["bn1"] = _bn_init(in_channels)
+    if stride == 2:
+        params["conv2"] = _tconv_spec(cfg, in_channels, out_channels, 3)
+    else:
+        params["conv2"] = _conv_spec(cfg, in_channels, out_channels, 3)
+    params["bn2"], state["bn2"] = _bn_init(out_channels, cfg.zero_init_residual)
+    if stride != 1 or in_channels != out_channels:
+        bn_params, bn_state = _bn_init(out_channels)
+        conv = (
+            _tconv_spec(cfg, in_channels, out_channels, 1)
+            if stride == 2
+            else _conv_spec(cfg, in_channels, out_channels, 1)
+        )
+        params["upsample"] = {"conv": conv, "bn": bn_params}
+        state["upsample"] = {"bn": bn_state}
+    return params, state
+
+
 def up_block_init(
     key: jax.Array, cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
 ) -> tuple[dict, dict]:
@@ -307,26 +341,8 @@ def up_block_init(
     Returns:
         ``(params, state)``.
     """
-    require(stride in (1, 2), f"up-block stride must be 1 or 2, got {stride}")
-    keys = jax.random.split(key, 3)
-    params, state = {}, {}
-    params["conv1"] = _conv_init(keys[0], cfg, in_channels, in_channels, 3)
-    params["bn1"], state["bn1"] = _bn_init(in_channels)
-    if stride == 2:
-        params["conv2"] = _tconv_init(keys[1], cfg, in_channels, out_channels, 3)
-    else:
-        params["conv2"] = _conv_init(keys[1], cfg, in_channels, out_channels, 3)
-    params["bn2"], state["bn2"] = _bn_init(out_channels, cfg.zero_init_residual)
-    if stride != 1 or in_channels != out_channels:
-        bn_params, bn_state = _bn_init(out_channels)
-        conv = (
-            _tconv_init(keys[2], cfg, in_channels, out_channels, 1)
-            if stride == 2
-            else _conv_init(keys[2], cfg, in_channels, out_channels, 1)
-        )
-        params["upsample"] = {"conv": conv, "bn": bn_params}
-        state["upsample"] = {"bn": bn_state}
-    return params, state
+    params, state = up_block_spec(cfg, in_channels, out_channels, stride)
+    return layers.materialize(key, params), state
 
 
 def up_block_apply(
@@ -374,35 +390,36 @@ def _decoder_plan(cfg: ResNetConfig) -> list[tuple[str, int, int, int, int]]:
 
 
 def decoder_init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
-    """Initialises the decoder mirroring the encoder of ``cfg``.
+    """Initialises the decoder mirroring the encoder of ``cfg`` (one flat draw per
+    distribution, see :func:`mpjax.nn.layers.materialize`).
 
     Returns:
         ``(params, state)`` with keys ``"layer{num_stages}" ... "layer1"`` (up-blocks),
         ``"unpool"`` (``{"conv", "bn"}``, imagenet stem only) and ``"head"`` (the output
         transposed conv, with bias).
     """
-    plan = _decoder_plan(cfg)
-    key_unpool, key_head, *block_keys = jax.random.split(key, 2 + len(plan))
+    params, state = decoder_spec(cfg)
+    return layers.materialize(key, params), state
+
+
+def decoder_spec(cfg: ResNetConfig) -> tuple[dict, dict]:
+    """:func:`decoder_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
     params, state = {}, {}
-    for block_key, (name, block, cin, cout, stride) in zip(
-        block_keys, plan, strict=True
-    ):
-        block_params, block_state = up_block_init(block_key, cfg, cin, cout, stride)
+    for name, block, cin, cout, stride in _decoder_plan(cfg):
+        block_params, block_state = up_block_spec(cfg, cin, cout, stride)
         params.setdefault(name, {})[str(block)] = block_params
         state.setdefault(name, {})[str(block)] = block_state
     stem_width = cfg.widths[0]
     if cfg.stem == "imagenet":
         bn_params, bn_state = _bn_init(stem_width)
         params["unpool"] = {
-            "conv": _tconv_init(key_unpool, cfg, stem_width, stem_width, 3),
+            "conv": _tconv_spec(cfg, stem_width, stem_width, 3),
             "bn": bn_params,
         }
         state["unpool"] = {"bn": bn_state}
-        params["head"] = _tconv_init(
-            key_head, cfg, stem_width, cfg.in_channels, 7, bias=True
-        )
+        params["head"] = _tconv_spec(cfg, stem_width, cfg.in_channels, 7, bias=True)
     else:
-        params["head"] = _conv_init(key_head, cfg, stem_width, cfg.in_channels, 3)
+        params["head"] = _conv_spec(cfg, stem_width, cfg.in_channels, 3)
         params["head"]["b"] = jnp.zeros((cfg.in_channels,), jnp.float32)
     return params, state
 

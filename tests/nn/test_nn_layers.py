@@ -1,5 +1,7 @@
 """Layer parity with float64 NumPy references (explicit-loop definitions)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import nn_np_reference as ref_np
@@ -147,16 +149,13 @@ def test_dense_and_torch_default_init_bounds():
         layers.dense(params, jnp.asarray(x, jnp.float32)), ref, rtol=RTOL, atol=ATOL
     )
 
-    @jax.jit
-    def all_inits(key):  # one compile for every initialiser
-        keys = jax.random.split(key, 4)
-        return (
-            layers.dense_init(keys[0], 50, 7),
-            layers.conv2d_init(keys[1], 8, 16, 3),
-            layers.conv_transpose2d_init(keys[2], 16, 8, 3),
-            layers.conv2d_init(keys[3], 64, 128, 3, init="kaiming_normal_fan_out"),
-        )
-
+    specs = (  # one materialize: two flat RNG draws for all four layers
+        layers.dense_spec(50, 7),
+        layers.conv2d_spec(8, 16, 3),
+        layers.conv_transpose2d_spec(16, 8, 3),
+        layers.conv2d_spec(64, 128, 3, init="kaiming_normal_fan_out"),
+    )
+    all_inits = jax.jit(functools.partial(layers.materialize, tree=specs))
     dense, conv, tconv, normal = all_inits(_key(0))
     bound = 1 / np.sqrt(50)
     for leaf in (dense["w"], dense["b"]):

@@ -209,3 +209,29 @@ def test_bfloat16_activations_follow_float32(tiny_model):
     z16, _ = APPLY(params, state, x.astype(jnp.bfloat16), cfg=TINY, train=False)
     assert z16.dtype == jnp.bfloat16
     np.testing.assert_allclose(np.asarray(z16, np.float32), z32, rtol=0.1, atol=0.1)
+
+
+def test_default_init_statistics_match_torchvision():
+    """One-flat-draw init: every conv kernel is N(0, 2 / (kh kw out)) (torchvision's
+    kaiming_normal fan_out), leaves are independent, BN starts at scale 1 / bias 0."""
+    cfg = resnet.ResNetConfig()
+    params, state = jax.jit(resnet.init, static_argnums=1)(_key(7), cfg)
+    flat = {
+        jax.tree_util.keystr(p): np.asarray(v)
+        for p, v in jax.tree_util.tree_flatten_with_path(params)[0]
+    }
+    convs = {k: v for k, v in flat.items() if k.endswith("['w']")}
+    assert len(convs) == 1 + 2 * 4 + 1  # stem, 4 blocks x 2 convs, 1 downsample
+    for name, w in convs.items():
+        kh, kw, _, out = w.shape
+        np.testing.assert_allclose(
+            w.std(), np.sqrt(2 / (kh * kw * out)), rtol=0.1, err_msg=name
+        )
+        assert abs(w.mean()) < 0.1 * w.std(), name
+    a = convs["['layer1']['0']['conv1']['w']"].ravel()
+    b = convs["['layer1']['1']['conv1']['w']"].ravel()
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.05
+    for name, v in flat.items():
+        if "bn" in name:
+            np.testing.assert_array_equal(v, 1.0 if "scale" in name else 0.0)
+    assert float(state["layer2"]["0"]["downsample"]["bn"]["var"][0]) == 1.0
