@@ -1,7 +1,7 @@
 """Steady-state PI training throughput per variant vs a PyTorch rate-based reference.
 
-    python benchmarks/pi_train.py            # full: hidden 256, 3600 cells, batch 200, T 20
-    python benchmarks/pi_train.py --smoke    # CPU check in about a minute
+    python benchmarks/pi_train.py          # hidden 256, 3600 cells, batch 200, T 20
+    python benchmarks/pi_train.py --smoke  # CPU check in about a minute
 
 Each JAX case jits a chunk of ``--chunk`` training steps (trajectory sampling on device,
 place code, forward, backward, Adam) with donated state; compile time is measured apart
@@ -10,13 +10,13 @@ place code, forward, backward, Adam) with donated state; compile time is measure
 encoder, ReLU ``nn.RNN`` without bias, linear decoder, CE to the place code +
 lambda ||W_rec||^2, Adam; trajectories and place codes generated on the same device with
 torch ops) runs in the same process. Prints a markdown table with the device, and a
-roofline estimate (matmul FLOPs and the bytes of the ``[B, T, n_p]`` elementwise passes).
+roofline estimate (matmul FLOPs and the bytes of the ``[B, T, n_p]`` elementwise
+passes).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import statistics
 import sys
@@ -47,12 +47,18 @@ def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0):
         jax.block_until_ready((state, metrics))
         times.append(time.perf_counter() - t0)
     per_step = statistics.median(times) / chunk
-    return dict(compile_s=compile_s, step_ms=1e3 * per_step, steps_per_s=1.0 / per_step,
-                loss=float(metrics["loss"]))
+    return dict(
+        compile_s=compile_s,
+        step_ms=1e3 * per_step,
+        steps_per_s=1.0 / per_step,
+        loss=float(metrics["loss"]),
+    )
 
 
-def torch_reference(n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device):
-    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data generated on device."""
+def torch_reference(
+    n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device
+):
+    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device."""
     import torch
 
     torch.manual_seed(0)
@@ -75,7 +81,9 @@ def torch_reference(n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat
 
     def place_code(pos):  # [..., 2] -> [..., n_p], clip convention
         d2 = ((pos[..., None, :] - centres) ** 2).sum(-1)
-        u = torch.softmax(-d2 / (2 * 0.06**2), -1) - torch.softmax(-d2 / (2 * 0.12**2), -1)
+        u = torch.softmax(-d2 / (2 * 0.06**2), -1) - torch.softmax(
+            -d2 / (2 * 0.12**2), -1
+        )
         u = u.clamp_min(0)
         return u / u.sum(-1, keepdim=True)
 
@@ -83,15 +91,26 @@ def torch_reference(n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat
         half, bound, dt = 0.6, 0.6 - 1e-4, 0.1
         pos = (torch.rand(batch, 2, device=dev) - 0.5) * 2 * bound
         head = torch.rand(batch, device=dev) * 2 * math.pi
-        speed = 0.18 * torch.sqrt(-2 * torch.log1p(-torch.rand(n_steps, batch, device=dev)))
+        speed = 0.18 * torch.sqrt(
+            -2 * torch.log1p(-torch.rand(n_steps, batch, device=dev))
+        )
         omega = 2.304 * torch.randn(n_steps, batch, device=dev)
         positions, velocities = [pos], []
         normals = torch.arange(4, device=dev) * (math.pi / 2)
         for t in range(n_steps):
-            dists = torch.stack([half - pos[:, 0], half - pos[:, 1], half + pos[:, 0],
-                                 half + pos[:, 1]], -1)
+            dists = torch.stack(
+                [
+                    half - pos[:, 0],
+                    half - pos[:, 1],
+                    half + pos[:, 0],
+                    half + pos[:, 1],
+                ],
+                -1,
+            )
             d, idx = dists.min(-1)
-            to_wall = torch.remainder(head - normals[idx] + math.pi, 2 * math.pi) - math.pi
+            to_wall = (
+                torch.remainder(head - normals[idx] + math.pi, 2 * math.pi) - math.pi
+            )
             near = (d < 0.03) & (to_wall.abs() < math.pi / 2)
             side_ = torch.where(to_wall >= 0, 1.0, -1.0)
             turn = torch.where(near, side_ * (math.pi / 2 - to_wall.abs()), 0.0)
@@ -99,8 +118,13 @@ def torch_reference(n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat
             direction = head + turn
             unit = torch.stack([torch.cos(direction), torch.sin(direction)], -1)
             room = torch.where(unit > 0, bound - pos, bound + pos).clamp_min(0)
-            cap = torch.where(unit.abs() > 1e-12, room / unit.abs().clamp_min(1e-12),
-                              torch.inf).min(-1).values
+            cap = (
+                torch.where(
+                    unit.abs() > 1e-12, room / unit.abs().clamp_min(1e-12), torch.inf
+                )
+                .min(-1)
+                .values
+            )
             step = torch.minimum(s * dt, cap)[:, None] * unit
             pos = pos + step
             head = direction + dt * omega[t]
@@ -159,11 +183,14 @@ def main(argv=None) -> int:
     parser.add_argument("--place-cells", type=int, default=3600)
     parser.add_argument("--batch", type=int, default=200)
     parser.add_argument("--steps", type=int, default=20, help="trajectory length T")
-    parser.add_argument("--chunk", type=int, default=200, help="training steps per chunk")
+    parser.add_argument(
+        "--chunk", type=int, default=200, help="training steps per chunk"
+    )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--variants", default="rate,spike,spike-lt,spike-am,brain")
     parser.add_argument(
-        "--unroll", default="20,1",
+        "--unroll",
+        default="20,1",
         help="comma list of scan unrolls; all variants get the first, brain gets all",
     )
     parser.add_argument("--bf16", action="store_true", help="also time a bf16 decoder")
@@ -182,12 +209,16 @@ def main(argv=None) -> int:
     unrolls = [int(u) for u in args.unroll.split(",")]
     rows = []
     for variant in args.variants.split(","):
-        cases = [(u, "float32") for u in (unrolls if variant == "brain" else unrolls[:1])]
+        cases = [
+            (u, "float32") for u in (unrolls if variant == "brain" else unrolls[:1])
+        ]
         if variant == "brain" and args.bf16:
             cases.append((unrolls[0], "bfloat16"))
         for unroll, dtype in cases:
             cfg = PIConfig(
-                n_hidden=args.hidden, n_place=args.place_cells, unroll=unroll,
+                n_hidden=args.hidden,
+                n_place=args.place_cells,
+                unroll=unroll,
                 decoder_dtype=dtype,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
@@ -201,16 +232,30 @@ def main(argv=None) -> int:
         except ImportError:
             print("# torch not installed: no PyTorch reference", file=sys.stderr)
         else:
-            tdev = "cuda" if torch.cuda.is_available() and device.platform == "gpu" else "cpu"
+            tdev = (
+                "cuda"
+                if torch.cuda.is_available() and device.platform == "gpu"
+                else "cpu"
+            )
             if tdev == "cpu":  # 2 busy cores: more threads oversubscribe (10x slower)
                 torch.set_num_threads(1)
             torch_row = torch_reference(
-                args.hidden, args.place_cells, args.batch, args.steps, args.repeats,
-                max(5, args.chunk // 4), tdev,
+                args.hidden,
+                args.place_cells,
+                args.batch,
+                args.steps,
+                args.repeats,
+                max(5, args.chunk // 4),
+                tdev,
             )
             threads = f", {torch.get_num_threads()} thread(s)" if tdev == "cpu" else ""
-            rows.append((f"PyTorch {torch.__version__} rate reference ({tdev}{threads}, eager)",
-                         dict(compile_s=float("nan"), **torch_row)))
+            rows.append(
+                (
+                    f"PyTorch {torch.__version__} rate reference "
+                    f"({tdev}{threads}, eager)",
+                    dict(compile_s=float("nan"), **torch_row),
+                )
+            )
     flops, bytes_ = roofline(args.hidden, args.place_cells, args.batch, args.steps)
     print(
         f"\nDevice: {device.device_kind} ({device.platform}), jax {jax.__version__}; "
@@ -218,21 +263,30 @@ def main(argv=None) -> int:
         f"T {args.steps}, {args.chunk} steps per chunk, median of {args.repeats}; "
         f"{time.strftime('%Y-%m-%d')}\n"
     )
-    print("Compile 0.0 s = the program compiled for an earlier variant was reused (the "
-          "variants differ only by hparam data).\n")
-    print("| case | compile (s) | ms / step | steps / s | vs PyTorch | TFLOP/s (matmul) |")
+    print(
+        "Compile 0.0 s = the program compiled for an earlier variant was reused (the "
+        "variants differ only by hparam data).\n"
+    )
+    print(
+        "| case | compile (s) | ms / step | steps / s | vs PyTorch | TFLOP/s (matmul) |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     for name, r in rows:
-        ratio = (r["steps_per_s"] / torch_row["steps_per_s"]) if torch_row else float("nan")
+        ratio = (
+            (r["steps_per_s"] / torch_row["steps_per_s"]) if torch_row else float("nan")
+        )
         tflops = flops * r["steps_per_s"] / 1e12
-        print(f"| {name} | {r['compile_s']:.1f} | {r['step_ms']:.3f} | "
-              f"{r['steps_per_s']:.0f} | {ratio:.1f}x | {tflops:.1f} |")
+        print(
+            f"| {name} | {r['compile_s']:.1f} | {r['step_ms']:.3f} | "
+            f"{r['steps_per_s']:.0f} | {ratio:.1f}x | {tflops:.1f} |"
+        )
     print(
         f"\nPer step: {flops / 1e9:.1f} GFLOP of matmuls and ~{bytes_ / 1e6:.0f} MB of "
         "elementwise [B, T, n_p] traffic. On an H100 SXM (~3.35 TB/s HBM, ~400 dense "
         "TF32 TFLOP/s) that bounds a step at about "
         f"{1e3 * (bytes_ / 3.35e12 + flops / 4e14):.3f} ms "
-        f"(~{1 / (bytes_ / 3.35e12 + flops / 4e14):.0f} steps/s): the step is memory-bound "
+        f"(~{1 / (bytes_ / 3.35e12 + flops / 4e14):.0f} steps/s): "
+        "the step is memory-bound "
         "on the place-code / softmax passes, and the 20 sequential recurrent steps add "
         "latency (kernel launches) on top."
     )

@@ -1,9 +1,9 @@
 """``mpjax quickstart``: a small end-to-end run on CPU in a few minutes.
 
-Stage 1 (path integration): pretrains a small brain-inspired and a small rate-based PI on
-simulated rodent trajectories (paper hyperparameters per variant, reduced sizes), evaluates
-both on fresh trajectories, prints a comparison table and writes, under ``--out``
-(default ``./mpjax-quickstart/``)::
+Stage 1 (path integration): pretrains a small brain-inspired and a small rate-based PI
+on simulated rodent trajectories (paper hyperparameters per variant, reduced sizes),
+evaluates both on fresh trajectories, prints a comparison table and writes, under
+``--out`` (default ``./mpjax-quickstart/``)::
 
     pi/brain/  pi/rate/     config.json, checkpoint.npz, metrics.csv, eval.json,
                             ratemaps.png, trajectories.png, training.png
@@ -56,7 +56,8 @@ def pi_stage(out: Path, smoke: bool = False, progress: bool = True, log=print) -
         run_dir = out / "pi" / variant
         resume = (run_dir / "checkpoint.npz").is_file()
         log(
-            f"[pi] {variant}: hidden {size['n_hidden']}, {size['n_place']} place cells, "
+            f"[pi] {variant}: hidden {size['n_hidden']}, "
+            f"{size['n_place']} place cells, "
             f"{size['steps']} steps of {size['batch_size']} trajectories -> {run_dir}"
         )
         t0 = time.perf_counter()
@@ -122,7 +123,8 @@ def format_table(results: dict) -> str:
     for variant, r in results.items():
         lines.append(
             f"| {variant} | {r['steps']} | {r['test_error_cm']:.2f} | "
-            f"{r['decoding_floor_cm']:.2f} | {r['final_kl']:.3f} | {r['spike_rate']:.3f} | "
+            f"{r['decoding_floor_cm']:.2f} | {r['final_kl']:.3f} | "
+            f"{r['spike_rate']:.3f} | "
             f"{fmt(r['gridness_hexagonal_mean'])} | {fmt(r['gridness_square_mean'])} | "
             f"{r['train_wall_s']:.0f} |"
         )
@@ -136,8 +138,10 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = pi_stage(out, smoke=args.smoke, progress=not args.no_progress)
     table = format_table(results)
-    print("\nPath-integration pretraining (small sizes; paper: hidden 256, 3600 cells, "
-          "500k steps)\n")
+    print(
+        "\nPath-integration pretraining (small sizes; paper: hidden 256, 3600 cells, "
+        "500k steps)\n"
+    )
     print(table)
     atomic_write_json(out / "eval.json", {"pi": results})
     print(f"\nfigures and eval.json in {out}/")

@@ -3,13 +3,13 @@
 For a position ``x`` and centres ``c_i`` (``n_p`` of them on a ``sqrt(n_p) x sqrt(n_p)``
 lattice):
 
-    u_i = softmax_i(-|x - c_i|^2 / (2 sigma1^2)) - softmax_i(-|x - c_i|^2 / (2 sigma2^2))
-    y_i = (u_i - min_j u_j) / sum_k (u_k - min_j u_j)
+    u_i = softmax_i(-|x - c_i|^2 / (2 sigma1^2)) - softmax_i(-|x - c_i|^2 / (2
+    sigma2^2)) y_i = (u_i - min_j u_j) / sum_k (u_k - min_j u_j)
 
-i.e. the difference of two normalised Gaussians, shifted to be non-negative and L1-normalised
-so it lies in [0, 1] and sums to one (the reference's "shift" convention; ``nonnegative =
-"clip"`` instead uses ``max(u, 0)``). Decoding takes the mean of the centres of the ``k``
-most active cells (Sorscher et al., k = 3).
+i.e. the difference of two normalised Gaussians, shifted to be non-negative and
+L1-normalised so it lies in [0, 1] and sums to one (the reference's "shift" convention;
+``nonnegative = "clip"`` instead uses ``max(u, 0)``). Decoding takes the mean of the
+centres of the ``k`` most active cells (Sorscher et al., k = 3).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ class PlaceCellConfig:
         arena_size: side of the square arena the lattice tiles, metres (paper: 1.2).
         sigma1: excitatory width, metres (paper: 0.06).
         sigma2: inhibitory width, metres (paper: 0.12).
-        nonnegative: "shift" (subtract the per-position minimum, the reference's choice) or
-            "clip" (``max(u, 0)``) before L1 normalisation.
+        nonnegative: "shift" (subtract the per-position minimum, the reference's choice)
+            or "clip" (``max(u, 0)``) before L1 normalisation.
         decode_k: number of most active cells averaged by :func:`decode` (3).
     """
 
@@ -74,8 +74,8 @@ def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
 def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
     """Centres of a uniform ``m x m`` lattice (``m = sqrt(n_place)``), cell-centred.
 
-    Centre ``(i, j)`` sits at ``-L/2 + (i + 1/2) L / m`` on each axis, so the lattice covers
-    the arena evenly with spacing ``L / m``.
+    Centre ``(i, j)`` sits at ``-L/2 + (i + 1/2) L / m`` on each axis, so the lattice
+    covers the arena evenly with spacing ``L / m``.
 
     Returns:
         ``[n_place, 2]`` float32 centres in metres, x varying fastest.
@@ -115,8 +115,8 @@ def encode(
         position: ``[..., 2]`` metres.
         centres: ``[n_p, 2]`` metres.
         cfg: place-cell config (widths, non-negativity rule).
-        mask: optional ``[n_p]`` 0/1 mask; masked-out cells get exactly zero activity and
-            do not enter the normalisations (padding for sweeps).
+        mask: optional ``[n_p]`` 0/1 mask; masked-out cells get exactly zero activity
+            and do not enter the normalisations (padding for sweeps).
 
     Returns:
         ``[..., n_p]`` non-negative code summing to one over the cells.
@@ -144,7 +144,8 @@ def decode(code: jax.Array, centres: jax.Array, k: int = 3) -> jax.Array:
     """Position from a code: mean of the centres of the ``k`` most active cells.
 
     Args:
-        code: ``[..., n_p]`` activities (probabilities or logits: only their order matters).
+        code: ``[..., n_p]`` activities (probabilities or logits: only their order
+            matters).
         centres: ``[n_p, 2]`` metres.
         k: number of cells averaged (static).
 

@@ -2,20 +2,21 @@
 
 A random walk in a square arena centred at the origin. Each step of ``dt`` seconds:
 
-1. Wall rule: if the agent is within ``border`` metres of the nearest wall and its heading
-   points toward that wall (|angle to the wall normal| < pi/2), the heading is turned by
-   ``sign(a) * (pi/2 - |a|)`` so that it runs parallel to the wall, and the speed is
-   multiplied by ``wall_slowdown``.
+1. Wall rule: if the agent is within ``border`` metres of the nearest wall and its
+   heading points toward that wall (|angle to the wall normal| < pi/2), the heading is
+   turned by ``sign(a) * (pi/2 - |a|)`` so that it runs parallel to the wall, and the
+   speed is multiplied by ``wall_slowdown``.
 2. Step: the agent moves ``speed * dt`` metres along that heading, where
    ``speed ~ Rayleigh(speed_scale)`` m/s. The step length is then capped so that the new
-   position stays at least ``margin`` metres inside the arena (ray-box intersection). This
-   cap is OUR addition: the common reference generator (Sorscher et al. 2019) moves along
-   the old heading before turning and leaks about 0.5 % of its points outside the arena.
+   position stays at least ``margin`` metres inside the arena (ray-box intersection).
+   This cap is OUR addition: the common reference generator (Sorscher et al. 2019)
+   moves along the old heading before turning and leaks about 0.5 % of its points
+   outside the arena.
 3. Turn: ``heading += dt * omega`` with ``omega ~ Normal(0, turn_std)`` rad/s.
 
 The velocity input is the per-step displacement (metres, world frame), so
-``position[0] + cumsum(velocity) == position[1:]`` up to float rounding. Away from walls the
-speed ``|velocity| / dt`` is Rayleigh(``speed_scale``) and the heading change
+``position[0] + cumsum(velocity) == position[1:]`` up to float rounding. Away from walls
+the speed ``|velocity| / dt`` is Rayleigh(``speed_scale``) and the heading change
 ``(heading[t+1] - heading[t]) / dt`` is Normal(0, ``turn_std``).
 """
 
@@ -42,7 +43,8 @@ class TrajectoryConfig:
         border: distance to a wall below which the wall rule acts, metres (OUR choice,
             the 0.03 of Raudies & Hasselmo / Sorscher et al.).
         wall_slowdown: speed factor near a wall (OUR choice, 0.25 as in the reference).
-        margin: minimal distance kept from the walls, metres (OUR confinement guarantee).
+        margin: minimal distance kept from the walls, metres (OUR confinement
+            guarantee).
         unroll: static ``lax.scan`` unroll factor (1 = rolled; ``n_steps`` = fully
             unrolled, faster on GPU).
     """
@@ -102,11 +104,13 @@ def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
         cfg: trajectory config.
 
     Returns:
-        ``(near_wall, turn)``: a bool scalar (near a wall and heading toward it) and the turn
-        angle in radians (0 where not near a wall) that makes the heading parallel to it.
+        ``(near_wall, turn)``: a bool scalar (near a wall and heading toward it) and the
+        turn angle in radians (0 where not near a wall) that makes the heading parallel
+        to it.
     """
     half = cfg.arena_size / 2
-    # distances to the walls at +x, +y, -x, -y; their outward normals point at 0, pi/2, pi, 3pi/2
+    # distances to the walls at +x, +y, -x, -y; their outward normals point at 0, pi/2,
+    # pi, 3pi/2
     dists = jnp.stack(
         [half - position[0], half - position[1], half + position[0], half + position[1]]
     )
@@ -122,7 +126,8 @@ def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
 def max_step(
     position: jax.Array, direction: jax.Array, cfg: TrajectoryConfig
 ) -> jax.Array:
-    """Longest step (metres) along unit ``direction`` [2] keeping ``margin`` from the walls."""
+    """Longest step (metres) along unit ``direction`` [2] keeping ``margin`` from the
+    walls."""
     bound = cfg.arena_size / 2 - cfg.margin
     # per axis: distance to the wall we move toward divided by the direction component
     room = jnp.where(direction > 0, bound - position, bound + position)
@@ -137,11 +142,13 @@ def trajectory_step(carry, noise, cfg: TrajectoryConfig):
 
     Args:
         carry: ``(position [2], heading [])``.
-        noise: ``(speed [], omega [])``: Rayleigh speed (m/s) and angular velocity (rad/s).
+        noise: ``(speed [], omega [])``: Rayleigh speed (m/s) and angular velocity
+            (rad/s).
         cfg: trajectory config.
 
     Returns:
-        ``((new_position, new_heading), (displacement [2], new_position, new_heading))``.
+        ``((new_position, new_heading), (displacement [2], new_position,
+        new_heading))``.
     """
     position, heading = carry
     speed, omega = noise
@@ -157,18 +164,20 @@ def trajectory_step(carry, noise, cfg: TrajectoryConfig):
 
 
 def n_uniforms(cfg: TrajectoryConfig) -> int:
-    """Uniform numbers one trajectory consumes: start (2), heading (1), speeds and turns."""
+    """Uniform numbers one trajectory consumes: start (2), heading (1), speeds and
+    turns."""
     return 3 + 2 * cfg.n_steps
 
 
 def trajectory_from_uniforms(uniforms: jax.Array, cfg: TrajectoryConfig) -> Trajectory:
-    """ONE trajectory from ``uniforms [3 + 2 T]`` in (0, 1) (the generator's only input).
+    """ONE trajectory from ``uniforms [3 + 2 T]`` in (0, 1) (the generator's only
+    input).
 
     Transforms (exact in distribution): start ``(u - 1/2) * 2 bound``, heading
     ``2 pi u``, speed ``speed_scale * sqrt(-2 ln(1 - u))`` (Rayleigh inverse CDF),
-    angular velocity ``turn_mean + turn_std * ndtri(u)`` (normal inverse CDF). Drawing all
-    randomness with one call keeps the compiled program small (each threefry call costs
-    seconds of CPU compile) and the GPU kernel count low.
+    angular velocity ``turn_mean + turn_std * ndtri(u)`` (normal inverse CDF). Drawing
+    all randomness with one call keeps the compiled program small (each threefry call
+    costs seconds of CPU compile) and the GPU kernel count low.
     """
     n = cfg.n_steps
     bound = cfg.arena_size / 2 - cfg.margin
@@ -194,7 +203,9 @@ def _uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     return jax.random.uniform(key, shape, minval=tiny, maxval=1.0 - tiny)
 
 
-def sample_trajectory(key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()) -> Trajectory:
+def sample_trajectory(
+    key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()
+) -> Trajectory:
     """Sample ONE trajectory (vmap it, or use :func:`sample_trajectories` for a batch).
 
     The start position is uniform in the arena (``margin`` from the walls), the start
@@ -205,7 +216,8 @@ def sample_trajectory(key: jax.Array, cfg: TrajectoryConfig = TrajectoryConfig()
         cfg: trajectory config.
 
     Returns:
-        :class:`Trajectory`: ``velocity [T, 2]``, ``position [T+1, 2]``, ``heading [T+1]``.
+        :class:`Trajectory`: ``velocity [T, 2]``, ``position [T+1, 2]``, ``heading
+        [T+1]``.
     """
     return trajectory_from_uniforms(_uniforms(key, (n_uniforms(cfg),)), cfg)
 

@@ -1,12 +1,15 @@
-"""Path integration: surrogate spikes, the five recurrent cells, the PI model, pretraining.
+"""Path integration: surrogate spikes, the five recurrent cells, the PI model,
+pretraining.
 
-``load_run(run_dir) -> (cfg, hparams, params)`` loads a trained run (e.g. as the frozen PI
-of the predictive-coding model); see :mod:`mpjax.pi.train` for the run-directory layout.
+``load_run(run_dir) -> (cfg, hparams, params)`` loads a trained run (e.g. as the frozen
+PI of the predictive-coding model); see :mod:`mpjax.pi.train` for the run-directory
+layout.
 """
 
 
 def load_run(run_dir):
-    """Load ``RUN_DIR/config.json`` + ``checkpoint.npz`` -> ``(PIConfig, PIHparams, params)``."""
+    """Load ``RUN_DIR/config.json`` + ``checkpoint.npz`` -> ``(PIConfig, PIHparams,
+    params)``."""
     from mpjax.pi.train import load_run as _load_run
 
     return _load_run(run_dir)

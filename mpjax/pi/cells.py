@@ -1,10 +1,10 @@
 r"""The five recurrent path-integration cores, as ONE cell whose variant is data.
 
-Notation (one example; ``n_h`` hidden units): velocity input ``v_t`` (2,, metres per step),
-latent state ``g_t`` (``n_h``), membrane ``V_t`` (``n_h``, ``V_1 = 0``), drive
+Notation (one example; ``n_h`` hidden units): velocity input ``v_t`` (2, metres per
+step), latent state ``g_t`` (``n_h``), membrane ``V_t`` (``n_h``, ``V_1 = 0``), drive
 ``I_t = W_in v_t + W_rec g_t`` (no biases), per-neuron threshold ``V_thr`` (``n_h``),
-Heaviside ``H`` with a surrogate gradient (:mod:`mpjax.pi.surrogate`), and the hparam flags
-``spiking``, ``learnable_threshold``, ``analog`` in {0, 1}. Every variant uses:
+Heaviside ``H`` with a surrogate gradient (:mod:`mpjax.pi.surrogate`), and the hparam
+flags ``spiking``, ``learnable_threshold``, ``analog`` in {0, 1}. Every variant uses:
 
     V_{t+1} = tau_s V_t + (1 - tau_s) I_t                              (membrane)
     g_{t+1} = alpha g_t + (1 - alpha) s_{t+1}                          (latent)
@@ -12,7 +12,8 @@ Heaviside ``H`` with a surrogate gradient (:mod:`mpjax.pi.surrogate`), and the h
 and differs only in the cell output ``s_{t+1}``:
 
 1. ``rate`` (spiking=0; paper-default hparams tau_s = 0, alpha = 0, OUR reading of
-   "continuous recurrent integration" as the conventional ReLU RNN of Sorscher et al. 2019):
+   "continuous recurrent integration" as the conventional ReLU RNN of Sorscher et al.
+   2019):
        s_{t+1} = ReLU(V_{t+1})          so  g_{t+1} = ReLU(W_in v_t + W_rec g_t)
 2. ``spike`` (spiking=1, fixed threshold, binary spikes):
        s_{t+1} = H(V_{t+1} - V_thr)                    V_thr frozen at threshold_init
@@ -29,9 +30,9 @@ Written arithmetically so a sweep can vmap over variants:
     amp  = analog clip(V, 0, 1) + (1 - analog)
     s    = hidden_mask [spiking H(V - thr) amp + (1 - spiking) ReLU(V)]
 
-A fixed threshold therefore gets exactly zero gradient (Adam leaves it unchanged). There is
-no reset after a spike (the paper's equations have none). ``hidden_mask`` zeroes padded
-units (membrane, output and latent), so they receive zero gradient.
+A fixed threshold therefore gets exactly zero gradient (Adam leaves it unchanged). There
+is no reset after a spike (the paper's equations have none). ``hidden_mask`` zeroes
+padded units (membrane, output and latent), so they receive zero gradient.
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ def effective_threshold(threshold: jax.Array, learnable: jax.Array) -> jax.Array
 
 
 def cell_output(membrane, cell: CellParams, surrogate: str = "fast_sigmoid"):
-    """``s_{t+1}`` from ``V_{t+1}`` (``[n_h]``) for every variant (see module docstring)."""
+    """``s_{t+1}`` from ``V_{t+1}`` (``[n_h]``) for every variant (see module
+    docstring)."""
     fired = spike(membrane - cell.threshold, cell.slope, surrogate)
     amplitude = cell.analog * jnp.clip(membrane, 0.0, 1.0) + (1.0 - cell.analog)
     rate = jax.nn.relu(membrane)

@@ -53,7 +53,7 @@ def _parse_set(items: list[str]) -> dict:
 
 
 def build_run_config(args: argparse.Namespace):
-    """The :class:`~mpjax.pi.train.RunConfig` described by parsed ``pi train`` options."""
+    """The :class:`~mpjax.pi.train.RunConfig` of parsed ``pi train`` options."""
     from mpjax.config import from_dict, read_toml
     from mpjax.pi.train import RunConfig
 
@@ -89,7 +89,9 @@ def _train(args: argparse.Namespace) -> int:
     from mpjax.pi.train import train_run, validate_run_config
 
     validate_run_config(run)
-    _, rows = train_run(run, args.out, resume=args.resume, progress=not args.no_progress)
+    _, rows = train_run(
+        run, args.out, resume=args.resume, progress=not args.no_progress
+    )
     if rows:
         last = rows[-1]
         print(
@@ -108,7 +110,11 @@ def _eval(args: argparse.Namespace) -> int:
     settings = EvalSettings()
     if args.smoke:
         settings = dataclasses.replace(
-            settings, n_trajectories=200, ratemap_trajectories=1000, batch_size=200, bins=16
+            settings,
+            n_trajectories=200,
+            ratemap_trajectories=1000,
+            batch_size=200,
+            bins=16,
         )
     changes = {
         "n_trajectories": args.trajectories,
@@ -122,7 +128,8 @@ def _eval(args: argparse.Namespace) -> int:
     settings.validate()
     result = evaluate_run(args.run_dir, settings)
     line = (
-        f"{result['variant']} step {result['step']}: test error {result['error_cm']:.2f} cm "
+        f"{result['variant']} step {result['step']}: "
+        f"test error {result['error_cm']:.2f} cm "
         f"(decoding floor {result['decoding_floor_cm']:.2f} cm)"
     )
     if "gridness_hexagonal_mean" in result:
@@ -155,13 +162,17 @@ def register(subparsers) -> None:
     )
     train.add_argument("--hidden", type=int, help="hidden units n_g (default 256)")
     train.add_argument(
-        "--place-cells", type=int, help="place cells n_p, a perfect square (default 3600)"
+        "--place-cells",
+        type=int,
+        help="place cells n_p, a perfect square (default 3600)",
     )
     train.add_argument("--steps", type=int, help="training steps (default 500000)")
     train.add_argument("--batch", type=int, help="trajectories per step (default 200)")
     train.add_argument("--seed", type=int, help="run seed (default 0)")
     train.add_argument("--chunk-steps", type=int, help="steps per jitted chunk (500)")
-    train.add_argument("--checkpoint-every", type=int, help="chunks between checkpoints")
+    train.add_argument(
+        "--checkpoint-every", type=int, help="chunks between checkpoints"
+    )
     train.add_argument("--alpha", type=float, help="latent integration factor")
     train.add_argument("--tau-s", type=float, help="somatic decay factor")
     train.add_argument("--threshold-init", type=float, help="initial spike threshold")
@@ -182,7 +193,9 @@ def register(subparsers) -> None:
     )
     train.add_argument("--resume", action="store_true", help="continue RUN_DIR")
     train.add_argument(
-        "--smoke", action="store_true", help="tiny sizes (hidden 32, 144 cells, 200 steps)"
+        "--smoke",
+        action="store_true",
+        help="tiny sizes (hidden 32, 144 cells, 200 steps)",
     )
     train.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     train.set_defaults(func=_train)
@@ -190,12 +203,15 @@ def register(subparsers) -> None:
     ev = pi_sub.add_parser(
         "eval",
         help="test error, ratemaps, gridness and figures of a trained run",
-        description="Evaluate RUN_DIR: writes eval.json, ratemaps.png, trajectories.png, "
+        description="Evaluate RUN_DIR: writes eval.json, ratemaps.png, "
+        "trajectories.png, "
         "training.png and ratemaps.npz into it.",
     )
     ev.add_argument("run_dir", help="run directory written by `mpjax pi train`")
     ev.add_argument("--trajectories", type=int, help="test trajectories (2000)")
-    ev.add_argument("--ratemap-trajectories", type=int, help="ratemap trajectories (20000)")
+    ev.add_argument(
+        "--ratemap-trajectories", type=int, help="ratemap trajectories (20000)"
+    )
     ev.add_argument("--bins", type=int, help="ratemap bins per side (32)")
     ev.add_argument("--seed", type=int, help="test seed (12345)")
     ev.add_argument("--smoke", action="store_true", help="small evaluation")

@@ -1,12 +1,14 @@
-"""Evaluation of a trained PI run: test error, ratemaps, gridness, figures, ``eval.json``.
+"""Evaluation of a trained PI run: test error, ratemaps, gridness, figures,
+``eval.json``.
 
-* Test error: mean Euclidean distance (cm) between the top-k decoded prediction and the true
-  position over fresh trajectories (a seed different from training), overall and per step.
-* Ratemaps: mean latent activity ``g`` of every hidden unit in ``bins x bins`` spatial bins,
-  accumulated over many fresh trajectories (jitted, fixed-shape ``segment_sum``).
-* Gridness: hexagonal (60/120 vs 30/90/150 degrees) and square (90 vs 45/135) scores from
-  :mod:`mpjax.metrics.gridness` (standard autocorrelogram + ring mask + rotation method),
-  when that module is available.
+* Test error: mean Euclidean distance (cm) between the top-k decoded prediction and the
+  true position over fresh trajectories (a seed different from training), overall and
+  per step.
+* Ratemaps: mean latent activity ``g`` of every hidden unit in ``bins x bins`` spatial
+  bins, accumulated over many fresh trajectories (jitted, fixed-shape ``segment_sum``).
+* Gridness: hexagonal (60/120 vs 30/90/150 degrees) and square (90 vs 45/135) scores
+  from :mod:`mpjax.metrics.gridness` (standard autocorrelogram + ring mask + rotation
+  method), when that module is available.
 * Figures: ratemap mosaic sorted by hexagonal gridness, true vs decoded trajectories,
   training curves.
 """
@@ -70,7 +72,8 @@ def _predict(params, hparams, cfg: PIConfig, traj):
 
 @partial(jax.jit, static_argnames=("cfg", "traj_cfg", "batch_size"))
 def error_batch(key, params, hparams, cfg, traj_cfg, batch_size):
-    """Per-step decoded error (metres) ``[B, T]`` and the decoded positions ``[B, T, 2]``."""
+    """Per-step decoded error (metres) ``[B, T]`` and the decoded positions ``[B, T,
+    2]``."""
     traj = sample_trajectories(key, traj_cfg, batch_size)
     out = _predict(params, hparams, cfg, traj)
     decoded = decode(out.logits, hparams.centres, cfg.decode_k)
@@ -87,10 +90,13 @@ def ratemap_batch(key, params, hparams, cfg, traj_cfg, batch_size, bins):
 
 
 def ratemap_sums(position, activity, arena_size: float, bins: int):
-    """Binned sums of ``activity [..., n]`` at ``position [..., 2]`` and visit counts."""
+    """Binned sums of ``activity [..., n]`` at ``position [..., 2]`` and visit
+    counts."""
     n = activity.shape[-1]
     half = arena_size / 2
-    cell = jnp.clip(((position + half) / arena_size * bins).astype(jnp.int32), 0, bins - 1)
+    cell = jnp.clip(
+        ((position + half) / arena_size * bins).astype(jnp.int32), 0, bins - 1
+    )
     index = (cell[..., 1] * bins + cell[..., 0]).reshape(-1)  # row = y, column = x
     sums = jax.ops.segment_sum(activity.reshape(-1, n), index, num_segments=bins * bins)
     counts = jax.ops.segment_sum(
@@ -102,9 +108,9 @@ def ratemap_sums(position, activity, arena_size: float, bins: int):
 def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings):
     """Ratemaps ``[n_h, bins(y), bins(x)]`` (mean latent per bin; unvisited bins NaN).
 
-    Same binning as :func:`mpjax.metrics.gridness.ratemaps` (which returns the transpose,
-    ``[unit, x, y]``; grid scores are invariant to it), accumulated batch by batch so the
-    memory stays fixed.
+    Same binning as :func:`mpjax.metrics.gridness.ratemaps` (which returns the
+    transpose, ``[unit, x, y]``; grid scores are invariant to it), accumulated batch by
+    batch so the memory stays fixed.
     """
     n_batches = max(1, math.ceil(settings.ratemap_trajectories / settings.batch_size))
     sums, counts = 0.0, 0.0
@@ -112,7 +118,10 @@ def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings
         s, c = ratemap_batch(
             k, params, hparams, cfg, traj_cfg, settings.batch_size, settings.bins
         )
-        sums, counts = sums + np.asarray(s, np.float64), counts + np.asarray(c, np.float64)
+        sums, counts = (
+            sums + np.asarray(s, np.float64),
+            counts + np.asarray(c, np.float64),
+        )
     maps = np.where(counts[:, None] > 0, sums / np.maximum(counts[:, None], 1), np.nan)
     return maps.T.reshape(-1, settings.bins, settings.bins), counts.reshape(
         settings.bins, settings.bins
@@ -120,10 +129,11 @@ def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings
 
 
 def gridness_scores(ratemaps: np.ndarray):
-    """``(hexagonal [n], square [n])`` scores via :func:`mpjax.metrics.gridness.grid_scores`.
+    """``(hexagonal [n], square [n])`` scores via
+    :func:`mpjax.metrics.gridness.grid_scores`.
 
-    ``ratemaps`` is ``[n, bins, bins]`` with NaN for unvisited bins. Returns ``None`` if the
-    metrics module is absent.
+    ``ratemaps`` is ``[n, bins, bins]`` with NaN for unvisited bins. Returns ``None`` if
+    the metrics module is absent.
     """
     try:
         from mpjax.metrics import gridness
@@ -141,7 +151,9 @@ def _save_figure(fig, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def plot_ratemaps(ratemaps, order, scores, path: Path, n_units: int, title: str) -> None:
+def plot_ratemaps(
+    ratemaps, order, scores, path: Path, n_units: int, title: str
+) -> None:
     """Mosaic of the ratemaps of ``order[:n_units]`` with their scores."""
     import matplotlib
 
@@ -151,11 +163,18 @@ def plot_ratemaps(ratemaps, order, scores, path: Path, n_units: int, title: str)
     units = list(order[:n_units])
     cols = int(math.ceil(math.sqrt(len(units))))
     rows = int(math.ceil(len(units) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(1.3 * cols, 1.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(1.3 * cols, 1.4 * rows), squeeze=False
+    )
     for ax in axes.ravel():
         ax.axis("off")
     for ax, unit in zip(axes.ravel(), units, strict=False):
-        ax.imshow(np.nan_to_num(ratemaps[unit]), origin="lower", cmap="jet", interpolation="gaussian")
+        ax.imshow(
+            np.nan_to_num(ratemaps[unit]),
+            origin="lower",
+            cmap="jet",
+            interpolation="gaussian",
+        )
         label = f"{unit}" if scores is None else f"{unit}: {scores[unit]:.2f}"
         ax.set_title(label, fontsize=6)
     fig.suptitle(title, fontsize=9)
@@ -197,7 +216,9 @@ def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
     steps = [r["step"] for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3))
     for ax, key, label in zip(
-        axes, ("loss_mean", "kl", "error_cm"), ("loss (chunk mean)", "KL (nats)", "error (cm)"),
+        axes,
+        ("loss_mean", "kl", "error_cm"),
+        ("loss (chunk mean)", "KL (nats)", "error (cm)"),
         strict=True,
     ):
         ax.plot(steps, [r[key] for r in rows])

@@ -2,15 +2,15 @@
 
     g_1 = E(E_pc(pos_1)),   g_{t+1} = S(g_t, v_t),   p_{t+1} = D(g_{t+1})     (t = 1..T)
 
-E and D are fully connected without bias (as Sorscher et al. 2019), S is the variant cell of
-:mod:`mpjax.pi.cells`. :class:`PIConfig` is static (sizes, surrogate shape, unrolling,
-init scales); :class:`PIHparams` holds ARRAYS only (variant flags as 0/1 floats, alpha,
-tau_s, ..., masks, centres) so a sweep can ``vmap`` over variants and sizes. Use
-:func:`hparams_for_variant` for the paper's per-variant values.
+E and D are fully connected without bias (as Sorscher et al. 2019), S is the variant
+cell of :mod:`mpjax.pi.cells`. :class:`PIConfig` is static (sizes, surrogate shape,
+unrolling, init scales); :class:`PIHparams` holds ARRAYS only (variant flags as 0/1
+floats, alpha, tau_s, ..., masks, centres) so a sweep can ``vmap`` over variants and
+sizes. Use :func:`hparams_for_variant` for the paper's per-variant values.
 
 Defaults that the paper does not give are OUR choices, tuned on small CPU runs:
-``tau_s``, ``alpha``, ``threshold_init``, the surrogate shape and slope and the init scales
-(see :data:`VARIANT_DEFAULTS` and the README).
+``tau_s``, ``alpha``, ``threshold_init``, the surrogate shape and slope and the init
+scales (see :data:`VARIANT_DEFAULTS` and the README).
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ class PIConfig:
         input_scale: std of W_in's weights (OUR choice; inputs are ~0.02 m per step).
         recurrent_scale: std of W_rec times sqrt(n_h) (OUR choice).
         decoder_scale: std of D's weights times sqrt(n_h).
-        decoder_dtype: "float32" or "bfloat16" for the decoder matmul (f32 accumulation).
+        decoder_dtype: "float32" or "bfloat16" for the decoder matmul (f32
+            accumulation).
     """
 
     n_hidden: int = 256
@@ -114,7 +115,8 @@ class PIOutputs(NamedTuple):
     """Outputs of :func:`apply` for one example.
 
     Attributes:
-        logits: ``[T, n_p]`` place-code logits for positions 1..T (-inf on padded cells).
+        logits: ``[T, n_p]`` place-code logits for positions 1..T (-inf on padded
+            cells).
         latent: ``[T+1, n_h]`` latent states g_1 (from the start code) .. g_{T+1}.
         membrane: ``[T, n_h]`` membrane potentials V_2 .. V_{T+1}.
         spikes: ``[T, n_h]`` cell outputs s (binary or analog spikes; ReLU rates).
@@ -126,8 +128,8 @@ class PIOutputs(NamedTuple):
     spikes: jax.Array
 
 
-# Per-variant values: flags from the paper's definitions; lr / weight decay from the paper
-# (Methods, Supp. Table 4); alpha, tau_s, threshold_init, slope are OUR choices.
+# Per-variant values: flags from the paper's definitions; lr / weight decay from the
+# paper (Methods, Supp. Table 4); alpha, tau_s, threshold_init, slope are OUR choices.
 _SPIKE_COMMON = dict(
     alpha=0.5,
     tau_s=0.5,
@@ -157,7 +159,8 @@ SCALAR_HPARAMS = tuple(VARIANT_DEFAULTS["rate"])
 
 
 def validate_config(cfg: PIConfig) -> None:
-    """Raise :class:`UserError` for impossible static settings (host-side, before JAX)."""
+    """Raise :class:`UserError` for impossible static settings (host-side, before
+    JAX)."""
     for name in ("n_hidden", "n_place", "n_velocity", "unroll", "decode_k"):
         value = getattr(cfg, name)
         require(
@@ -182,7 +185,8 @@ def validate_config(cfg: PIConfig) -> None:
 
 
 def validate_hparam_values(values: dict[str, float]) -> None:
-    """Range checks of scalar hparams (host-side); a bad value is a :class:`UserError`."""
+    """Range checks of scalar hparams (host-side); a bad value is a
+    :class:`UserError`."""
     for key in ("alpha", "tau_s"):
         if key in values:
             require(
@@ -212,8 +216,10 @@ def hparams_for_variant(
         name: one of :data:`VARIANTS`.
         cfg: static config (sizes for the masks and centres).
         arena_size: arena side (metres) tiled by the place-cell lattice.
-        **overrides: replacements for scalar fields (``alpha=0.9``, ``learning_rate=...``)
-            or for ``hidden_mask``/``place_mask``/``centres``; ``None`` values are ignored.
+        **overrides: replacements for scalar fields (``alpha=0.9``,
+        ``learning_rate=...``)
+            or for ``hidden_mask``/``place_mask``/``centres``; ``None`` values are
+            ignored.
 
     Returns:
         :class:`PIHparams`.

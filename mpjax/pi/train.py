@@ -5,10 +5,10 @@ Loss (paper eq. loss_pi), averaged over the batch and the T predicted steps:
     L = CE(p_hat, p) + lambda_PI ||W_rec||_2^2,   CE = -sum_i p_i log softmax(D(g))_i
 
 Logged: KL = CE - H(p) (>= 0, 0 for a perfect prediction), the decoded position error in
-cm (top-k decoding of the prediction vs the true position) and the spike rate (fraction of
-units with a non-zero output per step). Every training step samples its own trajectories on
-device from ``fold_in(key, step)``, so a run is a pure function of (seed, step) and
-``--resume`` continues bit-for-bit.
+cm (top-k decoding of the prediction vs the true position) and the spike rate (fraction
+of units with a non-zero output per step). Every training step samples its own
+trajectories on device from ``fold_in(key, step)``, so a run is a pure function of
+(seed, step) and ``--resume`` continues bit-for-bit.
 """
 
 from __future__ import annotations
@@ -64,12 +64,16 @@ def make_optimizer(hparams: PIHparams) -> optim.Optimizer:
 def init_train_state(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> TrainState:
     """Fresh parameters, Adam state and step 0."""
     params = model.init(key, cfg, hparams)
-    return TrainState(params, make_optimizer(hparams).init(params), jnp.zeros((), jnp.int32))
+    return TrainState(
+        params, make_optimizer(hparams).init(params), jnp.zeros((), jnp.int32)
+    )
 
 
 def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax.Array:
     """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0)."""
-    return encode(position, hparams.centres, cfg.place_cell_config(), hparams.place_mask)
+    return encode(
+        position, hparams.centres, cfg.place_cell_config(), hparams.place_mask
+    )
 
 
 def recurrent_l2(params: dict, hparams: PIHparams) -> jax.Array:
@@ -92,7 +96,8 @@ def _lead(x, ndim):
 
 
 def cross_entropy(logits, targets, place_mask):
-    """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells 0)."""
+    """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells
+    0)."""
     log_probs = jax.nn.log_softmax(logits, axis=-1)
     terms = jnp.where(_lead(place_mask, logits.ndim) > 0, targets * log_probs, 0.0)
     return -jnp.mean(jnp.sum(terms, axis=-1))
@@ -107,7 +112,8 @@ def target_entropy(targets, place_mask):
 
 
 def decoded_error_cm(logits, position, hparams: PIHparams, cfg: PIConfig):
-    """Mean Euclidean error (cm) of top-k decoding ``logits [..., n_p]`` vs ``position``."""
+    """Mean Euclidean error (cm) of top-k decoding ``logits [..., n_p]`` vs
+    ``position``."""
     decoded = decode(logits, hparams.centres, cfg.decode_k)
     return 100.0 * jnp.mean(jnp.linalg.norm(decoded - position, axis=-1))
 
@@ -122,7 +128,9 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
     active = jnp.sum((outputs.spikes > 0).astype(jnp.float32), axis=-1)
     spike_rate = jnp.mean(active) / n_real
-    aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits, targets=targets)
+    aux = dict(
+        ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits, targets=targets
+    )
     return loss, aux
 
 
@@ -189,10 +197,11 @@ def train_chunk(
     batch_size: int,
     n_steps: int,
 ):
-    """``n_steps`` training steps as one ``lax.scan`` (jit with :func:`make_train_chunk`).
+    """``n_steps`` training steps as one ``lax.scan`` (jit with
+    :func:`make_train_chunk`).
 
-    Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``. After
-    the scan, the full metrics are computed once (forward only) for the updated
+    Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``.
+    After the scan, the full metrics are computed once (forward only) for the updated
     parameters on the chunk's last training batch, so the top-k decoding is not paid
     every step.
 
@@ -209,28 +218,38 @@ def train_chunk(
         return carry, metrics["loss"]
 
     state, losses = jax.lax.scan(body, state, None, length=n_steps)
-    last = sample_trajectories(jax.random.fold_in(key, state.step - 1), traj_cfg, batch_size)
+    last = sample_trajectories(
+        jax.random.fold_in(key, state.step - 1), traj_cfg, batch_size
+    )
     metrics = batch_metrics(state.params, hparams, cfg, last)
     metrics["loss_mean"] = jnp.mean(losses)
     return state, metrics
 
 
 @functools.lru_cache(maxsize=32)
-def make_train_chunk(cfg: PIConfig, traj_cfg: TrajectoryConfig, batch_size: int, n_steps: int):
-    """Jitted :func:`train_chunk` with the state donated: ``(state, key, hparams) -> ...``.
+def make_train_chunk(
+    cfg: PIConfig, traj_cfg: TrajectoryConfig, batch_size: int, n_steps: int
+):
+    """Jitted :func:`train_chunk` with the state donated: ``(state, key, hparams) ->
+    ...``.
 
     Cached per (configs, batch size, chunk length), so runs in one process share the
     compiled program.
     """
     return jax.jit(
         partial(
-            train_chunk, cfg=cfg, traj_cfg=traj_cfg, batch_size=batch_size, n_steps=n_steps
+            train_chunk,
+            cfg=cfg,
+            traj_cfg=traj_cfg,
+            batch_size=batch_size,
+            n_steps=n_steps,
         ),
         donate_argnums=(0,),
     )
 
 
-# ----------------------------------------------------------------------------- host side
+# ----------------------------------------------------------------------------- host
+# side
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,7 +262,8 @@ class TrainSettings:
         batch_size: trajectories per step (paper: 200).
         seed: run seed (parameters and trajectories).
         chunk_steps: steps per jitted chunk (one metrics.csv row per chunk).
-        checkpoint_every: write ``checkpoint.npz`` every this many chunks (and at the end).
+        checkpoint_every: write ``checkpoint.npz`` every this many chunks (and at the
+            end).
         alpha, tau_s, threshold_init, surrogate_slope, learning_rate, weight_decay:
             overrides of the variant's defaults (None = :data:`VARIANT_DEFAULTS`).
     """
@@ -284,12 +304,15 @@ def validate_run_config(run: RunConfig) -> None:
     for name in ("steps", "batch_size", "chunk_steps", "checkpoint_every"):
         value = getattr(t, name)
         require(
-            isinstance(value, int) and value > 0, f"{name} must be a positive integer, got {value}"
+            isinstance(value, int) and value > 0,
+            f"{name} must be a positive integer, got {value}",
         )
     require(t.seed >= 0, f"seed must be >= 0, got {t.seed}")
     model.validate_config(run.model)
     validate_trajectory_config(run.trajectory)
-    model.validate_hparam_values({k: v for k, v in t.hparam_overrides().items() if v is not None})
+    model.validate_hparam_values(
+        {k: v for k, v in t.hparam_overrides().items() if v is not None}
+    )
 
 
 def run_hparams(run: RunConfig) -> PIHparams:
@@ -336,13 +359,24 @@ def hparams_from_record(record: dict) -> PIHparams:
     """The :class:`PIHparams` stored in a config record."""
     try:
         values = record["hparams"]
-        return PIHparams(**{k: jnp.asarray(values[k], jnp.float32) for k in PIHparams._fields})
+        return PIHparams(
+            **{k: jnp.asarray(values[k], jnp.float32) for k in PIHparams._fields}
+        )
     except (KeyError, TypeError, ValueError) as err:
         raise UserError(f"config.json has malformed hparams: {err}") from None
 
 
-METRIC_COLUMNS = ("step", "loss", "loss_mean", "ce", "kl", "l2", "error_cm", "spike_rate",
-                  "wall_s")
+METRIC_COLUMNS = (
+    "step",
+    "loss",
+    "loss_mean",
+    "ce",
+    "kl",
+    "l2",
+    "error_cm",
+    "spike_rate",
+    "wall_s",
+)
 
 
 def _write_metrics(path: Path, rows: list[dict]) -> None:
@@ -364,7 +398,10 @@ def read_metrics(path: str | Path) -> list[dict]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     try:
-        return [{k: (int(v) if k == "step" else float(v)) for k, v in r.items()} for r in rows]
+        return [
+            {k: (int(v) if k == "step" else float(v)) for k, v in r.items()}
+            for r in rows
+        ]
     except (TypeError, ValueError) as err:
         raise UserError(f"corrupt metrics file {path}: {err}") from None
 
@@ -416,7 +453,9 @@ def train_run(
             same_train = {
                 k: v for k, v in old.get("train", {}).items() if k not in ("steps",)
             } == {k: v for k, v in record["train"].items() if k not in ("steps",)}
-            require(same_train, f"--resume: training settings differ from the run in {out}")
+            require(
+                same_train, f"--resume: training settings differ from the run in {out}"
+            )
         state, _ = load_checkpoint(ckpt_path, state)
         done = int(state.step)
         rows = [r for r in read_metrics(out / "metrics.csv") if r["step"] <= done]
@@ -429,14 +468,18 @@ def train_run(
     chunk = run.train.chunk_steps
     chunks: dict[int, Any] = {}
     done = int(state.step)
-    bar = tqdm(total=total, initial=done, disable=not progress, unit="step", dynamic_ncols=True)
+    bar = tqdm(
+        total=total, initial=done, disable=not progress, unit="step", dynamic_ncols=True
+    )
     t0 = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
     n_chunks = 0
     try:
         while done < total:
             n = min(chunk, total - done)
             if n not in chunks:
-                chunks[n] = make_train_chunk(run.model, run.trajectory, run.train.batch_size, n)
+                chunks[n] = make_train_chunk(
+                    run.model, run.trajectory, run.train.batch_size, n
+                )
             state, metrics = chunks[n](state, data_key, hparams)
             metrics = jax.device_get(metrics)
             done = int(state.step)
@@ -446,7 +489,10 @@ def train_run(
             n_chunks += 1
             bar.update(n)
             bar.set_postfix(loss=f"{row['loss']:.4f}", err_cm=f"{row['error_cm']:.2f}")
-            require(math.isfinite(row["loss"]), f"training diverged at step {done} (loss nan)")
+            require(
+                math.isfinite(row["loss"]),
+                f"training diverged at step {done} (loss nan)",
+            )
             if n_chunks % run.train.checkpoint_every == 0 or done >= total:
                 save_checkpoint(ckpt_path, state)
                 _write_metrics(out / "metrics.csv", rows)
@@ -485,7 +531,9 @@ def load_run_full(run_dir: str | Path):
     require(isinstance(record, dict), f"corrupt {config_path}: not a JSON object")
     run = run_config_from_record(record)
     hparams = hparams_from_record(record)
-    template = jax.eval_shape(lambda: init_train_state(jax.random.key(0), run.model, hparams))
+    template = jax.eval_shape(
+        lambda: init_train_state(jax.random.key(0), run.model, hparams)
+    )
     template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), template)
     state, _ = load_checkpoint(run_dir / "checkpoint.npz", template)
     return run.model, hparams, state, run

@@ -65,7 +65,9 @@ def test_code_matches_float64_reference(nonnegative):
     centres = place_cell_centres(cfg)
     position = np.random.default_rng(0).uniform(-0.6, 0.6, (64, 2))
     code = np.asarray(encode(jnp.asarray(position, jnp.float32), centres, cfg))
-    ref = reference_code(position, np.asarray(centres, np.float64), 0.06, 0.12, nonnegative)
+    ref = reference_code(
+        position, np.asarray(centres, np.float64), 0.06, 0.12, nonnegative
+    )
     np.testing.assert_allclose(code, ref, atol=2e-6, rtol=1e-4)
     assert np.all(code >= 0) and np.all(code <= 1)
     np.testing.assert_allclose(code.sum(-1), 1.0, atol=1e-5)
@@ -85,12 +87,16 @@ def test_masked_cells_are_zero_and_do_not_change_the_rest():
     centres = place_cell_centres(CFG)
     pad = jnp.concatenate([centres, jnp.full((44, 2), 0.1)], axis=0)  # 444 cells
     mask = jnp.concatenate([jnp.ones(400), jnp.zeros(44)])
-    position = jnp.asarray(np.random.default_rng(1).uniform(-0.6, 0.6, (16, 2)), jnp.float32)
+    position = jnp.asarray(
+        np.random.default_rng(1).uniform(-0.6, 0.6, (16, 2)), jnp.float32
+    )
     for nonneg in ("clip", "shift"):
         cfg = dataclasses.replace(CFG, nonnegative=nonneg)
         padded = encode(position, pad, cfg, mask)
         assert np.all(np.asarray(padded[:, 400:]) == 0)
-        np.testing.assert_allclose(padded[:, :400], encode(position, centres, cfg), atol=1e-7)
+        np.testing.assert_allclose(
+            padded[:, :400], encode(position, centres, cfg), atol=1e-7
+        )
 
 
 def test_decoding_and_its_floor():

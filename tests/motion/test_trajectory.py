@@ -64,10 +64,13 @@ def test_speed_and_turning_statistics_away_from_walls(batch):
     assert far.sum() > 30_000
     speed = np.linalg.norm(batch.velocity, axis=-1)[far] / CFG.dt
     scale = CFG.speed_scale
-    # Rayleigh(scale): mean scale*sqrt(pi/2), E[v^2] = 2 scale^2, median scale*sqrt(2 ln 2)
+    # Rayleigh(scale): mean scale*sqrt(pi/2), E[v^2] = 2 scale^2, median scale*sqrt(2 ln
+    # 2)
     np.testing.assert_allclose(speed.mean(), scale * np.sqrt(np.pi / 2), rtol=0.01)
     np.testing.assert_allclose(np.mean(speed**2), 2 * scale**2, rtol=0.02)
-    np.testing.assert_allclose(np.median(speed), scale * np.sqrt(2 * np.log(2)), rtol=0.02)
+    np.testing.assert_allclose(
+        np.median(speed), scale * np.sqrt(2 * np.log(2)), rtol=0.02
+    )
     omega = np.diff(batch.heading, axis=1)[far] / CFG.dt
     np.testing.assert_allclose(omega.mean(), CFG.turn_mean, atol=0.03)
     np.testing.assert_allclose(omega.std(), CFG.turn_std, rtol=0.015)
@@ -123,15 +126,14 @@ def test_wall_rule_turns_parallel_and_slows_down():
 
 
 def test_slowdown_near_walls():
-    # a start hugging the +x wall, heading into it: the first step is parallel and slowed
+    # a start hugging the +x wall, heading into it: the first step is parallel and
+    # slowed
     from mpjax.motion.trajectory import trajectory_step
 
     half = CFG.arena_size / 2
     carry = (jnp.array([half - 0.01, 0.0]), jnp.float32(0.2))
     step = jax.jit(trajectory_step, static_argnums=2)
-    (_, _), (disp, new_pos, _) = step(
-        carry, (jnp.float32(0.2), jnp.float32(0.0)), CFG
-    )
+    (_, _), (disp, new_pos, _) = step(carry, (jnp.float32(0.2), jnp.float32(0.0)), CFG)
     np.testing.assert_allclose(
         np.linalg.norm(disp), 0.2 * CFG.wall_slowdown * CFG.dt, rtol=1e-5
     )

@@ -1,6 +1,5 @@
-"""The five PI cells and the model vs a float64 NumPy reference of the paper's equations."""
-
-import dataclasses
+"""The five PI cells and the model vs a float64 NumPy reference of the paper's
+equations."""
 
 import jax
 import jax.numpy as jnp
@@ -39,7 +38,12 @@ def reference_apply(params, hp, velocity, start_code):
         membranes.append(v_mem)
         outputs.append(s)
     latents = np.stack(latents)
-    return latents[1:] @ p["decoder"]["w"], latents, np.stack(membranes), np.stack(outputs)
+    return (
+        latents[1:] @ p["decoder"]["w"],
+        latents,
+        np.stack(membranes),
+        np.stack(outputs),
+    )
 
 
 def _inputs(seed=0, cfg=CFG):
@@ -84,7 +88,9 @@ def test_rate_variant_is_the_relu_rnn():
     p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
     g = code @ p["encoder"]["w"]
     for t in range(T):
-        g = np.maximum(velocity[t] @ p["recurrent"]["w_in"] + g @ p["recurrent"]["w_rec"], 0)
+        g = np.maximum(
+            velocity[t] @ p["recurrent"]["w_in"] + g @ p["recurrent"]["w_rec"], 0
+        )
         np.testing.assert_allclose(out.latent[t + 1], g, atol=2e-5, rtol=1e-4)
 
 
@@ -92,7 +98,9 @@ def test_cell_step_is_a_module_level_step():
     hp, params = _params("brain")
     cell = model.cell_params(params, hp)
     state = PIState(jnp.zeros(CFG.n_hidden), jnp.ones(CFG.n_hidden) * 0.2)
-    new, (membrane, spikes, latent) = cell_step(state, jnp.ones(CFG.n_hidden), cell, "arctan")
+    new, (membrane, spikes, latent) = cell_step(
+        state, jnp.ones(CFG.n_hidden), cell, "arctan"
+    )
     np.testing.assert_allclose(new.latent, latent)
     np.testing.assert_allclose(new.membrane, membrane)
 
@@ -112,8 +120,14 @@ def _loss_grad(params, hp, velocity, code, target):
 def _grads(variant, cfg=CFG, **over):
     velocity, code = _inputs(1, cfg)
     hp, params = _params(variant, cfg, **over)
-    target = jax.nn.softmax(jnp.asarray(np.random.default_rng(2).normal(size=(T, cfg.n_place))))
-    return hp, params, _loss_grad(params, hp, jnp.asarray(velocity), jnp.asarray(code), target)
+    target = jax.nn.softmax(
+        jnp.asarray(np.random.default_rng(2).normal(size=(T, cfg.n_place)))
+    )
+    return (
+        hp,
+        params,
+        _loss_grad(params, hp, jnp.asarray(velocity), jnp.asarray(code), target),
+    )
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -130,9 +144,9 @@ def test_threshold_learns_only_where_learnable(variant):
 
 
 def test_padded_units_and_cells_are_inert():
-    cfg = dataclasses.replace(CFG, n_hidden=32, n_place=49)
-    h_mask = np.r_[np.ones(24), np.zeros(8)].astype(np.float32)
-    p_mask = np.r_[np.ones(40), np.zeros(9)].astype(np.float32)
+    cfg = CFG  # same shapes as the other tests: the compiled programs are shared
+    h_mask = np.r_[np.ones(18), np.zeros(6)].astype(np.float32)
+    p_mask = np.r_[np.ones(25), np.zeros(11)].astype(np.float32)
     hp, params, grads = _grads("brain", cfg, hidden_mask=h_mask, place_mask=p_mask)
     pad_h, pad_p = h_mask == 0, p_mask == 0
     for path, g in jax.tree_util.tree_flatten_with_path(grads)[0]:
@@ -160,8 +174,12 @@ def test_shapes_and_variant_defaults():
     assert out.logits.shape == (T, 36) and out.latent.shape == (T + 1, 24)
     assert out.membrane.shape == out.spikes.shape == (T, 24)
     rate, brain = (model.hparams_for_variant(v, CFG) for v in ("rate", "brain"))
-    assert (float(rate.learning_rate), float(rate.weight_decay)) == pytest.approx((1e-4, 1e-4))
-    assert (float(brain.learning_rate), float(brain.weight_decay)) == pytest.approx((1e-3, 1e-3))
+    assert (float(rate.learning_rate), float(rate.weight_decay)) == pytest.approx(
+        (1e-4, 1e-4)
+    )
+    assert (float(brain.learning_rate), float(brain.weight_decay)) == pytest.approx(
+        (1e-3, 1e-3)
+    )
     assert all(isinstance(leaf, jax.Array) for leaf in hp)
     with pytest.raises(UserError, match="unknown variant"):
         model.hparams_for_variant("lstm", CFG)

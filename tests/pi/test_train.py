@@ -68,7 +68,10 @@ def test_resume_equals_uninterrupted_run_and_eval(tmp_path):
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     assert main(["pi", "train", "--steps=100", f"--out={straight}", *CLI_SIZES]) == 0
     assert main(["pi", "train", "--steps=50", f"--out={resumed}", *CLI_SIZES]) == 0
-    assert main(["pi", "train", "--steps=100", "--resume", f"--out={resumed}", *CLI_SIZES]) == 0
+    assert (
+        main(["pi", "train", "--steps=100", "--resume", f"--out={resumed}", *CLI_SIZES])
+        == 0
+    )
     a, b = _checkpoint(straight), _checkpoint(resumed)
     assert a.keys() == b.keys()
     for name in a:
@@ -127,9 +130,17 @@ def test_cli_rejects_bad_training_input(tmp_path, capsys, argv, words):
 def test_cli_rejects_bad_files(tmp_path, capsys):
     toml = tmp_path / "bad.toml"
     toml.write_text("[model]\nn_hiden = 12\n")
-    _fails(capsys, ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"], "n_hiden")
+    _fails(
+        capsys,
+        ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"],
+        "n_hiden",
+    )
     toml.write_text("[optimizer]\nlr = 1\n")
-    _fails(capsys, ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"], "optimizer")
+    _fails(
+        capsys,
+        ["pi", "train", f"--out={tmp_path / 'r'}", f"--config={toml}"],
+        "optimizer",
+    )
     _fails(capsys, ["pi", "eval", str(tmp_path / "missing")], "missing")
     # a run directory whose checkpoint is missing, then corrupt
     run = tmp_path / "run"
@@ -139,7 +150,9 @@ def test_cli_rejects_bad_files(tmp_path, capsys):
     record = train.config_record(train.RunConfig(settings, CFG, TRAJ), hparams)
     (run / "config.json").write_text(json.dumps(record))
     _fails(capsys, ["pi", "eval", str(run)], "checkpoint.npz")
-    _fails(capsys, ["pi", "train", f"--out={run}", "--resume", *CLI_SIZES], "checkpoint")
+    _fails(
+        capsys, ["pi", "train", f"--out={run}", "--resume", *CLI_SIZES], "checkpoint"
+    )
     (run / "checkpoint.npz").write_bytes(b"not a zip file")
     config_before = (run / "config.json").read_bytes()
     _fails(capsys, ["pi", "eval", str(run)], "corrupt")
