@@ -275,6 +275,9 @@ def header(title: str, meta: dict) -> str:
             "9..36)."
         )
         lines.append("")
+    n_configs = meta["n_configs"]
+    if isinstance(n_configs, int):
+        n_configs = f"{n_configs} (one compiled sweep)"
     partial = (
         meta["steps_run"] < meta["steps_planned"] or meta["steps_planned"] < PAPER_STEPS
     )
@@ -290,7 +293,7 @@ def header(title: str, meta: dict) -> str:
         "planned "
         f"(paper: {PAPER_STEPS:,}) |",
         f"| seeds per configuration | {meta['seeds']} |",
-        f"| configurations (one compiled sweep) | {meta['n_configs']} |",
+        f"| configurations | {n_configs} |",
         f"| jax / python | {meta['jax']} / {meta['python']} |",
         "",
     ]

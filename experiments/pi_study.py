@@ -106,7 +106,13 @@ def main(argv=None) -> int:
             sub_meta["steps_run"] = min(
                 (int(r.step[-1]) for r in part if len(r.step)), default=0
             )
-        text = exp.report(part, sub_meta, C.report_dir(exp.NAME, args))
+        # --report DIR: one sub-folder per figure (DIR/fig3_pi_variants/, ...)
+        out_dir = (
+            Path(args.report) / exp.NAME / ("smoke" if args.smoke else "")
+            if args.report
+            else C.report_dir(exp.NAME, args)
+        )
+        text = exp.report(part, sub_meta, out_dir)
         print(text.split("## Figures")[0])
     return 0
 
