@@ -110,7 +110,7 @@ def _match_resolution(cfg, data_dir):
     """Adopt the dataset's frame size (UserError if the encoder cannot mirror it)."""
     from mpjax.pc import data as data_lib
 
-    traj = data_lib.Trajectories(data_dir)
+    traj = data_lib.open_trajectories(data_dir)
     h, w = traj.resolution
     require(h == w, f"PC frames must be square, dataset has {h}x{w}")
     if cfg.model.image_size != h:

@@ -1,17 +1,16 @@
 """Window loader for predictive-coding training: fixed-length windows of every robot's
-trajectory, shuffled per epoch from a seed, read from memory-mapped shards and
-prefetched on a background thread.
+trajectory, shuffled per epoch from a seed, read from the dataset's memory-mapped shards
+(:mod:`mpjax.sim.dataset`) and prefetched on a background thread.
 
-Dataset layout (``mpjax data generate``): ``DATA_DIR/meta.json`` plus shard folders,
-each holding ``frames.npy`` uint8 ``[R, T_chunk, H, W, 3]``, ``velocity.npy`` float32
-``[R, T_chunk, 3]`` (body-frame forward m/s, lateral m/s, yaw rate rad/s),
-``position.npy`` float32 ``[R, T_chunk, 2]`` (world m), ``heading.npy`` ``[R, T_chunk]``
-(rad) and ``time.npy`` ``[R, T_chunk]`` (s). Shards are consecutive chunks in time of
-the same ``R`` robots; a window may straddle two shards.
+Dataset layout (``mpjax data generate``): ``DATA_DIR/meta.json`` plus shard folders of
+``frames`` uint8 ``[R, T_chunk, H, W, 3]``, ``velocity`` ``[R, T_chunk, 3]`` (body-frame
+forward m/s, lateral m/s, yaw rate rad/s), ``position`` ``[R, T_chunk, 2]`` (world m),
+``heading`` ``[R, T_chunk]`` (rad) and ``time`` ``[R, T_chunk]`` (s). Shards are
+consecutive chunks in time of the same ``R`` robots; a window may straddle two shards.
 
-Held-out trajectories are whole robots (the last ``ceil(val_fraction R)`` robots);
-with a single robot (EDEN) the last ``val_fraction`` of its trajectory is held out
-instead.
+Held-out trajectories are whole robots (the dataset's ``split_robots``: the last
+``ceil(val_fraction R)`` robots; with a single robot, EDEN, the trailing
+``val_fraction`` of its trajectory).
 
 Batches are a deterministic function of ``(seed, epoch, batch index)``, so a resumed run
 sees exactly the batches the uninterrupted run would have seen.
@@ -19,7 +18,6 @@ sees exactly the batches the uninterrupted run would have seen.
 
 from __future__ import annotations
 
-import json
 import math
 import queue
 import threading
@@ -29,110 +27,19 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mpjax.errors import UserError, require
+from mpjax.errors import require
 
 FIELDS = ("frames", "velocity", "position", "heading", "time")
 
 
-class Trajectories:
-    """Per-robot access to a dataset directory's memory-mapped shards.
+def open_trajectories(path: str | Path):
+    """Open a dataset directory: :func:`mpjax.sim.dataset.open_dataset` (memory-mapped
+    shards; ``n_robots``, ``n_steps``, ``resolution``, ``meta`` and
+    ``read(robot, start, length)``). Missing or corrupt files are a
+    :class:`~mpjax.errors.UserError` naming the file."""
+    from mpjax.sim.dataset import open_dataset
 
-    Attributes:
-        n_robots: ``R``.
-        n_steps: total frames per robot over all shards.
-        resolution: ``(H, W)``.
-        meta: the parsed ``meta.json``.
-    """
-
-    def __init__(self, path: str | Path):
-        path = Path(path)
-        require(path.is_dir(), f"dataset directory not found: {path}")
-        meta_path = path / "meta.json"
-        require(meta_path.is_file(), f"not a dataset directory (no meta.json): {path}")
-        try:
-            self.meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise UserError(f"corrupt {meta_path}: {err}") from None
-        shard_dirs = self._shard_dirs(path)
-        require(bool(shard_dirs), f"dataset {path} has no shards")
-        self.path = path
-        self.shards: list[dict[str, np.ndarray]] = []
-        for shard in shard_dirs:
-            arrays = {}
-            for name in FIELDS:
-                file = shard / f"{name}.npy"
-                require(file.is_file(), f"dataset shard is missing {file}")
-                try:
-                    arrays[name] = np.load(file, mmap_mode="r", allow_pickle=False)
-                except (ValueError, OSError, EOFError) as err:
-                    raise UserError(f"corrupt dataset file {file}: {err}") from None
-            self._check_shard(shard, arrays)
-            self.shards.append(arrays)
-        self.n_robots = int(self.shards[0]["frames"].shape[0])
-        for shard, arrays in zip(shard_dirs, self.shards, strict=True):
-            require(
-                arrays["frames"].shape[0] == self.n_robots
-                and arrays["frames"].shape[2:] == self.shards[0]["frames"].shape[2:],
-                f"shard {shard} does not match the first shard's robots/resolution",
-            )
-        lengths = [int(a["frames"].shape[1]) for a in self.shards]
-        self.starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-        self.n_steps = int(self.starts[-1])
-        self.resolution = tuple(int(s) for s in self.shards[0]["frames"].shape[2:4])
-
-    def _shard_dirs(self, path: Path) -> list[Path]:
-        listed = self.meta.get("shards") if isinstance(self.meta, dict) else None
-        if isinstance(listed, list) and listed:
-            dirs = []
-            for entry in listed:
-                name = (
-                    entry.get("name", entry.get("path"))
-                    if isinstance(entry, dict)
-                    else entry
-                )
-                dirs.append(path / str(name))
-            return dirs
-        return sorted(
-            p for p in path.iterdir() if p.is_dir() and (p / "frames.npy").exists()
-        )
-
-    @staticmethod
-    def _check_shard(shard: Path, arrays: dict[str, np.ndarray]) -> None:
-        frames = arrays["frames"]
-        require(
-            frames.ndim == 5 and frames.shape[-1] == 3 and frames.dtype == np.uint8,
-            f"{shard}/frames.npy must be uint8 [R, T, H, W, 3], got "
-            f"{frames.dtype} {frames.shape}",
-        )
-        r, t = frames.shape[:2]
-        want = {
-            "velocity": (r, t, 3),
-            "position": (r, t, 2),
-            "heading": (r, t),
-            "time": (r, t),
-        }
-        for name, shape in want.items():
-            require(
-                tuple(arrays[name].shape) == shape,
-                f"{shard}/{name}.npy has shape {arrays[name].shape}, expected {shape}",
-            )
-
-    def read(self, robot: int, start: int, length: int) -> dict[str, np.ndarray]:
-        """Frames ``start .. start+length-1`` of ``robot`` (copies, host numpy)."""
-        out = {name: [] for name in FIELDS}
-        stop = start + length
-        first = int(np.searchsorted(self.starts, start, side="right") - 1)
-        for s in range(first, len(self.shards)):
-            lo, hi = self.starts[s], self.starts[s + 1]
-            if lo >= stop:
-                break
-            a, b = max(start, lo) - lo, min(stop, hi) - lo
-            for name in FIELDS:
-                out[name].append(np.asarray(self.shards[s][name][robot, a:b]))
-        return {
-            name: (parts[0] if len(parts) == 1 else np.concatenate(parts))
-            for name, parts in out.items()
-        }
+    return open_dataset(path)
 
 
 class Windows(NamedTuple):
@@ -143,7 +50,7 @@ class Windows(NamedTuple):
 
 
 def split_windows(
-    traj: Trajectories,
+    traj,
     length: int,
     split: str,
     val_fraction: float = 0.1,
@@ -165,30 +72,15 @@ def split_windows(
     )
     stride = length if stride is None else stride
     require(stride >= 1, f"window stride must be >= 1, got {stride}")
-    robots = np.arange(traj.n_robots)
-    lo, hi = 0, traj.n_steps
-    if split != "all" and traj.n_robots >= 2:
-        n_val = (
-            max(1, math.ceil(val_fraction * traj.n_robots)) if val_fraction > 0 else 0
-        )
-        n_val = min(n_val, traj.n_robots - 1)
-        robots = (
-            robots[traj.n_robots - n_val :]
-            if split == "val"
-            else robots[: traj.n_robots - n_val]
-        )
-    elif split != "all":
-        cut = int(round((1.0 - val_fraction) * traj.n_steps))
-        lo, hi = (cut, traj.n_steps) if split == "val" else (0, cut)
+    robots, lo, hi = traj.split_robots(split, val_fraction)
+    robots = np.asarray(robots)
     starts = np.arange(lo, hi - length + 1, stride, dtype=np.int64)
     robot = np.repeat(robots.astype(np.int64), starts.size)
     start = np.tile(starts, robots.size)
     return Windows(robot, start)
 
 
-def read_batch(
-    traj: Trajectories, windows: Windows, idx: np.ndarray, length: int
-) -> dict:
+def read_batch(traj, windows: Windows, idx: np.ndarray, length: int) -> dict:
     """Stack windows ``idx`` into a batch of host arrays ``[B, T, ...]``."""
     items = [
         traj.read(int(windows.robot[i]), int(windows.start[i]), length) for i in idx
@@ -216,7 +108,7 @@ class Loader:
 
     def __init__(
         self,
-        traj: Trajectories,
+        traj,
         windows: Windows,
         length: int,
         batch_size: int,

@@ -205,7 +205,7 @@ def evaluate(
     run_dir = Path(run_dir)
     tcfg, state, record = train_lib.load_run(run_dir)
     data_dir = Path(data_dir) if data_dir is not None else Path(record["data"])
-    traj = data_lib.Trajectories(data_dir)
+    traj = data_lib.open_trajectories(data_dir)
     length = tcfg.model.seq_len
     require(
         traj.resolution == (tcfg.model.image_size,) * 2,

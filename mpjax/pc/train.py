@@ -525,7 +525,7 @@ def train(
 
     cfg.validate()
     out_dir = Path(out_dir)
-    traj = data_lib.Trajectories(data_dir)
+    traj = data_lib.open_trajectories(data_dir)
     length = cfg.model.seq_len
     require(
         traj.resolution == (cfg.model.image_size, cfg.model.image_size),

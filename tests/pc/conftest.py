@@ -73,32 +73,39 @@ def write_dataset(
     size: int = 16,
     seed: int = 0,
 ) -> Path:
+    """Write a synthetic dataset with the data helper's shard writer and meta record."""
+    from mpjax.sim import dataset
+
     velocity, position, heading, time = synthetic_trajectories(robots, steps, seed)
     frames = render(position, heading, size)
     path.mkdir(parents=True, exist_ok=True)
     bounds = np.linspace(0, steps, shards + 1).astype(int)
-    names = []
+    entries = []
     for s in range(shards):
-        a, b = bounds[s], bounds[s + 1]
-        name = f"shard_{s:05d}"
-        shard = path / name
-        shard.mkdir()
-        for key, arr in (
-            ("frames", frames),
-            ("velocity", velocity),
-            ("position", position),
-            ("heading", heading),
-            ("time", time),
-        ):
-            np.save(shard / f"{key}.npy", np.ascontiguousarray(arr[:, a:b]))
-        names.append(name)
+        a, b = int(bounds[s]), int(bounds[s + 1])
+        arrays = {
+            "frames": frames,
+            "velocity": velocity,
+            "position": position,
+            "heading": heading,
+            "time": time,
+        }
+        arrays = {k: np.ascontiguousarray(v[:, a:b]) for k, v in arrays.items()}
+        dataset.write_shard(path, s, arrays)
+        entries.append({"name": dataset.shard_name(s), "start": a, "stop": b})
     meta = {
-        "format_version": 1,
-        "scene": {"name": "synthetic"},
-        "fps": 10,
-        "resolution": size,
+        "format": "mpjax-sim-dataset",
+        "format_version": dataset.FORMAT_VERSION,
+        "scene": {"name": "synthetic (tests/pc/conftest.py)"},
+        "config": {"robots": robots, "resolution": size, "steps": steps, "fps": 10.0},
+        "fps": 10.0,
+        "resolution": [size, size],
         "robots": robots,
-        "shards": names,
+        "steps": steps,
+        "fields": list(dataset.FIELDS),
+        "units": dataset.UNITS,
+        "shards": entries,
+        "complete": True,
     }
     (path / "meta.json").write_text(json.dumps(meta))
     return path

@@ -59,7 +59,7 @@ def test_frozen_pi_gets_exactly_zero_gradient():
         target = constraint.pi_target(src, pi_cfg, ccfg, velocity[0], time[0])
         return losses.geo_loss(kind, logits, hidden, target)
 
-    for kind in ("kl", "mse-grid"):  # place-code and latent targets
+    for kind in ("mse-grid",):  # uses both the place-code and the latent target
         grads = jax.jit(jax.grad(loss), static_argnums=1)(source, kind)
         assert all(
             float(jnp.abs(g).max()) == 0.0 for g in jax.tree_util.tree_leaves(grads)

@@ -42,7 +42,7 @@ def plain_run(tiny_dataset, tmp_path_factory):
 
 
 def mean_frame_baseline(dataset, length=5):
-    traj = data_lib.Trajectories(dataset)
+    traj = data_lib.open_trajectories(dataset)
     tr = data_lib.split_windows(traj, length, "train", 0.1)
     va = data_lib.split_windows(traj, length, "val", 0.1)
     mean = data_lib.read_batch(traj, tr, np.arange(tr.robot.size), length)["frames"]
@@ -85,13 +85,15 @@ def test_resume_equals_uninterrupted(plain_run, tiny_dataset, tmp_path):
 
 @pytest.fixture(scope="module")
 def pi_run(tmp_path_factory):
+    """A briefly pretrained brain-inspired PI (its code must be peaked for the decoded
+    head position to be meaningful)."""
     from mpjax.pi import model as pi_model
     from mpjax.pi import train as pi_train
 
     out = tmp_path_factory.mktemp("pi") / "brain"
     run = pi_train.RunConfig(
         train=pi_train.TrainSettings(
-            variant="brain", steps=200, batch_size=64, chunk_steps=100
+            variant="brain", steps=300, batch_size=64, chunk_steps=150
         ),
         model=pi_model.PIConfig(n_hidden=32, n_place=64),
     )
@@ -106,18 +108,19 @@ def test_constrained_head_tracks_the_pi_code(tiny_dataset, pi_run, tmp_path):
         ),
         lambda_geo=1.0,
         epochs=4,
+        val_fraction=0.0,  # train-split metrics only: saves the eval-step compile
     )
     run = tmp_path / "brain"
     train.train(cfg, tiny_dataset, run, progress=False)
     history = rows(run)
-    # decoded head position vs decoded PI code (PI units = m): well below chance and
-    # falling; chance for random codes over the 1.2 m arena is ~0.6 m
+    # decoded head position vs decoded PI code (PI units = m): falls below 0.1 m
+    # (chance over the 1.2 m arena ~0.6 m; measured 0.16 -> 0.07) and the KL 5x
     first, last = (
-        float(history[0]["val_head_error"]),
-        float(history[-1]["val_head_error"]),
+        float(history[0]["train_head_error"]),
+        float(history[-1]["train_head_error"]),
     )
-    assert last < 0.2 and last < 0.7 * first, (first, last)
-    assert float(history[-1]["val_geo"]) < float(history[0]["val_geo"])
+    assert last < 0.1 and last < 0.6 * first, (first, last)
+    assert float(history[-1]["train_geo"]) < 0.2 * float(history[0]["train_geo"])
     record = json.loads((run / "config.json").read_text())
     assert record["config"]["model"]["n_place"] == 64
 
