@@ -44,6 +44,8 @@ class EvalConfig:
         batch_size: windows per forward pass.
         seed: probe initialisation / subsampling seed.
         figures: write figures.
+        save_latents: also write ``RUN_DIR/latents.npz`` (held-out and probe-training
+            latents with their positions; used by the landmark experiment).
     """
 
     ks: tuple[int, ...] = DEFAULT_KS
@@ -53,6 +55,7 @@ class EvalConfig:
     batch_size: int = 16
     seed: int = 0
     figures: bool = True
+    save_latents: bool = False
 
 
 def collect(setup, state, source, traj, windows, batch_size: int, length: int):
@@ -269,12 +272,25 @@ def evaluate(
         "next_image_error": float(np.mean(val["frame_error"])),
         "position_error_m": float(probe["mean_error_m"]),
         "position_probe": probe["kind"],
+        "position_baseline_m": float(probe["baseline_mean_error_m"])
+        if "baseline_mean_error_m" in probe
+        else None,
         "head_error": float(np.nanmean(val["head_error"]))
         if np.isfinite(val["head_error"]).any()
         else None,
     }
     if cfg.figures:
         _figures(run_dir / "figures", summary, val, probe)
+    if cfg.save_latents:
+        from mpjax.io import atomic_save_npz
+
+        atomic_save_npz(
+            run_dir / "latents.npz",
+            val_latent=val["latent"],
+            val_position=val["position"],
+            train_latent=train["latent"],
+            train_position=train["position"],
+        )
     atomic_write_json(run_dir / "eval.json", summary)
     log(
         f"pc eval: H mean {summary['H_mean']:.4f}, "
