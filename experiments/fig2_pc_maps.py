@@ -1,0 +1,100 @@
+"""Figure 2: predictive coding with vs without the brain-inspired self-motion constraint
+in the three simulated scenes (highly aliased, dynamic indoor, forest-cave-river).
+
+For each scene: a dataset of robots walking between random waypoints
+(``mpjax data generate``), a PC model trained without constraint and one with the
+brain-inspired PI constraint (KL, lambda = 0.2; the frozen PI pretrained by
+``mpjax pi train --variant brain``). Reported per scene: H(k) and LCMC(k) curves (Fig.
+2b), absolute-position probe error (Fig. 2c) and next-image error (Fig. 2d). Paper: the
+constraint reduces position error by 14.1 % / 5.1 % / 16.0 % and next-image error by up
+to 41.8 % (aliased); H(k) and LCMC(k) improve in every scene.
+
+    python experiments/fig2_pc_maps.py            # full (GPU): 200 epochs per model
+    python experiments/fig2_pc_maps.py --smoke    # CPU pipeline check (minutes)
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mpjax.pc import experiment as X  # noqa: E402
+
+NAME = "fig2_pc_maps"
+SCENES = ("aliased", "dynamic_indoor", "forest_cave_river")
+PAPER_POSITION = {"aliased": -14.1, "dynamic_indoor": -5.1, "forest_cave_river": -16.0}
+
+
+def main(argv=None):
+    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scenes")
+    args = p.parse_args(argv)
+    scenes = tuple(s for s in args.scenes.split(",") if s)
+    sz = X.sizes(args)
+    work, report = X.dirs(NAME, args)
+    progress = not args.no_progress
+    pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
+    panels, body = [], []
+    for scene in scenes:
+        data = X.ensure_dataset(scene, work, sz, args.seed, progress)
+        base = X.run_pc(
+            data,
+            work / scene / "pc",
+            sz=sz,
+            smoke=args.smoke,
+            seed=args.seed,
+            progress=progress,
+        )
+        brain = X.run_pc(
+            data,
+            work / scene / "pc_brain",
+            constraint="brain-pi",
+            pi=pi,
+            sz=sz,
+            smoke=args.smoke,
+            seed=args.seed,
+            progress=progress,
+        )
+        rows = [(X.LABELS["none"], base), (X.LABELS["brain-pi"], brain)]
+        panels.append((scene, rows))
+        paper = PAPER_POSITION.get(scene)
+        body += [
+            f"## {scene}\n",
+            X.results_table(rows, base),
+            "",
+            f"Paper (position error change with the constraint): {paper:+.1f}%."
+            if paper is not None
+            else "",
+            "",
+        ]
+    report.mkdir(parents=True, exist_ok=True)
+    X.curves_figure(report / "neighborhood.png", panels)
+    X.bar_figure(
+        report / "errors.png",
+        [(f"{scene}\n{label}", s) for scene, rows in panels for label, s in rows],
+        [
+            ("position_error_m", "position error (m)"),
+            ("next_image_error", "next-image error"),
+        ],
+    )
+    intro = (
+        f"PC vs PC + brain-inspired PI (KL, lambda 0.2) in {len(scenes)} scene(s); "
+        f"{sz.robots} robots x {sz.steps} frames at {sz.resolution} px per scene, "
+        f"{sz.epochs} epochs{f' (max {sz.max_steps} steps)' if sz.max_steps else ''}"
+        f", PI pretrained {sz.pi_steps} steps. Metrics on held-out robots.\n\n"
+        "![H(k), LCMC(k)](neighborhood.png)\n\n![errors](errors.png)\n"
+    )
+    path = X.write_report(
+        report,
+        "Figure 2: cognitive maps with and without the "
+        "brain-inspired self-motion constraint",
+        intro + "\n".join(body),
+        args.smoke,
+    )
+    print(f"report: {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""Figure 5: which self-motion source helps most? PC alone, PC + velocity input, PC +
+rate-based PI, PC + brain-inspired PI (and the oracle place code of the true
+displacement as an upper bound), all in the highly aliased scene.
+
+The PI constraints use KL with lambda = 0.2 on frozen PIs pretrained by
+``mpjax pi train`` (rate: lr 1e-4 / wd 1e-4; brain: 1e-3 / 1e-3, paper Supp. Table 4).
+Paper: every source helps as a scaffold, the brain-inspired prior most consistently.
+
+    python experiments/fig5_constraints.py            # full (GPU)
+    python experiments/fig5_constraints.py --smoke    # CPU pipeline check
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mpjax.pc import experiment as X  # noqa: E402
+
+NAME = "fig5_constraints"
+SOURCES = ("none", "velocity", "rate-pi", "brain-pi", "oracle")
+
+
+def main(argv=None):
+    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--scene", default="aliased")
+    p.add_argument("--sources", default=",".join(SOURCES))
+    args = p.parse_args(argv)
+    sources = tuple(s for s in args.sources.split(",") if s)
+    sz = X.sizes(args)
+    work, report = X.dirs(NAME, args)
+    progress = not args.no_progress
+    data = X.ensure_dataset(args.scene, work, sz, args.seed, progress)
+    pis = {}
+    if "rate-pi" in sources:
+        pis["rate-pi"] = X.ensure_pi(
+            "rate", work, sz, args.smoke, progress, args.pi_rate
+        )
+    if "brain-pi" in sources:
+        pis["brain-pi"] = X.ensure_pi(
+            "brain", work, sz, args.smoke, progress, args.pi_brain
+        )
+    rows = []
+    for source in sources:
+        summary = X.run_pc(
+            data,
+            work / source,
+            constraint=source,
+            pi=pis.get(source),
+            sz=sz,
+            smoke=args.smoke,
+            seed=args.seed,
+            progress=progress,
+        )
+        rows.append((X.LABELS[source], summary))
+    report.mkdir(parents=True, exist_ok=True)
+    X.curves_figure(report / "neighborhood.png", [(args.scene, rows)])
+    X.bar_figure(
+        report / "metrics.png",
+        rows,
+        [
+            ("H_mean", "H(k) mean"),
+            ("LCMC_mean", "LCMC(k) mean"),
+            ("position_error_m", "position error (m)"),
+            ("next_image_error", "next-image error"),
+        ],
+    )
+    baseline = rows[0][1] if sources[0] == "none" else None
+    body = (
+        f"Scene {args.scene}: {sz.robots} robots x {sz.steps} frames at "
+        f"{sz.resolution} px; {sz.epochs} epochs per model; PIs pretrained "
+        f"{sz.pi_steps} steps. Changes relative to plain PC.\n\n"
+        + X.results_table(rows, baseline)
+        + "\n\n![H(k), LCMC(k)](neighborhood.png)\n\n![metrics](metrics.png)\n"
+    )
+    path = X.write_report(
+        report, "Figure 5: self-motion sources as structural priors", body, args.smoke
+    )
+    print(f"report: {path}")
+
+
+if __name__ == "__main__":
+    main()

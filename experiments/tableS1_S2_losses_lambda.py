@@ -1,0 +1,133 @@
+"""Supplementary Tables 1-2 (and Figs S3-S4): the brain-inspired constraint under three
+geometric-loss formulations (place MSE, place MSE + grid alignment, place KL; lambda
+0.2) and three strengths of the KL constraint (lambda = 0.1, 0.2, 0.3), in the highly
+aliased scene, against plain PC.
+
+Paper (Tables S1-S2): next-image error PC 0.0661 vs 0.0373 / 0.0373 / 0.0385 (MSE /
+MSE+grid / KL) and 0.0376 / 0.0385 / 0.0385 (lambda 0.1 / 0.2 / 0.3); absolute-position
+error PC 0.0497 vs 0.0512 / 0.0429 / 0.0427 and 0.0453 / 0.0427 / 0.0480. The paper
+averages next-image errors over the final 10 epochs and position errors over the final
+20; we evaluate the final checkpoint (documented difference).
+
+    python experiments/tableS1_S2_losses_lambda.py            # full (GPU)
+    python experiments/tableS1_S2_losses_lambda.py --smoke    # CPU pipeline check
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mpjax.pc import experiment as X  # noqa: E402
+
+NAME = "tableS1_S2_losses_lambda"
+PAPER_S1 = {
+    "none": (0.0661, 0.0497),
+    "mse": (0.0373, 0.0512),
+    "mse-grid": (0.0373, 0.0429),
+    "kl": (0.0385, 0.0427),
+}
+PAPER_S2 = {0.1: (0.0376, 0.0453), 0.2: (0.0385, 0.0427), 0.3: (0.0385, 0.0480)}
+GEO_LABELS = {"mse": "place, MSE", "mse-grid": "place and grid, MSE", "kl": "place, KL"}
+
+
+def main(argv=None):
+    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p.add_argument("--scene", default="aliased")
+    args = p.parse_args(argv)
+    sz = X.sizes(args)
+    work, report = X.dirs(NAME, args)
+    progress = not args.no_progress
+    data = X.ensure_dataset(args.scene, work, sz, args.seed, progress)
+    pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
+
+    def run(name, **kw):
+        return X.run_pc(
+            data,
+            work / name,
+            sz=sz,
+            smoke=args.smoke,
+            seed=args.seed,
+            progress=progress,
+            **kw,
+        )
+
+    base = run("pc")
+    s1 = [("PC", base, PAPER_S1["none"])]
+    for geo in ("mse", "mse-grid", "kl"):
+        s1.append(
+            (
+                f"PC + brain PI ({GEO_LABELS[geo]})",
+                run(
+                    f"brain_{geo}_0.2",
+                    constraint="brain-pi",
+                    pi=pi,
+                    geo_loss=geo,
+                    lambda_geo=0.2,
+                ),
+                PAPER_S1[geo],
+            )
+        )
+    s2 = [("PC", base, PAPER_S2.get(None, PAPER_S1["none"]))]
+    for lam in (0.1, 0.2, 0.3):
+        s2.append(
+            (
+                f"PC + brain PI (lambda={lam})",
+                run(
+                    f"brain_kl_{lam}",
+                    constraint="brain-pi",
+                    pi=pi,
+                    geo_loss="kl",
+                    lambda_geo=lam,
+                ),
+                PAPER_S2[lam],
+            )
+        )
+
+    def table(rows):
+        lines = [
+            "| model | next-image error (paper) | position error m (paper) | "
+            "H(k) mean | LCMC(k) mean |",
+            "|---|---|---|---|---|",
+        ]
+        for label, s, (p_img, p_pos) in rows:
+            lines.append(
+                f"| {label} | {s['next_image_error']:.4f} ({p_img:.4f}) | "
+                f"{s['position_error_m']:.4f} ({p_pos:.4f}) | "
+                f"{s['H_mean']:.4f} | {s['LCMC_mean']:.4f} |"
+            )
+        return "\n".join(lines)
+
+    report.mkdir(parents=True, exist_ok=True)
+    X.curves_figure(
+        report / "figS3_S4.png",
+        [
+            ("loss formulation (Fig. S3)", [(r[0], r[1]) for r in s1]),
+            ("lambda (Fig. S4)", [(r[0], r[1]) for r in s2]),
+        ],
+    )
+    body = (
+        f"Scene {args.scene}: {sz.robots} robots x {sz.steps} frames at "
+        f"{sz.resolution} px; {sz.epochs} epochs per model; brain PI pretrained "
+        f"{sz.pi_steps} steps. Final-checkpoint metrics on held-out robots; paper "
+        "values in parentheses (their position errors are in Minecraft-world units "
+        "and not directly comparable in scale).\n\n"
+        "## Table S1: geometric-loss formulation (lambda 0.2)\n\n"
+        + table(s1)
+        + "\n\n## Table S2: constraint strength (KL)\n\n"
+        + table(s2)
+        + "\n\n![H(k), LCMC(k)](figS3_S4.png)\n"
+    )
+    path = X.write_report(
+        report,
+        "Supplementary Tables 1-2: loss formulations and constraint strength",
+        body,
+        args.smoke,
+    )
+    print(f"report: {path}")
+
+
+if __name__ == "__main__":
+    main()
