@@ -160,16 +160,17 @@ def test_eval_mode_uses_running_stats_and_matches_train_after_warmup(tiny_model)
 
 
 def test_tiny_autoencoder_learns_under_jit_grad():
-    """jit(grad) through encoder (incl. max-pool) and decoder in train mode: every
-    gradient leaf is finite and non-zero, and 40 Adam steps on 8 fixed smooth images cut
-    the reconstruction MSE by >= 4x (measured: 0.110 -> 0.012)."""
+    """jit(grad) through encoder and decoder in train mode (cifar stem: the cheapest
+    compile; the max-pool gradient is tested in test_nn_layers): every gradient leaf
+    is finite and non-zero, and 40 Adam steps on 8 fixed smooth images cut the
+    reconstruction MSE by >= 4x (measured: 0.143 -> 0.005)."""
     from mpjax import optim
 
-    cfg = resnet.ResNetConfig(stages=(1, 1), widths=(4, 6))
+    cfg = resnet.ResNetConfig(stages=(1, 1), widths=(4, 6), stem="cifar")
     enc, enc_state = _numpy_filled(functools.partial(resnet.init, cfg=cfg), 5)
     dec, dec_state = _numpy_filled(functools.partial(resnet.decoder_init, cfg=cfg), 6)
     rng = np.random.default_rng(9)
-    ramp = np.linspace(0, 1, 16)
+    ramp = np.linspace(0, 1, 8)
     colours = rng.uniform(0.1, 0.9, (8, 1, 1, 3))
     x = colours * (0.7 + 0.3 * ramp[None, :, None, None] * ramp[None, None, :, None])
     x = jnp.asarray(x, jnp.float32)
