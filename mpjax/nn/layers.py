@@ -14,6 +14,10 @@ Conventions (fixed for the whole package):
   which is ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``, and the same bound for biases.
 - Layer hyper-parameters that change the program (stride, padding, window) are Python
   ints / strings (static); everything in a params dict is an array.
+- Every ``*_init(key, ...)`` has a ``*_spec(...)`` twin returning the same tree with
+  deferred :class:`Init` leaves; :func:`materialize` samples a whole model's spec tree
+  with one flat RNG draw per distribution (compiles in seconds, where one draw per
+  weight shape costs a compile each).
 """
 
 from __future__ import annotations
