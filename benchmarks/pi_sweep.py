@@ -100,7 +100,8 @@ def spec_for(n_configs: int, args):
                 "steps": args.chunk,
                 "chunk_steps": args.chunk,
                 "batch_size": args.batch,
-                "model": {"decoder_dtype": args.decoder_dtype},
+                "model": {"decoder_dtype": args.decoder_dtype, "unroll": args.unroll},
+                "trajectory": {"unroll": args.unroll},
             },
             "configs": configs,
         }
@@ -194,6 +195,9 @@ def main(argv=None) -> int:
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
+    p.add_argument(
+        "--unroll", type=int, default=1, help="lax.scan unroll of model + trajectories"
+    )
     args = p.parse_args(argv)
     full = not args.smoke
     args.sizes = [
@@ -215,7 +219,8 @@ def main(argv=None) -> int:
         f"{jax.__version__}; "
         f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
         f"{args.chunk} "
-        f"steps, decoder {args.decoder_dtype}; float32 matmul peak measured "
+        f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}; float32 matmul "
+        "peak measured "
         f"{_si(peak, 'FLOP/s')}"
     )
     print()

@@ -45,6 +45,12 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--report", default=None, help="report directory")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
+        "--unroll", type=int, default=1, help="lax.scan unroll (model, trajectories)"
+    )
+    p.add_argument(
+        "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
+    )
+    p.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -181,6 +187,20 @@ def reduction(ours: float, baseline: float) -> float:
     return 100.0 * (1.0 - ours / baseline)
 
 
+def _speed_settings(args) -> dict:
+    """``--unroll``/``--decoder-dtype`` as sweep settings (only if not the default)."""
+    out = {}
+    model = {}
+    if getattr(args, "unroll", 1) != 1:
+        model["unroll"] = args.unroll
+        out["trajectory"] = {"unroll": args.unroll}
+    if getattr(args, "decoder_dtype", "float32") != "float32":
+        model["decoder_dtype"] = args.decoder_dtype
+    if model:
+        out["model"] = model
+    return out
+
+
 def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list, dict]:
     """Run (or resume) the sweep of an experiment; returns (SweepResult, results, meta).
 
@@ -214,6 +234,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
                 # full: every 50 chunks (the stacked state of ~100 configs at
                 # 256/3600 is ~2 GB; writing it often would cost GPU time)
                 "checkpoint_every": 1 if args.smoke else 50,
+                **_speed_settings(args),
                 **settings,
             },
             "configs": unique,
@@ -292,6 +313,7 @@ def header(title: str, meta: dict) -> str:
         f"| steps actually run | {meta['steps_run']:,} of {meta['steps_planned']:,} "
         "planned "
         f"(paper: {PAPER_STEPS:,}) |",
+        f"| resumed an earlier sweep | {'yes' if meta.get('resumed') else 'no'} |",
         f"| seeds per configuration | {meta['seeds']} |",
         f"| configurations | {n_configs} |",
         f"| jax / python | {meta['jax']} / {meta['python']} |",
