@@ -282,3 +282,46 @@ def test_torch_initialised_weights_load_into_our_encoder():
         params, state, jnp.asarray(x)
     )
     np.testing.assert_allclose(ours, _nhwc(enc.eval()(_nchw(x))), rtol=1e-4, atol=1e-5)
+
+
+def test_masked_mha_gradients_match_torch():
+    """Causal MHA input and parameter gradients equal torch.nn.MultiheadAttention's."""
+    dim, heads, length = 8, 2, 5
+    rng = np.random.default_rng(3)
+    params = {
+        "in_proj": {
+            "w": rng.standard_normal((dim, 3 * dim)).astype(np.float32) / 3,
+            "b": rng.standard_normal(3 * dim).astype(np.float32),
+        },
+        "out_proj": {
+            "w": rng.standard_normal((dim, dim)).astype(np.float32) / 3,
+            "b": rng.standard_normal(dim).astype(np.float32),
+        },
+    }
+    x = _rand(4, (length, dim))
+    weight = _rand(5, (length, dim))
+
+    @jax.jit
+    def grads(params, x):
+        def loss(p, v):
+            return jnp.sum(attention.mha(p, v, heads, causal=True) * weight)
+
+        return jax.grad(loss, argnums=(0, 1))(params, x)
+
+    g_params, g_x = grads(params, jnp.asarray(x))
+    mha = torch.nn.MultiheadAttention(dim, heads, batch_first=True)
+    sd = torch_compat.to_state_dict({"attn": params})
+    _load(mha, {k.removeprefix("attn."): v for k, v in sd.items()})
+    xt = torch.from_numpy(x[None]).requires_grad_(True)
+    mask = torch.triu(torch.ones(length, length, dtype=torch.bool), diagonal=1)
+    out = mha(xt, xt, xt, attn_mask=mask, need_weights=False)[0]
+    torch.sum(out * torch.from_numpy(weight[None])).backward()
+    np.testing.assert_allclose(g_x, xt.grad[0].numpy(), rtol=1e-4, atol=1e-5)
+    ours = {
+        k.removeprefix("attn."): v
+        for k, v in torch_compat.to_state_dict({"attn": g_params}).items()
+    }
+    for name, p in mha.named_parameters():
+        np.testing.assert_allclose(
+            ours[name], p.grad.numpy(), rtol=1e-4, atol=1e-5, err_msg=name
+        )
