@@ -22,6 +22,7 @@ caller names them (``transposed``: tree paths of the conv dicts);
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -176,3 +177,31 @@ def resnet_decoder_transposed(cfg: resnet.ResNetConfig) -> frozenset[str]:
     if cfg.stem == "imagenet":
         paths |= {"unpool/conv", "head"}
     return frozenset(paths)
+
+
+def load_resnet_encoder(path, cfg: resnet.ResNetConfig) -> tuple[dict, dict]:
+    """Loads a torchvision-style ResNet ``state_dict`` (``.npz``) into our encoder.
+
+    Made for the paper's real-world recipe (an ImageNet-pretrained ``E_phi``): on a
+    machine with torchvision, ``np.savez("resnet18.npz", **{k: v.numpy() for k, v in
+    torchvision.models.resnet18(weights=...).state_dict().items()})``. Keys our encoder
+    does not use (``fc.*``, stages beyond ``cfg.num_stages``, ``num_batches_tracked``)
+    are ignored.
+
+    Args:
+        path: the ``.npz`` file.
+        cfg: encoder configuration whose shapes the file must match.
+
+    Returns:
+        ``(params, state)`` as :func:`mpjax.nn.resnet.init` returns them (NumPy arrays).
+
+    Raises:
+        UserError: missing/corrupt file, a missing key or a shape mismatch (named).
+    """
+    from mpjax.io import load_npz
+
+    state_dict = load_npz(path)
+    template = jax.eval_shape(
+        functools.partial(resnet.init, cfg=cfg), jax.random.key(0)
+    )
+    return from_state_dict(state_dict, *template)

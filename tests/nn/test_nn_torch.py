@@ -325,3 +325,29 @@ def test_masked_mha_gradients_match_torch():
         np.testing.assert_allclose(
             ours[name], p.grad.numpy(), rtol=1e-4, atol=1e-5, err_msg=name
         )
+
+
+def test_load_resnet_encoder_from_npz(tmp_path):
+    """A torchvision-keyed 4-stage state_dict (.npz) loads into a 2-stage encoder
+    (deeper stages and fc ignored); a missing file or key is a UserError."""
+    from mpjax.errors import UserError
+    from mpjax.io import atomic_save_npz
+
+    full = resnet.ResNetConfig(stages=(1, 1, 1, 1), widths=(4, 8, 8, 8))
+    sd = {k: v.numpy() for k, v in tref.ResNetEncoder(full).state_dict().items()}
+    sd |= {"fc.weight": np.zeros((10, 8), np.float32), "fc.bias": np.zeros(10)}
+    atomic_save_npz(tmp_path / "r.npz", **sd)
+    two = resnet.ResNetConfig(stages=(1, 1, 1, 1), widths=(4, 8, 8, 8), num_stages=2)
+    params, state = torch_compat.load_resnet_encoder(tmp_path / "r.npz", two)
+    np.testing.assert_array_equal(
+        params["layer2"]["0"]["conv1"]["w"],
+        sd["layer2.0.conv1.weight"].transpose(2, 3, 1, 0),
+    )
+    np.testing.assert_array_equal(state["bn1"]["var"], sd["bn1.running_var"])
+    assert "layer3" not in params
+    with pytest.raises(UserError, match="not found"):
+        torch_compat.load_resnet_encoder(tmp_path / "missing.npz", two)
+    del sd["layer1.0.bn2.running_mean"]
+    atomic_save_npz(tmp_path / "bad.npz", **sd)
+    with pytest.raises(UserError, match="layer1.0.bn2.running_mean"):
+        torch_compat.load_resnet_encoder(tmp_path / "bad.npz", two)
