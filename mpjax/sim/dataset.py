@@ -134,6 +134,9 @@ def validate_config(cfg: GenerateConfig) -> None:
         require(len(value) == 3, f"{name} must have 3 values, got {value}")
     require(min(cfg.noise_std) >= 0, f"noise_std must be >= 0, got {cfg.noise_std}")
     navigation.validate(cfg.nav)
+    from mpjax.sim.quadruped import QuadrupedConfig
+
+    frame_every(cfg, QuadrupedConfig())  # fps must divide the control rate
 
 
 def config_record(cfg: GenerateConfig) -> dict:

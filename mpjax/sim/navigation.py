@@ -449,22 +449,28 @@ def carrot(plan: NavPlan, goal, position, lookahead: float, max_hops: int = 16):
     Returns:
         ``(target [2] (m), distance_to_goal [] (m, field value at position))``.
     """
+    import jax
     import jax.numpy as jnp
 
     iy, ix = _cell(plan, position)
     here = _field_at(plan, goal, iy, ix)
     moves = jnp.asarray(MOVES, jnp.int32)  # [8, 2]
     n_hops = jnp.ceil(lookahead / plan.resolution)
-    value = here
-    for hop in range(max_hops):
+
+    def hop(k, carry):
+        iy, ix, value = carry
         ny_ = iy + moves[:, 0]
         nx_ = ix + moves[:, 1]
         vals = _field_at(plan, goal, ny_, nx_)  # [8] (clipped at the border)
-        k = jnp.argmin(vals)
-        better = (vals[k] < value) & (hop < n_hops)
-        iy = jnp.where(better, ny_[k], iy)
-        ix = jnp.where(better, nx_[k], ix)
-        value = jnp.where(better, vals[k], value)
+        best = jnp.argmin(vals)
+        better = (vals[best] < value) & (k < n_hops)
+        return (
+            jnp.where(better, ny_[best], iy),
+            jnp.where(better, nx_[best], ix),
+            jnp.where(better, vals[best], value),
+        )
+
+    iy, ix, _ = jax.lax.fori_loop(0, max_hops, hop, (iy, ix, here))
     _, ny, nx = plan.fields.shape
     iy, ix = jnp.clip(iy, 0, ny - 1), jnp.clip(ix, 0, nx - 1)
     cell = jnp.stack([ix, iy]).astype(jnp.float32)

@@ -99,13 +99,7 @@ def test_bad_config_is_a_user_error_before_jax(tmp_path):
     ):
         cfg = dataclasses.replace(ds.GenerateConfig(steps=2), **change)
         with pytest.raises(UserError, match=word):
-            if word == "fps":
-                ds.validate_config(cfg)
-                from mpjax.sim.quadruped import QuadrupedConfig
-
-                ds.frame_every(cfg, QuadrupedConfig())
-            else:
-                ds.generate(cfg, tmp_path / "x", progress=False)
+            ds.generate(cfg, tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists()
 
 

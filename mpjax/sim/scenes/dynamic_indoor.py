@@ -148,7 +148,7 @@ def light_cycle(params: DynamicIndoorParams, seed: int):
     import jax.numpy as jnp
 
     rng = np.random.default_rng(seed + 7919)
-    phase = float(rng.uniform(0.15, 0.3))  # start in the morning
+    phase = float(rng.uniform(0.3, 0.4))  # start in the morning (sunrise: 0.25)
     periods = params.cloud_period * rng.uniform(0.5, 1.8, size=3)
     offsets = rng.uniform(0, 2 * math.pi, size=3)
     azimuth0 = float(rng.uniform(0, 2 * math.pi))
@@ -156,7 +156,8 @@ def light_cycle(params: DynamicIndoorParams, seed: int):
     def light_at(t):
         t = jnp.asarray(t, jnp.float32)
         theta = 2 * math.pi * (t / params.day_period + phase)  # 0: midnight
-        elevation = jnp.sin(theta - 0.5 * math.pi) * 1.2  # rad, noon ~ +69 deg
+        # elevation (rad): noon ~ +80 deg; the sun is up about two thirds of the day
+        elevation = jnp.sin(theta - 0.5 * math.pi) * 1.0 + 0.4
         azimuth = azimuth0 + theta
         sun_up = jnp.clip(jnp.sin(elevation), 0.0, 1.0)
         waves = (
@@ -177,7 +178,7 @@ def light_cycle(params: DynamicIndoorParams, seed: int):
         is_day = jnp.clip(sun_up * 8.0, 0.0, 1.0)
         colour = night + (colour - night) * is_day
         intensity = (0.08 + 1.0 * sun_up) * (1.0 - 0.65 * cloud)
-        ambient = 0.12 + 0.25 * sun_up * (0.5 + cloud)
+        ambient = 0.2 + 0.25 * sun_up * (0.5 + cloud)
         el = jnp.maximum(elevation, 0.15)  # light from above even at night (moon)
         to_sun = jnp.stack(
             [
