@@ -800,6 +800,7 @@ def generate(
             not any(p.name.startswith(SHARD_PREFIX) for p in root.iterdir()),
             f"--out {root} holds shards but no meta.json; use a new folder",
         )
+    parts = build_world(cfg)  # bad scene parameters fail here, before any writing
     root.mkdir(parents=True, exist_ok=True)
     for stale in root.glob(f".{SHARD_PREFIX}*.tmp"):  # our own interrupted temp folders
         shutil.rmtree(stale, ignore_errors=True)
@@ -807,7 +808,6 @@ def generate(
     import jax
     import jax.numpy as jnp
 
-    parts = build_world(cfg)
     scene = parts["scene"]
     total = n_shards(cfg)
     shards = [
