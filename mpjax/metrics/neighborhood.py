@@ -29,8 +29,10 @@ each space come with their exact ranks in the *other* space, from which every re
 exact rank kernels give identical results:
 
 - ``method="count"`` (CPU default): ``lax.top_k`` neighbours, then each row's ``n``
-  distances are bucketed against the ``k_max`` sorted thresholds with fused compares and
-  a per-row histogram gives the ranks (``O(n k_max)`` compares, no sort of the row);
+  distances are bucketed against the ``k_max`` sorted thresholds (each sample finds
+  its group of ``k_max / 4`` thresholds with 3 compares, then is compared with that
+  group only, in fused elementwise passes) and a per-row histogram gives the ranks
+  (``O(n k_max / 4)`` compares, no sort of the row);
 - ``method="sort"`` (GPU default): a stable argsort of each row gives neighbours and,
   through the inverse permutation, all ranks (``O(n log n)``).
 
@@ -62,6 +64,7 @@ DEFAULT_BLOCK_ELEMENTS = 1 << 24
 METHODS = ("auto", "count", "sort")
 _DIRECT_MAX_DIM = 8
 _CHUNK = 32  # at most this many thresholds per fused pass in method="count"
+_GROUPS = 4  # method="count": thresholds split into groups; a sample scans one
 
 
 def _is_concrete(x) -> bool:
@@ -192,37 +195,57 @@ def _sortable_key(dist):
     return lax.bitcast_convert_type(dist, utype) * utype(2)
 
 
-def _bucket_step(sample_key, thr_key, thr_index, chunk, chunk_id, bucket):
-    """Add, for every sample ``m``, how many thresholds of one chunk precede it.
+def _precedes(thr_key, thr_index, sample_key, sample):
+    """Whether threshold ``(t, j)`` precedes sample ``m`` at distance ``d``.
 
-    A threshold ``(t, j)`` precedes sample ``m`` at distance ``d`` iff
-    ``t < d or (t == d and j < m)`` (the stable tie rule). With ``key = 2 * bits``
-    (bits of a non-negative float are ordered like the float), this is the single
-    unsigned compare ``key(t) + [j >= m] < key(d) + 1``.
+    The stable tie rule orders ``(t, j) < (d, m)`` iff ``t < d or (t == d and j < m)``.
+    With ``key = 2 * bits`` (the bits of a non-negative float are ordered like the
+    float) this is the single unsigned compare ``key(t) + [j >= m] < key(d) + 1``;
+    ``sample_key`` already holds ``key(d) + 1``. Shapes broadcast to ``[b, n]``.
+    """
+    later = (thr_index >= sample).astype(sample_key.dtype)
+    return thr_key + later < sample_key
+
+
+def _bucket_step(sample_key, pivots, groups, chunk, chunk_id, bucket):
+    """Add, for every sample, how many thresholds of one chunk of its group precede it.
 
     Args:
         sample_key: ``[b, n]`` keys ``2 * bits(d) + 1`` of the row's distances.
-        thr_key: ``[b, Q]`` keys ``2 * bits(t)`` of the sorted thresholds.
-        thr_index: ``int32 [b, Q]`` sample index of each threshold.
+        pivots: ``(p_1, .., p_{G-1})`` bool ``[b, n]``: the sample lies after group
+            ``g - 1``'s last threshold, i.e. in group ``>= g``.
+        groups: ``(G,)`` tuple of ``(key [b, S], index [b, S])`` sorted thresholds.
         chunk: thresholds per chunk (static).
-        chunk_id: which chunk.
+        chunk_id: which chunk of every group.
         bucket: ``int32 [b, n]`` running count.
     """
     n = sample_key.shape[1]
-    utype = sample_key.dtype
     sample = jnp.arange(n, dtype=jnp.int32)[None, :]  # [1, n]
-    t_chunk = lax.dynamic_slice_in_dim(thr_key, chunk_id * chunk, chunk, axis=1)
-    j_chunk = lax.dynamic_slice_in_dim(thr_index, chunk_id * chunk, chunk, axis=1)
+    sliced = [
+        (
+            lax.dynamic_slice_in_dim(key, chunk_id * chunk, chunk, axis=1),
+            lax.dynamic_slice_in_dim(idx, chunk_id * chunk, chunk, axis=1),
+        )
+        for key, idx in groups
+    ]
     count = jnp.zeros(sample_key.shape, jnp.int32)
     for q in range(chunk):  # unrolled: one fused elementwise pass per chunk
-        later = (j_chunk[:, q : q + 1] >= sample).astype(utype)  # [b, n]
-        precedes = t_chunk[:, q : q + 1] + later < sample_key
-        count = count + precedes.astype(jnp.int32)
+        key, idx = sliced[0][0][:, q : q + 1], sliced[0][1][:, q : q + 1]
+        for in_group, (g_key, g_idx) in zip(pivots, sliced[1:], strict=True):
+            key = jnp.where(in_group, g_key[:, q : q + 1], key)  # [b, n]
+            idx = jnp.where(in_group, g_idx[:, q : q + 1], idx)
+        count = count + _precedes(key, idx, sample_key, sample).astype(jnp.int32)
     return bucket + count
 
 
 def _ranks_of(dist, index):
     """Exact 1-based ranks ``[b, K]`` of samples ``index [b, K]`` (distinct per row).
+
+    The ``K`` thresholds are sorted and split into ``_GROUPS`` consecutive groups; each
+    sample first finds its group from the groups' last thresholds (``_GROUPS - 1``
+    compares), then is compared only with the thresholds of its own group, selected
+    elementwise. ``bucket[m]`` = number of thresholds preceding sample ``m``, and the
+    rank of sorted threshold ``q`` is ``#{m: bucket[m] <= q}`` (a per-row histogram).
 
     Args:
         dist: ``[b, n]`` distances >= 0, +inf at each row's own sample (never in
@@ -231,28 +254,43 @@ def _ranks_of(dist, index):
     """
     b, n = dist.shape
     n_thr = index.shape[1]
-    n_chunks = -(-n_thr // _CHUNK)
-    chunk = -(-n_thr // n_chunks)
-    pad = n_chunks * chunk - n_thr
+    per_group = -(-n_thr // _GROUPS)
+    n_chunks = -(-per_group // _CHUNK)
+    chunk = -(-per_group // n_chunks)
+    group_size = n_chunks * chunk
+    padded = _GROUPS * group_size
     thr_dist = jnp.take_along_axis(dist, index, axis=1)
     slot = jnp.broadcast_to(jnp.arange(n_thr, dtype=jnp.int32)[None, :], (b, n_thr))
     thr_dist, thr_index, slot = lax.sort(
         (thr_dist, index, slot), dimension=1, num_keys=2
     )
     # Padding thresholds (+inf, n) precede no sample, not even the row's own (+inf).
+    pad = padded - n_thr
     thr_dist = jnp.pad(thr_dist, ((0, 0), (0, pad)), constant_values=jnp.inf)
     thr_index = jnp.pad(thr_index, ((0, 0), (0, pad)), constant_values=n)
+    thr_key = _sortable_key(thr_dist)
     sample_key = _sortable_key(dist) + _sortable_key(dist).dtype.type(1)
-    step = functools.partial(
-        _bucket_step, sample_key, _sortable_key(thr_dist), thr_index, chunk
+    sample = jnp.arange(n, dtype=jnp.int32)[None, :]
+    groups = tuple(
+        (
+            lax.slice_in_dim(thr_key, g * group_size, (g + 1) * group_size, axis=1),
+            lax.slice_in_dim(thr_index, g * group_size, (g + 1) * group_size, axis=1),
+        )
+        for g in range(_GROUPS)
     )
-    # bucket[m] = number of sorted thresholds preceding sample m
-    bucket = lax.fori_loop(0, n_chunks, step, jnp.zeros((b, n), jnp.int32))
-    hist = (
-        jnp.zeros((b, n_chunks * chunk + 1), jnp.int32)
-        .at[_row_grid(b, n), bucket]
-        .add(1)
-    )
+    pivots = tuple(
+        _precedes(
+            thr_key[:, g * group_size - 1 : g * group_size],
+            thr_index[:, g * group_size - 1 : g * group_size],
+            sample_key,
+            sample,
+        )
+        for g in range(1, _GROUPS)
+    )  # sorted thresholds: pivots[g - 1] implies every pivot before it
+    group_index = sum(p.astype(jnp.int32) for p in pivots)  # [b, n]
+    step = functools.partial(_bucket_step, sample_key, pivots, groups, chunk)
+    bucket = lax.fori_loop(0, n_chunks, step, group_index * group_size)
+    hist = jnp.zeros((b, padded + 1), jnp.int32).at[_row_grid(b, n), bucket].add(1)
     # rank of sorted threshold q = #samples preceding it + 1 = #{m: bucket[m] <= q}
     sorted_rank = jnp.cumsum(hist, axis=1)[:, :n_thr]
     return (

@@ -122,7 +122,7 @@ def test_invariants():
     rng = np.random.default_rng(2)
     n = 400
     X = rng.uniform(size=(n, 2))
-    ks = (5, 20)
+    ks = (5, 20, 150)  # k_max = 150: several threshold chunks per group in "count"
     scaled = np.concatenate([3.0 * X + 1.0, np.zeros((n, 2))], 1)  # similarity map
     same = nb.neighborhood_scores(X, scaled, ks)
     for key in ("T", "C", "H"):
@@ -132,7 +132,7 @@ def test_invariants():
     )
     unrelated = nb.neighborhood_scores(X, rng.normal(size=(n, 4)), ks)
     assert np.all(np.abs(np.asarray(unrelated["LCMC"])) < 0.02)  # chance level
-    assert np.all(np.abs(np.asarray(unrelated["T"]) - 0.5) < 0.05)
+    assert np.all(np.abs(np.asarray(unrelated["T"])[:2] - 0.5) < 0.05)
     # single-k helpers agree with the batched call
     Z = scaled + rng.normal(size=scaled.shape)
     both = nb.neighborhood_scores(X, Z, (7,))
