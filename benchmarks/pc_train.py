@@ -46,9 +46,16 @@ def parse_args(argv=None):
     p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    p.add_argument(
+        "--chunk",
+        type=int,
+        default=10,
+        help="also time a lax.scan of this many steps per call (0: off)",
+    )
     args = p.parse_args(argv)
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 4, 5, 32, 400, 3
+        args.chunk = min(args.chunk, 2)
     from mpjax.errors import require
 
     require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
@@ -138,6 +145,28 @@ def bench_jax(args, batch):
 
     run()
     steady = _median_time(run, args.repeats)
+    chunk = {"compile_s": float("nan"), "step_s": float("nan")}
+    if args.chunk > 1:
+        chunk_fn = train.make_train_chunk(setup)
+        stacked = jax.device_put(
+            {k: np.stack([v] * args.chunk) for k, v in batch.items()}
+        )
+        start = time.perf_counter()
+        compiled_chunk = chunk_fn.lower(
+            carry["state"], stacked, source, hparams
+        ).compile()
+        chunk["compile_s"] = time.perf_counter() - start
+
+        def run_chunk():
+            carry["state"], metrics = compiled_chunk(
+                carry["state"], stacked, source, hparams
+            )
+            jax.block_until_ready(metrics["loss"])
+
+        run_chunk()
+        chunk["step_s"] = (
+            _median_time(run_chunk, max(1, args.repeats // 2)) / args.chunk
+        )
     memory = None
     try:
         stats = jax.devices()[0].memory_stats() or {}
@@ -158,6 +187,11 @@ def bench_jax(args, batch):
         "device": str(jax.devices()[0].device_kind),
         "weights": weights,
         "cfg": cfg,
+        "chunk": {
+            **chunk,
+            "memory_mib": memory,
+            "device": str(jax.devices()[0].device_kind),
+        },
     }
 
 
@@ -345,6 +379,8 @@ def main(argv=None):
         )
 
     row("mpjax (JAX)", jax_res, torch_res)
+    if args.chunk > 1:
+        row(f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"], torch_res)
     if torch_res is not None:
         row("PyTorch reference", torch_res, None)
     print(

@@ -106,24 +106,32 @@ def build_config(args: argparse.Namespace):
     return cfg
 
 
-def _match_resolution(cfg, data_dir):
-    """Adopt the dataset's frame size (UserError if the encoder cannot mirror it)."""
+def _match_resolution(cfg, data_dir, smoke: bool = False):
+    """Adopt the dataset's frame size (UserError if the encoder cannot mirror it).
+
+    The smoke model uses the ResNet "cifar" stem (no down-sampling) below 32 pixels and
+    the standard stem (/4) from 32 pixels up, so its latent map stays small.
+    """
     from mpjax.pc import data as data_lib
 
     traj = data_lib.open_trajectories(data_dir)
     h, w = traj.resolution
     require(h == w, f"PC frames must be square, dataset has {h}x{w}")
-    if cfg.model.image_size != h:
-        cfg = dataclasses.replace(
-            cfg, model=dataclasses.replace(cfg.model, image_size=h)
+    model = cfg.model
+    if model.image_size != h:
+        model = dataclasses.replace(model, image_size=h)
+    if smoke:
+        stem = "cifar" if h < 32 else "imagenet"
+        model = dataclasses.replace(
+            model, encoder=dataclasses.replace(model.encoder, stem=stem)
         )
-        cfg.model.validate()
-    return cfg
+    model.validate()
+    return dataclasses.replace(cfg, model=model)
 
 
 def _train(args) -> int:
     cfg = build_config(args)
-    cfg = _match_resolution(cfg, args.data)
+    cfg = _match_resolution(cfg, args.data, args.smoke)
     from mpjax.pc import train as train_lib
 
     summary = train_lib.train(

@@ -226,7 +226,7 @@ def run_pc(
         pi=str(pi) if pi else None,
         velocity_scale=None,
     )
-    cfg = pc_cli._match_resolution(pc_cli.build_config(args), data)
+    cfg = pc_cli._match_resolution(pc_cli.build_config(args), data, smoke)
     ev_path = out / "eval.json"
     ckpt = out / train_lib.CHECKPOINT
     finished = False

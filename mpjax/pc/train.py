@@ -390,6 +390,21 @@ def make_train_step(setup: Setup, jit: bool = True):
 
 
 @functools.lru_cache(maxsize=8)
+def make_train_chunk(setup: Setup):
+    """Jitted ``train_chunk(state, batches, source, hparams) -> (state, metrics)``: a
+    ``lax.scan`` of the train step over stacked batches (leading axis ``K``; metrics
+    come back stacked ``[K]``). One dispatch per ``K`` steps; the state is donated."""
+    import jax
+
+    step = make_train_step(setup, jit=False)
+
+    def train_chunk(state: TrainState, batches, source, hparams: PCHparams):
+        return jax.lax.scan(lambda st, b: step(st, b, source, hparams), state, batches)
+
+    return jax.jit(train_chunk, donate_argnums=(0,))
+
+
+@functools.lru_cache(maxsize=8)
 def make_eval_step(setup: Setup):
     """Jitted ``eval_step(params, model_state, batch, source, hparams) -> metrics``
     (BatchNorm in evaluation mode)."""

@@ -208,3 +208,18 @@ def test_cli_bad_files_exit_2(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+
+
+def test_eval_writes_metrics_and_figures(plain_run, capsys):
+    run, _ = plain_run
+    assert main(["pc", "eval", str(run), "--smoke", "--ks", "2,4,8"]) == 0
+    summary = json.loads((run / "eval.json").read_text())
+    assert summary["ks"] == [2, 4, 8] and len(summary["H"]) == 3
+    assert all(0.0 <= h <= 1.0 for h in summary["H"])
+    # the held-out robot's latents are position-informative: better than random
+    # neighbourhoods (LCMC > 0) and a probe better than predicting the mean position
+    assert summary["LCMC_mean"] > 0.0
+    assert summary["position_error_m"] < summary["position_baseline_m"]
+    assert 0.0 < summary["next_image_error"] < 0.1
+    for name in ("neighborhood", "predictions", "probe", "latent_pca"):
+        assert (run / "figures" / f"{name}.png").stat().st_size > 1000
