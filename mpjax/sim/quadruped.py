@@ -254,19 +254,21 @@ def robot_mjcf(
     none_con = 'contype="0" conaffinity="0"'
     g = ROBOT_GEOM_GROUP
     legs = []
-    for i, (name, (sx, sy)) in enumerate(zip(LEGS, LEG_SIGNS)):
+    for i, (name, (sx, sy)) in enumerate(zip(LEGS, LEG_SIGNS, strict=True)):
         abduct, hip, knee = q0[3 * i : 3 * i + 3]
         legs.append(
             f"""
       <body name="robot_{name}_hip" pos="{_f((sx * cfg.hip_x, sy * cfg.hip_y, 0))}">
         <joint name="robot_{name}_abduct" axis="1 0 0" range="-0.6 0.6" ref="0"/>
-        <geom name="robot_{name}_hipgeom" type="sphere" size="{cfg.leg_radius * 1.4:.4g}"
+        <geom name="robot_{name}_hipgeom" type="sphere"
+              size="{cfg.leg_radius * 1.4:.4g}"
               mass="{cfg.hip_mass}" rgba="{_f(cfg.rgba_leg)}" group="{g}" {none_con}/>
         <body name="robot_{name}_thigh">
           <joint name="robot_{name}_hip" axis="0 1 0" range="-1.6 1.6"/>
           <geom name="robot_{name}_thighgeom" type="capsule"
                 fromto="0 0 0 0 0 {-cfg.thigh_length:.4g}" size="{cfg.leg_radius:.4g}"
-                mass="{cfg.thigh_mass}" rgba="{_f(cfg.rgba_leg)}" group="{g}" {none_con}/>
+                mass="{cfg.thigh_mass}" rgba="{_f(cfg.rgba_leg)}" group="{g}"
+                {none_con}/>
           <body name="robot_{name}_shank" pos="0 0 {-cfg.thigh_length:.4g}">
             <joint name="robot_{name}_knee" axis="0 1 0" range="-2.7 0.1"/>
             <geom name="robot_{name}_shankgeom" type="capsule"
@@ -312,8 +314,9 @@ def robot_mjcf(
     for name in LEGS:
         for joint in ("abduct", "hip", "knee"):
             actuator_lines.append(
-                f'    <position name="robot_{name}_{joint}_act" joint="robot_{name}_{joint}" '
-                f'kp="{cfg.kp:.6g}" forcerange="{-cfg.max_torque:.6g} {cfg.max_torque:.6g}" '
+                f'    <position name="robot_{name}_{joint}_act" '
+                f'joint="robot_{name}_{joint}" kp="{cfg.kp:.6g}" '
+                f'forcerange="{-cfg.max_torque:.6g} {cfg.max_torque:.6g}" '
                 'ctrlrange="-3 3"/>'
             )
     actuator = "\n".join(actuator_lines)
@@ -444,7 +447,8 @@ def controller_step(ctrl_state: GaitState, command, data, cfg: QuadrupedConfig):
     Args:
         ctrl_state: :class:`GaitState`.
         command: shape [2]: forward speed (m/s, body frame) and yaw rate (rad/s).
-        data: ``mjx.Data`` (or anything with ``sensordata``) after the last physics step.
+        data: ``mjx.Data`` (or anything with ``sensordata``) after the last physics
+            step.
         cfg: robot configuration.
 
     Returns:

@@ -1,5 +1,5 @@
-"""OpenGL rendering with ``mujoco.Renderer``: overview pictures, videos, and a GL twin of
-the ray camera (RGB and segmentation) used to check it.
+"""OpenGL rendering with ``mujoco.Renderer``: overview pictures, videos, and a GL twin
+of the ray camera (RGB and segmentation) used to check it.
 
 Headless backends: ``egl`` (Mesa or NVIDIA) or ``osmesa`` (apt ``libosmesa6``). MuJoCo
 binds its GL backend when ``mujoco`` is first imported (from ``MUJOCO_GL``); if that
@@ -129,7 +129,7 @@ class GLCamera:
         scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
     def overview(self, mj_data, camera=None, *, show_robot=True, show_glass=True):
-        """RGB uint8 [H, W, 3] from ``camera`` (name, id, ``MjvCamera``; free if None)."""
+        """RGB uint8 [H, W, 3] from ``camera`` (name, id, ``MjvCamera`` or None)."""
         if camera is None:
             camera = overview_camera(self.model)
         self._update(mj_data, camera, show_robot, show_glass)
@@ -167,7 +167,7 @@ class GLCamera:
 
 
 def overview_camera(mj_model, distance: float | None = None, elevation: float = -55.0):
-    """A free ``MjvCamera`` looking down at the model's centre from ``elevation`` deg."""
+    """A free ``MjvCamera`` looking at the model's centre from ``elevation`` deg."""
     import mujoco
 
     cam = mujoco.MjvCamera()

@@ -32,7 +32,7 @@ Typical use for B robots::
     ctrl_state = jax.vmap(lambda _: controller_init(robot_cfg))(jnp.arange(B))
     step_b = jax.jit(jax.vmap(functools.partial(step, cfg=robot_cfg),
                               in_axes=(None, 0, 0, 0)))
-    data, ctrl_state = step_b(mjx_model, data, commands, ctrl_state)      # one 50 Hz tick
+    data, ctrl_state = step_b(mjx_model, data, commands, ctrl_state)  # one 50 Hz tick
 """
 
 from __future__ import annotations
@@ -111,14 +111,17 @@ def ramp_course_xml(slope_deg: float = 10.0, length: float = 1.2, height=None) -
     return "\n".join(
         [
             flat_floor_xml(),
-            f'<geom name="ramp_up" class="terrain" type="box" size="{0.5 * length:.4g} 0.6 '
-            f'{0.5 * thick:.4g}" pos="{up_cx:.4g} 0 {up_cz:.4g}" euler="0 {-slope:.6g} 0" '
+            f'<geom name="ramp_up" class="terrain" type="box" '
+            f'size="{0.5 * length:.4g} 0.6 {0.5 * thick:.4g}" '
+            f'pos="{up_cx:.4g} 0 {up_cz:.4g}" euler="0 {-slope:.6g} 0" '
             'rgba="0.5 0.4 0.3 1"/>',
-            f'<geom name="bridge_deck" class="terrain" type="box" size="{0.5 * deck_len:.4g} '
+            f'<geom name="bridge_deck" class="terrain" type="box" '
+            f'size="{0.5 * deck_len:.4g} '
             f'0.5 {0.5 * thick:.4g}" pos="{deck_cx:.4g} 0 {rise - 0.5 * thick:.4g}" '
             'rgba="0.45 0.3 0.2 1"/>',
-            f'<geom name="ramp_down" class="terrain" type="box" size="{0.5 * length:.4g} 0.6 '
-            f'{0.5 * thick:.4g}" pos="{down_cx:.4g} 0 {up_cz:.4g}" euler="0 {slope:.6g} 0" '
+            f'<geom name="ramp_down" class="terrain" type="box" '
+            f'size="{0.5 * length:.4g} 0.6 {0.5 * thick:.4g}" '
+            f'pos="{down_cx:.4g} 0 {up_cz:.4g}" euler="0 {slope:.6g} 0" '
             'rgba="0.5 0.4 0.3 1"/>',
         ]
     )
@@ -195,7 +198,10 @@ def compose_world(
             max_geom_pairs >= 1,
             f"compose_world: max_geom_pairs must be >= 1, got {max_geom_pairs}",
         )
-        custom = f'<custom><numeric name="max_geom_pairs" data="{int(max_geom_pairs)}"/></custom>'
+        custom = (
+            '<custom><numeric name="max_geom_pairs" '
+            f'data="{int(max_geom_pairs)}"/></custom>'
+        )
     head = "on" if headlight else "off"
     headlight_xml = (
         '<headlight ambient="0.3 0.3 0.3" diffuse="0.6 0.6 0.6" specular="0 0 0"/>'
@@ -246,7 +252,8 @@ def check_layout(mj_model) -> None:
 
     require(
         mj_model.njnt >= 13 and name(mujoco.mjtObj.mjOBJ_JOINT, 0) == "robot_root",
-        "world: the robot's free joint must be the first joint (put scene bodies after it)",
+        "world: the robot's free joint must be the first joint "
+        "(put scene bodies after it)",
     )
     require(
         mj_model.nu >= qd.NU, f"world: expected >= {qd.NU} actuators, got {mj_model.nu}"
@@ -268,7 +275,8 @@ def check_layout(mj_model) -> None:
             bad.append(name(mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}")
     require(
         not bad,
-        f"world: cylinder/height-field geoms are invisible to mjx.ray: {', '.join(bad)} "
+        "world: cylinder/height-field geoms are invisible to mjx.ray: "
+        f"{', '.join(bad)} "
         "(use capsules, boxes, ellipsoids or meshes)",
     )
 
@@ -399,7 +407,10 @@ def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = DEFAULT
 
 
 def make_batched_step(cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
-    """``jit(vmap(step))`` for B robots: ``(mjx_model, data[B], command[B,2], state[B])``."""
+    """``jit(vmap(step))`` for B robots.
+
+    Call it as ``(mjx_model, data [B], command [B, 2], state [B])``.
+    """
     import jax
 
     return jax.jit(jax.vmap(functools.partial(step, cfg=cfg), in_axes=(None, 0, 0, 0)))

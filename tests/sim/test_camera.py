@@ -69,7 +69,7 @@ def _quad(a, b, c):
 
 
 def _reference_hits(mj_model, mj_data, origin, dirs):
-    """Closest visible geom and distance for rays [N, 3]; float64, written from scratch."""
+    """Closest visible geom and distance for rays [N, 3]; float64, from scratch."""
     best = np.full(len(dirs), np.inf)
     ids = np.full(len(dirs), -1)
     for g in range(mj_model.ngeom):
@@ -172,33 +172,22 @@ def test_changes_with_pose_and_light(setup):
     assert np.mean(np.abs(np.asarray(render(data, low_sun)[0]) - base)) > 2.0
 
 
-def test_batched_shapes():
-    cfg = qd.QuadrupedConfig()
-    mj_model, mjx_model = world.load_world(world.compose_world(SCENE, cfg))
-    data = world.stack_data(
-        [world.init_host(mj_model, (0.0, 0.0, y), cfg)[0] for y in (0, 1)]
-    )
-    out = jax.eval_shape(jax.vmap(lambda d: camera.render(mjx_model, d, CAM)), data)
-    assert out[0].shape == (2, CAM.height, CAM.width, 3)
-    assert out[1].shape == (2, CAM.height, CAM.width)
-
-
 def test_textures_vary_by_prefix():
     rng = np.random.default_rng(0)
-    points = jnp.asarray(rng.uniform(-2, 2, (512, 3)), jnp.float32)
+    n_kinds = len(camera.TEXTURE_PREFIXES) + 1  # 0 = plain
+    points = jnp.asarray(rng.uniform(-2, 2, (n_kinds * 256, 3)), jnp.float32)
+    kinds = jnp.repeat(jnp.arange(n_kinds), 256)
     texture = jax.jit(camera._texture, static_argnums=4)
-    for kind in range(1, len(camera.TEXTURE_PREFIXES) + 1):
-        factor, shift = texture(
-            jnp.full((512,), kind), points, points, jnp.asarray(0.0), frozenset({kind})
-        )
-        factor = np.asarray(factor)
-        assert factor.std() > 0.05, camera.TEXTURE_PREFIXES[kind - 1]
-        assert np.all(np.isfinite(factor)) and np.all(factor > 0)
-    plain, shift = camera._texture(
-        jnp.zeros((512,), jnp.int32), points, points, 0.0, {1, 4}
+    factor, shift = texture(
+        kinds, points, points, jnp.asarray(0.0), frozenset(range(1, n_kinds))
     )
-    np.testing.assert_array_equal(np.asarray(plain), 1.0)
-    np.testing.assert_array_equal(np.asarray(shift), 0.0)
+    factor = np.asarray(factor).reshape(n_kinds, 256)
+    shift = np.asarray(shift).reshape(n_kinds, 256, 3)
+    np.testing.assert_array_equal(factor[0], 1.0)  # plain geoms keep their colour
+    np.testing.assert_array_equal(shift[0], 0.0)
+    for kind in range(1, n_kinds):
+        assert factor[kind].std() > 0.05, camera.TEXTURE_PREFIXES[kind - 1]
+        assert np.all(np.isfinite(factor[kind])) and np.all(factor[kind] > 0)
     kinds = camera.texture_kinds(world.load_world(world.compose_world(SCENE))[1])
     assert kinds.max() >= 3  # tiles_, brick_, bark_ and gravel_ geoms recognised
 

@@ -1,5 +1,6 @@
-"""The quadruped walks in MJX, turns on command, stays upright, and its sensors integrate
-to the ground-truth path; the same controller climbs a 10 degree ramp and bridge (MuJoCo C
+"""The quadruped walks in MJX, turns on command, stays upright, and its sensors
+integrate to the ground-truth path; the same controller climbs a 10 degree ramp and
+bridge (MuJoCo C
 physics, which MJX mirrors); inverse kinematics matches a float64 forward model.
 
 One MJX compile (a vmapped 5 s rollout of three robots) is shared by the MJX tests.
@@ -119,7 +120,7 @@ def test_ego_motion_noise_and_truth_pose(walked):
 
 
 def test_controller_climbs_ramp_and_crosses_bridge():
-    """10 degree ramp up, 1.5 m deck, ramp down (the scenes' bridges are <= 10.1 deg)."""
+    """10 degree ramp up, 1.5 m deck, ramp down (scene bridges are <= 10.1 deg)."""
     mj_model, _ = world.load_world(
         world.compose_world(world.ramp_course_xml(10.0), CFG)
     )

@@ -1,5 +1,5 @@
 """World assembly: robot layout at fixed indices, contact filtering, input checks, spawn
-ground height (mjx.ray vs MuJoCo C). The JAX ``init`` is exercised by the dataset tests."""
+ground height (mjx.ray vs MuJoCo C). The dataset tests exercise the JAX ``init``."""
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +17,8 @@ DECOR = (
 )
 WALL = '<geom name="wall_n" class="wall" type="box" size="3 0.1 0.5" pos="0 3 0.5"/>'
 CART = (
-    '<body name="cart" pos="1 -2 0.2"><joint name="cart_slide" type="slide" axis="1 0 0"/>'
+    '<body name="cart" pos="1 -2 0.2">'
+    '<joint name="cart_slide" type="slide" axis="1 0 0"/>'
     '<geom name="cart_box" type="box" size="0.2 0.2 0.2" rgba="0 0 1 1"/></body>'
 )
 
