@@ -12,6 +12,7 @@ Full size (the lead runs it on GPU)::
     python benchmarks/nn_resnet.py                       # 160 frames, 64 x 64, float32
     python benchmarks/nn_resnet.py --num-stages 4        # full ResNet-18 trunk
     python benchmarks/nn_resnet.py --dtype bfloat16      # bf16 activations (both sides)
+    python benchmarks/nn_resnet.py --torch-compile       # + torch.compile baseline row
 
 CPU smoke run (about a minute)::
 
@@ -43,6 +44,11 @@ def parse_args(argv=None):
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    parser.add_argument(
+        "--torch-compile",
+        action="store_true",
+        help="also time torch.compile(model) (an extra, stronger baseline row)",
+    )
     parser.add_argument(
         "--torch-channels-last",
         action="store_true",
@@ -135,7 +141,9 @@ def params_to_numpy(tree_pair):
     return jax.tree.map(np.asarray, tree_pair)
 
 
-def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
+def bench_torch(
+    cfg, images, dtype, repeats, weights, channels_last, compile_model=False, lr=0.01
+):
     import torch
 
     from mpjax.nn import torch_compat, torch_reference
@@ -160,6 +168,7 @@ def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
     memory_format = torch.channels_last if channels_last else torch.contiguous_format
     model = model.to(memory_format=memory_format)
     opt = torch.optim.SGD(model.parameters(), lr=lr)
+    forward = torch.compile(model) if compile_model else model
     x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))).to(device)
     x = x.contiguous(memory_format=memory_format)
     autocast = dtype == "bfloat16"
@@ -171,7 +180,7 @@ def bench_torch(cfg, images, dtype, repeats, weights, channels_last, lr=0.01):
     def run():
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
-            image = model(x)
+            image = forward(x)
         loss = torch.mean(torch.square(image.float() - x))
         loss.backward()
         opt.step()
@@ -215,19 +224,20 @@ def main(argv=None):
         except ImportError:
             print("torch not installed: baseline skipped (pip install '.[bench]')")
         else:
-            rows.append(
-                (
-                    "PyTorch reference (eager)",
-                    bench_torch(
-                        cfg,
-                        images,
-                        args.dtype,
-                        args.repeats,
-                        ours["weights"],
-                        args.torch_channels_last,
-                    ),
+            variants = [("PyTorch reference (eager)", False)]
+            if args.torch_compile:
+                variants.append(("PyTorch reference (torch.compile)", True))
+            for name, compile_model in variants:
+                result = bench_torch(
+                    cfg,
+                    images,
+                    args.dtype,
+                    args.repeats,
+                    ours["weights"],
+                    args.torch_channels_last,
+                    compile_model,
                 )
-            )
+                rows.append((name, result))
     print(
         f"\nResNet enc+dec train step: {args.batch} frames of "
         f"{args.size}x{args.size}x3,"
@@ -237,10 +247,10 @@ def main(argv=None):
     )
     print(
         "| implementation | device | compile (s) | step (ms) | frames/s | memory (MiB) "
-        "| speed-up vs PyTorch |"
+        "| speed-up vs PyTorch eager |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    base = rows[-1][1]["step_s"] if len(rows) > 1 else None
+    base = rows[1][1]["step_s"] if len(rows) > 1 else None  # the eager baseline
     for name, r in rows:
         mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
         speed = "n/a" if base is None else f"{base / r['step_s']:.2f}x"
