@@ -45,6 +45,12 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--report", default=None, help="report directory")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
+        "--config-group",
+        type=int,
+        default=None,
+        help="configurations per program call (bounds GPU memory; same results)",
+    )
+    p.add_argument(
         "--unroll", type=int, default=1, help="lax.scan unroll (model, trajectories)"
     )
     p.add_argument(
@@ -254,6 +260,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         n_devices=args.devices,
         stop_after_chunks=args.max_chunks,
         time_budget_s=args.time_budget,
+        config_group=args.config_group,
     )
     import jax
 

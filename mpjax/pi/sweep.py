@@ -80,6 +80,7 @@ class SweepPlan(NamedTuple):
         n_total: configurations after padding to a multiple of the device count.
         mesh: 1-D mesh over the configuration axis.
         dtype: float dtype of hparams/state (None: the model's).
+        group: configurations per program call (None: all ``n_total`` at once).
     """
 
     spec: SweepSpec
@@ -92,6 +93,7 @@ class SweepPlan(NamedTuple):
     n_total: int
     mesh: Any
     dtype: Any = None
+    group: int | None = None
 
 
 def _pi_cfg(n_hidden: int, n_place: int, overrides: dict):
@@ -234,7 +236,10 @@ def _cast_floats(tree, dtype):
 
 
 def plan_sweep(
-    spec: SweepSpec, n_devices: int | None = None, dtype: Any = None
+    spec: SweepSpec,
+    n_devices: int | None = None,
+    dtype: Any = None,
+    config_group: int | None = None,
 ) -> SweepPlan:
     """Validate a spec against the model and build the padded, stacked hyperparameters.
 
@@ -243,6 +248,9 @@ def plan_sweep(
         n_devices: devices of the configuration mesh (default: all visible).
         dtype: float dtype of hparams and training state (default: the model's float32;
             tests use ``float64`` under ``jax.enable_x64``).
+        config_group: run the compiled program on groups of this many configurations
+            one after another (bounds device memory; same compiled program for every
+            group). A multiple of the device count; None = all at once.
     """
     import jax
     import jax.numpy as jnp
@@ -277,7 +285,15 @@ def plan_sweep(
     mesh = make_mesh(n_devices)
     n_dev = mesh.devices.size
     n_configs = len(padded)
-    n_total = -(-n_configs // n_dev) * n_dev
+    unit = n_dev
+    if config_group is not None:
+        require(
+            config_group >= 1 and config_group % n_dev == 0,
+            f"config_group must be a positive multiple of the {n_dev} device(s), "
+            f"got {config_group}",
+        )
+        unit = config_group if config_group < n_configs else n_dev
+    n_total = -(-n_configs // unit) * unit
     padded += [padded[-1]] * (n_total - n_configs)  # discarded copies for even shards
     hparams = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
     hparams = jax.device_put(hparams, config_sharding(mesh))
@@ -292,6 +308,7 @@ def plan_sweep(
         n_total=n_total,
         mesh=mesh,
         dtype=dtype,
+        group=unit if config_group is not None and unit < n_total else None,
     )
 
 
@@ -396,6 +413,26 @@ def _init_program():
     import jax
 
     return jax.jit(init_config_carry, static_argnums=(1, 3, 5))
+
+
+def call_grouped(plan: SweepPlan, program, *trees):
+    """``program(*trees)`` over all configurations, in groups of ``plan.group``.
+
+    Every group has the same size, so the compiled program is reused; outputs are
+    concatenated back along the configuration axis and re-sharded.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if plan.group is None:
+        return program(*trees)
+    sharding = config_sharding(plan.mesh)
+    outs = []
+    for start in range(0, plan.n_total, plan.group):
+        part = jax.tree_util.tree_map(lambda x, s=start: x[s : s + plan.group], trees)
+        outs.append(program(*jax.device_put(part, sharding)))
+    joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *outs)
+    return jax.device_put(joined, sharding)
 
 
 def init_sweep_carry(plan: SweepPlan) -> SweepCarry:
@@ -674,6 +711,7 @@ def run_sweep(
     dtype: Any = None,
     evaluate: bool = True,
     time_budget_s: float | None = None,
+    config_group: int | None = None,
 ) -> SweepResult:
     """Train every configuration of ``spec`` as one sharded program into ``out_dir``.
 
@@ -692,6 +730,8 @@ def run_sweep(
         time_budget_s: stop before a chunk that would end after this many seconds of
             this call (judged by the mean chunk time so far); the sweep is then also
             evaluated at the step reached and checkpointed, so a later call resumes.
+        config_group: configurations per program call (see :func:`plan_sweep`); the
+            results do not depend on it.
 
     Returns:
         :class:`SweepResult`.
@@ -721,7 +761,7 @@ def run_sweep(
                 f"{out_dir} holds a different sweep than the one given (only steps and "
                 "eval_steps may change on --resume)"
             )
-    plan = plan_sweep(spec, n_devices=n_devices, dtype=dtype)
+    plan = plan_sweep(spec, n_devices=n_devices, dtype=dtype, config_group=config_group)
     names = spec.names()
     carry = init_sweep_carry(plan)
     history: dict[str, list] = {}
@@ -758,7 +798,9 @@ def run_sweep(
     def evaluate_now(step):
         nonlocal eval_program
         eval_program = eval_program or make_eval_program(plan)
-        out = jax.device_get(eval_program(carry.state.params, plan.hparams))
+        out = jax.device_get(
+            call_grouped(plan, eval_program, carry.state.params, plan.hparams)
+        )
         values = {k: np.asarray(v)[: plan.n_configs] for k, v in out.items()}
         evals.append((step, values))
         if write_runs:
@@ -775,7 +817,7 @@ def run_sweep(
                 out_of_time = True
                 break
         t_chunk = time.perf_counter()
-        carry, metrics = train_program(carry, plan.hparams)
+        carry, metrics = call_grouped(plan, train_program, carry, plan.hparams)
         metrics = jax.device_get(metrics)
         step = (chunk + 1) * settings.chunk_steps
         history.setdefault("step", []).append(np.asarray(step))
@@ -1013,6 +1055,13 @@ def register_sweep(pi_subparsers) -> None:
         "--devices", type=int, default=None, help="devices to shard over"
     )
     parser.add_argument(
+        "--config-group",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the program on N configurations at a time (bounds device memory)",
+    )
+    parser.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -1076,6 +1125,7 @@ def _sweep_command(args) -> int:
         resume=args.resume,
         n_devices=args.devices,
         time_budget_s=args.time_budget,
+        config_group=args.config_group,
     )
     print(
         f"sweep: {result.plan.n_configs} configurations, {result.steps} steps "

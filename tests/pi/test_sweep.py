@@ -125,8 +125,13 @@ def sweeps(tmp_path_factory):
     before = dict(sweep.TRACE_COUNTS)
     full = sweep.run_sweep(spec, root / "full", progress=False)
     traces = {k: sweep.TRACE_COUNTS[k] - before[k] for k in before}
-    single = sweep.run_sweep(
-        spec, root / "single", n_devices=1, progress=False, evaluate=False
+    single = sweep.run_sweep(  # one device, in groups of 2 configurations per call
+        spec,
+        root / "single",
+        n_devices=1,
+        progress=False,
+        evaluate=False,
+        config_group=2,
     )
     stopped = sweep.run_sweep(
         spec, root / "resumed", stop_after_chunks=1, progress=False
@@ -184,11 +189,12 @@ def _leaves(result):
     return jax.tree_util.tree_leaves(jax.device_get(result.carry.state))
 
 
-def test_sharded_equals_one_device(sweeps):
+def test_sharded_equals_one_device_in_groups(sweeps):
     full, single = sweeps["full"], sweeps["single"]
-    assert single.plan.n_total == 3
+    assert single.plan.mesh.devices.size == 1 and single.plan.group == 2
+    assert single.plan.n_total == 4  # 3 configs + 1 copy, two calls of 2
     for a, b in zip(_leaves(full), _leaves(single), strict=True):
-        np.testing.assert_allclose(a[:3], b, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(a[:3], b[:3], rtol=1e-6, atol=1e-7)
     for key in full.history:
         np.testing.assert_allclose(full.history[key], single.history[key], rtol=1e-6)
 
