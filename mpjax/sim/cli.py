@@ -127,7 +127,7 @@ def run_generate(args) -> int:
         f"wrote {root}: {ds.n_robots} robots x {ds.n_steps} frames "
         f"{ds.resolution[0]}x{ds.resolution[1]} in {len(ds.shards)} shards; "
         f"goals reached {stats.get('goals_reached', 0)}, "
-        f"re-plans {stats.get('replans', 0)}"
+        f"re-plans {stats.get('replans', 0)}, fallen {stats.get('fallen', 0)}"
     )
     t = stats.get("last_session")
     if t:

@@ -858,9 +858,12 @@ def generate(
         timing["simulate_s"] += t2 - t1
         timing["write_s"] += t3 - t2
         timing["frames"] += n * cfg.robots
+        quat = np.asarray(jax.device_get(carry.data.qpos[:, 3:7]))
+        up = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)  # trunk z . world z
         stats = {
             "goals_reached": int(np.sum(nav.reached)),
             "replans": int(np.sum(nav.replans)),
+            "fallen": int(np.sum(up < 0.5)),
             "device": str(jax.devices()[0].device_kind),
             "last_session": {
                 **{k_: round(v, 3) for k_, v in timing.items() if k_ != "frames"},

@@ -5,8 +5,9 @@ A square meadow (``size`` x ``size`` m) split by a river running along x at
 capsule trunk and an ellipsoid crown). South-east: a large cave, a rock enclosure with
 an opening and a roof, under a tall rock mound that is visible from the whole map (the
 global landmark). The river can only be crossed on a bridge at ``bridge_x``: a ramp up,
-a deck and a ramp down, with railings, so robots walking between the halves must climb
-it. South-west: open meadow with a few rocks.
+a deck and a ramp down, between parapets, so robots walking between the halves must
+climb it (and can leave it only at the ramp ends). South-west: open meadow with a few
+rocks.
 """
 
 from __future__ import annotations
@@ -136,13 +137,17 @@ def build(params: ForestCaveRiverParams, seed: int = 0) -> Scene:
             rgba=WOOD_RGBA,
         )
     )
+    # Parapets along the deck AND the ramps (from the ground up), so that robots can
+    # only get on and off at the ramp ends, never step off a raised side.
+    half_length = deck_half + params.ramp_length
+    height = bh + 0.6
     for side in (-1, 1):
         x = bx + side * (bw / 2 - 0.04)
         geoms.append(
             box(
-                f"wood_rail_{'we'[side > 0]}",
-                (x, ry, bh + 0.35),
-                (0.04, deck_half, 0.35),
+                f"wood_parapet_{'we'[side > 0]}",
+                (x, ry, height / 2),
+                (0.04, half_length, height / 2),
                 rgba=(0.4, 0.28, 0.15, 1),
             )
         )
