@@ -1071,7 +1071,8 @@ def register_sweep(pi_subparsers) -> None:
     parser.add_argument(
         "--smoke",
         action="store_true",
-        help="tiny sizes for a CPU check (hidden 16, 16 cells, 40 steps, chunks of 20)",
+        help="CPU check: hidden 256/128 -> 16/8, cells 400..3600 -> 9..36, 40 steps "
+        "in chunks of 20, batch 16",
     )
     parser.set_defaults(func=_sweep_command)
 
