@@ -1,8 +1,9 @@
 """The ``mpjax`` command.
 
-Each area owns its sub-commands in its own module, which exposes ``register(subparsers)``:
-it adds its parsers and sets ``func`` (called with the parsed namespace, returning an exit
-status or None). Modules import JAX lazily inside ``func`` so ``mpjax --help`` stays fast.
+Each area owns its sub-commands in its own module, which exposes
+``register(subparsers)``: it adds its parsers and sets ``func`` (called with the parsed
+namespace, returning an exit status or None). Modules import JAX lazily inside ``func``
+so ``mpjax --help`` stays fast.
 
 Errors: a :class:`~mpjax.errors.UserError` anywhere becomes one line
 ``mpjax: error: <message>`` on stderr and exit status 2 — never a traceback.
@@ -35,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="mpjax",
-        description="Path integration, predictive coding and cognitive-map metrics in JAX.",
+        description="Path integration, predictive coding and map metrics in JAX.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True

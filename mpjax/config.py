@@ -1,6 +1,7 @@
-"""Configs: frozen dataclasses filled from defaults, a TOML file and command-line overrides.
+"""Configs: frozen dataclasses from defaults, a TOML file and command-line overrides.
 
-Unknown keys and wrongly typed values are a :class:`~mpjax.errors.UserError` naming the key.
+Unknown keys and wrongly typed values are a :class:`~mpjax.errors.UserError` that
+names the key.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Host-side I/O that never leaves a half-written file: temp file in the same folder + rename.
+"""Host-side I/O that never leaves a half-written file (temp file + rename).
 
 Checkpoints are ``.npz`` files holding a pytree's leaves under their tree paths
 (``params/encoder/w``), restored against a template pytree of the same structure.
@@ -20,7 +20,7 @@ from mpjax.errors import UserError
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    """Write ``data`` to ``path`` atomically (temp file beside it, fsync, rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -43,7 +43,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON to ``path`` atomically (numpy scalars/arrays allowed)."""
+    """Write ``obj`` as indented JSON to ``path`` atomically (numpy values allowed)."""
 
     def default(o):
         if isinstance(o, np.ndarray):
@@ -63,7 +63,7 @@ def atomic_save_npz(path: str | os.PathLike, **arrays: Any) -> Path:
 
 
 def load_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Load every array of an ``.npz`` file; a missing or corrupt file is a :class:`UserError`."""
+    """Load every array of an ``.npz``; a missing or corrupt file is a UserError."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"file not found: {path}")
@@ -91,7 +91,7 @@ def _path_name(path) -> str:
 
 
 def flatten_tree(tree: Any) -> dict[str, np.ndarray]:
-    """Pytree -> ``{"a/b/c": array}`` keyed by tree path (typed PRNG keys become key data)."""
+    """Pytree -> ``{"a/b/c": array}`` by tree path (typed PRNG keys -> key data)."""
     import jax
 
     flat = {}
@@ -105,7 +105,7 @@ def flatten_tree(tree: Any) -> dict[str, np.ndarray]:
 
 
 def unflatten_tree(flat: dict[str, np.ndarray], template: Any, source: str = "") -> Any:
-    """Inverse of :func:`flatten_tree` against ``template``; mismatches name the leaf."""
+    """Inverse of :func:`flatten_tree` against ``template``; errors name the leaf."""
     import jax
     import jax.numpy as jnp
 
@@ -135,7 +135,7 @@ def unflatten_tree(flat: dict[str, np.ndarray], template: Any, source: str = "")
 
 
 def save_checkpoint(path: str | os.PathLike, tree: Any, **extra: Any) -> Path:
-    """Save a pytree (and ``extra`` arrays under ``__extra__/name``) atomically as ``.npz``."""
+    """Save a pytree (+ ``extra`` arrays as ``__extra__/name``) atomically, ``.npz``."""
     flat = flatten_tree(tree)
     for k, v in extra.items():
         flat[f"__extra__/{k}"] = np.asarray(v)
@@ -146,7 +146,7 @@ def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict]:
     """Load a checkpoint saved by :func:`save_checkpoint` into ``template``'s structure.
 
     Returns:
-        ``(tree, extra)`` where ``extra`` maps names to the arrays saved beside the tree.
+        ``(tree, extra)``; ``extra`` maps names to the arrays saved beside the tree.
     """
     flat = load_npz(path)
     extra = {

@@ -3,15 +3,16 @@
 An optimizer is an :class:`Optimizer` pair ``init(params) -> opt_state`` and
 ``update(grads, opt_state, params) -> (updates, opt_state)``; apply with
 :func:`apply_updates`. The update rules follow PyTorch's published algorithms
-(``torch.optim.Adam``, ``AdamW``, ``SGD`` and ``lr_scheduler.OneCycleLR``) so that runs can be
-compared 1:1 with PyTorch references.
+(``torch.optim.Adam``, ``AdamW``, ``SGD`` and ``lr_scheduler.OneCycleLR``) so that
+runs can be compared 1:1 with PyTorch references.
 
-``learning_rate`` and ``momentum`` may be a Python float, a JAX array (so they can be swept under
-``vmap``: build the optimizer inside the vmapped function) or a schedule ``step -> value`` where
-``step`` counts completed updates (0 for the first update, as PyTorch's schedulers do).
+``learning_rate`` and ``momentum`` may be a Python float, a JAX array (so they can be
+swept under ``vmap``: build the optimizer inside the vmapped function) or a schedule
+``step -> value`` where ``step`` counts completed updates (0 for the first update, as
+PyTorch's schedulers do).
 
-``mask`` (a pytree of bools with the params' structure, or a callable ``params -> mask``) selects
-the leaves that receive weight decay; others get none.
+``mask`` (a pytree of Python bools with the params' structure, or a callable
+``params -> mask``) selects the leaves that receive weight decay; others get none.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def global_norm(tree: Params) -> jax.Array:
 
 
 def clip_by_global_norm(grads: Params, max_norm: float | jax.Array) -> Params:
-    """Scale ``grads`` by ``min(1, max_norm / (global_norm + 1e-6))`` (torch clip_grad_norm_)."""
+    """Scale ``grads`` by ``min(1, max_norm / (global_norm + 1e-6))`` (as torch)."""
     norm = global_norm(grads)
     scale = jnp.minimum(1.0, max_norm / (norm + 1e-6))
     return jax.tree_util.tree_map(lambda g: (g * scale).astype(g.dtype), grads)
@@ -130,7 +131,7 @@ def adamw(
     weight_decay: float | jax.Array = 1e-2,
     mask=None,
 ) -> Optimizer:
-    """AdamW, decoupled weight decay (``torch.optim.AdamW``): ``p <- p - lr wd p - lr adam``."""
+    """AdamW (``torch.optim.AdamW``): ``p <- p - lr wd p - lr adam_step``."""
     return _adam(learning_rate, b1, b2, eps, weight_decay, True, mask)
 
 
@@ -187,7 +188,7 @@ def _cos_anneal(start, end, fraction):
 
 
 def _onecycle_curve(start, peak, end, total_steps, pct_start):
-    """Two cosine phases: ``start -> peak`` over ``pct_start * total - 1`` steps, then ``-> end``."""
+    """Cosine ``start -> peak`` until step ``pct_start * total - 1``, then ``end``."""
     peak_step = float(pct_start * total_steps) - 1.0
     last_step = float(total_steps) - 1.0
 
@@ -207,10 +208,11 @@ def onecycle(
     div_factor: float = 25.0,
     final_div_factor: float = 1e4,
 ) -> Schedule:
-    """OneCycle learning rate (``torch.optim.lr_scheduler.OneCycleLR``, cosine, two phases).
+    """OneCycle learning rate (``torch.optim.lr_scheduler.OneCycleLR``, cosine).
 
-    Starts at ``max_lr / div_factor``, rises to ``max_lr`` at step ``pct_start * total_steps - 1``
-    and anneals to ``max_lr / (div_factor * final_div_factor)`` at step ``total_steps - 1``.
+    Starts at ``max_lr / div_factor``, rises to ``max_lr`` at step
+    ``pct_start * total_steps - 1`` and anneals to
+    ``max_lr / (div_factor * final_div_factor)`` at step ``total_steps - 1``.
     """
     if total_steps < 2 or not 0.0 < pct_start < 1.0:
         raise ValueError(
@@ -229,5 +231,5 @@ def onecycle_momentum(
     base: float = 0.85,
     max: float = 0.95,  # noqa: A002
 ) -> Schedule:
-    """OneCycle's inverse momentum cycle: ``max -> base`` while lr rises, then ``-> max``."""
+    """OneCycle's momentum cycle: ``max -> base`` while lr rises, then back."""
     return _onecycle_curve(max, base, max, total_steps, pct_start)

@@ -1,4 +1,4 @@
-"""Optimizers and schedules vs float64 NumPy references written from PyTorch's published rules."""
+"""Optimizers and schedules vs float64 NumPy references of PyTorch's update rules."""
 
 import math
 
@@ -27,7 +27,7 @@ def _run(opt, params, grads):
         state = opt.init(p)
         update = jax.jit(opt.update)
         for g in grads:
-            # gradient depends on params too, so decay/momentum interact with the trajectory
+            # gradient depends on params, so decay and momentum shape the path
             g = jax.tree_util.tree_map(lambda gi, pi: jnp.asarray(gi) + 0.3 * pi, g, p)
             u, state = update(g, state, p)
             p = optim.apply_updates(p, u)
