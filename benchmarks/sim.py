@@ -77,6 +77,31 @@ def _timed(fn, *args, repeats: int):
     return out, max(first - steady, 0.0), steady
 
 
+def _measure(rows, name, batch, fn, args, repeats, steps=None, frames=None):
+    """Time ``fn(*args)``, append a table row; an out-of-memory error becomes a row."""
+    try:
+        out, compile_s, steady = _timed(fn, *args, repeats=repeats)
+    except Exception as err:  # noqa: BLE001 -- XLA raises its own runtime error types
+        text = str(err)
+        if "RESOURCE_EXHAUSTED" not in text and "out of memory" not in text.lower():
+            raise
+        rows.append(
+            (f"{name} (out of memory)", batch, float("nan"), float("nan"), None, None)
+        )
+        return None
+    rows.append(
+        (
+            name,
+            batch,
+            compile_s,
+            steady,
+            None if steps is None else steps / steady,
+            None if frames is None else frames / steady,
+        )
+    )
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -91,6 +116,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--resolution", type=int, default=64)
+    parser.add_argument(
+        "--ray-batch", type=int, default=0, help="camera rays per block (0 = all)"
+    )
     parser.add_argument("--scene", type=str, default=None, help="a paper scene name")
     parser.add_argument("--no-gl", action="store_true", help="skip the OpenGL baseline")
     parser.add_argument(
@@ -131,7 +159,9 @@ def main(argv=None) -> int:
     from mpjax.sim import quadruped as qd
 
     robot_cfg = qd.QuadrupedConfig()
-    cam_cfg = camera.CameraConfig(width=args.resolution, height=args.resolution)
+    cam_cfg = camera.CameraConfig(
+        width=args.resolution, height=args.resolution, ray_batch=args.ray_batch
+    )
     if args.scene:
         from mpjax.sim.scenes import build_scene
 
@@ -208,27 +238,29 @@ def main(argv=None) -> int:
             data = jax.block_until_ready(init_b(keys, jnp.asarray(spawns)))
         state = jax.vmap(lambda _: qd.controller_init(robot_cfg))(jnp.arange(batch))
         command = jnp.tile(jnp.asarray([[0.5, 0.3]], jnp.float32), (batch, 1))
-        (data2, _), compile_s, steady = _timed(
-            physics_b, data, state, command, repeats=repeats
-        )
-        rows.append(
-            ("physics (MJX)", batch, compile_s, steady, batch * chunk / steady, None)
-        )
-        _, compile_s, steady = _timed(render_b, data2, repeats=repeats)
-        rows.append(
-            ("camera (mjx.ray)", batch, compile_s, steady, None, batch / steady)
-        )
-        _, compile_s, steady = _timed(walk_b, data, state, command, repeats=repeats)
         frames = batch * (chunk // args.render_every)
-        rows.append(
-            (
-                "walk+camera",
-                batch,
-                compile_s,
-                steady,
-                batch * chunk / steady,
-                frames / steady,
-            )
+        out = _measure(
+            rows,
+            "physics (MJX)",
+            batch,
+            physics_b,
+            (data, state, command),
+            repeats,
+            steps=batch * chunk,
+        )
+        data2 = out[0] if out is not None else data
+        _measure(
+            rows, "camera (mjx.ray)", batch, render_b, (data2,), repeats, frames=batch
+        )
+        _measure(
+            rows,
+            "walk+camera",
+            batch,
+            walk_b,
+            (data, state, command),
+            repeats,
+            steps=batch * chunk,
+            frames=frames,
         )
         print(f"  batch {batch}: done", file=sys.stderr, flush=True)
 

@@ -69,6 +69,9 @@ class CameraConfig:
             only when the model has glass geoms).
         uint8: return RGB as uint8 [0, 255] (else float32 in [0, 1]).
         camera: name of the MJCF camera the view is taken from.
+        ray_batch: 0 traces all pixels at once (fastest); k > 0 traces them in blocks
+            of k with ``lax.map``, bounding memory to ~k/(H*W) of that (large batches
+            of robots on one GPU).
         sky_zenith: sky colour straight up (linear RGB, before lighting).
         sky_horizon: sky colour at the horizon.
     """
@@ -83,6 +86,7 @@ class CameraConfig:
     glass: bool = True
     uint8: bool = True
     camera: str = qd.CAMERA_NAME
+    ray_batch: int = 0
     sky_zenith: tuple[float, float, float] = (0.35, 0.55, 0.90)
     sky_horizon: tuple[float, float, float] = (0.78, 0.86, 0.95)
 
@@ -208,9 +212,17 @@ def ray_directions(cfg: CameraConfig) -> np.ndarray:
 # ------------------------------------------------------------------- ray casting
 
 
-def _cast(mjx_model, data, origin, dirs, groups):
-    """mjx.ray for each direction [N, 3] -> (dist [N] (inf = miss), geom [N])."""
+def _map_rays(fn, xs, ray_batch: int):
+    """vmap ``fn`` over rays, or ``lax.map`` in blocks of ``ray_batch`` (less memory)."""
     import jax
+
+    if ray_batch and ray_batch < xs.shape[0]:
+        return jax.lax.map(fn, xs, batch_size=ray_batch)
+    return jax.vmap(fn)(xs)
+
+
+def _cast(mjx_model, data, origin, dirs, groups, ray_batch: int = 0):
+    """mjx.ray for each direction [N, 3] -> (dist [N] (inf = miss), geom [N])."""
     import jax.numpy as jnp
     from mujoco import mjx
 
@@ -218,7 +230,7 @@ def _cast(mjx_model, data, origin, dirs, groups):
         with _mjx_rank_promotion():
             return mjx.ray(mjx_model, data, origin, vec, geomgroup=groups)
 
-    dist, geom = jax.vmap(one)(dirs)
+    dist, geom = _map_rays(one, dirs, ray_batch)
     hit = geom >= 0
     return jnp.where(hit, dist, jnp.inf), geom
 
@@ -238,7 +250,7 @@ def segmentation(mjx_model, data, cfg: CameraConfig | None = None):
     origin, rot = camera_pose(mjx_model, data, cfg)
     dirs_cam = jnp.asarray(ray_directions(cfg)).reshape(-1, 3)
     dirs = dirs_cam @ rot.T  # [N, 3]
-    dist, geom = _cast(mjx_model, data, origin, dirs, _opaque_groups())
+    dist, geom = _cast(mjx_model, data, origin, dirs, _opaque_groups(), cfg.ray_batch)
     geom = jnp.where(dist <= cfg.max_distance, geom, -1)
     return geom.reshape(cfg.height, cfg.width).astype(jnp.int32)
 
@@ -415,7 +427,7 @@ def render(
     origin, rot = camera_pose(mjx_model, data, cfg)
     dirs_cam = jnp.asarray(ray_directions(cfg)).reshape(-1, 3)  # [N, 3]
     dirs = dirs_cam @ rot.T  # world frame [N, 3]
-    dist, geom = _cast(mjx_model, data, origin, dirs, _opaque_groups())
+    dist, geom = _cast(mjx_model, data, origin, dirs, _opaque_groups(), cfg.ray_batch)
     hit = dist <= cfg.max_distance
     safe_dist = jnp.where(hit, dist, 0.0)
     geom_safe = jnp.maximum(geom, 0)
@@ -458,9 +470,7 @@ def render(
             with _mjx_rank_promotion():
                 return mjx.ray(mjx_model, data, p, to_sun, geomgroup=_opaque_groups())
 
-        import jax
-
-        _, blocker = jax.vmap(shadow_one)(start)
+        _, blocker = _map_rays(shadow_one, start, cfg.ray_batch)
         lambert = jnp.where(blocker >= 0, 0.0, lambert)
     light_colour = jnp.asarray(light.colour, jnp.float32)
     shade = light.ambient + light.intensity * lambert  # [N]
@@ -480,7 +490,9 @@ def render(
 
     if has_glass:
         groups = _group_mask([GLASS_GROUP])
-        glass_dist, glass_geom = _cast(mjx_model, data, origin, dirs, groups)
+        glass_dist, glass_geom = _cast(
+            mjx_model, data, origin, dirs, groups, cfg.ray_batch
+        )
         in_front = (glass_dist < jnp.where(hit, dist, jnp.inf)) & (
             glass_dist <= cfg.max_distance
         )

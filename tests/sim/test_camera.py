@@ -141,6 +141,16 @@ def test_matches_float64_reference(setup):
     assert np.all(depth[ids < 0] == CAM.max_distance)
 
 
+def test_ray_blocks_give_the_same_image(setup):
+    blocked = dataclasses.replace(CAM, ray_batch=480)  # 1920 rays in 4 blocks
+    seg = jax.jit(lambda d: camera.segmentation(setup["mjx_model"], d, blocked))(
+        setup["data"]
+    )
+    np.testing.assert_array_equal(
+        np.asarray(seg), np.asarray(setup["segment"](setup["data"]))
+    )
+
+
 def test_deterministic_and_compiles_once(setup):
     light = camera.default_light()
     rgb, depth = setup["render"](setup["data"], light)
