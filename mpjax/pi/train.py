@@ -461,6 +461,11 @@ def train_run(
         rows = [r for r in read_metrics(out / "metrics.csv") if r["step"] <= done]
         log(f"resuming {out} at step {done}")
     else:
+        require(
+            not ckpt_path.exists(),
+            f"{out} already holds a run (checkpoint.npz): pass --resume to continue it "
+            "or choose another --out",
+        )
         out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "config.json", record)
 

@@ -156,6 +156,7 @@ def test_cli_rejects_bad_files(tmp_path, capsys):
     (run / "checkpoint.npz").write_bytes(b"not a zip file")
     config_before = (run / "config.json").read_bytes()
     _fails(capsys, ["pi", "eval", str(run)], "corrupt")
+    _fails(capsys, ["pi", "train", f"--out={run}", *CLI_SIZES], "--resume")
     _fails(capsys, ["pi", "train", f"--out={run}", "--resume", *CLI_SIZES], "corrupt")
     assert (run / "checkpoint.npz").read_bytes() == b"not a zip file"  # left as it was
     assert (run / "config.json").read_bytes() == config_before
