@@ -151,6 +151,20 @@ def test_ray_blocks_give_the_same_image(setup):
     )
 
 
+def test_shadow_rays_darken_only_shadowed_pixels(setup):
+    light = camera.make_light((0.5, -0.3, -1.0), (1.0, 1.0, 1.0), 0.8, 0.2)
+    shadowed = jax.jit(
+        lambda d: camera.render(
+            setup["mjx_model"], d, dataclasses.replace(CAM, shadows=True), light
+        )[0]
+    )(setup["data"])
+    plain = np.asarray(setup["render"](setup["data"], light)[0]).astype(int)
+    shadowed = np.asarray(shadowed).astype(int)
+    assert np.all(shadowed <= plain + 1)  # a shadow never brightens
+    darker = np.mean(shadowed.sum(-1) < plain.sum(-1) - 30)
+    assert darker > 0.01, darker  # the objects cast visible shadows on the floor
+
+
 def test_deterministic_and_compiles_once(setup):
     light = camera.default_light()
     rgb, depth = setup["render"](setup["data"], light)
