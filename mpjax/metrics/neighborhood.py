@@ -67,8 +67,12 @@ _CHUNK = 32  # at most this many thresholds per fused pass in method="count"
 _GROUPS = 4  # method="count": thresholds split into groups; a sample scans one
 
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+def _host_array(x):
+    """``x`` as a NumPy array, or None when ``x`` is traced (under ``jit``/``vmap``)."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
 
 
 def normalize_ks(ks: int | Sequence[int]) -> tuple[int, ...]:
@@ -128,8 +132,8 @@ def validate_inputs(X, Z, ks: int | Sequence[int]) -> tuple[int, ...]:
             k < n / 2, f"neighbourhood size k={k} must be < n/2 = {n / 2:g} (n={n})"
         )
     for name, a in (("X (positions)", X), ("Z (latents)", Z)):
-        if _is_concrete(a):
-            arr = np.asarray(a)
+        arr = _host_array(a)
+        if arr is not None:
             require(
                 np.issubdtype(arr.dtype, np.number) and not np.iscomplexobj(arr),
                 f"{name} must be a real numeric array, got dtype {arr.dtype}",
