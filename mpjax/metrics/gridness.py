@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.ndimage import map_coordinates
 
-from mpjax.errors import require
+from mpjax.errors import UserError, require
 
 CORR_ANGLES = (30, 45, 60, 90, 120, 135, 150)  # degrees
 _MIN_VARIANCE = 1e-4  # of the standardised map, per SAC lag
@@ -55,8 +55,20 @@ def _bin_index(coord, low, high, n_bins):
     return jnp.clip(idx, 0, n_bins - 1), inside  # the upper edge joins the last bin
 
 
+def ratemaps(positions, activations, bounds, n_bins: int = 20):
+    """Mean activation per spatial bin, for every unit (see :func:`_ratemaps`).
+
+    ``bounds`` may be any sequence of 4 numbers; it is made a static tuple of floats.
+    """
+    try:
+        bounds = tuple(float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise UserError(f"bounds must be 4 numbers, got {bounds!r}") from None
+    return _ratemaps(positions, activations, bounds, int(n_bins))
+
+
 @functools.partial(jax.jit, static_argnames=("bounds", "n_bins"))
-def ratemaps(
+def _ratemaps(
     positions, activations, bounds: tuple[float, float, float, float], n_bins=20
 ):
     """Mean activation per spatial bin, for every unit.
@@ -74,6 +86,21 @@ def ratemaps(
         Samples with a non-finite position are dropped, and non-finite activations are
         dropped for their unit only.
     """
+    require(
+        np.ndim(positions) == 2 and np.shape(positions)[1] == 2,
+        f"positions must be [N, 2], got shape {np.shape(positions)}",
+    )
+    require(
+        np.ndim(activations) == 2
+        and np.shape(activations)[0] == np.shape(positions)[0],
+        f"activations must be [N, U] with N = {np.shape(positions)[0]}, got shape "
+        f"{np.shape(activations)}",
+    )
+    require(
+        len(bounds) == 4 and bounds[0] < bounds[1] and bounds[2] < bounds[3],
+        f"bounds must be (xmin, xmax, ymin, ymax) with min < max, got {bounds}",
+    )
+    require(n_bins >= 1, f"n_bins must be >= 1, got {n_bins}")
     dtype = jnp.result_type(float)
     positions = jnp.asarray(positions, dtype)
     activations = jnp.asarray(activations, dtype)

@@ -59,6 +59,18 @@ def build_memory_bank(latents, positions, landmark_positions, radius: float):
         landmark_positions: ``[L, 2]``.
         radius: metres.
     """
+    require(
+        np.ndim(positions) == 2 and np.shape(positions)[1] == 2,
+        f"positions must be [N, 2], got shape {np.shape(positions)}",
+    )
+    require(
+        np.shape(latents)[0] == np.shape(positions)[0],
+        f"{np.shape(latents)[0]} latents but {np.shape(positions)[0]} positions",
+    )
+    require(
+        np.ndim(landmark_positions) == 2 and np.shape(landmark_positions)[1] == 2,
+        f"landmark positions must be [L, 2], got {np.shape(landmark_positions)}",
+    )
     latents = jnp.asarray(latents)
     embeddings = latents.reshape(latents.shape[0], -1)
     labels = landmark_labels(

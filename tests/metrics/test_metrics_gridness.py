@@ -133,3 +133,19 @@ def test_synthetic_grids_and_reference_scores():
         assert square[i] == pytest.approx(ref_sq, abs=2e-3)
     shapes = jax.eval_shape(g.grid_scores, jax.ShapeDtypeStruct((7, n, n), jnp.float32))
     assert shapes[0].shape == (7,) and shapes[1].shape == (7,)
+
+
+@pytest.mark.parametrize(
+    "pos, act, bounds, match",
+    [
+        (np.zeros((5, 3)), np.zeros((5, 2)), (0, 1, 0, 1), r"\[N, 2\]"),
+        (np.zeros((5, 2)), np.zeros((4, 2)), (0, 1, 0, 1), "N = 5"),
+        (np.zeros((5, 2)), np.zeros((5, 2)), (1, 0, 0, 1), "min < max"),
+        (np.zeros((5, 2)), np.zeros((5, 2)), "abcd", "4 numbers"),
+    ],
+)
+def test_ratemaps_bad_input(pos, act, bounds, match):
+    from mpjax.errors import UserError
+
+    with pytest.raises(UserError, match=match):
+        g.ratemaps(pos, act, bounds, 4)
