@@ -4,7 +4,11 @@ For sweeps of 1, 8, 32 and 64 configurations (default 256 hidden / 3600 place ce
 batch 200, 20-step trajectories; variants cycled, so the program is the general,
 variant-as-data one) on ONE device:
 
-* vmapped: ``mpjax.pi.sweep`` program, one call per chunk for all configurations;
+* vmapped: ``mpjax.pi.sweep`` program, one call per chunk for all configurations,
+  sampling trajectories and place-code targets once per (seed, place-cell count) group
+  (8 configurations per seed here, as in the study);
+* vmapped, unshared batches: the same without that sharing (every configuration
+  samples and encodes its own batch: ``vmap(train_chunk)``);
 * sequential (baseline, same process): ``mpjax.pi.train.make_train_chunk`` for each
   configuration, one after another.
 
@@ -88,7 +92,9 @@ def spec_for(n_configs: int, args):
     configs = [
         {
             "variant": VARIANT_CYCLE[i % len(VARIANT_CYCLE)],
-            "seed": i // len(VARIANT_CYCLE),
+            # 8 configurations per seed, as in the study (96 configs, 12 groups of
+            # (seed, place-cell count) that share their batches and targets)
+            "seed": i // 8,
             "n_hidden": args.hidden,
             "n_place": args.cells,
         }
@@ -108,14 +114,14 @@ def spec_for(n_configs: int, args):
     )
 
 
-def bench_vmapped(n_configs: int, args) -> dict:
+def bench_vmapped(n_configs: int, args, share: bool = True) -> dict:
     import jax
 
     from mpjax.pi import sweep
 
     plan = sweep.plan_sweep(spec_for(n_configs, args), n_devices=1)
     carry = sweep.init_sweep_carry(plan)
-    program = sweep.make_train_program(plan)
+    program = sweep.make_train_program(plan, share=share)
     t0 = time.perf_counter()
     compiled = program.lower(carry, plan.hparams).compile()
     compile_s = time.perf_counter() - t0
@@ -196,6 +202,11 @@ def main(argv=None) -> int:
     )
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
     p.add_argument(
+        "--no-unshared",
+        action="store_true",
+        help="skip the vmapped sweep without shared batches/targets",
+    )
+    p.add_argument(
         "--unroll", type=int, default=1, help="lax.scan unroll of model + trajectories"
     )
     args = p.parse_args(argv)
@@ -243,6 +254,19 @@ def main(argv=None) -> int:
             f"{rate:,.0f} "
             f"| {speedup} | {_si(flops, 'FLOP/s')} | {flops / peak:.1%} |"
         )
+        if not args.no_unshared:
+            u = bench_vmapped(n, args, share=False)
+            uflops = u["config_steps_per_s"] * analytic
+            uspeed = (
+                f"{u['config_steps_per_s'] / s['config_steps_per_s']:.2f}x"
+                if s
+                else "n/a"
+            )
+            print(
+                f"| {n} | vmapped, unshared batches | {u['compile_s']:.1f} "
+                f"| {u['chunk_s']:.4f} | {u['config_steps_per_s']:,.0f} | {uspeed} "
+                f"| {_si(uflops, 'FLOP/s')} | {uflops / peak:.1%} |"
+            )
         if s:
             sflops = s["config_steps_per_s"] * analytic
             print(

@@ -369,17 +369,104 @@ def sweep_chunk(
     return SweepCarry(state=state, key=carry.key), metrics
 
 
-@functools.lru_cache(maxsize=16)
-def _train_program(cfg, traj_cfg, batch_size: int, n_steps: int, mesh):
+def _shared_update(state, hparams, traj, codes, cfg):
+    """One Adam step of ONE configuration on a given batch and its place codes.
+
+    The same computation as ``mpjax.pi.train.train_step`` (loss = CE + lambda_PI
+    ||W_rec||^2, Adam via ``train.make_optimizer``), with the trajectories and targets
+    supplied by the caller so that configurations that share them compute them once.
+    """
     import jax
 
-    chunk = functools.partial(
-        sweep_chunk, cfg=cfg, traj_cfg=traj_cfg, batch_size=batch_size, n_steps=n_steps
+    from mpjax import optim
+    from mpjax.pi import model, train
+
+    def loss_fn(params):
+        outputs = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+            params, hparams, cfg, traj.velocity, codes[:, 0]
+        )
+        ce = train.cross_entropy(outputs.logits, codes[:, 1:], hparams.place_mask)
+        return ce + hparams.weight_decay * train.recurrent_l2(params, hparams)
+
+    loss, grads = jax.value_and_grad(loss_fn)(state.params)
+    updates, opt_state = train.make_optimizer(hparams).update(
+        grads, state.opt_state, state.params
     )
+    params = optim.apply_updates(state.params, updates)
+    return train.TrainState(params, opt_state, state.step + 1), loss
+
+
+def shared_sweep_chunk(
+    carry: SweepCarry,
+    hparams,
+    cfg,
+    traj_cfg,
+    batch_size: int,
+    n_steps: int,
+    group_of: tuple,
+    group_rep: tuple,
+):
+    """``n_steps`` steps of ALL configurations (stacked), sharing batches and targets.
+
+    Configurations with the same seed draw the same trajectories (``fold_in(data_key,
+    step)``) and, with the same place-cell count, the same lattice, hence the same
+    place-code targets. Those are computed once per group (``group_rep[g]`` is a
+    member of group ``g``; ``group_of[c]`` is the group of configuration ``c``) and
+    gathered per configuration; the update itself is vmapped over configurations.
+    Results equal :func:`sweep_chunk` (tests compare with ``train.train_chunk``).
+    Every configuration of a sweep advances in lockstep, so they share the step count.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from mpjax.motion import sample_trajectories
+    from mpjax.pi import train
+
+    of = jnp.asarray(group_of, jnp.int32)
+    rep = jnp.asarray(group_rep, jnp.int32)
+    keys = carry.key[rep]  # [G]
+    group_hparams = jax.tree_util.tree_map(lambda x: x[rep], hparams)
+
+    def batch(step):
+        step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, step)
+        traj = jax.vmap(sample_trajectories, in_axes=(0, None, None))(
+            step_keys, traj_cfg, batch_size
+        )
+        codes = jax.vmap(train.batch_targets, in_axes=(0, None, 0))(
+            group_hparams, cfg, traj.position
+        )  # [G, B, T+1, n_p]
+        return jax.tree_util.tree_map(lambda x: x[of], traj), codes[of]
+
+    def body(state, _):
+        traj, codes = batch(state.step[0])
+        update = jax.vmap(_shared_update, in_axes=(0, 0, 0, 0, None))
+        return update(state, hparams, traj, codes, cfg)
+
+    state, losses = jax.lax.scan(body, carry.state, None, length=n_steps)
+    last, _ = batch(state.step[0] - 1)
+    metrics = jax.vmap(train.batch_metrics, in_axes=(0, 0, None, 0))(
+        state.params, hparams, cfg, last
+    )
+    metrics["loss_mean"] = jnp.mean(losses, axis=0)
+    return SweepCarry(state=state, key=carry.key), metrics
+
+
+@functools.lru_cache(maxsize=16)
+def _train_program(cfg, traj_cfg, batch_size: int, n_steps: int, mesh, layout=None):
+    import jax
+
+    static = dict(cfg=cfg, traj_cfg=traj_cfg, batch_size=batch_size, n_steps=n_steps)
+    if layout is None:
+        chunk = jax.vmap(functools.partial(sweep_chunk, **static))
+    else:
+        group_of, group_rep = layout
+        chunk = functools.partial(
+            shared_sweep_chunk, group_of=group_of, group_rep=group_rep, **static
+        )
 
     def program(carry, hparams):
         TRACE_COUNTS["train"] += 1
-        return jax.vmap(chunk)(carry, hparams)
+        return chunk(carry, hparams)
 
     sharding = config_sharding(mesh)
     donate = (0,) if jax.default_backend() != "cpu" else ()
@@ -388,18 +475,35 @@ def _train_program(cfg, traj_cfg, batch_size: int, n_steps: int, mesh):
     )
 
 
-def make_train_program(plan: SweepPlan, n_steps: int | None = None):
+def batch_groups(plan: SweepPlan) -> tuple[tuple, tuple]:
+    """``(group_of [n_total], group_rep [G])``: configs sharing (seed, n_place)."""
+    groups: list = []
+    group_of, group_rep = [], []
+    for i, c in enumerate(_padded_list(plan, plan.spec.configs)):
+        key = (c["seed"], c["n_place"])
+        if key not in groups:
+            groups.append(key)
+            group_rep.append(i)
+        group_of.append(groups.index(key))
+    return tuple(group_of), tuple(group_rep)
+
+
+def make_train_program(plan: SweepPlan, n_steps: int | None = None, share=True):
     """The compiled sweep chunk ``(carry[C], hparams[C]) -> (carry[C], metrics[C])``.
 
-    ``jit(vmap(sweep_chunk))``, inputs and outputs sharded over the configuration axis,
-    the carry donated (off CPU). Cached per (config, sizes, mesh), so every chunk and
-    every sweep of the same shapes in a process reuses one compilation
-    (``TRACE_COUNTS["train"]`` counts traces).
+    With ``share`` (default, unless the plan runs configurations in groups):
+    :func:`shared_sweep_chunk`, which samples trajectories and place codes once per
+    (seed, place-cell count); otherwise ``jit(vmap(sweep_chunk))``. Inputs and outputs
+    are sharded over the configuration axis, the carry is donated (off CPU). Cached
+    per (config, sizes, mesh, layout), so every chunk and every sweep of the same
+    shapes in a process reuses one compilation (``TRACE_COUNTS["train"]`` counts
+    traces).
     """
     settings = plan.spec.settings
     n_steps = settings.chunk_steps if n_steps is None else n_steps
+    layout = batch_groups(plan) if share and plan.group is None else None
     return _train_program(
-        plan.cfg, plan.traj_cfg, settings.batch_size, n_steps, plan.mesh
+        plan.cfg, plan.traj_cfg, settings.batch_size, n_steps, plan.mesh, layout
     )
 
 

@@ -158,6 +158,8 @@ def test_whole_sweep_compiles_once(sweeps):
     assert sweeps["traces"] == {"train": 1, "eval": 1}  # 3 chunks, 2 evaluations
     assert sweeps["resume_traces"] == {"train": 0, "eval": 0}  # cached program reused
     assert [s for s, _ in full.evals] == [10, 30]
+    # the 4-device run shares batches/targets per (seed, n_place): 2 groups for 4 rows
+    assert sweep.batch_groups(full.plan) == ((0, 0, 1, 1), (0, 2))
     assert full.carry.state.params["decoder"]["w"].sharding.spec[0] == "config"
 
 
