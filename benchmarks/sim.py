@@ -2,9 +2,9 @@
 physics and MuJoCo's OpenGL renderer as baselines measured in the same run.
 
     python benchmarks/sim.py                 # full: batch 1..4096 (GPU)
-    python benchmarks/sim.py --smoke         # CPU: batch 1 and 16 (MJX compiles dominate:
-                                             # ~9 min on 2 shared cores; quickest is
-                                             # --smoke --batches 16 --fast-compile)
+    python benchmarks/sim.py --smoke         # CPU: batch 1 and 16; MJX compiles
+                                             # dominate (~9 min on 2 shared cores;
+                                             # quickest: --batches 16 --fast-compile)
     python benchmarks/sim.py --scene eden    # one of the paper scenes instead
 
 Rows (all after ``block_until_ready``; compile = first call minus a steady call;
@@ -16,7 +16,7 @@ steady = median of ``--repeats`` timed calls):
 * ``walk+camera``: walking with a frame every ``--render-every`` control periods
   (10 fps data collection), frames/s and env-steps/s of the whole loop.
 * baselines: MuJoCo C ``mj_step`` of one robot (single thread), and
-  ``mujoco.Renderer`` 64 x 64 first-person frames (shadows off), when a GL context works.
+  ``mujoco.Renderer`` 64 x 64 first-person frames (shadows off), if GL works here.
 """
 
 from __future__ import annotations
@@ -30,13 +30,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-BENCH_SCENE = """
-<geom name="tiles_floor" class="terrain" type="plane" size="20 20 0.1" rgba="0.55 0.55 0.5 1"/>
-<geom name="brick_wall_n" class="wall" type="box" size="10 0.1 0.6" pos="0 10 0.6" rgba="0.7 0.3 0.2 1"/>
-<geom name="brick_wall_s" class="wall" type="box" size="10 0.1 0.6" pos="0 -10 0.6" rgba="0.7 0.3 0.2 1"/>
-<geom name="brick_wall_e" class="wall" type="box" size="0.1 10 0.6" pos="10 0 0.6" rgba="0.6 0.35 0.2 1"/>
-<geom name="brick_wall_w" class="wall" type="box" size="0.1 10 0.6" pos="-10 0 0.6" rgba="0.6 0.35 0.2 1"/>
-"""
+BENCH_SCENE = "\n".join(
+    [
+        '<geom name="tiles_floor" class="terrain" type="plane" size="20 20 0.1" '
+        'rgba="0.55 0.55 0.5 1"/>',
+    ]
+    + [
+        f'<geom name="brick_wall_{side}" class="wall" type="box" size="{size}" '
+        f'pos="{pos}" rgba="0.7 0.3 0.2 1"/>'
+        for side, size, pos in (
+            ("n", "10 0.1 0.6", "0 10 0.6"),
+            ("s", "10 0.1 0.6", "0 -10 0.6"),
+            ("e", "0.1 10 0.6", "10 0 0.6"),
+            ("w", "0.1 10 0.6", "-10 0 0.6"),
+        )
+    ]
+)
 
 
 def _bench_scene_xml(n_objects: int = 16) -> str:
@@ -56,7 +65,8 @@ def _bench_scene_xml(n_objects: int = 16) -> str:
         }[kind]
         name = ("bark_" if kind == "capsule" else "obj_") + str(i)
         lines.append(
-            f'<geom name="{name}" type="{kind}" size="{size}" pos="{x:.2f} {y:.2f} 0.6" '
+            f'<geom name="{name}" type="{kind}" size="{size}" '
+            f'pos="{x:.2f} {y:.2f} 0.6" '
             f'rgba="{colour} 1"/>'
         )
     return "\n".join(lines)
@@ -122,6 +132,12 @@ def main(argv=None) -> int:
     parser.add_argument("--scene", type=str, default=None, help="a paper scene name")
     parser.add_argument("--no-gl", action="store_true", help="skip the OpenGL baseline")
     parser.add_argument(
+        "--rows",
+        type=str,
+        default="physics,camera,walk",
+        help="which MJX rows (each is one compile per batch size)",
+    )
+    parser.add_argument(
         "--fast-compile",
         action="store_true",
         help="XLA backend optimisation level 0 (CPU: ~30 %% faster MJX compiles)",
@@ -141,6 +157,11 @@ def main(argv=None) -> int:
         repeats = args.repeats or (3 if args.smoke else 5)
         require(
             chunk >= args.render_every >= 1, "--chunk must be >= --render-every >= 1"
+        )
+        wanted = set(args.rows.split(","))
+        require(
+            wanted <= {"physics", "camera", "walk"},
+            f"--rows must be a subset of physics,camera,walk, got {args.rows!r}",
         )
         require(
             8 <= args.resolution <= 512,
@@ -239,29 +260,39 @@ def main(argv=None) -> int:
         state = jax.vmap(lambda _: qd.controller_init(robot_cfg))(jnp.arange(batch))
         command = jnp.tile(jnp.asarray([[0.5, 0.3]], jnp.float32), (batch, 1))
         frames = batch * (chunk // args.render_every)
-        out = _measure(
-            rows,
-            "physics (MJX)",
-            batch,
-            physics_b,
-            (data, state, command),
-            repeats,
-            steps=batch * chunk,
-        )
-        data2 = out[0] if out is not None else data
-        _measure(
-            rows, "camera (mjx.ray)", batch, render_b, (data2,), repeats, frames=batch
-        )
-        _measure(
-            rows,
-            "walk+camera",
-            batch,
-            walk_b,
-            (data, state, command),
-            repeats,
-            steps=batch * chunk,
-            frames=frames,
-        )
+        data2 = data
+        if "physics" in wanted:
+            out = _measure(
+                rows,
+                "physics (MJX)",
+                batch,
+                physics_b,
+                (data, state, command),
+                repeats,
+                steps=batch * chunk,
+            )
+            data2 = out[0] if out is not None else data
+        if "camera" in wanted:
+            _measure(
+                rows,
+                "camera (mjx.ray)",
+                batch,
+                render_b,
+                (data2,),
+                repeats,
+                frames=batch,
+            )
+        if "walk" in wanted:
+            _measure(
+                rows,
+                "walk+camera",
+                batch,
+                walk_b,
+                (data, state, command),
+                repeats,
+                steps=batch * chunk,
+                frames=frames,
+            )
         print(f"  batch {batch}: done", file=sys.stderr, flush=True)
 
     # baselines: MuJoCo C physics, OpenGL renderer (one thread, one robot)
@@ -315,13 +346,15 @@ def main(argv=None) -> int:
         steps_s = f"{steps:,.0f}" if steps is not None else ""
         fps_s = f"{fps:,.0f}" if fps is not None else ""
         print(
-            f"| {name} | {batch} | {compile_s:.1f} | {steady:.4f} | {steps_s} | {fps_s} |"
+            f"| {name} | {batch} | {compile_s:.1f} | {steady:.4f} "
+            f"| {steps_s} | {fps_s} |"
         )
     if gl_note:
         print(f"\n{gl_note}")
     print(
         f"\nchunk = {chunk} control periods per call; walk+camera renders every "
-        f"{args.render_every} ({1 / (robot_cfg.control_dt * args.render_every):.0f} fps of "
+        f"{args.render_every} "
+        f"({1 / (robot_cfg.control_dt * args.render_every):.0f} fps of "
         "simulated time)."
     )
     return 0
