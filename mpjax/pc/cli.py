@@ -159,7 +159,9 @@ def _eval_config(smoke: bool, ks, max_frames, no_figures: bool):
             ks=(2, 4, 6, 8, 10),
             max_frames=2000,
             probe_frames=2000,
-            probe_steps=200,
+            probe_steps=100,
+            probe_channels=16,
+            probe_hidden=64,
         )
     if ks:
         try:

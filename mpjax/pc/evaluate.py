@@ -41,6 +41,8 @@ class EvalConfig:
         max_frames: cap on held-out frames used for H/LCMC (evenly subsampled).
         probe_frames: cap on training frames used to fit the probe.
         probe_steps: probe optimisation steps.
+        probe_channels, probe_hidden: the probe's conv channels and hidden width
+            (``mpjax.metrics.probe.ProbeConfig``; defaults as there).
         batch_size: windows per forward pass.
         seed: probe initialisation / subsampling seed.
         figures: write figures.
@@ -52,6 +54,8 @@ class EvalConfig:
     max_frames: int = 20000
     probe_frames: int = 20000
     probe_steps: int = 2000
+    probe_channels: int = 64
+    probe_hidden: int = 256
     batch_size: int = 16
     seed: int = 0
     figures: bool = True
@@ -171,6 +175,9 @@ def position_probe(
             test_latent.reshape(-1, h, w, c),
             test_pos.astype(np.float32),
             steps=cfg.probe_steps,
+            config=probe_lib.ProbeConfig(
+                conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
+            ),
         )
         out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
         for k, v in dict(result).items():
