@@ -13,12 +13,12 @@ variant-as-data one) on ONE device:
   configuration, one after another.
 
 Reports compile time apart from steady state (median of repeats after
-``block_until_ready``), configuration-steps/s, the step's FLOPs (XLA cost analysis and
-an analytic matmul count) and the fraction of the matmul roofline, taken as the
-FLOP/s of a large square float32 matmul measured in the same run (so it reflects the
-card and JAX's default matmul precision). Finally it projects the time of the whole PI
-study (Fig. 3, Fig. 4, Supp. Figs. 1-2: 32 distinct configurations x 3 seeds x 500k
-steps) at the best measured rate.
+``block_until_ready``), configuration-steps/s, the step's FLOPs (an analytic matmul
+count; XLA's cost analysis is printed as a sanity check) and the fraction of the
+matmul roofline, taken as the FLOP/s of a large square float32 matmul measured in the
+same run (so it reflects the card and JAX's default matmul precision). Finally it
+projects the time of the whole PI study (Fig. 3, Fig. 4, Supp. Figs. 1-2: 32 distinct
+configurations x 3 seeds x 500k steps) at the best measured rate.
 
     python benchmarks/pi_sweep.py            # full sizes (GPU)
     python benchmarks/pi_sweep.py --smoke    # tiny CPU check
@@ -138,9 +138,9 @@ def bench_vmapped(n_configs: int, args, share: bool = True) -> dict:
         "compile_s": compile_s,
         "chunk_s": step_s,
         "config_steps_per_s": n_configs * args.chunk / step_s,
-        "xla_flops_per_config_step": flops / (n_configs * args.chunk)
-        if flops
-        else None,
+        # XLA's cost analysis counts a while-loop (scan) body once, not per trip, so
+        # this is per configuration per *call*, roughly one step: a sanity check only
+        "xla_flops_per_config_call": flops / n_configs if flops else None,
     }
 
 
@@ -274,11 +274,12 @@ def main(argv=None) -> int:
                 f"| {s['config_steps_per_s']:,.0f} | 1.00x | {_si(sflops, 'FLOP/s')} "
                 f"| {sflops / peak:.1%} |"
             )
-        if v["xla_flops_per_config_step"]:
+        if v["xla_flops_per_config_call"]:
             print(
-                f"|  | (XLA cost analysis: "
-                f"{_si(v['xla_flops_per_config_step'], 'FLOP')} per config-step; "
-                f"analytic matmuls {_si(analytic, 'FLOP')}) | | | | | | |"
+                f"|  | (XLA cost analysis, scan bodies counted once: "
+                f"{_si(v['xla_flops_per_config_call'], 'FLOP')} per config per call; "
+                f"analytic matmuls {_si(analytic, 'FLOP')} per config-step) "
+                "| | | | | | |"
             )
     total = STUDY_CONFIGS * STUDY_SEEDS * STUDY_STEPS
     print()

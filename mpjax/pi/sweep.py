@@ -491,9 +491,10 @@ def batch_groups(plan: SweepPlan) -> tuple[tuple, tuple]:
 def make_train_program(plan: SweepPlan, n_steps: int | None = None, share=True):
     """The compiled sweep chunk ``(carry[C], hparams[C]) -> (carry[C], metrics[C])``.
 
-    With ``share`` (default, unless the plan runs configurations in groups):
-    :func:`shared_sweep_chunk`, which samples trajectories and place codes once per
-    (seed, place-cell count); otherwise ``jit(vmap(sweep_chunk))``. Inputs and outputs
+    With ``share`` (default; not when the plan runs configurations in groups or no
+    two configurations share a batch): :func:`shared_sweep_chunk`, which samples
+    trajectories and place codes once per (seed, place-cell count); otherwise
+    ``jit(vmap(sweep_chunk))``. Inputs and outputs
     are sharded over the configuration axis, the carry is donated (off CPU). Cached
     per (config, sizes, mesh, layout), so every chunk and every sweep of the same
     shapes in a process reuses one compilation (``TRACE_COUNTS["train"]`` counts
@@ -502,6 +503,8 @@ def make_train_program(plan: SweepPlan, n_steps: int | None = None, share=True):
     settings = plan.spec.settings
     n_steps = settings.chunk_steps if n_steps is None else n_steps
     layout = batch_groups(plan) if share and plan.group is None else None
+    if layout is not None and len(layout[1]) == plan.n_total:
+        layout = None  # nothing to share: every configuration has its own batch
     return _train_program(
         plan.cfg, plan.traj_cfg, settings.batch_size, n_steps, plan.mesh, layout
     )
