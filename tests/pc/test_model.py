@@ -38,3 +38,19 @@ def test_default_shapes_via_eval_shape():
     )
     assert out.latent.shape == (16, 10, 2, 2, 512)
     assert out.predicted.shape == (16, 9, 64, 64, 3)
+
+
+def test_bfloat16_compute_keeps_float32_outputs():
+    cfg = dataclasses.replace(
+        model.smoke_config(), compute_dtype="bfloat16", velocity_input=True
+    )
+    params, state = jax.eval_shape(lambda k: model.init(k, cfg), jax.random.key(0))
+    out, _ = jax.eval_shape(
+        lambda p, s, f, v: model.apply(p, s, f, cfg, True, v),
+        params,
+        state,
+        jax.ShapeDtypeStruct((2, 10, 16, 16, 3), jnp.float32),
+        jax.ShapeDtypeStruct((2, 10, 3), jnp.float32),
+    )
+    assert out.predicted.dtype == out.logits.dtype == out.latent.dtype == jnp.float32
+    assert all(p.dtype == jnp.float32 for p in jax.tree_util.tree_leaves(params))

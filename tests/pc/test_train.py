@@ -223,3 +223,50 @@ def test_eval_writes_metrics_and_figures(plain_run, capsys):
     assert 0.0 < summary["next_image_error"] < 0.1
     for name in ("neighborhood", "predictions", "probe", "latent_pca"):
         assert (run / "figures" / f"{name}.png").stat().st_size > 1000
+
+
+def test_source_adapts_model_and_toml_config(pi_run, tmp_path):
+    from mpjax.pc import cli as pc_cli
+
+    cfg = tiny_config(
+        geo_loss="mse-grid",
+        model=dataclasses.replace(tiny_config().model, pos_hidden=16, n_place=9),
+        constraint=train.constraint_lib.ConstraintConfig(
+            kind="brain-pi", pi_run=str(pi_run)
+        ),
+    )
+    adapted, source, pi_cfg, _ = train.prepare_source(cfg)
+    assert adapted.model.n_place == 64 == source.start_code.shape[0]
+    assert adapted.model.pos_hidden == pi_cfg.n_hidden == 32  # grid alignment to g_t
+    toml = tmp_path / "pc.toml"
+    toml.write_text(
+        "lambda_geo = 0.3\nepochs = 7\n[model]\nnum_heads = 4\n"
+        "[model.encoder]\nnum_stages = 4\n[constraint]\nvelocity_scale = 0.5\n"
+    )
+    args = pc_cli_args(config=str(toml), constraint="oracle", lambda_geo=0.1)
+    built = pc_cli.build_config(args)
+    assert built.lambda_geo == 0.1  # explicit flag beats the file
+    assert built.epochs == 7 and built.model.num_heads == 4
+    assert built.model.encoder.num_stages == 4
+    assert built.constraint.velocity_scale == 0.5 and built.constraint.kind == "oracle"
+
+
+def pc_cli_args(**changes):
+    import argparse
+
+    base = dict(
+        recipe="simulation",
+        smoke=False,
+        config=None,
+        geo_loss=None,
+        lambda_geo=None,
+        epochs=None,
+        max_steps=None,
+        batch_size=None,
+        seed=None,
+        constraint=None,
+        pi=None,
+        velocity_scale=None,
+    )
+    base.update(changes)
+    return argparse.Namespace(**base)
