@@ -10,7 +10,7 @@ constraint reduces position error by 14.1 % / 5.1 % / 16.0 % and next-image erro
 to 41.8 % (aliased); H(k) and LCMC(k) improve in every scene.
 
     python experiments/fig2_pc_maps.py            # full (GPU): 200 epochs per model
-    python experiments/fig2_pc_maps.py --smoke    # CPU pipeline check (minutes)
+    python experiments/fig2_pc_maps.py --smoke    # CPU pipeline check, aliased only
 """
 
 from __future__ import annotations
@@ -29,9 +29,14 @@ PAPER_POSITION = {"aliased": -14.1, "dynamic_indoor": -5.1, "forest_cave_river":
 
 def main(argv=None):
     p = X.parser(NAME, __doc__.split("\n\n")[0])
-    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scenes")
+    p.add_argument(
+        "--scenes",
+        default=None,
+        help="comma-separated scenes (default: all three; --smoke: aliased)",
+    )
     args = p.parse_args(argv)
-    scenes = tuple(s for s in args.scenes.split(",") if s)
+    default = "aliased" if args.smoke else ",".join(SCENES)
+    scenes = tuple(s for s in (args.scenes or default).split(",") if s)
     sz = X.sizes(args)
     work, report = X.dirs(NAME, args)
     progress = not args.no_progress
