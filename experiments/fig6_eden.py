@@ -61,8 +61,15 @@ def landmark_scores(run: Path, landmarks: np.ndarray, radius: float) -> dict:
 
 def main(argv=None):
     p = X.parser(NAME, __doc__.split("\n\n")[0])
-    p.add_argument("--radius", type=float, default=1.0, help="landmark radius (m)")
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=None,
+        help="landmark radius (m; default 1, --smoke 3)",
+    )
     args = p.parse_args(argv)
+    if args.radius is None:
+        args.radius = 3.0 if args.smoke else 1.0
     from mpjax.sim import scenes
 
     sz = X.sizes(args, real=True)
