@@ -5,7 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from conftest import synthetic_trajectories
+from pc_synthetic import synthetic_trajectories
 
 from mpjax import motion
 from mpjax.pc import constraint, losses
