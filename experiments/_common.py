@@ -446,3 +446,25 @@ def reconstruct(r: ConfigResult, n_trajectories: int = 1):
     )
     decoded = motion.decode(out.logits, hparams.centres, cfg.decode_k)
     return np.asarray(trajs.position), np.asarray(decoded)
+
+
+def main(name: str, doc: str, configs, report, argv=None, eval_steps=None) -> int:
+    """The command line of an experiment script: parse, run (or resume) its sweep,
+    write its report and print the report's text above the figures.
+
+    Args:
+        name, doc: the script's ``NAME`` and docstring (first line = description).
+        configs: ``() -> list[dict]`` of the experiment's configurations.
+        report: ``(results, meta, out_dir) -> str`` writing the report.
+        eval_steps: optional ``steps -> list[int]`` of evaluation steps (rounded up to
+            whole chunks).
+    """
+    args = parser(name, doc.splitlines()[0]).parse_args(argv)
+    wanted = ()
+    if eval_steps is not None:
+        steps, _, chunk, _ = sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
+        wanted = [-(-s // chunk) * chunk for s in eval_steps(steps)]
+    result, results, meta = run(name, configs(), args, eval_steps=wanted)
+    text = report(results, meta, report_dir(name, args))
+    print(text.split("## Figures")[0])
+    return 0

@@ -121,13 +121,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
 
 
 def main(argv=None) -> int:
-    args = C.parser(NAME, __doc__.splitlines()[0]).parse_args(argv)
-    steps, _, chunk, _ = C.sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
-    wanted = [-(-s // chunk) * chunk for s in eval_steps(steps)]
-    result, results, meta = C.run(NAME, configs(), args, eval_steps=wanted)
-    text = report(results, meta, C.report_dir(NAME, args))
-    print(text.split("## Figures")[0])
-    return 0
+    return C.main(NAME, __doc__, configs, report, argv, eval_steps=eval_steps)
 
 
 if __name__ == "__main__":

@@ -106,11 +106,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
 
 
 def main(argv=None) -> int:
-    args = C.parser(NAME, __doc__.splitlines()[0]).parse_args(argv)
-    result, results, meta = C.run(NAME, configs(), args)
-    text = report(results, meta, C.report_dir(NAME, args))
-    print(text.split("## Figures")[0])
-    return 0
+    return C.main(NAME, __doc__, configs, report, argv)
 
 
 if __name__ == "__main__":
