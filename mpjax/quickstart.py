@@ -10,6 +10,16 @@ evaluates both on fresh trajectories, prints a comparison table and writes, unde
     pi_comparison.png       training curves of both variants
     eval.json               the comparison table as JSON
 
+Stage 2 (cognitive map, skipped with ``--pi-only``): a tiny quadruped dataset in the
+highly aliased scene (``mpjax data generate``), then two tiny predictive-coding models
+trained on it, without and with the brain-inspired PI of stage 1 as self-motion
+constraint (KL, lambda 0.2), evaluated on held-out robots (H(k), LCMC(k), position-probe
+error, next-image error)::
+
+    map/data_aliased/       the dataset (shards + meta.json)
+    map/pc/  map/pc_brain/  PC runs with eval.json and figures
+    map_comparison.png      H(k) and LCMC(k) curves of both models
+
 Re-running continues from the checkpoints already there.
 """
 
@@ -26,6 +36,25 @@ SIZES = {
     "smoke": dict(n_hidden=32, n_place=144, batch_size=32, steps=200, chunk_steps=50),
 }
 VARIANTS = ("brain", "rate")
+# the map stage: dataset robots x frames at a resolution; PC epochs capped at max_steps
+MAP_SIZES = {
+    "full": dict(
+        robots=4,
+        steps=120,
+        resolution=16,
+        pi_steps=0,
+        epochs=4,
+        max_steps=80,
+    ),
+    "smoke": dict(
+        robots=3,
+        steps=40,
+        resolution=16,
+        pi_steps=0,
+        epochs=2,
+        max_steps=12,
+    ),
+}
 
 
 def pi_stage(out: Path, smoke: bool = False, progress: bool = True, log=print) -> dict:
@@ -131,19 +160,51 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def map_stage(out: Path, smoke: bool = False, progress: bool = True) -> dict:
+    """Dataset -> PC without / with the brain-PI constraint -> map metrics.
+
+    Uses stage 1's brain PI (``out/pi/brain``) as the frozen self-motion prior and the
+    tiny PC model of ``mpjax pc train --smoke``. Returns ``{"none": eval, "brain-pi":
+    eval}`` (each the run's ``eval.json``).
+    """
+    from mpjax.pc import experiment as X
+
+    sz = X.Sizes(**MAP_SIZES["smoke" if smoke else "full"])
+    root = out / "map"
+    data = X.ensure_dataset("aliased", root, sz, seed=0, progress=progress)
+    common = dict(sz=sz, smoke=True, seed=0, progress=progress)
+    base = X.run_pc(data, root / "pc", **common)
+    pi = out / "pi" / "brain"
+    brain = X.run_pc(data, root / "pc_brain", constraint="brain-pi", pi=pi, **common)
+    rows = [(X.LABELS["none"], base), (X.LABELS["brain-pi"], brain)]
+    X.curves_figure(out / "map_comparison.png", [("aliased (tiny)", rows)])
+    return {"none": base, "brain-pi": brain, "table": X.results_table(rows, base)}
+
+
 def run(args: argparse.Namespace) -> int:
     from mpjax.io import atomic_write_json
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = pi_stage(out, smoke=args.smoke, progress=not args.no_progress)
-    table = format_table(results)
-    print(
-        "\nPath-integration pretraining (small sizes; paper: hidden 256, 3600 cells, "
-        "500k steps)\n"
-    )
-    print(table)
-    atomic_write_json(out / "eval.json", {"pi": results})
+    progress = not args.no_progress
+    results = pi_stage(out, smoke=args.smoke, progress=progress)
+    record = {"pi": results}
+    tables = [
+        "Path-integration pretraining (small sizes; paper: hidden 256, 3600 cells, "
+        "500k steps)\n",
+        format_table(results),
+    ]
+    if not args.pi_only:
+        maps = map_stage(out, smoke=args.smoke, progress=progress)
+        record["map"] = {k: maps[k] for k in ("none", "brain-pi")}
+        tables += [
+            "\nCognitive map in the aliased scene, PC without / with the brain-PI "
+            "constraint (tiny sizes: a pipeline demonstration, not the paper's "
+            "result)\n",
+            maps["table"],
+        ]
+    atomic_write_json(out / "eval.json", record)
+    print("\n" + "\n".join(tables))
     print(f"\nfigures and eval.json in {out}/")
     return 0
 
@@ -151,12 +212,15 @@ def run(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "quickstart",
-        help="small end-to-end run on CPU (a few minutes): PI pretraining comparison",
+        help="small end-to-end run on CPU: PI pretraining, dataset, PC maps, metrics",
         description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--out", default="mpjax-quickstart", help="output folder")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes (~1 minute)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument(
+        "--pi-only", action="store_true", help="stage 1 only (no dataset / PC model)"
+    )
     parser.set_defaults(func=run)
 
 
