@@ -137,6 +137,11 @@ def encode(
     else:
         u = jnp.maximum(u, 0.0)
     u = jnp.where(mask_b, u, 0.0)
+    # Coarse lattices (cells far apart relative to sigma2): both normalised Gaussians
+    # put all their mass on the nearest cell, the clipped difference is all zero, and
+    # 0/0 would give NaN. Fall back to the excitatory code there.
+    total = jnp.sum(u, axis=-1, keepdims=True)
+    u = jnp.where(total > 0, u, jnp.where(mask_b, excite, 0.0))
     return u / jnp.sum(u, axis=-1, keepdims=True)
 
 

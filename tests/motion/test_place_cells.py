@@ -131,3 +131,15 @@ def test_bad_config_is_a_user_error():
         validate_place_cell_config(PlaceCellConfig(n_place=0))
     with pytest.raises(UserError, match="sigma2"):
         validate_place_cell_config(PlaceCellConfig(sigma1=0.2, sigma2=0.1))
+
+
+def test_coarse_lattice_code_is_finite_and_normalised():
+    """4 cells 0.6 m apart: the clipped difference of Gaussians vanishes at a centre;
+    the code falls back to the excitatory one instead of 0/0 = NaN."""
+    cfg = PlaceCellConfig(n_place=4)
+    centres = place_cell_centres(cfg)
+    position = jnp.concatenate([centres, jnp.zeros((1, 2))])  # on each centre + middle
+    code = np.asarray(encode(position, centres, cfg))
+    assert np.all(np.isfinite(code))
+    np.testing.assert_allclose(code.sum(-1), 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
