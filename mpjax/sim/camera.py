@@ -213,7 +213,7 @@ def ray_directions(cfg: CameraConfig) -> np.ndarray:
 
 
 def _map_rays(fn, xs, ray_batch: int):
-    """vmap ``fn`` over rays, or ``lax.map`` in blocks of ``ray_batch`` (less memory)."""
+    """vmap ``fn`` over rays or ``lax.map`` in blocks of ``ray_batch`` (less memory)."""
     import jax
 
     if ray_batch and ray_batch < xs.shape[0]:

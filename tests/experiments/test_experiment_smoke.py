@@ -1,4 +1,4 @@
-"""An experiment script's --smoke run end to end: sweep, evaluation, report with figures."""
+"""An experiment script's --smoke run end to end: sweep, evaluation, report, figures."""
 
 import importlib
 import sys
