@@ -234,6 +234,30 @@ def _check_conv(kind, in_channels, out_channels, kernel_size, init):
     return kh, kw
 
 
+def _kernel_spec(kh, kw, in_channels, out_channels, bias, init, dtype, transposed):
+    """HWIO kernel (+ bias) spec of a conv or transposed conv.
+
+    torch's default init draws ``U(+-1/sqrt(fan))`` with ``fan = kh kw in`` for a conv
+    and ``kh kw out`` for a transposed conv (torch stores it as ``[in, out, kh, kw]``);
+    torchvision's kaiming-normal fan-out init uses the other channel count.
+    """
+    shape = (kh, kw, in_channels, out_channels)
+    torch_fan, kaiming_fan = (
+        (out_channels, in_channels) if transposed else (in_channels, out_channels)
+    )
+    if init == "torch_default":
+        bound = torch_default_bound(kh * kw * torch_fan)
+        params = {"w": Init(shape, "uniform", bound, dtype)}
+        if bias:
+            params["b"] = Init((out_channels,), "uniform", bound, dtype)
+    else:
+        std = math.sqrt(2.0 / (kh * kw * kaiming_fan))
+        params = {"w": Init(shape, "normal", std, dtype)}
+        if bias:
+            params["b"] = jnp.zeros((out_channels,), dtype)
+    return params
+
+
 def conv2d_spec(
     in_channels: int,
     out_channels: int,
@@ -244,18 +268,7 @@ def conv2d_spec(
 ) -> dict:
     """:func:`conv2d_init` as a tree of deferred :class:`Init` leaves."""
     kh, kw = _check_conv("conv", in_channels, out_channels, kernel_size, init)
-    shape = (kh, kw, in_channels, out_channels)
-    if init == "torch_default":
-        bound = torch_default_bound(kh * kw * in_channels)
-        params = {"w": Init(shape, "uniform", bound, dtype)}
-        if bias:
-            params["b"] = Init((out_channels,), "uniform", bound, dtype)
-    else:
-        std = math.sqrt(2.0 / (kh * kw * out_channels))
-        params = {"w": Init(shape, "normal", std, dtype)}
-        if bias:
-            params["b"] = jnp.zeros((out_channels,), dtype)
-    return params
+    return _kernel_spec(kh, kw, in_channels, out_channels, bias, init, dtype, False)
 
 
 def conv2d_init(
@@ -325,18 +338,7 @@ def conv_transpose2d_spec(
 ) -> dict:
     """:func:`conv_transpose2d_init` as a tree of deferred :class:`Init` leaves."""
     kh, kw = _check_conv("conv-transpose", in_channels, out_channels, kernel_size, init)
-    shape = (kh, kw, in_channels, out_channels)
-    if init == "torch_default":
-        bound = torch_default_bound(kh * kw * out_channels)
-        params = {"w": Init(shape, "uniform", bound, dtype)}
-        if bias:
-            params["b"] = Init((out_channels,), "uniform", bound, dtype)
-    else:
-        std = math.sqrt(2.0 / (kh * kw * in_channels))
-        params = {"w": Init(shape, "normal", std, dtype)}
-        if bias:
-            params["b"] = jnp.zeros((out_channels,), dtype)
-    return params
+    return _kernel_spec(kh, kw, in_channels, out_channels, bias, init, dtype, True)
 
 
 def conv_transpose2d_init(
