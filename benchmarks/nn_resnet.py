@@ -29,10 +29,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import statistics
 import time
 
 import numpy as np
+from _timing import median_time
 
 
 def parse_args(argv=None):
@@ -62,15 +62,6 @@ def parse_args(argv=None):
     require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
     require(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
     return args
-
-
-def _median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def bench_jax(cfg, images, dtype, repeats, lr=0.01):
@@ -118,7 +109,7 @@ def bench_jax(cfg, images, dtype, repeats, lr=0.01):
         return loss
 
     first_loss = float(run())  # warm-up (first execution allocates)
-    steady = _median_time(run, repeats)
+    steady = median_time(run, repeats)
     memory = None
     try:
         stats = compiled.memory_analysis()
@@ -190,7 +181,7 @@ def bench_torch(
     start = time.perf_counter()
     first_loss = float(run().item())
     first = time.perf_counter() - start
-    steady = _median_time(run, repeats)
+    steady = median_time(run, repeats)
     memory = None
     if device == "cuda":
         memory = torch.cuda.max_memory_allocated() / 2**20

@@ -30,10 +30,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import statistics
 import time
 
 import numpy as np
+from _timing import median_time
 
 
 def parse_args(argv=None):
@@ -66,15 +66,6 @@ def parse_args(argv=None):
         f"--n-place must be a perfect square, got {args.n_place}",
     )
     return args
-
-
-def _median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def make_batch(args, seed=0):
@@ -144,7 +135,7 @@ def bench_jax(args, batch):
         jax.block_until_ready(metrics["loss"])
 
     run()
-    steady = _median_time(run, args.repeats)
+    steady = median_time(run, args.repeats)
     chunk = {"compile_s": float("nan"), "step_s": float("nan")}
     if args.chunk > 1:
         chunk_fn = train.make_train_chunk(setup)
@@ -164,9 +155,7 @@ def bench_jax(args, batch):
             jax.block_until_ready(metrics["loss"])
 
         run_chunk()
-        chunk["step_s"] = (
-            _median_time(run_chunk, max(1, args.repeats // 2)) / args.chunk
-        )
+        chunk["step_s"] = median_time(run_chunk, max(1, args.repeats // 2)) / args.chunk
     memory = None
     try:
         stats = jax.devices()[0].memory_stats() or {}
@@ -332,7 +321,7 @@ def bench_torch(args, batch, weights, cfg):
     start = time.perf_counter()
     run()
     first = time.perf_counter() - start
-    steady = _median_time(run, args.repeats)
+    steady = median_time(run, args.repeats)
     memory = torch.cuda.max_memory_allocated() / 2**20 if device == "cuda" else None
     name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     return {

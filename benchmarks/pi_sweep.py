@@ -27,10 +27,11 @@ configurations x 3 seeds x 500k steps) at the best measured rate.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
+
+from _timing import median_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -48,15 +49,6 @@ def _si(x: float, unit: str) -> str:
     return f"{x:.2f} {unit}"
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def matmul_peak(n: int, repeats: int) -> float:
     """FLOP/s of an ``[n, n] @ [n, n]`` float32 matmul (JAX default precision)."""
     import jax
@@ -66,7 +58,7 @@ def matmul_peak(n: int, repeats: int) -> float:
     b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
     f = jax.jit(lambda x, y: x @ y)
     f(a, b).block_until_ready()
-    t = _median_time(lambda: f(a, b).block_until_ready(), repeats)
+    t = median_time(lambda: f(a, b).block_until_ready(), repeats)
     return 2.0 * n**3 / t
 
 
@@ -132,7 +124,7 @@ def bench_vmapped(n_configs: int, args, share: bool = True) -> dict:
         jax.block_until_ready(state["carry"])
 
     run()  # warm-up
-    step_s = _median_time(run, args.repeats)
+    step_s = median_time(run, args.repeats)
     flops = _cost_flops(compiled)
     return {
         "compile_s": compile_s,
@@ -168,7 +160,7 @@ def bench_sequential(n_configs: int, args) -> dict:
         jax.block_until_ready(states)
 
     run()
-    step_s = _median_time(run, args.repeats)
+    step_s = median_time(run, args.repeats)
     return {
         "compile_s": compile_s,
         "chunk_s": step_s,
