@@ -203,8 +203,7 @@ def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
     solid = params.solid_walls
     # Walls with windows: solid piers between window openings, sill and lintel slabs,
     # glass panes in the openings.
-    for side, (y, x_along) in {"south": (0.0, True), "north": (Wd, True)}.items():
-        del x_along
+    for side, y in {"south": 0.0, "north": Wd}.items():
         n = params.n_windows
         pitch = L / n
         for k in range(n):
