@@ -194,6 +194,11 @@ def main(argv=None) -> int:
         help="comma list of scan unrolls; all variants get the first, brain gets all",
     )
     parser.add_argument("--bf16", action="store_true", help="also time a bf16 decoder")
+    parser.add_argument(
+        "--gradient",
+        default="fused,autodiff",
+        help="comma list: all variants get the first, brain also the others",
+    )
     parser.add_argument("--no-torch", action="store_true")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -208,22 +213,27 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     unrolls = [int(u) for u in args.unroll.split(",")]
     rows = []
+    gradients = args.gradient.split(",")
     for variant in args.variants.split(","):
-        cases = [
-            (u, "float32") for u in (unrolls if variant == "brain" else unrolls[:1])
-        ]
-        if variant == "brain" and args.bf16:
-            cases.append((unrolls[0], "bfloat16"))
-        for unroll, dtype in cases:
+        brain = variant == "brain"
+        cases = [(u, "float32", gradients[0]) for u in (unrolls if brain else [])]
+        cases = cases or [(unrolls[0], "float32", gradients[0])]
+        if brain:
+            cases += [(unrolls[0], "float32", g) for g in gradients[1:]]
+        if brain and args.bf16:
+            cases.append((unrolls[0], "bfloat16", gradients[0]))
+        for unroll, dtype, gradient in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,
                 n_place=args.place_cells,
                 unroll=unroll,
                 decoder_dtype=dtype,
+                gradient=gradient,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
             r = jax_case(variant, cfg, traj_cfg, args.batch, args.chunk, args.repeats)
-            rows.append((f"mpjax {variant} (unroll {unroll}, decoder {dtype})", r))
+            name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype})"
+            rows.append((name, r))
             print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
     torch_row = None
     if not args.no_torch:

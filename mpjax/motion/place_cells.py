@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -98,9 +99,99 @@ def _lead(x: jax.Array, ndim: int) -> jax.Array:
     return x.reshape((1,) * (ndim - x.ndim) + x.shape)
 
 
-def _masked_softmax(logits, mask):
-    logits = jnp.where(_lead(mask, logits.ndim), logits, -jnp.inf)
-    return jax.nn.softmax(logits, axis=-1)
+class CodeNormalisers(NamedTuple):
+    """Per-position constants of the code (each ``[..., 1]``, one per position).
+
+    Attributes:
+        nearest: ``min_i |x - c_i|^2`` over real cells (the softmax shift).
+        excite_sum, inhibit_sum: the two softmax denominators (after the shift).
+        lowest: ``min_i u_i`` ("shift" convention; 0 for "clip").
+        total: ``sum_i max(u_i, 0)`` or ``sum_i (u_i - lowest)``; where it is 0 the
+            code falls back to the excitatory softmax.
+    """
+
+    nearest: jax.Array
+    excite_sum: jax.Array
+    inhibit_sum: jax.Array
+    lowest: jax.Array
+    total: jax.Array
+
+
+def _squared_distances(position, centres):
+    diff = position[..., None, :] - _lead(centres, position.ndim + 1)
+    return jnp.sum(jnp.square(diff), axis=-1)  # [..., n_p]
+
+
+def _gaussians(d2, nearest, cfg):
+    """Unnormalised shifted Gaussians ``exp(-(d2 - nearest) / (2 sigma^2))``."""
+    shifted = d2 - nearest
+    return (
+        jnp.exp(-shifted / (2 * cfg.sigma1**2)),
+        jnp.exp(-shifted / (2 * cfg.sigma2**2)),
+    )
+
+
+def _difference(d2, mask_b, norms_partial, cfg):
+    nearest, excite_sum, inhibit_sum = norms_partial
+    excite, inhibit = _gaussians(d2, nearest, cfg)
+    excite = jnp.where(mask_b, excite, 0.0) / excite_sum
+    inhibit = jnp.where(mask_b, inhibit, 0.0) / inhibit_sum
+    return excite, excite - inhibit
+
+
+def code_normalisers(
+    position: jax.Array,
+    centres: jax.Array,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    mask: jax.Array | None = None,
+) -> CodeNormalisers:
+    """The row reductions of :func:`encode` (``[..., 1]`` each), nothing ``[..., n_p]``
+    kept: with :func:`code_from_normalisers` a fused kernel can rebuild the code
+    elementwise wherever it is needed instead of reading it from memory."""
+    mask_b = _code_mask(mask, centres, position.ndim)
+    d2 = _squared_distances(position, centres)
+    nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
+    excite, inhibit = _gaussians(d2, nearest, cfg)
+    excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
+    inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
+    _, u = _difference(d2, mask_b, (nearest, excite_sum, inhibit_sum), cfg)
+    if cfg.nonnegative == "shift":
+        lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
+    else:
+        lowest = jnp.zeros_like(nearest)
+    total = jnp.sum(_nonnegative(u, lowest, mask_b, cfg), axis=-1, keepdims=True)
+    return CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
+
+
+def _nonnegative(u, lowest, mask_b, cfg):
+    u = u - lowest if cfg.nonnegative == "shift" else jnp.maximum(u, 0.0)
+    return jnp.where(mask_b, u, 0.0)
+
+
+def _code_mask(mask, centres, ndim):
+    if mask is None:
+        mask = jnp.ones(centres.shape[:1], dtype=bool)
+    return _lead(mask.astype(bool), ndim)
+
+
+def code_from_normalisers(
+    position: jax.Array,
+    centres: jax.Array,
+    norms: CodeNormalisers,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    mask: jax.Array | None = None,
+) -> jax.Array:
+    """The code ``[..., n_p]`` from its normalisers: elementwise in the cells."""
+    mask_b = _code_mask(mask, centres, position.ndim)
+    d2 = _squared_distances(position, centres)
+    partial = (norms.nearest, norms.excite_sum, norms.inhibit_sum)
+    excite, u = _difference(d2, mask_b, partial, cfg)
+    u = _nonnegative(u, norms.lowest, mask_b, cfg)
+    # Coarse lattices (cells far apart relative to sigma2): both normalised Gaussians
+    # put all their mass on the nearest cell, the clipped difference is all zero, and
+    # 0/0 would give NaN. Fall back to the excitatory code there.
+    safe_total = jnp.where(norms.total > 0, norms.total, 1.0)
+    return jnp.where(norms.total > 0, u / safe_total, excite)
 
 
 def encode(
@@ -121,28 +212,8 @@ def encode(
     Returns:
         ``[..., n_p]`` non-negative code summing to one over the cells.
     """
-    if mask is None:
-        mask = jnp.ones(centres.shape[:1], dtype=bool)
-    mask = mask.astype(bool)
-    # squared distances [..., n_p]
-    diff = position[..., None, :] - _lead(centres, position.ndim + 1)
-    d2 = jnp.sum(jnp.square(diff), axis=-1)
-    mask_b = _lead(mask, d2.ndim)
-    excite = _masked_softmax(-d2 / (2 * cfg.sigma1**2), mask)
-    inhibit = _masked_softmax(-d2 / (2 * cfg.sigma2**2), mask)
-    u = excite - inhibit
-    if cfg.nonnegative == "shift":
-        lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
-        u = u - lowest
-    else:
-        u = jnp.maximum(u, 0.0)
-    u = jnp.where(mask_b, u, 0.0)
-    # Coarse lattices (cells far apart relative to sigma2): both normalised Gaussians
-    # put all their mass on the nearest cell, the clipped difference is all zero, and
-    # 0/0 would give NaN. Fall back to the excitatory code there.
-    total = jnp.sum(u, axis=-1, keepdims=True)
-    u = jnp.where(total > 0, u, jnp.where(mask_b, excite, 0.0))
-    return u / jnp.sum(u, axis=-1, keepdims=True)
+    norms = code_normalisers(position, centres, cfg, mask)
+    return code_from_normalisers(position, centres, norms, cfg, mask)
 
 
 def decode(code: jax.Array, centres: jax.Array, k: int = 3) -> jax.Array:

@@ -111,13 +111,22 @@ def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
     half = cfg.arena_size / 2
     # distances to the walls at +x, +y, -x, -y; their outward normals point at 0, pi/2,
     # pi, 3pi/2
-    dists = jnp.stack(
-        [half - position[0], half - position[1], half + position[0], half + position[1]]
+    dists = (
+        half - position[0],
+        half - position[1],
+        half + position[0],
+        half + position[1],
     )
-    nearest = jnp.argmin(dists)
+    # argmin written elementwise (first wall wins ties, as argmin), so that the whole
+    # unrolled walk fuses into few GPU kernels instead of a reduction per step
+    nearest_dist, nearest = dists[0], jnp.zeros((), jnp.int32)
+    for index in range(1, 4):
+        closer = dists[index] < nearest_dist
+        nearest_dist = jnp.where(closer, dists[index], nearest_dist)
+        nearest = jnp.where(closer, index, nearest)
     normal_angle = nearest.astype(heading.dtype) * (jnp.pi / 2)
     to_wall = jnp.mod(heading - normal_angle + jnp.pi, 2 * jnp.pi) - jnp.pi
-    near_wall = (dists[nearest] < cfg.border) & (jnp.abs(to_wall) < jnp.pi / 2)
+    near_wall = (nearest_dist < cfg.border) & (jnp.abs(to_wall) < jnp.pi / 2)
     side = jnp.where(to_wall >= 0, 1.0, -1.0)  # head-on (to_wall = 0) turns left
     turn = jnp.where(near_wall, side * (jnp.pi / 2 - jnp.abs(to_wall)), 0.0)
     return near_wall, turn
@@ -134,7 +143,7 @@ def max_step(
     room = jnp.maximum(room, 0.0)
     safe = jnp.abs(direction) > 1e-12
     limits = jnp.where(safe, room / jnp.where(safe, jnp.abs(direction), 1.0), jnp.inf)
-    return jnp.min(limits)
+    return jnp.minimum(limits[0], limits[1])
 
 
 def trajectory_step(carry, noise, cfg: TrajectoryConfig):

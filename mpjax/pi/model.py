@@ -23,10 +23,12 @@ import jax.numpy as jnp
 
 from mpjax.errors import UserError, require
 from mpjax.motion.place_cells import PlaceCellConfig, place_cell_centres
+from mpjax.pi import fused
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
 from mpjax.pi.surrogate import SURROGATES
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
+GRADIENTS = ("fused", "autodiff")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +52,10 @@ class PIConfig:
         decoder_scale: std of D's weights times sqrt(n_h).
         decoder_dtype: "float32" or "bfloat16" for the decoder matmul (f32
             accumulation).
+        gradient: "fused" (default) differentiates the recurrence and the training
+            cross-entropy with the hand-written VJPs of :mod:`mpjax.pi.fused` (same
+            values, far fewer GPU kernels); "autodiff" lets JAX differentiate the
+            plain scan (the reference the fused path is tested against).
     """
 
     n_hidden: int = 256
@@ -66,6 +72,7 @@ class PIConfig:
     recurrent_scale: float = 1.0
     decoder_scale: float = 1.0
     decoder_dtype: str = "float32"
+    gradient: str = "fused"
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -177,6 +184,10 @@ def validate_config(cfg: PIConfig) -> None:
     require(
         cfg.decoder_dtype in ("float32", "bfloat16"),
         f"decoder_dtype must be 'float32' or 'bfloat16', got {cfg.decoder_dtype!r}",
+    )
+    require(
+        cfg.gradient in GRADIENTS,
+        f"gradient must be one of {', '.join(GRADIENTS)}, got {cfg.gradient!r}",
     )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(
@@ -325,21 +336,33 @@ def decode_logits(params: dict, hparams: PIHparams, cfg: PIConfig, latent: jax.A
 
 
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
-    """Run the recurrent core from ``g_1`` over ``velocity [T, n_v]``.
+    """Run the recurrent core from ``g_1`` over ``velocity [..., T, n_v]``.
+
+    Leading batch axes are allowed (``latent0 [..., n_h]``); the training step passes
+    the whole batch so that the fused VJP reduces parameter gradients over it in one
+    matmul.
 
     Returns:
-        ``(membrane [T, n_h], spikes [T, n_h], latent [T, n_h])`` for steps 2..T+1.
+        ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1.
     """
     cell = cell_params(params, hparams)
-    drive_in = velocity @ params["recurrent"]["w_in"]  # [T, n_h], one matmul for all t
-    state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
-
-    def step(state, drive_t):
-        return cell_step(state, drive_t, cell, cfg.surrogate)
-
-    _, (membrane, spikes, latent) = jax.lax.scan(
-        step, state0, drive_in, unroll=cfg.unroll
+    lead = (1,) * (latent0.ndim - 1)  # per-unit vectors against [..., n_h] states
+    cell = cell._replace(
+        threshold=cell.threshold.reshape(lead + cell.threshold.shape),
+        hidden_mask=cell.hidden_mask.reshape(lead + cell.hidden_mask.shape),
     )
+    drive_in = velocity @ params["recurrent"]["w_in"]  # [..., T, n_h], one matmul
+    drive_in = jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
+    if cfg.gradient == "fused":
+        outs = fused.recurrence(cell, drive_in, latent0, cfg.surrogate, cfg.unroll)
+    else:
+        state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
+
+        def step(state, drive_t):
+            return cell_step(state, drive_t, cell, cfg.surrogate)
+
+        _, outs = jax.lax.scan(step, state0, drive_in, unroll=cfg.unroll)
+    membrane, spikes, latent = (jnp.moveaxis(x, 0, -2) for x in outs)
     return membrane, spikes, latent
 
 
@@ -350,24 +373,27 @@ def apply(
     velocity: jax.Array,
     start_code: jax.Array,
 ) -> PIOutputs:
-    """Path-integrate ONE trajectory (vmap over examples at the call site).
+    """Path-integrate one trajectory (or a batch: any leading axes, the same on both).
+
+    Write callers per example and vmap them; the training step is the exception and
+    passes its batch directly (see :func:`run_core`).
 
     Args:
         params: from :func:`init`.
         hparams: :class:`PIHparams` (unbatched).
         cfg: static config.
-        velocity: ``[T, n_v]`` per-step displacement, metres.
-        start_code: ``[n_p]`` place code of the start position.
+        velocity: ``[..., T, n_v]`` per-step displacement, metres.
+        start_code: ``[..., n_p]`` place code of the start position.
 
     Returns:
-        :class:`PIOutputs`.
+        :class:`PIOutputs` (fields with the same leading axes).
     """
     latent0 = initial_latent(params, hparams, start_code)
     membrane, spikes, latent = run_core(params, hparams, cfg, velocity, latent0)
     logits = decode_logits(params, hparams, cfg, latent)
     return PIOutputs(
         logits=logits,
-        latent=jnp.concatenate([latent0[None], latent], axis=0),
+        latent=jnp.concatenate([latent0[..., None, :], latent], axis=-2),
         membrane=membrane,
         spikes=spikes,
     )

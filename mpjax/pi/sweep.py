@@ -369,24 +369,20 @@ def sweep_chunk(
     return SweepCarry(state=state, key=carry.key), metrics
 
 
-def _shared_update(state, hparams, traj, codes, cfg):
-    """One Adam step of ONE configuration on a given batch and its place codes.
+def _shared_update(state, hparams, traj, cfg):
+    """One Adam step of ONE configuration on a given batch.
 
-    The same computation as ``mpjax.pi.train.train_step`` (loss = CE + lambda_PI
-    ||W_rec||^2, Adam via ``train.make_optimizer``), with the trajectories and targets
-    supplied by the caller so that configurations that share them compute them once.
+    The same computation as ``mpjax.pi.train.train_step`` (``train.loss_fn``, Adam via
+    ``train.make_optimizer``), with the trajectories supplied by the caller so that
+    configurations that share them sample them once.
     """
     import jax
 
     from mpjax import optim
-    from mpjax.pi import model, train
+    from mpjax.pi import train
 
     def loss_fn(params):
-        outputs = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
-            params, hparams, cfg, traj.velocity, codes[:, 0]
-        )
-        ce = train.cross_entropy(outputs.logits, codes[:, 1:], hparams.place_mask)
-        return ce + hparams.weight_decay * train.recurrent_l2(params, hparams)
+        return train.loss_fn(params, hparams, cfg, traj)[0]
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params)
     updates, opt_state = train.make_optimizer(hparams).update(
@@ -406,13 +402,13 @@ def shared_sweep_chunk(
     group_of: tuple,
     group_rep: tuple,
 ):
-    """``n_steps`` steps of ALL configurations (stacked), sharing batches and targets.
+    """``n_steps`` steps of ALL configurations (stacked), sharing their batches.
 
     Configurations with the same seed draw the same trajectories (``fold_in(data_key,
-    step)``) and, with the same place-cell count, the same lattice, hence the same
-    place-code targets. Those are computed once per group (``group_rep[g]`` is a
-    member of group ``g``; ``group_of[c]`` is the group of configuration ``c``) and
-    gathered per configuration; the update itself is vmapped over configurations.
+    step)``). Those are sampled once per group (``group_rep[g]`` is a member of group
+    ``g``; ``group_of[c]`` is the group of configuration ``c``) and gathered per
+    configuration; the update itself is vmapped over configurations (each builds its
+    own place-code targets inside its fused cross-entropy, see ``mpjax.pi.fused``).
     Results equal :func:`sweep_chunk` (tests compare with ``train.train_chunk``).
     Every configuration of a sweep advances in lockstep, so they share the step count.
     """
@@ -425,25 +421,21 @@ def shared_sweep_chunk(
     of = jnp.asarray(group_of, jnp.int32)
     rep = jnp.asarray(group_rep, jnp.int32)
     keys = carry.key[rep]  # [G]
-    group_hparams = jax.tree_util.tree_map(lambda x: x[rep], hparams)
 
     def batch(step):
         step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, step)
         traj = jax.vmap(sample_trajectories, in_axes=(0, None, None))(
             step_keys, traj_cfg, batch_size
         )
-        codes = jax.vmap(train.batch_targets, in_axes=(0, None, 0))(
-            group_hparams, cfg, traj.position
-        )  # [G, B, T+1, n_p]
-        return jax.tree_util.tree_map(lambda x: x[of], traj), codes[of]
+        return jax.tree_util.tree_map(lambda x: x[of], traj)
 
     def body(state, _):
-        traj, codes = batch(state.step[0])
-        update = jax.vmap(_shared_update, in_axes=(0, 0, 0, 0, None))
-        return update(state, hparams, traj, codes, cfg)
+        traj = batch(state.step[0])
+        update = jax.vmap(_shared_update, in_axes=(0, 0, 0, None))
+        return update(state, hparams, traj, cfg)
 
     state, losses = jax.lax.scan(body, carry.state, None, length=n_steps)
-    last, _ = batch(state.step[0] - 1)
+    last = batch(state.step[0] - 1)
     metrics = jax.vmap(train.batch_metrics, in_axes=(0, 0, None, 0))(
         state.params, hparams, cfg, last
     )
@@ -476,11 +468,11 @@ def _train_program(cfg, traj_cfg, batch_size: int, n_steps: int, mesh, layout=No
 
 
 def batch_groups(plan: SweepPlan) -> tuple[tuple, tuple]:
-    """``(group_of [n_total], group_rep [G])``: configs sharing (seed, n_place)."""
+    """``(group_of [n_total], group_rep [G])``: configs sharing a seed."""
     groups: list = []
     group_of, group_rep = [], []
     for i, c in enumerate(_padded_list(plan, plan.spec.configs)):
-        key = (c["seed"], c["n_place"])
+        key = c["seed"]
         if key not in groups:
             groups.append(key)
             group_rep.append(i)
@@ -493,7 +485,7 @@ def make_train_program(plan: SweepPlan, n_steps: int | None = None, share=True):
 
     With ``share`` (default; not when the plan runs configurations in groups or no
     two configurations share a batch): :func:`shared_sweep_chunk`, which samples
-    trajectories and place codes once per (seed, place-cell count); otherwise
+    trajectories once per seed; otherwise
     ``jit(vmap(sweep_chunk))``. Inputs and outputs
     are sharded over the configuration axis, the carry is donated (off CPU). Cached
     per (config, sizes, mesh, layout), so every chunk and every sweep of the same

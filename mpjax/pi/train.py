@@ -38,7 +38,7 @@ from mpjax.motion.trajectory import (
     sample_trajectories,
     validate_trajectory_config,
 )
-from mpjax.pi import model
+from mpjax.pi import fused, model
 from mpjax.pi.model import PIConfig, PIHparams
 
 
@@ -85,9 +85,7 @@ def recurrent_l2(params: dict, hparams: PIHparams) -> jax.Array:
 def forward_batch(params, hparams, cfg: PIConfig, traj: Trajectory):
     """Run the model on a batch: returns (outputs [B, ...], targets [B, T+1, n_p])."""
     codes = batch_targets(hparams, cfg, traj.position)  # [B, T+1, n_p]
-    outputs = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
-        params, hparams, cfg, traj.velocity, codes[:, 0]
-    )
+    outputs = model.apply(params, hparams, cfg, traj.velocity, codes[:, 0])
     return outputs, codes
 
 
@@ -119,19 +117,44 @@ def decoded_error_cm(logits, position, hparams: PIHparams, cfg: PIConfig):
 
 
 def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
-    """Training loss and auxiliary values for one batch."""
-    outputs, codes = forward_batch(params, hparams, cfg, traj)
-    targets = codes[:, 1:]
-    ce = cross_entropy(outputs.logits, targets, hparams.place_mask)
+    """Training loss and auxiliary values (``ce``, ``l2``, ``spike_rate``,
+    ``logits [B, T, n_p]``) for one batch.
+
+    With ``cfg.gradient == "fused"`` the targets of steps 2..T+1 are never stored: the
+    cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`).
+    """
+    start_code = batch_targets(hparams, cfg, traj.position[:, 0])  # [B, n_p]
+    outputs = model.apply(params, hparams, cfg, traj.velocity, start_code)
+    position = traj.position[:, 1:]
+    if cfg.gradient == "fused":
+        ce = fused.place_cross_entropy(
+            outputs.logits,
+            position,
+            hparams.centres,
+            hparams.place_mask,
+            cfg.place_cell_config(),
+        )
+    else:
+        targets = batch_targets(hparams, cfg, position)
+        ce = cross_entropy(outputs.logits, targets, hparams.place_mask)
     l2 = recurrent_l2(params, hparams)
     loss = ce + hparams.weight_decay * l2
     n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
     active = jnp.sum((outputs.spikes > 0).astype(jnp.float32), axis=-1)
     spike_rate = jnp.mean(active) / n_real
-    aux = dict(
-        ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits, targets=targets
-    )
+    aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits)
     return loss, aux
+
+
+def kl_and_error(aux, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> dict:
+    """KL (CE minus the targets' entropy) and decoded error (cm) from
+    :func:`loss_fn`'s aux."""
+    position = traj.position[:, 1:]
+    targets = batch_targets(hparams, cfg, position)
+    return dict(
+        kl=aux["ce"] - target_entropy(targets, hparams.place_mask),
+        error_cm=decoded_error_cm(aux["logits"], position, hparams, cfg),
+    )
 
 
 def train_step(
@@ -168,10 +191,7 @@ def train_step(
     params = optim.apply_updates(state.params, updates)
     metrics = dict(loss=loss, ce=aux["ce"], l2=aux["l2"], spike_rate=aux["spike_rate"])
     if full_metrics:
-        metrics["kl"] = aux["ce"] - target_entropy(aux["targets"], hparams.place_mask)
-        metrics["error_cm"] = decoded_error_cm(
-            aux["logits"], traj.position[:, 1:], hparams, cfg
-        )
+        metrics.update(kl_and_error(aux, hparams, cfg, traj))
     return TrainState(params, opt_state, state.step + 1), metrics
 
 
@@ -183,8 +203,7 @@ def batch_metrics(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -
         ce=aux["ce"],
         l2=aux["l2"],
         spike_rate=aux["spike_rate"],
-        kl=aux["ce"] - target_entropy(aux["targets"], hparams.place_mask),
-        error_cm=decoded_error_cm(aux["logits"], traj.position[:, 1:], hparams, cfg),
+        **kl_and_error(aux, hparams, cfg, traj),
     )
 
 

@@ -1,0 +1,219 @@
+r"""The training fast path of the PI model: hand-written VJPs for the two hot spots.
+
+Autodiff of the plain model (:func:`mpjax.pi.model.apply`, vmapped over examples) is
+correct but slow on a GPU: the backward pass of the scan accumulates every
+parameter gradient (``W_rec``, the threshold) inside the loop, so each of the T steps
+pays an extra matmul and reductions, and the ``[B, T, n_p]`` place-code targets,
+log-probabilities and their gradient are separate passes over memory. This module
+keeps the same mathematics and changes only where the work happens:
+
+:func:`recurrence`
+    The recurrent core on a whole batch, time-major, with a ``custom_vjp``. Its
+    backward scan carries only the state cotangents (one ``[B, n_h] x [n_h, n_h]``
+    matmul and one elementwise pass per step); the parameter gradients are computed
+    once after the loop from the stacked per-step values (``dW_rec = sum_t g_t^T dI_t``
+    is ONE matmul over ``B * T`` rows). With the notation of :mod:`mpjax.pi.cells`
+    (mask ``m``, ``x = V_{t+1} - thr``, surrogate ``h(x)``, amplitude ``a(V)``), going
+    backward from the output cotangents ``G_bar, S_bar, V_bar``:
+
+        g_bar   = G_bar_{t+1} + carry_g
+        s_bar   = S_bar_{t+1} + (1 - alpha) g_bar
+        ds/dV   = m [spiking (h(x) a(V) + H(x) analog 1[0 < V < 1])
+                   + (1 - spiking) 1[V > 0]]
+        v_bar   = m (V_bar_{t+1} + carry_v + s_bar ds/dV)
+        I_bar_t = (1 - tau_s) v_bar
+        carry_v = tau_s v_bar,     carry_g = alpha g_bar + I_bar_t W_rec^T
+        thr_bar = -sum_{t, b} s_bar m spiking h(x) a(V)
+        alpha_bar = sum g_bar (g_t - s_{t+1}),   tau_bar = sum v_bar (V_t - I_t)
+
+    The discrete flags (``spiking``, ``analog``, ``hidden_mask``) and the surrogate
+    slope get zero cotangents (the slope has none by the surrogate's definition).
+
+:func:`place_cross_entropy`
+    ``mean(logsumexp(z) - sum_i y_i z_i)`` with the place-code targets ``y`` rebuilt
+    elementwise from the positions and four per-row normalisers
+    (:func:`mpjax.motion.place_cells.code_normalisers`), never stored; its backward is
+    one elementwise pass ``dz = (exp(z - lse) - y) / N``. Targets are data: positions
+    and centres get no gradient.
+
+``tests/pi/test_pi_fused.py`` checks values and gradients against the autodiff model
+in float64 for every variant, padded configurations included.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from mpjax.motion.place_cells import (
+    PlaceCellConfig,
+    code_from_normalisers,
+    code_normalisers,
+)
+from mpjax.pi.cells import CellParams, PIState, cell_step
+from mpjax.pi.surrogate import surrogate_grad
+
+
+def _forward(cell: CellParams, drive_in, latent0, surrogate, unroll):
+    """Forward scan: ``(membrane, spikes, latent, drive)`` each ``[T, ..., n_h]``."""
+    state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
+
+    def step(state, drive_t):
+        new, (membrane, spikes, latent) = cell_step(state, drive_t, cell, surrogate)
+        drive = drive_t + state.latent @ cell.w_rec
+        return new, (membrane, spikes, latent, drive)
+
+    _, outs = jax.lax.scan(step, state0, drive_in, unroll=unroll)
+    return outs
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def recurrence(
+    cell: CellParams,
+    drive_in: jax.Array,
+    latent0: jax.Array,
+    surrogate: str,
+    unroll: int,
+):
+    """Run the core over a batch: the same values as scanning :func:`cell_step`.
+
+    Args:
+        cell: :class:`~mpjax.pi.cells.CellParams` (``w_rec [n_h, n_h]``, scalar
+            hparams, ``threshold`` and ``hidden_mask`` ``[n_h]`` with as many leading
+            unit axes as ``latent0`` has batch axes: explicit broadcasting).
+        drive_in: ``[T, ..., n_h]`` input drive ``W_in v_t`` (time-major; any batch
+            axes).
+        latent0: ``[..., n_h]`` the start latent ``g_1``.
+        surrogate: surrogate shape (static).
+        unroll: scan unroll (static).
+
+    Returns:
+        ``(membrane, spikes, latent)``, each ``[T, ..., n_h]`` (steps 2..T+1).
+    """
+    membrane, spikes, latent, _ = _forward(cell, drive_in, latent0, surrogate, unroll)
+    return membrane, spikes, latent
+
+
+def _recurrence_fwd(cell, drive_in, latent0, surrogate, unroll):
+    membrane, spikes, latent, drive = _forward(
+        cell, drive_in, latent0, surrogate, unroll
+    )
+    residuals = (cell, latent0, membrane, spikes, latent, drive)
+    return (membrane, spikes, latent), residuals
+
+
+def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
+    cell, latent0, membrane, spikes, latent, drive = residuals
+    membrane_bar, spikes_bar, latent_bar = cotangents
+    mask = cell.hidden_mask[None]  # [1, ..., n_h] against the [T, ..., n_h] stacks
+    x = membrane - cell.threshold[None]
+    fired = (x >= 0).astype(membrane.dtype)
+    amplitude = cell.analog * jnp.clip(membrane, 0.0, 1.0) + (1.0 - cell.analog)
+    in_range = ((membrane > 0) & (membrane < 1)).astype(membrane.dtype)
+    slope = surrogate_grad(x, cell.slope, surrogate).astype(membrane.dtype)
+    ds_dthr = -mask * cell.spiking * slope * amplitude  # [T, ..., n_h]
+    ds_dv = mask * (
+        cell.spiking * (slope * amplitude + fired * cell.analog * in_range)
+        + (1.0 - cell.spiking) * (membrane > 0).astype(membrane.dtype)
+    )
+    w_rec_t = cell.w_rec.T
+
+    def step(carry, inputs):
+        carry_v, carry_g = carry
+        v_bar_out, s_bar_out, g_bar_out, dv, dthr = inputs
+        g_bar = g_bar_out + carry_g
+        s_bar = s_bar_out + (1.0 - cell.alpha) * g_bar
+        v_bar = cell.hidden_mask * (v_bar_out + carry_v + s_bar * dv)
+        i_bar = (1.0 - cell.tau_s) * v_bar
+        new_carry = (cell.tau_s * v_bar, cell.alpha * g_bar + i_bar @ w_rec_t)
+        return new_carry, (i_bar, v_bar, g_bar, s_bar * dthr)
+
+    zeros = jnp.zeros_like(latent0)
+    (_, latent0_bar), (drive_bar, v_bar, g_bar, thr_terms) = jax.lax.scan(
+        step,
+        (zeros, zeros),
+        (membrane_bar, spikes_bar, latent_bar, ds_dv, ds_dthr),
+        reverse=True,
+        unroll=unroll,
+    )
+    latent_prev = jnp.concatenate([latent0[None], latent[:-1]], axis=0)
+    membrane_prev = jnp.concatenate([jnp.zeros_like(latent0)[None], membrane[:-1]])
+    n_h = latent0.shape[-1]
+    w_rec_bar = latent_prev.reshape(-1, n_h).T @ drive_bar.reshape(-1, n_h)
+    cell_bar = CellParams(
+        w_rec=w_rec_bar,
+        threshold=jnp.sum(thr_terms.reshape(-1, n_h), axis=0).reshape(
+            cell.threshold.shape
+        ),
+        tau_s=jnp.sum(v_bar * (membrane_prev - drive)),
+        alpha=jnp.sum(g_bar * (latent_prev - spikes)),
+        spiking=jnp.zeros_like(cell.spiking),
+        analog=jnp.zeros_like(cell.analog),
+        slope=jnp.zeros_like(cell.slope),
+        hidden_mask=jnp.zeros_like(cell.hidden_mask),
+    )
+    return cell_bar, drive_bar, latent0_bar
+
+
+recurrence.defvjp(_recurrence_fwd, _recurrence_bwd)
+
+
+def _lead(x, ndim):
+    return x.reshape((1,) * (ndim - x.ndim) + x.shape)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
+def place_cross_entropy(
+    logits: jax.Array,
+    position: jax.Array,
+    centres: jax.Array,
+    place_mask: jax.Array,
+    cfg: PlaceCellConfig,
+) -> jax.Array:
+    """Mean cross-entropy of ``logits`` to the place code of ``position``.
+
+    Equals ``cross_entropy(logits, encode(position, centres, cfg, place_mask))`` of
+    :mod:`mpjax.pi.train` without storing the ``[..., n_p]`` targets.
+
+    Args:
+        logits: ``[..., n_p]`` (``-inf`` on padded cells is fine).
+        position: ``[..., 2]`` metres.
+        centres: ``[n_p, 2]``.
+        place_mask: ``[n_p]`` 0/1.
+        cfg: place-cell config (static).
+
+    Returns:
+        ``[]`` the mean over the leading axes.
+    """
+    return _cross_entropy_fwd(logits, position, centres, place_mask, cfg)[0]
+
+
+def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
+    mask = _lead(place_mask, logits.ndim) > 0
+    norms = code_normalisers(position, centres, cfg, place_mask)
+    targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
+    top = jax.lax.stop_gradient(jnp.max(logits, axis=-1, keepdims=True))
+    lse = top + jnp.log(jnp.sum(jnp.exp(logits - top), axis=-1, keepdims=True))
+    dot = jnp.sum(jnp.where(mask, targets * logits, 0.0), axis=-1, keepdims=True)
+    loss = jnp.mean(lse - dot)
+    return loss, (logits, lse, position, centres, place_mask, norms)
+
+
+def _cross_entropy_bwd(cfg, residuals, loss_bar):
+    logits, lse, position, centres, place_mask, norms = residuals
+    targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
+    scale = loss_bar / (logits.size // logits.shape[-1])
+    logits_bar = scale * (jnp.exp(logits - lse) - targets)
+    mask = _lead(place_mask, logits.ndim) > 0
+    logits_bar = jnp.where(mask, logits_bar, 0.0).astype(logits.dtype)
+    return (
+        logits_bar,
+        jnp.zeros_like(position),
+        jnp.zeros_like(centres),
+        jnp.zeros_like(place_mask),
+    )
+
+
+place_cross_entropy.defvjp(_cross_entropy_fwd, _cross_entropy_bwd)

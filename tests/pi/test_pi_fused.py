@@ -1,0 +1,135 @@
+"""The fused training path (hand-written VJPs) equals JAX autodiff of the plain model.
+
+Everything runs in float64 so that the comparison is exact up to summation order (a
+spike flips only if the membrane sits within rounding of its threshold).
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mpjax.motion import TrajectoryConfig, sample_trajectories
+from mpjax.motion.place_cells import PlaceCellConfig, encode, place_cell_centres
+from mpjax.pi import fused, model, train
+from mpjax.pi.model import VARIANTS, PIConfig
+
+FUSED = PIConfig(n_hidden=16, n_place=25, gradient="fused")
+AUTODIFF = dataclasses.replace(FUSED, gradient="autodiff")
+T, B = 9, 6
+
+
+def _setup(variant, padded=False):
+    over = {}
+    if padded:  # 12 real units of 16, 16 real cells of 25 on their own 4 x 4 lattice
+        over["hidden_mask"] = np.r_[np.ones(12), np.zeros(4)]
+        centres = np.zeros((25, 2))
+        centres[:16] = np.asarray(place_cell_centres(PlaceCellConfig(n_place=16)))
+        over["place_mask"] = np.r_[np.ones(16), np.zeros(9)]
+        over["centres"] = centres
+    hp = model.hparams_for_variant(variant, FUSED, **over)
+    hp = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), hp)
+    params = model.init(jax.random.key(3), FUSED, hp)
+    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), params)
+    params["encoder"]["w"] = params["encoder"]["w"] * 8.0  # make spikes happen
+    params["recurrent"]["w_in"] = params["recurrent"]["w_in"] * 10.0
+    traj = sample_trajectories(jax.random.key(4), TrajectoryConfig(n_steps=T), B)
+    traj = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), traj)
+    return hp, params, traj
+
+
+def _close(a, b, rtol=1e-9):
+    for x, y in zip(
+        jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True
+    ):
+        x, y = np.asarray(x), np.asarray(y)
+        scale = max(np.max(np.abs(y)), 1e-12)
+        assert np.max(np.abs(x - y)) <= rtol * scale, (np.max(np.abs(x - y)), scale)
+
+
+@pytest.mark.parametrize("padded", [False, True], ids=["dense", "padded"])
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_fused_loss_and_gradients_equal_autodiff(variant, padded):
+    with jax.enable_x64(True):
+        hp, params, traj = _setup(variant, padded)
+
+        def loss(params, hp, cfg):
+            return train.loss_fn(params, hp, cfg, traj)[0]
+
+        grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)), static_argnums=2)
+        value_f, (grads_f, hgrads_f) = grad(params, hp, FUSED)
+        value_a, (grads_a, hgrads_a) = grad(params, hp, AUTODIFF)
+        np.testing.assert_allclose(value_f, value_a, rtol=1e-12)
+        _close(grads_f, grads_a)
+        for name in ("alpha", "tau_s"):  # continuous hparams get their exact gradient
+            _close(getattr(hgrads_f, name), getattr(hgrads_a, name))
+        assert float(jnp.abs(grads_a["recurrent"]["w_rec"]).max()) > 0
+        if padded:  # padded units and cells: exactly zero gradient
+            assert not np.any(np.asarray(grads_f["recurrent"]["w_rec"])[12:])
+            assert not np.any(np.asarray(grads_f["decoder"]["w"])[:, 16:])
+
+
+@pytest.mark.parametrize("variant", ["rate", "brain"])
+def test_all_outputs_get_the_right_cotangents(variant):
+    """A loss over every output (membrane, spikes, latent, logits), batched and
+    vmapped per example: both equal autodiff."""
+    with jax.enable_x64(True):
+        hp, params, traj = _setup(variant)
+        start = train.batch_targets(hp, FUSED, traj.position[:, 0])
+        weights = [
+            jax.random.normal(jax.random.key(10 + i), shape, jnp.float64)
+            for i, shape in enumerate([(B, T, 16), (B, T, 16), (B, T + 1, 16)])
+        ]
+
+        def loss(params, cfg, batched):
+            if batched:
+                out = model.apply(params, hp, cfg, traj.velocity, start)
+            else:
+                out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+                    params, hp, cfg, traj.velocity, start
+                )
+            terms = [out.membrane, out.spikes, out.latent]
+            value = sum(jnp.sum(w * x) for w, x in zip(weights, terms, strict=True))
+            return value + jnp.sum(jnp.tanh(out.logits))
+
+        ref = jax.grad(loss)(params, AUTODIFF, True)
+        _close(jax.grad(loss)(params, FUSED, True), ref)
+        _close(jax.grad(loss)(params, FUSED, False), ref)
+
+
+@pytest.mark.parametrize("nonnegative", ["clip", "shift"])
+def test_place_cross_entropy_matches_materialised_targets(nonnegative):
+    with jax.enable_x64(True):
+        cfg = PlaceCellConfig(n_place=36, nonnegative=nonnegative)
+        centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
+        mask = jnp.asarray(np.r_[np.ones(30), np.zeros(6)], jnp.float64)
+        rng = np.random.default_rng(0)
+        position = jnp.asarray(rng.uniform(-0.6, 0.6, (4, 5, 2)))
+        logits = jnp.asarray(rng.normal(0, 3, (4, 5, 36)))
+        logits = jnp.where(mask > 0, logits, -jnp.inf)
+
+        def reference(z):
+            return train.cross_entropy(z, encode(position, centres, cfg, mask), mask)
+
+        def fast(z):
+            return fused.place_cross_entropy(z, position, centres, mask, cfg)
+
+        np.testing.assert_allclose(fast(logits), reference(logits), rtol=1e-12)
+        g_fast, g_ref = jax.grad(fast)(logits), jax.grad(reference)(logits)
+        np.testing.assert_allclose(g_fast, g_ref, rtol=1e-10, atol=1e-15)
+        assert not np.any(np.asarray(g_fast)[..., 30:])
+
+
+def test_fused_training_step_lowers_loss_like_autodiff():
+    """A few float32 training steps: both paths give the same losses (to rounding)."""
+    traj_cfg = TrajectoryConfig(n_steps=T)
+    losses = {}
+    for cfg in (FUSED, AUTODIFF):
+        hp = model.hparams_for_variant("brain", cfg)
+        state = train.init_train_state(jax.random.key(0), cfg, hp)
+        chunk = train.make_train_chunk(cfg, traj_cfg, 16, 30)
+        state, metrics = chunk(state, jax.random.key(1), hp)
+        losses[cfg.gradient] = float(metrics["loss"])
+    np.testing.assert_allclose(losses["fused"], losses["autodiff"], rtol=2e-3)
