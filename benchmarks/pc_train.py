@@ -47,6 +47,12 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-torch", action="store_true", help="skip the baseline")
     p.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        help="also trace this many JAX steps and print the kernel breakdown",
+    )
+    p.add_argument(
         "--chunk",
         type=int,
         default=10,
@@ -136,6 +142,17 @@ def bench_jax(args, batch):
 
     run()
     steady = median_time(run, args.repeats)
+    if args.profile:
+        from _profile import profile_steps
+
+        def traced():
+            carry["state"], metrics = compiled(
+                carry["state"], device_batch, source, hparams
+            )
+            return metrics
+
+        summary, _ = profile_steps(traced, args.profile, 1, top=30)
+        print(f"JAX step profile ({args.profile} steps):\n{summary}", flush=True)
     chunk = {"compile_s": float("nan"), "step_s": float("nan")}
     if args.chunk > 1:
         chunk_fn = train.make_train_chunk(setup)
