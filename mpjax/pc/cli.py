@@ -162,6 +162,8 @@ def _eval_config(smoke: bool, ks, max_frames, no_figures: bool):
             probe_steps=100,
             probe_channels=16,
             probe_hidden=64,
+            map_epochs=2,
+            position_epochs=2,
         )
     if ks:
         try:

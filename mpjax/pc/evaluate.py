@@ -21,6 +21,7 @@ Everything is written to ``RUN_DIR/eval.json`` (atomically) and ``RUN_DIR/figure
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,10 @@ class EvalConfig:
         figures: write figures.
         save_latents: also write ``RUN_DIR/latents.npz`` (held-out and probe-training
             latents with their positions; used by the landmark experiment).
+        map_epochs: the final epochs over which H, LCMC and the next-image error are
+            averaged (paper: 10), from the run's snapshots.
+        position_epochs: the final epochs over which the position errors are
+            averaged (paper: 20).
     """
 
     ks: tuple[int, ...] = DEFAULT_KS
@@ -60,6 +65,8 @@ class EvalConfig:
     seed: int = 0
     figures: bool = True
     save_latents: bool = False
+    map_epochs: int = 10
+    position_epochs: int = 20
 
 
 def collect(setup, state, source, traj, windows, batch_size: int, length: int):
@@ -72,6 +79,34 @@ def collect(setup, state, source, traj, windows, batch_size: int, length: int):
         predicted/true frame pairs for the figure), with ``n = windows x (T - 1)``.
     """
     import jax
+
+    forward = _forward_fn(setup)
+    loader = data_lib.Loader(traj, windows, length, batch_size, shuffle=False)
+    latents, positions, errors, heads, sample = [], [], [], [], None
+    for batch in loader.epoch(0):
+        latent, err, head, predicted = jax.device_get(
+            forward(state.params, state.model_state, batch, source)
+        )
+        latents.append(latent.reshape(-1, latent.shape[-1]))
+        positions.append(batch["position"][:, 1:].reshape(-1, 2))
+        errors.append(err.reshape(-1))
+        heads.append(head.reshape(-1))
+        if sample is None:
+            sample = (predicted[0], batch["frames"][0, 1:])
+    return {
+        "latent": np.concatenate(latents).astype(np.float32),
+        "position": np.concatenate(positions).astype(np.float64),
+        "frame_error": np.concatenate(errors),
+        "head_error": np.concatenate(heads),
+        "sample": sample,
+    }
+
+
+@functools.lru_cache(maxsize=8)
+def _forward_fn(setup):
+    """The jitted eval-mode forward of :func:`collect` (one compile per setup, shared
+    by the final state and every snapshot)."""
+    import jax
     import jax.numpy as jnp
 
     from mpjax import motion
@@ -79,7 +114,7 @@ def collect(setup, state, source, traj, windows, batch_size: int, length: int):
     from mpjax.pc import model as model_lib
 
     cfg = setup.cfg
-    hparams = train_lib.hparams_from_config(cfg)
+    length = cfg.model.seq_len
 
     @jax.jit
     def forward(params, model_state, batch, source):
@@ -102,26 +137,7 @@ def collect(setup, state, source, traj, windows, batch_size: int, length: int):
         latent = out.latent[:, :-1].reshape(out.latent.shape[0], length - 1, -1)
         return latent, err, head, out.predicted
 
-    loader = data_lib.Loader(traj, windows, length, batch_size, shuffle=False)
-    latents, positions, errors, heads, sample = [], [], [], [], None
-    for batch in loader.epoch(0):
-        latent, err, head, predicted = jax.device_get(
-            forward(state.params, state.model_state, batch, source)
-        )
-        latents.append(latent.reshape(-1, latent.shape[-1]))
-        positions.append(batch["position"][:, 1:].reshape(-1, 2))
-        errors.append(err.reshape(-1))
-        heads.append(head.reshape(-1))
-        if sample is None:
-            sample = (predicted[0], batch["frames"][0, 1:])
-    del hparams
-    return {
-        "latent": np.concatenate(latents).astype(np.float32),
-        "position": np.concatenate(positions).astype(np.float64),
-        "frame_error": np.concatenate(errors),
-        "head_error": np.concatenate(heads),
-        "sample": sample,
-    }
+    return forward
 
 
 def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
@@ -210,7 +226,6 @@ def evaluate(
         progress: print a line per stage.
     """
     from mpjax.io import atomic_write_json
-    from mpjax.metrics.neighborhood import neighborhood_scores
 
     run_dir = Path(run_dir)
     tcfg, state, record = train_lib.load_run(run_dir)
@@ -231,61 +246,23 @@ def evaluate(
         val_w = train_w
     log = print if progress else (lambda *a, **k: None)
     log(f"pc eval: {val_w.robot.size} held-out windows, {train_w.robot.size} training")
-    val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
     keep = _subsample(
         train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
     )
-    train = collect(
-        setup,
-        state,
-        source,
-        traj,
-        data_lib.Windows(train_w.robot[keep], train_w.start[keep]),
-        cfg.batch_size,
-        length,
-    )
-
-    n = val["latent"].shape[0]
-    idx = _subsample(n, cfg.max_frames, cfg.seed)
-    ks = tuple(k for k in cfg.ks if 1 <= k < len(idx) / 2)
-    require(bool(ks), f"too few held-out frames ({len(idx)}) for any k in {cfg.ks}")
-    log(f"pc eval: neighbourhood scores on {len(idx)} frames, k = {ks[0]}..{ks[-1]}")
-    scores = neighborhood_scores(val["position"][idx], val["latent"][idx], ks)
-    scores = {k: np.asarray(v, np.float64) for k, v in scores.items()}
-    log("pc eval: position probe")
-    probe = position_probe(
-        train["latent"],
-        train["position"],
-        val["latent"],
-        val["position"],
-        tcfg.model.latent_shape,
-        cfg,
-    )
+    probe_w = data_lib.Windows(train_w.robot[keep], train_w.start[keep])
+    context = (setup, source, traj, val_w, probe_w, length, cfg, log)
+    metrics, val, train, probe = _state_metrics(state, context)
     summary = {
         "run": str(run_dir),
         "data": str(data_dir),
         "constraint": tcfg.constraint.kind,
         "geo_loss": tcfg.geo_loss,
         "lambda": tcfg.lambda_geo,
-        "n_frames": int(n),
-        "n_frames_neighborhood": int(len(idx)),
-        "ks": list(ks),
-        "H": scores["H"].tolist(),
-        "LCMC": scores["LCMC"].tolist(),
-        "T": scores["T"].tolist(),
-        "C": scores["C"].tolist(),
-        "H_mean": float(np.mean(scores["H"])),
-        "LCMC_mean": float(np.mean(scores["LCMC"])),
-        "next_image_error": float(np.mean(val["frame_error"])),
-        "position_error_m": float(probe["mean_error_m"]),
-        "position_probe": probe["kind"],
-        "position_baseline_m": float(probe["baseline_mean_error_m"])
-        if "baseline_mean_error_m" in probe
-        else None,
-        "head_error": float(np.nanmean(val["head_error"]))
-        if np.isfinite(val["head_error"]).any()
-        else None,
+        **metrics,
     }
+    snapshots = train_lib.load_snapshots(run_dir, state)
+    if snapshots and max(cfg.map_epochs, cfg.position_epochs) > 0:
+        summary["final_epochs"] = _final_epochs(snapshots, context, run_dir)
     if cfg.figures:
         _figures(run_dir / "figures", summary, val, probe)
     if cfg.save_latents:
@@ -305,7 +282,99 @@ def evaluate(
         f"position error {summary['position_error_m']:.4f} m, next-image error "
         f"{summary['next_image_error']:.5f}"
     )
+    final = summary.get("final_epochs")
+    if final and final["H_mean"] is not None:
+        log(
+            f"pc eval: over the final {len(final['map_epochs'])} epochs H mean "
+            f"{final['H_mean']:.4f}, LCMC mean {final['LCMC_mean']:.4f}, next-image "
+            f"error {final['next_image_error']:.5f}; position error over the final "
+            f"{len(final['position_epochs'])}: {final['position_error_m']:.4f} m"
+        )
     return summary
+
+
+def _state_metrics(state, context):
+    """Map metrics of one parameter state: ``(metrics, val, train, probe)``."""
+    from mpjax.metrics.neighborhood import neighborhood_scores
+
+    setup, source, traj, val_w, probe_w, length, cfg, log = context
+    tcfg = setup.cfg
+    val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
+    train = collect(setup, state, source, traj, probe_w, cfg.batch_size, length)
+    n = val["latent"].shape[0]
+    idx = _subsample(n, cfg.max_frames, cfg.seed)
+    ks = tuple(k for k in cfg.ks if 1 <= k < len(idx) / 2)
+    require(bool(ks), f"too few held-out frames ({len(idx)}) for any k in {cfg.ks}")
+    log(f"pc eval: neighbourhood scores on {len(idx)} frames, k = {ks[0]}..{ks[-1]}")
+    scores = neighborhood_scores(val["position"][idx], val["latent"][idx], ks)
+    scores = {k: np.asarray(v, np.float64) for k, v in scores.items()}
+    log("pc eval: position probe")
+    probe = position_probe(
+        train["latent"],
+        train["position"],
+        val["latent"],
+        val["position"],
+        tcfg.model.latent_shape,
+        cfg,
+    )
+    metrics = {
+        "n_frames": int(n),
+        "n_frames_neighborhood": int(len(idx)),
+        "ks": list(ks),
+        "H": scores["H"].tolist(),
+        "LCMC": scores["LCMC"].tolist(),
+        "T": scores["T"].tolist(),
+        "C": scores["C"].tolist(),
+        "H_mean": float(np.mean(scores["H"])),
+        "LCMC_mean": float(np.mean(scores["LCMC"])),
+        "next_image_error": float(np.mean(val["frame_error"])),
+        "position_error_m": float(probe["mean_error_m"]),
+        "position_probe": probe["kind"],
+        "position_baseline_m": float(probe["baseline_mean_error_m"])
+        if "baseline_mean_error_m" in probe
+        else None,
+        "head_error": float(np.nanmean(val["head_error"]))
+        if np.isfinite(val["head_error"]).any()
+        else None,
+    }
+    return metrics, val, train, probe
+
+
+def _final_epochs(snapshots, context, run_dir: Path) -> dict:
+    """Metrics of every snapshot (``RUN_DIR/epoch_metrics.json``) and their means
+    over the final ``map_epochs`` / ``position_epochs`` epochs (paper's reporting)."""
+    from mpjax.io import atomic_write_json
+
+    cfg, log = context[6], context[7]
+    last = max(cfg.map_epochs, cfg.position_epochs)
+    rows = []
+    for epoch, snap in snapshots[-last:]:
+        log(f"pc eval: snapshot of epoch {epoch}")
+        metrics = _state_metrics(snap, context)[0]
+        rows.append({"epoch": epoch, **metrics})
+    atomic_write_json(run_dir / "epoch_metrics.json", rows)
+
+    def mean(key, n):
+        values = [r[key] for r in rows[-n:] if r[key] is not None] if n else []
+        return float(np.mean(values, axis=0).tolist()) if values else None
+
+    def mean_curve(key, n):
+        values = [r[key] for r in rows[-n:]] if n else []
+        return np.mean(values, axis=0).tolist() if values else None
+
+    map_rows = rows[-cfg.map_epochs :] if cfg.map_epochs else []
+    pos_rows = rows[-cfg.position_epochs :] if cfg.position_epochs else []
+    return {
+        "map_epochs": [r["epoch"] for r in map_rows],
+        "position_epochs": [r["epoch"] for r in pos_rows],
+        "H_mean": mean("H_mean", cfg.map_epochs),
+        "LCMC_mean": mean("LCMC_mean", cfg.map_epochs),
+        "H": mean_curve("H", cfg.map_epochs),
+        "LCMC": mean_curve("LCMC", cfg.map_epochs),
+        "next_image_error": mean("next_image_error", cfg.map_epochs),
+        "position_error_m": mean("position_error_m", cfg.position_epochs),
+        "head_error": mean("head_error", cfg.position_epochs),
+    }
 
 
 def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:

@@ -46,6 +46,7 @@ RECIPES = ("simulation", "real")
 OPTIMIZERS = ("sgd", "adam")
 SCHEDULES = ("onecycle", "constant")
 CHECKPOINT = "checkpoint.npz"
+SNAPSHOTS = "snapshots"
 METRIC_NAMES = ("loss", "img", "geo", "head_error")
 
 
@@ -78,6 +79,10 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints (plus one at every epoch end).
         log_every: steps between progress-bar updates (one host sync each).
         prefetch: batches read ahead on the loader thread.
+        snapshot_epochs: keep the parameters of the last this many epochs in
+            ``RUN_DIR/snapshots/`` so that ``mpjax pc eval`` can average the metrics
+            over the final epochs as the paper does (H, LCMC and next-image error over
+            the final 10, position errors over the final 20); 0: none.
     """
 
     model: model_lib.PCConfig = model_lib.PCConfig()
@@ -103,6 +108,7 @@ class TrainConfig:
     checkpoint_every: int = 1000
     log_every: int = 20
     prefetch: int = 4
+    snapshot_epochs: int = 20
 
     def validate(self) -> None:
         """Raise :class:`~mpjax.errors.UserError` naming the first bad value."""
@@ -155,6 +161,10 @@ class TrainConfig:
         )
         require(self.checkpoint_every >= 1, "checkpoint_every must be >= 1")
         require(self.log_every >= 1, "log_every must be >= 1")
+        require(
+            self.snapshot_epochs >= 0,
+            f"snapshot_epochs must be >= 0, got {self.snapshot_epochs}",
+        )
 
     @property
     def uses_geo(self) -> bool:
@@ -510,6 +520,23 @@ def load_run(run_dir: str | Path):
     return cfg, state, record
 
 
+def load_snapshots(run_dir: str | Path, state: TrainState) -> list[tuple[int, Any]]:
+    """``[(epoch, state)]`` for every snapshot of ``run_dir`` (oldest first): ``state``
+    with the snapshot's ``params`` and ``model_state``."""
+    from mpjax.io import load_checkpoint
+
+    folder = Path(run_dir) / SNAPSHOTS
+    if not folder.is_dir():
+        return []
+    template = {"params": state.params, "model_state": state.model_state}
+    out = []
+    for path in sorted(folder.glob("epoch_*.npz")):
+        tree, _ = load_checkpoint(path, template)
+        epoch = int(path.stem.split("_")[1])
+        out.append((epoch, state._replace(**tree)))
+    return out
+
+
 def train(
     cfg: TrainConfig,
     data_dir: str | Path,
@@ -661,6 +688,12 @@ def train(
                 rows.append(row)
                 _write_metrics_csv(out_dir / "metrics.csv", rows)
                 sums[:] = 0
+                total_epochs = -(-total_steps // per_epoch)
+                if epoch + 1 > total_epochs - cfg.snapshot_epochs:
+                    save_checkpoint(
+                        out_dir / SNAPSHOTS / f"epoch_{epoch + 1:04d}.npz",
+                        {"params": state.params, "model_state": state.model_state},
+                    )
                 save()
             elif step % cfg.checkpoint_every == 0 or step == stop:
                 flush()

@@ -223,6 +223,33 @@ def test_eval_writes_metrics_and_figures(plain_run, capsys):
     assert 0.0 < summary["next_image_error"] < 0.1
     for name in ("neighborhood", "predictions", "probe", "latent_pca"):
         assert (run / "figures" / f"{name}.png").stat().st_size > 1000
+    # final-epoch averages (smoke: the last 2 epochs) from the run's snapshots
+    snaps = sorted(p.name for p in (run / train.SNAPSHOTS).iterdir())
+    assert snaps == [f"epoch_{e:04d}.npz" for e in range(1, 7)]
+    per_epoch = json.loads((run / "epoch_metrics.json").read_text())
+    assert [r["epoch"] for r in per_epoch] == [5, 6]
+    final = summary["final_epochs"]
+    assert final["map_epochs"] == final["position_epochs"] == [5, 6]
+    # the last snapshot is the final checkpoint: the same metrics
+    assert per_epoch[-1]["H_mean"] == pytest.approx(summary["H_mean"], rel=1e-6)
+    for key in ("H_mean", "LCMC_mean", "next_image_error", "position_error_m"):
+        expected = np.mean([r[key] for r in per_epoch])
+        assert final[key] == pytest.approx(expected, rel=1e-9), key
+    np.testing.assert_allclose(
+        final["H"], np.mean([r["H"] for r in per_epoch], axis=0), rtol=1e-9
+    )
+
+
+def test_snapshots_keep_only_the_final_epochs(tiny_dataset, tmp_path):
+    run = tmp_path / "snap"
+    cfg = tiny_config(epochs=3, snapshot_epochs=2)
+    train.train(cfg, tiny_dataset, run, progress=False)
+    snaps = sorted(p.name for p in (run / train.SNAPSHOTS).iterdir())
+    assert snaps == ["epoch_0002.npz", "epoch_0003.npz"]
+    final = load_npz(run / "checkpoint.npz")
+    last = load_npz(run / train.SNAPSHOTS / "epoch_0003.npz")
+    for key, value in last.items():
+        np.testing.assert_array_equal(value, final[key], err_msg=key)
 
 
 def test_source_adapts_model_and_toml_config(pi_run, tmp_path):
