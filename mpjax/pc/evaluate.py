@@ -293,6 +293,26 @@ def evaluate(
     return summary
 
 
+REPORTED = ("H", "LCMC", "H_mean", "LCMC_mean", "next_image_error", "position_error_m")
+
+
+def reported_metrics(summary: dict) -> dict:
+    """``summary`` with the paper's reported values: where final-epoch averages exist
+    (``summary["final_epochs"]``) they replace the final-checkpoint values of
+    :data:`REPORTED` (kept under ``"final_checkpoint"``)."""
+    final = summary.get("final_epochs")
+    if not final:
+        return dict(summary, averaged_over=None)
+    out = dict(summary)
+    out["final_checkpoint"] = {k: summary[k] for k in REPORTED}
+    out.update({k: final[k] for k in REPORTED if final.get(k) is not None})
+    out["averaged_over"] = {
+        "map_epochs": final["map_epochs"],
+        "position_epochs": final["position_epochs"],
+    }
+    return out
+
+
 def _state_metrics(state, context):
     """Map metrics of one parameter state: ``(metrics, val, train, probe)``."""
     from mpjax.metrics.neighborhood import neighborhood_scores

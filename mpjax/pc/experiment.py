@@ -207,7 +207,8 @@ def run_pc(
     progress: bool = True,
     save_latents: bool = False,
 ) -> dict:
-    """Train (or resume) and evaluate one PC model; returns its ``eval.json``."""
+    """Train (or resume) and evaluate one PC model; returns its ``eval.json`` with the
+    reported metrics averaged over the final epochs (``evaluate.reported_metrics``)."""
     from mpjax.pc import cli as pc_cli
     from mpjax.pc import evaluate
     from mpjax.pc import train as train_lib
@@ -227,6 +228,10 @@ def run_pc(
         velocity_scale=None,
     )
     cfg = pc_cli._match_resolution(pc_cli.build_config(args), data, smoke)
+    # Final-epoch averaging as the paper (final 10 / 20 of 200 epochs), scaled down for
+    # shorter runs so that it never reaches into the first 90 % of training.
+    window = min(20, max(1, cfg.epochs // 10))
+    cfg = dataclasses.replace(cfg, snapshot_epochs=window)
     ev_path = out / "eval.json"
     ckpt = out / train_lib.CHECKPOINT
     finished = False
@@ -245,10 +250,16 @@ def run_pc(
         and ev_path.stat().st_mtime >= ckpt.stat().st_mtime
         and not (save_latents and not (out / "latents.npz").is_file())
     ):
-        return json.loads(ev_path.read_text())
+        return evaluate.reported_metrics(json.loads(ev_path.read_text()))
     ecfg = pc_cli._eval_config(smoke, None, None, False)
-    ecfg = dataclasses.replace(ecfg, save_latents=save_latents)
-    return evaluate.evaluate(out, data, ecfg, progress=progress)
+    ecfg = dataclasses.replace(
+        ecfg,
+        save_latents=save_latents,
+        map_epochs=min(ecfg.map_epochs, max(1, window // 2)),
+        position_epochs=min(ecfg.position_epochs, window),
+    )
+    summary = evaluate.evaluate(out, data, ecfg, progress=progress)
+    return evaluate.reported_metrics(summary)
 
 
 def relative_change(value: float, baseline: float, higher_is_better: bool) -> str:
