@@ -1,14 +1,23 @@
-"""Figure 6 (offline part): EDEN, the real-world garden trail, here the simulated
-``eden`` scene. Two PC models trained with the real-world recipe (Adam 1e-3, OneCycle,
-50 epochs; the paper's ImageNet-initialised encoder is not available offline, so the
-encoder trains from scratch), without and with the brain-inspired PI constraint (KL,
-lambda 0.2). Reported: next-image error and H(k) / LCMC(k) (Fig. 6b-c), position probe
-error, and landmark identification: the latents of training frames within ``--radius``
-of four predefined landmarks (bridge, pond, gravel piles, vegetation) form a memory
-bank; each held-out frame near a landmark is assigned the landmark of its nearest bank
-embedding (``mpjax.metrics.landmarks``). Paper (robot, online): 9/10 vs 4/10 successful
-trials; offline the constrained model has lower next-image error and higher H/LCMC.
-The online navigation part of Fig. 6d-f needs the physical robot and is not reproduced.
+"""Figure 6: EDEN, the real-world garden trail, here the simulated ``eden`` scene.
+
+Offline (Fig. 6b-c): two PC models trained with the real-world recipe (Adam 1e-3,
+OneCycle, 50 epochs; the paper's ImageNet-initialised encoder is not available offline,
+so the encoder trains from scratch), without and with the brain-inspired PI constraint
+(KL, lambda 0.2). Reported: next-image error and H(k) / LCMC(k), position probe error,
+and offline landmark identification: the latents of training frames within
+``--radius`` of four predefined landmarks (bridge, pond, gravel piles, vegetation) form
+a memory bank; each held-out frame near a landmark is assigned the landmark of its
+nearest bank embedding (``mpjax.metrics.landmarks``).
+
+Online (Fig. 6d-f, ``mpjax.sim.online``): both pretrained models are deployed on the
+simulated quadruped. In each of ``--trials`` trials (the same trials for both models)
+the robot starts on the trail within ``--spawn-radius`` of a landmark, walks one
+warm-up and one query window of its own first-person frames, the model's last latent
+of the query window is matched to the memory bank to identify the nearest landmark,
+and the robot navigates there with the dataset's waypoint follower for
+``--nav-frames`` frames. Success: it ends within ``--goal-radius`` of the landmark
+truly nearest to its query position. Paper (physical robot, 10 trials): 9/10 with the
+constraint vs 4/10 without, every failure choosing the second-closest landmark.
 
     python experiments/fig6_eden.py            # full (GPU)
     python experiments/fig6_eden.py --smoke    # CPU pipeline check
@@ -27,6 +36,8 @@ from mpjax.pc import experiment as X  # noqa: E402
 
 NAME = "fig6_eden"
 LANDMARKS = ("bridge", "pond", "gravel", "vegetation")
+#: Fig. 6d: successful online trials out of 10 on the physical robot.
+PAPER_ONLINE = {"none": (4, 10), "brain-pi": (9, 10)}
 
 
 def landmark_scores(run: Path, landmarks: np.ndarray, radius: float) -> dict:
@@ -59,6 +70,128 @@ def landmark_scores(run: Path, landmarks: np.ndarray, radius: float) -> dict:
     }
 
 
+def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
+    """Fig. 6d-f in simulation: ``{source: TrialRecord}`` of both models on the same
+    trials (records saved to ``WORK/online_trials.npz``)."""
+    from mpjax.config import from_dict
+    from mpjax.errors import require
+    from mpjax.io import atomic_save_npz
+    from mpjax.pc import online as pc_online
+    from mpjax.sim import online
+    from mpjax.sim.dataset import GenerateConfig, read_meta
+
+    gen_cfg = from_dict(GenerateConfig, read_meta(data)["config"])
+    world = online.quadruped_world(gen_cfg, LANDMARKS)
+    models, seq_lens = [], set()
+    for source, run in runs.items():
+        embed, model_cfg = pc_online.embedder(run)
+        bank = pc_online.memory_bank(run, world.landmark_xy, args.radius)
+        models.append(online.OnlineModel(source, embed, bank))
+        seq_lens.add(model_cfg.seq_len)
+    require(len(seq_lens) == 1, f"the PC models' windows differ: {sorted(seq_lens)}")
+    cfg = online.OnlineConfig(
+        trials=args.trials,
+        landmarks=LANDMARKS,
+        seq_len=seq_lens.pop(),
+        spawn_radius=args.spawn_radius,
+        nav_frames=args.nav_frames,
+        goal_radius=args.goal_radius,
+    )
+    records = online.run_trials(world, models, cfg, seed=args.seed, progress=progress)
+    flat = {
+        f"{source}/{field}": np.asarray(value)
+        for source, record in records.items()
+        for field, value in record._asdict().items()
+    }
+    atomic_save_npz(work / "online_trials.npz", **flat)
+    return records, cfg, world.fps
+
+
+def online_table(records: dict) -> str:
+    from mpjax.sim import online
+
+    lines = [
+        "| model | success (ours) | success (paper, robot) | identification "
+        "accuracy | reached the predicted landmark | failures | failures choosing "
+        "the 2nd-closest |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for source, record in records.items():
+        s = online.summarize(record)
+        ok, of = PAPER_ONLINE[source]
+        share = (
+            "n/a"
+            if s["failures"] == 0
+            else f"{s['failures_second_closest']} ({s['second_closest_share']:.0%})"
+        )
+        lines.append(
+            f"| {X.LABELS[source]} | {s['successes']}/{s['trials']} "
+            f"({s['success_rate']:.0%}) | {ok}/{of} ({ok / of:.0%}) | "
+            f"{s['identification_accuracy']:.0%} | {s['navigation_rate']:.0%} | "
+            f"{s['failures']} | {share} |"
+        )
+    return "\n".join(lines)
+
+
+def rollout_figure(path: Path, scene, records: dict, n_show: int = 6) -> None:
+    """Fig. 6e-f: representative rollouts (the same trials for every model, those
+    where the models' outcomes differ first) over the scene's top-down map; green =
+    success, red = failure, thick = query walk."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpjax.io import atomic_write_bytes
+
+    marks = np.asarray([scene.landmarks[n] for n in LANDMARKS])
+    picture = scene.map_image(min(scene.occupancy.resolution, 0.05))
+    fig, axes = plt.subplots(1, len(records), figsize=(5.2 * len(records), 5.4))
+    axes = np.atleast_1d(axes)
+    outcomes = np.stack([r.success for r in records.values()])  # [models, N]
+    differ = (outcomes != outcomes[:1]).any(axis=0)
+    shown = np.argsort(~differ, kind="stable")[:n_show]
+    for ax, (source, r) in zip(axes, records.items(), strict=True):
+        ax.imshow(picture, origin="lower", extent=scene.extent)
+        for i in shown:
+            colour = "lime" if r.success[i] else "red"
+            q = r.query_frames
+            ax.plot(r.path[i, :q, 0], r.path[i, :q, 1], color=colour, lw=3)
+            ax.plot(r.path[i, q - 1 :, 0], r.path[i, q - 1 :, 1], color=colour, lw=1)
+            ax.plot(*r.path[i, 0], "o", color="white", ms=4, mec="k")
+            ax.plot(*r.path[i, -1], "x", color=colour, ms=7, mew=2)
+            ax.annotate(
+                f"trial {i}",
+                r.path[i, 0],
+                color="white",
+                fontsize=7,
+                xytext=(-10, -12),
+                textcoords="offset points",
+            )
+        for name, (x, y) in zip(LANDMARKS, marks, strict=True):
+            ax.plot(x, y, "*", color="yellow", ms=11, mec="k")
+            ax.annotate(
+                name,
+                (x, y),
+                color="yellow",
+                fontsize=8,
+                xytext=(4, 4),
+                textcoords="offset points",
+            )
+        wins = int(np.sum(r.success))
+        ax.set(
+            title=f"{X.LABELS[source]}: {wins}/{len(r.success)} successful",
+            xlabel="x (m)",
+            ylabel="y (m)",
+        )
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 def main(argv=None):
     p = X.parser(NAME, __doc__.split("\n\n")[0])
     p.add_argument(
@@ -67,9 +200,38 @@ def main(argv=None):
         default=None,
         help="landmark radius (m; default 1, --smoke 3)",
     )
+    p.add_argument(
+        "--trials", type=int, default=None, help="online trials (50; --smoke 2)"
+    )
+    p.add_argument(
+        "--nav-frames",
+        type=int,
+        default=None,
+        help="frames of online navigation (400 = 40 s; --smoke 20)",
+    )
+    p.add_argument(
+        "--goal-radius",
+        type=float,
+        default=1.0,
+        help="online success radius around the true nearest landmark (m)",
+    )
+    p.add_argument(
+        "--spawn-radius",
+        type=float,
+        default=3.0,
+        help="online starts lie within this of a landmark (m)",
+    )
     args = p.parse_args(argv)
     if args.radius is None:
         args.radius = 3.0 if args.smoke else 1.0
+    if args.trials is None:
+        args.trials = 2 if args.smoke else 50
+    if args.nav_frames is None:
+        args.nav_frames = 20 if args.smoke else 400
+    from mpjax.errors import require
+
+    require(args.trials >= 1, f"--trials must be >= 1, got {args.trials}")
+    require(args.nav_frames >= 1, f"--nav-frames must be >= 1, got {args.nav_frames}")
     from mpjax.sim import scenes
 
     sz = X.sizes(args, real=True)
@@ -79,9 +241,10 @@ def main(argv=None):
     pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
     scene = scenes.build_scene("eden")
     marks = np.asarray([scene.landmarks[n] for n in LANDMARKS], np.float64)
-    rows, ident = [], []
+    rows, ident, runs = [], [], {}
     for source in ("none", "brain-pi"):
         run = work / ("pc" if source == "none" else "pc_brain")
+        runs[source] = run
         summary = X.run_pc(
             data,
             run,
@@ -96,8 +259,12 @@ def main(argv=None):
         )
         rows.append((X.LABELS[source], summary))
         ident.append((X.LABELS[source], landmark_scores(run, marks, args.radius)))
+    records, ocfg, fps = online_trials(args, data, runs, work, progress)
+    first = next(iter(records.values()))
+    nav_frames = first.path.shape[1] - first.query_frames
     report.mkdir(parents=True, exist_ok=True)
     X.curves_figure(report / "neighborhood.png", [("eden", rows)])
+    rollout_figure(report / "online_rollouts.png", scene, records)
     lines = [
         "| model | success rate | queries | confusion (rows: true) |",
         "|---|---|---|---|",
@@ -113,13 +280,29 @@ def main(argv=None):
         f"steps. Landmarks {', '.join(LANDMARKS)}, radius {args.radius} m.\n\n"
         "## Offline metrics (Fig. 6b-c)\n\n"
         + X.results_table(rows, rows[0][1])
-        + "\n\n## Landmark identification (offline stand-in for Fig. 6d-f)\n\n"
-        + "\n".join(lines)
         + "\n\n![H(k), LCMC(k)](neighborhood.png)\n"
+        + "\n\n## Landmark identification, offline (held-out frames)\n\n"
+        + "\n".join(lines)
+        + "\n\n## Online landmark identification and navigation (Fig. 6d-f)\n\n"
+        + f"{ocfg.trials} trials per model, the same for both models (seed "
+        f"{args.seed}): start within {ocfg.spawn_radius} m of a landmark, "
+        f"{ocfg.warmup_windows} warm-up + 1 query window of {ocfg.seq_len} frames "
+        f"walking towards a waypoint {ocfg.query_min}-{ocfg.query_max} m ahead, "
+        f"identification by the last query latent's nearest memory-bank embedding "
+        f"({ocfg.metric}, bank radius {args.radius} m), then {nav_frames} frames "
+        f"({nav_frames / fps:.0f} s at {fps:g} fps) of navigation to the predicted "
+        f"landmark. Success: ending within {ocfg.goal_radius} m of the landmark "
+        "nearest to the query position. The paper's numbers are from 10 trials "
+        "on the physical robot, where all failures chose the second-closest "
+        "landmark.\n\n"
+        + online_table(records)
+        + "\n\nRepresentative rollouts (the same trials for both models; thick: "
+        "query walk, thin: navigation; green: success, red: failure; o start, "
+        "x end):\n\n![online rollouts](online_rollouts.png)\n"
     )
     path = X.write_report(
         report,
-        "Figure 6: EDEN offline evaluation and landmark identification",
+        "Figure 6: EDEN offline evaluation and online landmark navigation",
         body,
         args.smoke,
     )

@@ -1,0 +1,100 @@
+"""A trained PC run deployed on the simulated robot (paper Methods, "Downstream tasks":
+online landmark identification; trials in :mod:`mpjax.sim.online`).
+
+* :func:`embedder`: the run's eval-mode latents ``h_2 .. h_T`` of a window of frames,
+  flattened ``h w C`` exactly as :func:`mpjax.pc.evaluate.collect` computes them
+  (BatchNorm running statistics, frames scaled to ``[0, 1]``);
+* :func:`memory_bank`: the run's training latents near the landmarks as the memory
+  bank (``RUN_DIR/latents.npz``, written by an evaluation with ``save_latents``);
+* :func:`online_model`: both, as a :class:`mpjax.sim.online.OnlineModel`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mpjax.errors import require
+
+
+def embedder(run_dir):
+    """``(embed, model_cfg)`` of a PC run.
+
+    ``embed(window) -> float32 [N, T-1, D]`` takes NumPy ``frames uint8 [N, T, H, W,
+    3]`` and ``velocity [N, T, 3]`` (used iff the model has the velocity input); latent
+    ``i`` is ``h_{i+2}``, which predicts frame ``i + 1`` (0-based) and is paired with
+    that frame's position.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from mpjax.pc import model as model_lib
+    from mpjax.pc import train as train_lib
+
+    tcfg, state, _ = train_lib.load_run(run_dir)
+    cfg = tcfg.model
+    params = jax.tree.map(jnp.asarray, state.params)
+    model_state = jax.tree.map(jnp.asarray, state.model_state)
+
+    @jax.jit
+    def latents(params, model_state, frames, velocity):
+        x = frames.astype(jnp.float32) / 255.0  # [N, T, H, W, 3]
+        h = model_lib.encode_sequence(
+            params, model_state, x, cfg, velocity if cfg.velocity_input else None
+        )  # [N, T, h, w, C]
+        return h[:, :-1].reshape(h.shape[0], h.shape[1] - 1, -1)
+
+    def embed(window):
+        frames = np.asarray(window["frames"])
+        size = cfg.image_size
+        require(
+            frames.ndim == 5 and frames.shape[2:] == (size, size, 3),
+            f"query frames {frames.shape[2:]} do not match the PC run's image size "
+            f"{cfg.image_size} ({run_dir})",
+        )
+        velocity = np.asarray(window["velocity"], np.float32)
+        return np.asarray(latents(params, model_state, frames, velocity))
+
+    return embed, cfg
+
+
+def memory_bank(run_dir, landmark_xy, radius: float):
+    """The run's memory bank: training latents within ``radius`` m of a landmark.
+
+    Only the labelled rows are kept (host-side), so the bank that goes to the device
+    is the landmark latents, not every training latent.
+
+    Args:
+        run_dir: a PC run evaluated with ``save_latents`` (``latents.npz``).
+        landmark_xy: ``[L, 2]`` landmark positions (m).
+        radius: metres.
+    """
+    from mpjax.io import load_npz
+    from mpjax.metrics import landmarks as lm
+
+    path = Path(run_dir) / "latents.npz"
+    require(
+        path.is_file(),
+        f"{path} not found: evaluate the run with EvalConfig(save_latents=True) "
+        "(as experiments/fig6_eden.py does)",
+    )
+    z = load_npz(path)
+    labels = np.asarray(
+        lm.landmark_labels(z["train_position"], np.asarray(landmark_xy), radius)
+    )
+    keep = labels >= 0
+    return lm.build_memory_bank(
+        z["train_latent"][keep],
+        z["train_position"][keep],
+        np.asarray(landmark_xy),
+        radius,
+    )
+
+
+def online_model(name: str, run_dir, landmark_xy, radius: float):
+    """A PC run as a :class:`mpjax.sim.online.OnlineModel` (embedder + memory bank)."""
+    from mpjax.sim.online import OnlineModel
+
+    embed, _ = embedder(run_dir)
+    return OnlineModel(name, embed, memory_bank(run_dir, landmark_xy, radius))

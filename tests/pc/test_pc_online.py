@@ -1,0 +1,67 @@
+"""A PC run deployed online: the embedder's latents are exactly the evaluation's
+(``mpjax.pc.evaluate.collect``), and the memory bank keeps the labelled training
+latents of ``latents.npz``."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mpjax.errors import UserError
+from mpjax.io import atomic_save_npz
+from mpjax.pc import data as data_lib
+from mpjax.pc import evaluate, model, train
+from mpjax.pc import online as pc_online
+
+
+@pytest.fixture(scope="module")
+def run(tiny_dataset, tmp_path_factory):
+    cfg = train.TrainConfig(
+        model=dataclasses.replace(
+            model.smoke_config(image_size=16, n_place=64, pos_hidden=32), seq_len=5
+        ),
+        epochs=1,
+        batch_size=4,
+        prefetch=2,
+    )
+    out = tmp_path_factory.mktemp("pc_online") / "run"
+    train.train(cfg, tiny_dataset, out, progress=False)
+    return out
+
+
+def test_embedder_matches_the_evaluation_latents(run, tiny_dataset):
+    tcfg, state, record = train.load_run(run)
+    _, source, pi_cfg, place_cfg = train.prepare_source(tcfg)
+    setup = train.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    traj = data_lib.open_trajectories(tiny_dataset)
+    length = tcfg.model.seq_len
+    windows = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
+    ref = evaluate.collect(setup, state, source, traj, windows, 4, length)
+    batch = data_lib.read_batch(traj, windows, np.arange(windows.robot.size), length)
+    embed, model_cfg = pc_online.embedder(run)
+    assert model_cfg.seq_len == length
+    latents = embed(batch)  # [N, T-1, D]
+    assert latents.shape == (windows.robot.size, length - 1, ref["latent"].shape[1])
+    np.testing.assert_allclose(
+        latents.reshape(-1, latents.shape[-1]), ref["latent"], rtol=1e-5, atol=1e-5
+    )
+    bad = dict(batch, frames=batch["frames"][:, :, :8, :8])
+    with pytest.raises(UserError, match="image size"):
+        embed(bad)
+
+
+def test_memory_bank_keeps_the_landmark_latents(tmp_path):
+    rng = np.random.default_rng(0)
+    position = rng.uniform(0, 10, (200, 2))
+    latent = rng.normal(size=(200, 6)).astype(np.float32)
+    atomic_save_npz(
+        tmp_path / "latents.npz", train_latent=latent, train_position=position
+    )
+    marks = np.asarray([[2.0, 2.0], [8.0, 8.0]])
+    bank = pc_online.memory_bank(tmp_path, marks, 1.5)
+    near = np.linalg.norm(position[:, None] - marks[None], axis=-1)
+    keep = near.min(axis=1) <= 1.5
+    np.testing.assert_array_equal(np.asarray(bank.embeddings), latent[keep])
+    np.testing.assert_array_equal(np.asarray(bank.labels), near[keep].argmin(axis=1))
+    with pytest.raises(UserError, match="latents.npz not found"):
+        pc_online.memory_bank(tmp_path / "nothing", marks, 1.5)
