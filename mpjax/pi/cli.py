@@ -29,6 +29,7 @@ TRAIN_OPTIONS = {
     "surrogate": ("model", "surrogate"),
     "unroll": ("model", "unroll"),
     "decoder_dtype": ("model", "decoder_dtype"),
+    "gradient": ("model", "gradient"),
 }
 SMOKE_TRAIN = {
     "train": {"steps": 200, "batch_size": 32, "chunk_steps": 50, "checkpoint_every": 1},
@@ -184,6 +185,9 @@ def register(subparsers) -> None:
         "--unroll", type=int, help="scan unroll of recurrence + trajectories (GPU: 20)"
     )
     train.add_argument("--decoder-dtype", help="float32 | bfloat16")
+    train.add_argument(
+        "--gradient", help="fused (hand-written VJPs, default) | autodiff (reference)"
+    )
     train.add_argument(
         "--set",
         action="append",

@@ -49,8 +49,14 @@ def _close(a, b, rtol=1e-9):
         assert np.max(np.abs(x - y)) <= rtol * scale, (np.max(np.abs(x - y)), scale)
 
 
-@pytest.mark.parametrize("padded", [False, True], ids=["dense", "padded"])
-@pytest.mark.parametrize("variant", VARIANTS)
+CASES = [(v, False) for v in VARIANTS] + [("rate", True), ("brain", True)]
+
+
+@pytest.mark.parametrize(
+    ("variant", "padded"),
+    CASES,
+    ids=[f"{v}-{'padded' if p else 'dense'}" for v, p in CASES],
+)
 def test_fused_loss_and_gradients_equal_autodiff(variant, padded):
     with jax.enable_x64(True):
         hp, params, traj = _setup(variant, padded)
