@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from sim_checks import integrated_steps
 
 from mpjax.errors import UserError
 from mpjax.io import atomic_write_json
@@ -138,17 +139,7 @@ def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
     assert not np.array_equal(frames[:, 0], frames[:, -1])  # the robots moved
     # ego-motion integrates to the recorded displacement (PC helper's convention)
     pos, vel, hd = a.array("position"), a.array("velocity"), a.array("heading")
-    c, s = np.cos(hd[:, :-1]), np.sin(hd[:, :-1])
-    step = (
-        np.stack(
-            [
-                c * vel[:, :-1, 0] - s * vel[:, :-1, 1],
-                s * vel[:, :-1, 0] + c * vel[:, :-1, 1],
-            ],
-            -1,
-        )
-        / cfg.fps
-    )
+    step = integrated_steps(vel, hd, cfg.fps)
     err = np.abs(step - np.diff(pos, axis=1)).max()
     assert err < 0.02, err
     np.testing.assert_allclose(

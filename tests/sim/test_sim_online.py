@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from sim_checks import integrated_steps
 
 from mpjax.errors import UserError
 from mpjax.metrics import landmarks as lm
@@ -138,17 +139,7 @@ def test_query_window_follows_the_dataset_conventions(world):
     )
     assert frame.frames.shape == (CFG.trials, CFG.seq_len, 8, 8, 3)
     assert frame.frames.dtype == jnp.uint8
-    c, s = np.cos(hd[:, :-1]), np.sin(hd[:, :-1])
-    step = (
-        np.stack(
-            [
-                c * vel[:, :-1, 0] - s * vel[:, :-1, 1],
-                s * vel[:, :-1, 0] + c * vel[:, :-1, 1],
-            ],
-            -1,
-        )
-        / world.fps
-    )
+    step = integrated_steps(vel, hd, world.fps)
     np.testing.assert_allclose(step, np.diff(pos, axis=1), atol=1e-5)
     assert (vel[:, 1:, 0] > 0.1).all()  # walking (it starts facing its path)
     np.testing.assert_allclose(pos[:, 0], starts.pose[:, :2], atol=1e-6)
