@@ -229,9 +229,10 @@ def run_pc(
     )
     cfg = pc_cli._match_resolution(pc_cli.build_config(args), data, smoke)
     # Final-epoch averaging as the paper (final 10 / 20 of 200 epochs), scaled down for
-    # shorter runs so that it never reaches into the first 90 % of training.
-    window = min(20, max(1, cfg.epochs // 10))
-    cfg = dataclasses.replace(cfg, snapshot_epochs=window)
+    # shorter runs so that it never reaches into the first 90 % of training; runs of
+    # under 20 epochs report their final checkpoint.
+    window = min(20, cfg.epochs // 10)
+    cfg = dataclasses.replace(cfg, snapshot_epochs=window if window > 1 else 0)
     ev_path = out / "eval.json"
     ckpt = out / train_lib.CHECKPOINT
     finished = False
