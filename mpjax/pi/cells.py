@@ -106,6 +106,12 @@ def cell_step(state: PIState, drive_in: jax.Array, cell: CellParams, surrogate: 
         ``(new_state, (membrane, spikes, latent))``, each ``[n_h]``.
     """
     drive = drive_in + state.latent @ cell.w_rec
+    return cell_update(state, drive, cell, surrogate)
+
+
+def cell_update(state: PIState, drive: jax.Array, cell: CellParams, surrogate: str):
+    """:func:`cell_step` given the full drive ``I_t = W_in v_t + W_rec g_t``
+    (``[n_h]``)."""
     membrane = cell.tau_s * state.membrane + (1.0 - cell.tau_s) * drive
     membrane = membrane * cell.hidden_mask
     out = cell_output(membrane, cell, surrogate)

@@ -52,7 +52,7 @@ from mpjax.motion.place_cells import (
     code_from_normalisers,
     code_normalisers,
 )
-from mpjax.pi.cells import CellParams, PIState, cell_step
+from mpjax.pi.cells import CellParams, PIState, cell_update
 from mpjax.pi.surrogate import surrogate_grad
 
 
@@ -60,9 +60,9 @@ def _forward(cell: CellParams, drive_in, latent0, surrogate, unroll):
     """Forward scan: ``(membrane, spikes, latent, drive)`` each ``[T, ..., n_h]``."""
     state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
 
-    def step(state, drive_t):
-        new, (membrane, spikes, latent) = cell_step(state, drive_t, cell, surrogate)
-        drive = drive_t + state.latent @ cell.w_rec
+    def step(state, drive_in_t):
+        drive = drive_in_t + state.latent @ cell.w_rec
+        new, (membrane, spikes, latent) = cell_update(state, drive, cell, surrogate)
         return new, (membrane, spikes, latent, drive)
 
     _, outs = jax.lax.scan(step, state0, drive_in, unroll=unroll)

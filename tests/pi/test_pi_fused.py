@@ -139,3 +139,34 @@ def test_fused_training_step_lowers_loss_like_autodiff():
         state, metrics = chunk(state, jax.random.key(1), hp)
         losses[cfg.gradient] = float(metrics["loss"])
     np.testing.assert_allclose(losses["fused"], losses["autodiff"], rtol=2e-3)
+
+
+def _scan_dot_counts(cfg):
+    """``dot_general`` count in each scan body of the training gradient's jaxpr."""
+    hp = model.hparams_for_variant("brain", cfg)
+    params = model.init(jax.random.key(0), cfg, hp)
+    traj = sample_trajectories(jax.random.key(1), TrajectoryConfig(n_steps=T), B)
+    jaxpr = jax.make_jaxpr(jax.grad(lambda p: train.loss_fn(p, hp, cfg, traj)[0]))(
+        params
+    )
+    counts = []
+
+    def visit(jaxpr):
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "scan":
+                body = eqn.params["jaxpr"].jaxpr
+                counts.append(sum(e.primitive.name == "dot_general" for e in body.eqns))
+            for value in eqn.params.values():  # nested jaxprs (pjit, custom_vjp, ...)
+                inner = getattr(value, "jaxpr", value)
+                if hasattr(inner, "eqns"):
+                    visit(inner)
+
+    visit(jaxpr.jaxpr)
+    return sorted(counts)
+
+
+def test_fused_backward_does_one_matmul_per_step():
+    """The point of the fused VJP: the backward scan carries only the state
+    cotangent (one matmul per step); autodiff also accumulates dW_rec per step."""
+    assert _scan_dot_counts(FUSED) == [1, 1]  # forward: g W_rec; backward: dI W_rec^T
+    assert _scan_dot_counts(AUTODIFF) == [1, 2]  # backward: dI W_rec^T and g^T dI
