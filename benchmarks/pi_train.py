@@ -56,9 +56,14 @@ def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0):
 
 
 def torch_reference(
-    n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device
+    n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device, compiled=False
 ):
-    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device."""
+    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device.
+
+    ``compiled``: wrap the model and the place code in ``torch.compile`` (default
+    inductor backend; the trajectory loop stays eager). Its compile time is the excess
+    of the warm-up steps over steady steps.
+    """
     import torch
 
     torch.manual_seed(0)
@@ -132,15 +137,19 @@ def torch_reference(
             velocities.append(step)
         return torch.stack(velocities), torch.stack(positions)  # [T,B,2], [T+1,B,2]
 
-    net = RatePI().to(dev)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    module = RatePI().to(dev)
+    net = module
+    if compiled:
+        net = torch.compile(module)
+        place_code = torch.compile(place_code)
+    opt = torch.optim.Adam(module.parameters(), lr=1e-4)
 
     def step():
         velocity, position = trajectories()
         codes = place_code(position)
         logits = net(velocity, codes[0])
         ce = -(codes[1:] * torch.log_softmax(logits, -1)).sum(-1).mean()
-        loss = ce + 1e-4 * (net.rnn.weight_hh_l0**2).sum()
+        loss = ce + 1e-4 * (module.rnn.weight_hh_l0**2).sum()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -150,9 +159,11 @@ def torch_reference(
         if dev.type == "cuda":
             torch.cuda.synchronize()
 
+    t0 = time.perf_counter()
     for _ in range(3):
         step()
     sync()
+    warmup_s = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -161,7 +172,12 @@ def torch_reference(
         sync()
         times.append(time.perf_counter() - t0)
     per_step = statistics.median(times) / steps_per_repeat
-    return dict(step_ms=1e3 * per_step, steps_per_s=1.0 / per_step, loss=loss.item())
+    return dict(
+        compile_s=warmup_s - 3 * per_step,
+        step_ms=1e3 * per_step,
+        steps_per_s=1.0 / per_step,
+        loss=loss.item(),
+    )
 
 
 def roofline(n_hidden, n_place, batch, n_steps):
@@ -200,6 +216,11 @@ def main(argv=None) -> int:
         help="comma list: all variants get the first, brain also the others",
     )
     parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument(
+        "--torch-compile",
+        action="store_true",
+        help="also time the PyTorch reference under torch.compile",
+    )
     args = parser.parse_args(argv)
     if args.smoke:
         args.hidden, args.place_cells, args.batch = 32, 144, 32
@@ -249,23 +270,27 @@ def main(argv=None) -> int:
             )
             if tdev == "cpu":  # 2 busy cores: more threads oversubscribe (10x slower)
                 torch.set_num_threads(1)
-            torch_row = torch_reference(
-                args.hidden,
-                args.place_cells,
-                args.batch,
-                args.steps,
-                args.repeats,
-                max(5, args.chunk // 4),
-                tdev,
-            )
             threads = f", {torch.get_num_threads()} thread(s)" if tdev == "cpu" else ""
-            rows.append(
-                (
-                    f"PyTorch {torch.__version__} rate reference "
-                    f"({tdev}{threads}, eager)",
-                    dict(compile_s=float("nan"), **torch_row),
+            modes = ("eager", "torch.compile") if args.torch_compile else ("eager",)
+            for mode in modes:
+                r = torch_reference(
+                    args.hidden,
+                    args.place_cells,
+                    args.batch,
+                    args.steps,
+                    args.repeats,
+                    max(5, args.chunk // 4),
+                    tdev,
+                    compiled=mode != "eager",
                 )
-            )
+                if mode == "eager":
+                    r["compile_s"] = float("nan")
+                name = f"PyTorch {torch.__version__} rate reference ({tdev}{threads}, "
+                rows.append((name + f"{mode})", r))
+                print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
+                # ratios against the FASTEST PyTorch reference of the run
+                if torch_row is None or r["steps_per_s"] > torch_row["steps_per_s"]:
+                    torch_row = r
     flops, bytes_ = roofline(args.hidden, args.place_cells, args.batch, args.steps)
     print(
         f"\nDevice: {device.device_kind} ({device.platform}), jax {jax.__version__}; "
@@ -278,7 +303,8 @@ def main(argv=None) -> int:
         "variants differ only by hparam data).\n"
     )
     print(
-        "| case | compile (s) | ms / step | steps / s | vs PyTorch | TFLOP/s (matmul) |"
+        "| case | compile (s) | ms / step | steps / s | vs fastest PyTorch "
+        "| TFLOP/s (matmul) |"
     )
     print("|---|---:|---:|---:|---:|---:|")
     for name, r in rows:
@@ -296,9 +322,9 @@ def main(argv=None) -> int:
         "TF32 TFLOP/s) that bounds a step at about "
         f"{1e3 * (bytes_ / 3.35e12 + flops / 4e14):.3f} ms "
         f"(~{1 / (bytes_ / 3.35e12 + flops / 4e14):.0f} steps/s): "
-        "the step is memory-bound "
-        "on the place-code / softmax passes, and the 20 sequential recurrent steps add "
-        "latency (kernel launches) on top."
+        "the gap to it is the sum of ~100-250 medium kernels per step (20 sequential "
+        "recurrent matmuls each way, the [B, T, n_p] passes): measure it with "
+        "benchmarks/profile_pi.py."
     )
     return 0
 
