@@ -57,3 +57,23 @@ def render(position, heading, size: int = 16):
     img = base[..., None, :, :] * rows * bright
     img = img * np.array([1.0, 1.0, 0.5]) + np.array([0.0, 0.0, 0.5]) * tint
     return np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+
+
+def tiny_train_config(**changes):
+    """The tests' tiny PC training config (16 px, 64 cells, windows of 5 frames); all
+    PC tests share this architecture so the jitted init compiles once."""
+    import dataclasses
+
+    from mpjax.pc import model, train
+
+    cfg = train.TrainConfig(
+        model=dataclasses.replace(
+            model.smoke_config(image_size=16, n_place=64, pos_hidden=32), seq_len=5
+        ),
+        epochs=6,
+        batch_size=4,
+        checkpoint_every=7,
+        log_every=5,
+        prefetch=2,
+    )
+    return dataclasses.replace(cfg, **changes)

@@ -2,28 +2,20 @@
 (``mpjax.pc.evaluate.collect``), and the memory bank keeps the labelled training
 latents of ``latents.npz``."""
 
-import dataclasses
-
 import numpy as np
 import pytest
+from pc_synthetic import tiny_train_config
 
 from mpjax.errors import UserError
 from mpjax.io import atomic_save_npz
 from mpjax.pc import data as data_lib
-from mpjax.pc import evaluate, model, train
+from mpjax.pc import evaluate, train
 from mpjax.pc import online as pc_online
 
 
 @pytest.fixture(scope="module")
 def run(tiny_dataset, tmp_path_factory):
-    cfg = train.TrainConfig(
-        model=dataclasses.replace(
-            model.smoke_config(image_size=16, n_place=64, pos_hidden=32), seq_len=5
-        ),
-        epochs=1,
-        batch_size=4,
-        prefetch=2,
-    )
+    cfg = tiny_train_config(epochs=1)
     out = tmp_path_factory.mktemp("pc_online") / "run"
     train.train(cfg, tiny_dataset, out, progress=False)
     return out

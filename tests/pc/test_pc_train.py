@@ -8,6 +8,7 @@ import json
 import jax
 import numpy as np
 import pytest
+from pc_synthetic import tiny_train_config
 
 from mpjax.cli import main
 from mpjax.io import load_npz
@@ -16,17 +17,7 @@ from mpjax.pc import model, train
 
 
 def tiny_config(**changes) -> train.TrainConfig:
-    cfg = train.TrainConfig(
-        model=dataclasses.replace(
-            model.smoke_config(image_size=16, n_place=64, pos_hidden=32), seq_len=5
-        ),
-        epochs=6,
-        batch_size=4,
-        checkpoint_every=7,
-        log_every=5,
-        prefetch=2,
-    )
-    return dataclasses.replace(cfg, **changes)
+    return tiny_train_config(**changes)
 
 
 def rows(run):
