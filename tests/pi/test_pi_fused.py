@@ -5,6 +5,7 @@ spike flips only if the membrane sits within rounding of its threshold).
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -52,29 +53,42 @@ def _close(a, b, rtol=1e-9):
 CASES = [(v, False) for v in VARIANTS] + [("rate", True), ("brain", True)]
 
 
-@pytest.mark.parametrize(
-    ("variant", "padded"),
-    CASES,
-    ids=[f"{v}-{'padded' if p else 'dense'}" for v, p in CASES],
-)
-def test_fused_loss_and_gradients_equal_autodiff(variant, padded):
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def test_fused_loss_and_gradients_equal_autodiff():
+    """Every variant dense, rate and brain padded: all seven configurations (the
+    variants are data) in ONE vmapped call per gradient path."""
     with jax.enable_x64(True):
-        hp, params, traj = _setup(variant, padded)
+        setups = [_setup(variant, padded) for variant, padded in CASES]
+        traj = setups[0][2]
+        hps = _stack([hp for hp, _, _ in setups])
+        params = _stack([p for _, p, _ in setups])
 
         def loss(params, hp, cfg):
             return train.loss_fn(params, hp, cfg, traj)[0]
 
-        grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)), static_argnums=2)
-        value_f, (grads_f, hgrads_f) = grad(params, hp, FUSED)
-        value_a, (grads_a, hgrads_a) = grad(params, hp, AUTODIFF)
+        def grads(cfg):
+            value_and_grad = jax.value_and_grad(loss, argnums=(0, 1))
+            return jax.jit(jax.vmap(lambda p, h: value_and_grad(p, h, cfg)))(
+                params, hps
+            )
+
+        value_f, (grads_f, hgrads_f) = grads(FUSED)
+        value_a, (grads_a, hgrads_a) = grads(AUTODIFF)
         np.testing.assert_allclose(value_f, value_a, rtol=1e-12)
-        _close(grads_f, grads_a)
-        for name in ("alpha", "tau_s"):  # continuous hparams get their exact gradient
-            _close(getattr(hgrads_f, name), getattr(hgrads_a, name))
-        assert float(jnp.abs(grads_a["recurrent"]["w_rec"]).max()) > 0
-        if padded:  # padded units and cells: exactly zero gradient
-            assert not np.any(np.asarray(grads_f["recurrent"]["w_rec"])[12:])
-            assert not np.any(np.asarray(grads_f["decoder"]["w"])[:, 16:])
+        for i, (variant, padded) in enumerate(CASES):
+            case = f"{variant} {'padded' if padded else 'dense'}"
+            pick = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
+            g_f, g_a = pick(grads_f), pick(grads_a)
+            _close(g_f, g_a)
+            for name in ("alpha", "tau_s"):  # continuous hparams: exact gradients
+                _close(getattr(pick(hgrads_f), name), getattr(pick(hgrads_a), name))
+            assert float(jnp.abs(g_a["recurrent"]["w_rec"]).max()) > 0, case
+            if padded:  # padded units and cells: exactly zero gradient
+                assert not np.any(np.asarray(g_f["recurrent"]["w_rec"])[12:]), case
+                assert not np.any(np.asarray(g_f["decoder"]["w"])[:, 16:]), case
 
 
 @pytest.mark.parametrize("variant", ["rate", "brain"])
