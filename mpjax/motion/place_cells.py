@@ -131,9 +131,8 @@ def _gaussians(d2, nearest, cfg):
     )
 
 
-def _difference(d2, mask_b, norms_partial, cfg):
-    nearest, excite_sum, inhibit_sum = norms_partial
-    excite, inhibit = _gaussians(d2, nearest, cfg)
+def _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum):
+    """Normalised excitatory code and the difference ``u`` of the two softmaxes."""
     excite = jnp.where(mask_b, excite, 0.0) / excite_sum
     inhibit = jnp.where(mask_b, inhibit, 0.0) / inhibit_sum
     return excite, excite - inhibit
@@ -154,7 +153,7 @@ def code_normalisers(
     excite, inhibit = _gaussians(d2, nearest, cfg)
     excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
     inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
-    _, u = _difference(d2, mask_b, (nearest, excite_sum, inhibit_sum), cfg)
+    _, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
     if cfg.nonnegative == "shift":
         lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
     else:
@@ -184,8 +183,10 @@ def code_from_normalisers(
     """The code ``[..., n_p]`` from its normalisers: elementwise in the cells."""
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
-    partial = (norms.nearest, norms.excite_sum, norms.inhibit_sum)
-    excite, u = _difference(d2, mask_b, partial, cfg)
+    excite, inhibit = _gaussians(d2, norms.nearest, cfg)
+    excite, u = _difference(
+        excite, inhibit, mask_b, norms.excite_sum, norms.inhibit_sum
+    )
     u = _nonnegative(u, norms.lowest, mask_b, cfg)
     # Coarse lattices (cells far apart relative to sigma2): both normalised Gaussians
     # put all their mass on the nearest cell, the clipped difference is all zero, and
