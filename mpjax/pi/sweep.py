@@ -369,29 +369,6 @@ def sweep_chunk(
     return SweepCarry(state=state, key=carry.key), metrics
 
 
-def _shared_update(state, hparams, traj, cfg):
-    """One Adam step of ONE configuration on a given batch.
-
-    The same computation as ``mpjax.pi.train.train_step`` (``train.loss_fn``, Adam via
-    ``train.make_optimizer``), with the trajectories supplied by the caller so that
-    configurations that share them sample them once.
-    """
-    import jax
-
-    from mpjax import optim
-    from mpjax.pi import train
-
-    def loss_fn(params):
-        return train.loss_fn(params, hparams, cfg, traj)[0]
-
-    loss, grads = jax.value_and_grad(loss_fn)(state.params)
-    updates, opt_state = train.make_optimizer(hparams).update(
-        grads, state.opt_state, state.params
-    )
-    params = optim.apply_updates(state.params, updates)
-    return train.TrainState(params, opt_state, state.step + 1), loss
-
-
 def shared_sweep_chunk(
     carry: SweepCarry,
     hparams,
@@ -431,8 +408,9 @@ def shared_sweep_chunk(
 
     def body(state, _):
         traj = batch(state.step[0])
-        update = jax.vmap(_shared_update, in_axes=(0, 0, 0, None))
-        return update(state, hparams, traj, cfg)
+        update = jax.vmap(train.update_on_batch, in_axes=(0, 0, None, 0))
+        state, loss, _ = update(state, hparams, cfg, traj)
+        return state, loss
 
     state, losses = jax.lax.scan(body, carry.state, None, length=n_steps)
     last = batch(state.step[0] - 1)

@@ -82,13 +82,6 @@ def recurrent_l2(params: dict, hparams: PIHparams) -> jax.Array:
     return jnp.sum(jnp.square(params["recurrent"]["w_rec"]) * mask)
 
 
-def forward_batch(params, hparams, cfg: PIConfig, traj: Trajectory):
-    """Run the model on a batch: returns (outputs [B, ...], targets [B, T+1, n_p])."""
-    codes = batch_targets(hparams, cfg, traj.position)  # [B, T+1, n_p]
-    outputs = model.apply(params, hparams, cfg, traj.velocity, codes[:, 0])
-    return outputs, codes
-
-
 def _lead(x, ndim):
     return x.reshape((1,) * (ndim - x.ndim) + x.shape)
 
@@ -183,16 +176,25 @@ def train_step(
         ``spike_rate`` and, if ``full_metrics``, ``kl`` and ``error_cm``.
     """
     traj = sample_trajectories(key, traj_cfg, batch_size)
-    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-        state.params, hparams, cfg, traj
-    )
-    opt = make_optimizer(hparams)
-    updates, opt_state = opt.update(grads, state.opt_state, state.params)
-    params = optim.apply_updates(state.params, updates)
+    state, loss, aux = update_on_batch(state, hparams, cfg, traj)
     metrics = dict(loss=loss, ce=aux["ce"], l2=aux["l2"], spike_rate=aux["spike_rate"])
     if full_metrics:
         metrics.update(kl_and_error(aux, hparams, cfg, traj))
-    return TrainState(params, opt_state, state.step + 1), metrics
+    return state, metrics
+
+
+def update_on_batch(state: TrainState, hparams: PIHparams, cfg: PIConfig, traj):
+    """One Adam step on the given batch: ``(new_state, loss, aux)`` (``aux`` as
+    :func:`loss_fn`'s). Shared by :func:`train_step` and the sweeps, which sample
+    batches once for all configurations that share a seed."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params, hparams, cfg, traj
+    )
+    updates, opt_state = make_optimizer(hparams).update(
+        grads, state.opt_state, state.params
+    )
+    params = optim.apply_updates(state.params, updates)
+    return TrainState(params, opt_state, state.step + 1), loss, aux
 
 
 def batch_metrics(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> dict:

@@ -33,7 +33,8 @@ CLI_SIZES = [
 @partial(jax.jit, static_argnums=(3,))
 def _test_error_cm(key, params, hparams, n):
     traj = sample_trajectories(key, TRAJ, n)
-    outputs, _ = train.forward_batch(params, hparams, CFG, traj)
+    start = train.batch_targets(hparams, CFG, traj.position[:, 0])
+    outputs = model.apply(params, hparams, CFG, traj.velocity, start)
     decoded = decode(outputs.logits, hparams.centres, CFG.decode_k)
     return 100 * jnp.mean(jnp.linalg.norm(decoded - traj.position[:, 1:], axis=-1))
 
