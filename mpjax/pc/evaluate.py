@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -250,7 +251,7 @@ def evaluate(
         train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
     )
     probe_w = data_lib.Windows(train_w.robot[keep], train_w.start[keep])
-    context = (setup, source, traj, val_w, probe_w, length, cfg, log)
+    context = _Context(setup, source, traj, val_w, probe_w, length, cfg, log)
     metrics, val, train, probe = _state_metrics(state, context)
     summary = {
         "run": str(run_dir),
@@ -260,8 +261,9 @@ def evaluate(
         "lambda": tcfg.lambda_geo,
         **metrics,
     }
-    snapshots = train_lib.load_snapshots(run_dir, state)
-    if snapshots and max(cfg.map_epochs, cfg.position_epochs) > 0:
+    last = max(cfg.map_epochs, cfg.position_epochs)
+    snapshots = train_lib.load_snapshots(run_dir, state, last) if last > 0 else []
+    if snapshots:
         summary["final_epochs"] = _final_epochs(snapshots, context, run_dir)
     if cfg.figures:
         _figures(run_dir / "figures", summary, val, probe)
@@ -313,7 +315,20 @@ def reported_metrics(summary: dict) -> dict:
     return out
 
 
-def _state_metrics(state, context):
+class _Context(NamedTuple):
+    """What evaluating one parameter state needs besides the state."""
+
+    setup: Any
+    source: Any
+    traj: Any
+    val_w: Any
+    probe_w: Any
+    length: int
+    cfg: EvalConfig
+    log: Any
+
+
+def _state_metrics(state, context: _Context):
     """Map metrics of one parameter state: ``(metrics, val, train, probe)``."""
     from mpjax.metrics.neighborhood import neighborhood_scores
 
@@ -360,40 +375,34 @@ def _state_metrics(state, context):
     return metrics, val, train, probe
 
 
-def _final_epochs(snapshots, context, run_dir: Path) -> dict:
+def _final_epochs(snapshots, context: _Context, run_dir: Path) -> dict:
     """Metrics of every snapshot (``RUN_DIR/epoch_metrics.json``) and their means
     over the final ``map_epochs`` / ``position_epochs`` epochs (paper's reporting)."""
     from mpjax.io import atomic_write_json
 
-    cfg, log = context[6], context[7]
-    last = max(cfg.map_epochs, cfg.position_epochs)
+    cfg = context.cfg
     rows = []
-    for epoch, snap in snapshots[-last:]:
-        log(f"pc eval: snapshot of epoch {epoch}")
-        metrics = _state_metrics(snap, context)[0]
-        rows.append({"epoch": epoch, **metrics})
+    for epoch, snap in snapshots:
+        context.log(f"pc eval: snapshot of epoch {epoch}")
+        rows.append({"epoch": epoch, **_state_metrics(snap, context)[0]})
     atomic_write_json(run_dir / "epoch_metrics.json", rows)
-
-    def mean(key, n):
-        values = [r[key] for r in rows[-n:] if r[key] is not None] if n else []
-        return float(np.mean(values, axis=0).tolist()) if values else None
-
-    def mean_curve(key, n):
-        values = [r[key] for r in rows[-n:]] if n else []
-        return np.mean(values, axis=0).tolist() if values else None
-
     map_rows = rows[-cfg.map_epochs :] if cfg.map_epochs else []
     pos_rows = rows[-cfg.position_epochs :] if cfg.position_epochs else []
+
+    def mean(rows, key):  # a float, or a list for the H(k) / LCMC(k) curves
+        values = [r[key] for r in rows if r[key] is not None]
+        return np.mean(values, axis=0).tolist() if values else None
+
     return {
         "map_epochs": [r["epoch"] for r in map_rows],
         "position_epochs": [r["epoch"] for r in pos_rows],
-        "H_mean": mean("H_mean", cfg.map_epochs),
-        "LCMC_mean": mean("LCMC_mean", cfg.map_epochs),
-        "H": mean_curve("H", cfg.map_epochs),
-        "LCMC": mean_curve("LCMC", cfg.map_epochs),
-        "next_image_error": mean("next_image_error", cfg.map_epochs),
-        "position_error_m": mean("position_error_m", cfg.position_epochs),
-        "head_error": mean("head_error", cfg.position_epochs),
+        "H_mean": mean(map_rows, "H_mean"),
+        "LCMC_mean": mean(map_rows, "LCMC_mean"),
+        "H": mean(map_rows, "H"),
+        "LCMC": mean(map_rows, "LCMC"),
+        "next_image_error": mean(map_rows, "next_image_error"),
+        "position_error_m": mean(pos_rows, "position_error_m"),
+        "head_error": mean(pos_rows, "head_error"),
     }
 
 

@@ -520,9 +520,11 @@ def load_run(run_dir: str | Path):
     return cfg, state, record
 
 
-def load_snapshots(run_dir: str | Path, state: TrainState) -> list[tuple[int, Any]]:
-    """``[(epoch, state)]`` for every snapshot of ``run_dir`` (oldest first): ``state``
-    with the snapshot's ``params`` and ``model_state``."""
+def load_snapshots(
+    run_dir: str | Path, state: TrainState, last: int
+) -> list[tuple[int, Any]]:
+    """``[(epoch, state)]`` for the ``last`` (> 0) newest snapshots of ``run_dir``
+    (oldest first): ``state`` with the snapshot's ``params`` and ``model_state``."""
     from mpjax.io import load_checkpoint
 
     folder = Path(run_dir) / SNAPSHOTS
@@ -530,7 +532,7 @@ def load_snapshots(run_dir: str | Path, state: TrainState) -> list[tuple[int, An
         return []
     template = {"params": state.params, "model_state": state.model_state}
     out = []
-    for path in sorted(folder.glob("epoch_*.npz")):
+    for path in sorted(folder.glob("epoch_*.npz"))[-last:]:
         tree, _ = load_checkpoint(path, template)
         epoch = int(path.stem.split("_")[1])
         out.append((epoch, state._replace(**tree)))
