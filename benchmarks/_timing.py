@@ -19,3 +19,13 @@ def median_time(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def compiled_memory_mib(compiled) -> float | None:
+    """Temp + argument bytes (MiB) of a compiled JAX program, from XLA's memory
+    analysis; ``None`` where the backend reports none."""
+    try:
+        stats = compiled.memory_analysis()
+        return (stats.temp_size_in_bytes + stats.argument_size_in_bytes) / 2**20
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None

@@ -32,7 +32,7 @@ import functools
 import time
 
 import numpy as np
-from _timing import median_time
+from _timing import compiled_memory_mib, median_time
 
 
 def parse_args(argv=None):
@@ -110,12 +110,7 @@ def bench_jax(cfg, images, dtype, repeats, lr=0.01):
 
     first_loss = float(run())  # warm-up (first execution allocates)
     steady = median_time(run, repeats)
-    memory = None
-    try:
-        stats = compiled.memory_analysis()
-        memory = (stats.temp_size_in_bytes + stats.argument_size_in_bytes) / 2**20
-    except Exception:  # noqa: BLE001 - not every backend reports it
-        pass
+    memory = compiled_memory_mib(compiled)
     return {
         "compile_s": compile_s,
         "step_s": steady,

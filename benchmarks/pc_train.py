@@ -33,7 +33,7 @@ import math
 import time
 
 import numpy as np
-from _timing import median_time
+from _timing import compiled_memory_mib, median_time
 
 
 def parse_args(argv=None):
@@ -181,11 +181,7 @@ def bench_jax(args, batch):
     except Exception:  # noqa: BLE001 - CPU reports nothing
         pass
     if memory is None:
-        try:
-            ma = compiled.memory_analysis()
-            memory = (ma.temp_size_in_bytes + ma.argument_size_in_bytes) / 2**20
-        except Exception:  # noqa: BLE001
-            pass
+        memory = compiled_memory_mib(compiled)
     return {
         "compile_s": compile_s,
         "step_s": steady,
