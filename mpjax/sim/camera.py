@@ -392,6 +392,16 @@ def _texture(kind, world, local, time, present):
 # ------------------------------------------------------------------------- render
 
 
+def to_uint8(rgb):
+    """``[..., 3]`` colours in ``[0, 1]`` as 0-255 ``uint8`` (rounded; already
+    ``uint8`` input is returned as it is)."""
+    import jax.numpy as jnp
+
+    if rgb.dtype == jnp.uint8:
+        return rgb
+    return jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
+
+
 def render(
     mjx_model, data, cfg: CameraConfig | None = None, light: Light | None = None
 ):
@@ -505,7 +515,7 @@ def render(
 
     rgb = jnp.clip(rgb, 0.0, 1.0).reshape(height, width, 3)
     if cfg.uint8:
-        rgb = jnp.round(rgb * 255.0).astype(jnp.uint8)
+        rgb = to_uint8(rgb)
     if cfg.depth:
         axial = -dirs_cam[:, 2]  # cos of the angle to the optical axis
         depth = jnp.where(hit, dist * axial, cfg.max_distance).reshape(height, width)

@@ -604,16 +604,18 @@ def init_carry(cfg: GenerateConfig, parts) -> SimCarry:
 
 
 def _set_mocap(data, scene, t):
-    """Put the scene's mocap bodies at their time-``t`` pose (batched data)."""
+    """Put the scene's mocap bodies at their time-``t`` pose (one robot's data or a
+    batch: the pose is broadcast to ``data.mocap_pos`` / ``mocap_quat``)."""
     import jax.numpy as jnp
 
     if not scene.mocap_bodies:
         return data
     pos, quat = scene.mocap_at(t)
-    r = data.qpos.shape[0]
     return data.replace(
-        mocap_pos=jnp.broadcast_to(pos, (r, *pos.shape)).astype(data.mocap_pos.dtype),
-        mocap_quat=jnp.broadcast_to(quat, (r, *quat.shape)).astype(
+        mocap_pos=jnp.broadcast_to(pos, data.mocap_pos.shape).astype(
+            data.mocap_pos.dtype
+        ),
+        mocap_quat=jnp.broadcast_to(quat, data.mocap_quat.shape).astype(
             data.mocap_quat.dtype
         ),
     )
@@ -674,11 +676,7 @@ def make_chunk(cfg: GenerateConfig, parts):
             rgb, _ = jax.vmap(camera.render, in_axes=(None, 0, None, None))(
                 mjx_model, data, cam_cfg, light
             )
-        pixels = (
-            jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
-            if (rgb.dtype != jnp.uint8)
-            else rgb
-        )
+        pixels = camera.to_uint8(rgb)
         carry, velocity = jax.lax.scan(
             functools.partial(control, mjx_model, plan),
             (data, ctrl, nav, key, tick),

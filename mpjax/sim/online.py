@@ -192,12 +192,8 @@ def quadruped_body(gen_cfg, parts) -> Body:
 
     def control(key, state, command, time):
         data, ctrl = state
-        if scene.mocap_bodies:  # moving bodies at the end of the period, as the dataset
-            pos, quat = scene.mocap_at(time + control_dt)
-            data = data.replace(
-                mocap_pos=pos.astype(data.mocap_pos.dtype),
-                mocap_quat=quat.astype(data.mocap_quat.dtype),
-            )
+        # moving bodies at the end of the period, as the dataset
+        data = ds._set_mocap(data, scene, time + control_dt)
         # the gait controller broadcasts implicitly ([4, 2] * [2]), see dataset.py
         with jax.numpy_rank_promotion("allow"):
             data, ctrl = world.step(mjx_model, data, command, ctrl, cfg=robot_cfg)
@@ -207,9 +203,7 @@ def quadruped_body(gen_cfg, parts) -> Body:
     def observe(state, time):
         with jax.numpy_rank_promotion("allow"):  # the camera broadcasts [N, 1] * [3]
             rgb, _ = camera.render(mjx_model, state[0], cam_cfg, scene.light_at(time))
-        if rgb.dtype == jnp.uint8:
-            return rgb
-        return jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
+        return camera.to_uint8(rgb)
 
     return Body(
         init, pose, control, observe, control_dt, ds.frame_every(gen_cfg, robot_cfg)
