@@ -30,10 +30,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from _timing import compiled_memory_mib, median_time
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 
 def parse_args(argv=None):

@@ -39,6 +39,7 @@ STUDY_CONFIGS = 32  # fig4 24 + fig3 {spike-lt, spike-am} + figS2 6 alphas (pi_s
 STUDY_SEEDS = 3
 STUDY_STEPS = 500_000
 VARIANT_CYCLE = ("brain", "rate", "spike", "spike-lt", "spike-am")
+EXTRA_ALPHAS = (0.1, 0.3, 0.7)  # brain-inspired repeats: the default alpha is 0.5
 
 
 def _si(x: float, unit: str) -> str:
@@ -81,17 +82,19 @@ def analytic_step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> 
 def spec_for(n_configs: int, args):
     from mpjax.pi.sweep_spec import build_spec
 
-    configs = [
-        {
-            "variant": VARIANT_CYCLE[i % len(VARIANT_CYCLE)],
-            # 8 configurations per seed, as in the study (96 configs, 12 groups of
-            # (seed, place-cell count) that share their batches and targets)
-            "seed": i // 8,
-            "n_hidden": args.hidden,
-            "n_place": args.cells,
-        }
-        for i in range(n_configs)
-    ]
+    # 8 distinct configurations per seed, as in the study (96 configs, 12 groups of
+    # (seed, place-cell count) that share their batches and targets): the five
+    # variants, then brain-inspired at three more alphas (Supp. Fig. 2)
+    configs = []
+    for i in range(n_configs):
+        slot = i % 8
+        config = {"seed": i // 8, "n_hidden": args.hidden, "n_place": args.cells}
+        if slot < len(VARIANT_CYCLE):
+            config["variant"] = VARIANT_CYCLE[slot]
+        else:
+            config["variant"] = "brain"
+            config["alpha"] = EXTRA_ALPHAS[slot - len(VARIANT_CYCLE)]
+        configs.append(config)
     return build_spec(
         {
             "settings": {
