@@ -26,12 +26,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0):
+def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0, pad_place=0):
+    import dataclasses
+
     import jax
 
-    from mpjax.pi import model, train
+    from mpjax.pi import model, sweep, train
 
     hparams = model.hparams_for_variant(variant, cfg)
+    if pad_place:  # the same cells, the decoder padded with masked columns
+        n_place = -(-cfg.n_place // pad_place) * pad_place
+        cfg = dataclasses.replace(cfg, n_place=n_place)
+        hparams = sweep.pad_hparams(hparams, cfg.n_hidden, n_place)
     state = train.init_train_state(jax.random.key(seed), cfg, hparams)
     step_fn = train.make_train_chunk(cfg, traj_cfg, batch, chunk)
     key = jax.random.key(seed + 1)
@@ -215,6 +221,13 @@ def main(argv=None) -> int:
         default="fused,autodiff",
         help="comma list: all variants get the first, brain also the others",
     )
+    parser.add_argument(
+        "--pad-place",
+        type=int,
+        default=0,
+        help="also time brain with the decoder padded to a multiple of this many "
+        "place cells (the padding masked, as in sweeps)",
+    )
     parser.add_argument("--no-torch", action="store_true")
     parser.add_argument(
         "--torch-compile",
@@ -237,13 +250,16 @@ def main(argv=None) -> int:
     gradients = args.gradient.split(",")
     for variant in args.variants.split(","):
         brain = variant == "brain"
-        cases = [(u, "float32", gradients[0]) for u in (unrolls if brain else [])]
-        cases = cases or [(unrolls[0], "float32", gradients[0])]
+        first = (unrolls[0], "float32", gradients[0], 0)
+        cases = [(u, "float32", gradients[0], 0) for u in (unrolls if brain else [])]
+        cases = cases or [first]
         if brain:
-            cases += [(unrolls[0], "float32", g) for g in gradients[1:]]
+            cases += [(unrolls[0], "float32", g, 0) for g in gradients[1:]]
         if brain and args.bf16:
-            cases.append((unrolls[0], "bfloat16", gradients[0]))
-        for unroll, dtype, gradient in cases:
+            cases.append((unrolls[0], "bfloat16", gradients[0], 0))
+        if brain and args.pad_place:
+            cases.append(first[:3] + (args.pad_place,))
+        for unroll, dtype, gradient, pad_place in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,
                 n_place=args.place_cells,
@@ -252,8 +268,18 @@ def main(argv=None) -> int:
                 gradient=gradient,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
-            r = jax_case(variant, cfg, traj_cfg, args.batch, args.chunk, args.repeats)
-            name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype})"
+            r = jax_case(
+                variant,
+                cfg,
+                traj_cfg,
+                args.batch,
+                args.chunk,
+                args.repeats,
+                pad_place=pad_place,
+            )
+            padded = f", cells padded to x{pad_place}" if pad_place else ""
+            name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
+            name += f"{padded})"
             rows.append((name, r))
             print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
     torch_row = None

@@ -122,13 +122,28 @@ def _squared_distances(position, centres):
     return jnp.sum(jnp.square(diff), axis=-1)  # [..., n_p]
 
 
+def _width_power(cfg) -> int:
+    """``(sigma2 / sigma1)^2`` when it is a small integer (the paper's 0.12 / 0.06
+    gives 4), else 0. Static: decided from the config, not traced."""
+    ratio = (cfg.sigma2 / cfg.sigma1) ** 2
+    power = round(ratio)
+    return power if 2 <= power <= 16 and abs(ratio - power) < 1e-12 else 0
+
+
 def _gaussians(d2, nearest, cfg):
-    """Unnormalised shifted Gaussians ``exp(-(d2 - nearest) / (2 sigma^2))``."""
+    """Unnormalised shifted Gaussians ``exp(-(d2 - nearest) / (2 sigma^2))``.
+
+    When ``(sigma2 / sigma1)^2`` is a small integer ``r`` the excitatory one is the
+    inhibitory one to the power ``r`` (``exp(-s / 2 sigma1^2) = exp(-s / 2
+    sigma2^2)^r``): one ``exp`` per cell instead of two, for the kernels that rebuild
+    the code on every pass over ``[..., n_p]``.
+    """
     shifted = d2 - nearest
-    return (
-        jnp.exp(-shifted / (2 * cfg.sigma1**2)),
-        jnp.exp(-shifted / (2 * cfg.sigma2**2)),
-    )
+    inhibit = jnp.exp(-shifted / (2 * cfg.sigma2**2))
+    power = _width_power(cfg)
+    if power:
+        return jax.lax.integer_pow(inhibit, power), inhibit
+    return jnp.exp(-shifted / (2 * cfg.sigma1**2)), inhibit
 
 
 def _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum):

@@ -191,12 +191,15 @@ def place_cross_entropy(
 
 
 def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
+    # bf16 logits (decoder_dtype "bfloat16") are read as they are stored and
+    # widened inside the kernels: the arithmetic is float32 either way
+    wide = logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
     mask = _lead(place_mask, logits.ndim) > 0
     norms = code_normalisers(position, centres, cfg, place_mask)
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
-    top = jax.lax.stop_gradient(jnp.max(logits, axis=-1, keepdims=True))
-    lse = top + jnp.log(jnp.sum(jnp.exp(logits - top), axis=-1, keepdims=True))
-    dot = jnp.sum(jnp.where(mask, targets * logits, 0.0), axis=-1, keepdims=True)
+    top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
+    lse = top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
+    dot = jnp.sum(jnp.where(mask, targets * wide, 0.0), axis=-1, keepdims=True)
     loss = jnp.mean(lse - dot)
     return loss, (logits, lse, position, centres, place_mask, norms)
 
@@ -205,7 +208,7 @@ def _cross_entropy_bwd(cfg, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])
-    logits_bar = scale * (jnp.exp(logits - lse) - targets)
+    logits_bar = scale * (jnp.exp(logits.astype(lse.dtype) - lse) - targets)
     mask = _lead(place_mask, logits.ndim) > 0
     logits_bar = jnp.where(mask, logits_bar, 0.0).astype(logits.dtype)
     return (

@@ -50,8 +50,11 @@ class PIConfig:
         input_scale: std of W_in's weights (OUR choice; inputs are ~0.02 m per step).
         recurrent_scale: std of W_rec times sqrt(n_h) (OUR choice).
         decoder_scale: std of D's weights times sqrt(n_h).
-        decoder_dtype: "float32" or "bfloat16" for the decoder matmul (f32
-            accumulation).
+        decoder_dtype: "float32" or "bfloat16". With bfloat16 the decoder matmul
+            takes bf16 operands (f32 accumulation) and the ``[..., n_p]`` logits are
+            stored in bf16, halving the memory traffic of the largest arrays of a
+            step (logits and their gradient); the cross-entropy itself is computed
+            in float32 from them.
         gradient: "fused" (default) differentiates the recurrence and the training
             cross-entropy with the hand-written VJPs of :mod:`mpjax.pi.fused` (same
             values, far fewer GPU kernels); "autodiff" lets JAX differentiate the
@@ -324,15 +327,11 @@ def decode_logits(params: dict, hparams: PIHparams, cfg: PIConfig, latent: jax.A
     """``D(g)``: ``[..., n_h] -> [..., n_p]`` logits, -inf on padded place cells."""
     w = params["decoder"]["w"]
     if cfg.decoder_dtype == "bfloat16":
-        logits = jnp.matmul(
-            latent.astype(jnp.bfloat16),
-            w.astype(jnp.bfloat16),
-            preferred_element_type=jnp.float32,
-        )
+        logits = latent.astype(jnp.bfloat16) @ w.astype(jnp.bfloat16)
     else:
         logits = latent @ w
     mask = hparams.place_mask.reshape((1,) * (logits.ndim - 1) + (-1,))
-    return jnp.where(mask > 0, logits, -jnp.inf)
+    return jnp.where(mask > 0, logits, jnp.asarray(-jnp.inf, logits.dtype))
 
 
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):

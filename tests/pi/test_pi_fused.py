@@ -155,6 +155,53 @@ def test_fused_training_step_lowers_loss_like_autodiff():
     np.testing.assert_allclose(losses["fused"], losses["autodiff"], rtol=2e-3)
 
 
+def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
+    """decoder_dtype bfloat16: logits (the largest arrays) are bf16, the loss is
+    float32 arithmetic on them (fused and autodiff agree to float32 rounding), the
+    parameter gradients stay float32 and near the float32 decoder's, and 30 steps
+    train like float32."""
+    traj = sample_trajectories(jax.random.key(4), TrajectoryConfig(n_steps=T), 16)
+    results = {}
+    for dtype in ("float32", "bfloat16"):
+        for gradient in ("fused", "autodiff"):
+            cfg = dataclasses.replace(FUSED, decoder_dtype=dtype, gradient=gradient)
+            hp = model.hparams_for_variant("brain", cfg)
+            params = model.init(jax.random.key(3), cfg, hp)
+            (loss, aux), grads = jax.value_and_grad(train.loss_fn, has_aux=True)(
+                params, hp, cfg, traj
+            )
+            results[dtype, gradient] = (float(loss), aux["logits"].dtype, grads)
+    assert results["bfloat16", "fused"][1] == jnp.bfloat16
+    assert results["float32", "fused"][1] == jnp.float32
+    np.testing.assert_allclose(
+        results["bfloat16", "fused"][0], results["bfloat16", "autodiff"][0], rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        results["bfloat16", "fused"][0], results["float32", "fused"][0], rtol=1e-2
+    )
+    for g16, g32 in zip(
+        jax.tree_util.tree_leaves(results["bfloat16", "fused"][2]),
+        jax.tree_util.tree_leaves(results["float32", "fused"][2]),
+        strict=True,
+    ):
+        assert g16.dtype == jnp.float32
+        a, b = np.ravel(g16), np.ravel(g32)
+        if np.linalg.norm(b) > 0:
+            cosine = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+            assert cosine > 0.99, cosine
+    losses = {}
+    for dtype in ("float32", "bfloat16"):
+        cfg = dataclasses.replace(FUSED, decoder_dtype=dtype)
+        hp = model.hparams_for_variant("brain", cfg)
+        state = train.init_train_state(jax.random.key(0), cfg, hp)
+        first = train.batch_metrics(state.params, hp, cfg, traj)["loss"]
+        chunk = train.make_train_chunk(cfg, TrajectoryConfig(n_steps=T), 16, 30)
+        state, metrics = chunk(state, jax.random.key(1), hp)
+        losses[dtype] = (float(first), float(metrics["loss"]))
+    assert losses["bfloat16"][1] < losses["bfloat16"][0]
+    np.testing.assert_allclose(losses["bfloat16"][1], losses["float32"][1], rtol=2e-2)
+
+
 def _scan_dot_counts(cfg):
     """``dot_general`` count in each scan body of the training gradient's jaxpr."""
     hp = model.hparams_for_variant("brain", cfg)
