@@ -17,7 +17,7 @@ Reports compile time apart from steady state (median of repeats after
 count; XLA's cost analysis is printed as a sanity check) and the fraction of the
 matmul roofline, taken as the FLOP/s of a large square float32 matmul measured in the
 same run (so it reflects the card and JAX's default matmul precision). Finally it
-projects the time of the whole PI study (Fig. 3, Fig. 4, Supp. Figs. 1-2: 32 distinct
+projects the time of the whole PI study (Fig. 3, Fig. 4, Supp. Figs. 1-2: 31 distinct
 configurations x 3 seeds x 500k steps) at the best measured rate.
 
     python benchmarks/pi_sweep.py            # full sizes (GPU)
@@ -35,7 +35,7 @@ from _timing import median_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-STUDY_CONFIGS = 32  # fig4 24 + fig3 {spike-lt, spike-am} + figS2 6 alphas (pi_study.py)
+STUDY_CONFIGS = 31  # fig4 24 + fig3 {spike-lt, spike-am} + figS2 alphas other than 0.5
 STUDY_SEEDS = 3
 STUDY_STEPS = 500_000
 VARIANT_CYCLE = ("brain", "rate", "spike", "spike-lt", "spike-am")
@@ -82,7 +82,7 @@ def analytic_step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> 
 def spec_for(n_configs: int, args):
     from mpjax.pi.sweep_spec import build_spec
 
-    # 8 distinct configurations per seed, as in the study (96 configs, 12 groups of
+    # 8 distinct configurations per seed, as in the study (93 configs, 12 groups of
     # (seed, place-cell count) that share their batches and targets): the five
     # variants, then brain-inspired at three more alphas (Supp. Fig. 2)
     configs = []

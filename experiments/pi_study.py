@@ -1,7 +1,7 @@
 """The paper's whole PI study as ONE compiled sweep: Fig. 3, Fig. 4, Supp. Figs. 1-2.
 
-The union of the four experiments' configurations (32 distinct configurations x 3
-seeds = 96 trainings, all padded to 256 hidden / 3600 place cells) runs as one
+The union of the four experiments' configurations (31 distinct configurations x 3
+seeds = 93 trainings, all padded to 256 hidden / 3600 place cells) runs as one
 jitted, vmapped, sharded program, evaluated at the Supp. Fig. 1 checkpoints; then each
 figure's report is written from its subset of the results, exactly as the single
 scripts would. Re-running the same command resumes.
@@ -30,27 +30,44 @@ NAME = "pi_study"
 EXPERIMENTS = (fig3_pi_variants, fig4_capacity, figS1_convergence, figS2_alpha)
 
 
+def _key(config: dict) -> str:
+    """Identity of a configuration: without the seed, unset values and
+    hyperparameters equal to the variant's default (Supp. Fig. 2's alpha = 0.5 IS
+    the default brain-inspired run of Fig. 3, so it is trained once)."""
+    from mpjax.pi.model import VARIANT_DEFAULTS
+
+    defaults = VARIANT_DEFAULTS[config["variant"]]
+    kept = {
+        k: v
+        for k, v in config.items()
+        if k != "seed" and v is not None and not (k in defaults and defaults[k] == v)
+    }
+    return repr(sorted(kept.items()))
+
+
 def union_configs() -> list[dict]:
     seen, out = set(), []
     for exp in EXPERIMENTS:
         for c in exp.configs():
-            key = repr(sorted(c.items()))
-            if key not in seen:
-                seen.add(key)
+            if _key(c) not in seen:
+                seen.add(_key(c))
                 out.append(c)
     return out
 
 
 def subset(results: list, configs: list[dict], smoke: bool) -> list:
-    """Results whose configuration (without the seed) is one of ``configs``."""
-    wanted = [C.smoke_size(c) if smoke else c for c in configs]
-    keys = {repr(sorted(c.items())) for c in wanted}
+    """Results whose configuration (without the seed) is one of ``configs``, each
+    relabelled with the configuration asked for (an alpha-0.5 result serves Fig. 3
+    without an alpha and Supp. Fig. 2 with one)."""
+    wanted = {}
+    for c in configs:
+        c = C.smoke_size(c) if smoke else c
+        wanted[_key(c)] = c
     out = []
     for r in results:
-        c = {k: v for k, v in r.config.items() if k != "seed"}
-        c = {k: v for k, v in c.items() if v is not None}
-        if repr(sorted(c.items())) in keys:
-            out.append(r)
+        asked = wanted.get(_key(r.config))
+        if asked is not None:
+            out.append(r._replace(config={**r.config, **asked}))
     return out
 
 
