@@ -399,21 +399,22 @@ def shared_sweep_chunk(
     rep = jnp.asarray(group_rep, jnp.int32)
     keys = carry.key[rep]  # [G]
 
-    def batch(step):
+    def sample(step):  # the groups' batches, not yet gathered per configuration
         step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, step)
-        traj = jax.vmap(sample_trajectories, in_axes=(0, None, None))(
+        return jax.vmap(sample_trajectories, in_axes=(0, None, None))(
             step_keys, traj_cfg, batch_size
         )
-        return jax.tree_util.tree_map(lambda x: x[of], traj)
 
-    def body(state, _):
-        traj = batch(state.step[0])
+    def body(state, group_traj):
+        traj = jax.tree_util.tree_map(lambda x: x[of], group_traj)
         update = jax.vmap(train.update_on_batch, in_axes=(0, 0, None, 0))
         state, loss, _ = update(state, hparams, cfg, traj)
         return state, loss
 
-    state, losses = jax.lax.scan(body, carry.state, None, length=n_steps)
-    last = batch(state.step[0] - 1)
+    state, losses = train.scan_steps(
+        body, carry.state, sample, n_steps, lambda st: st.step[0]
+    )
+    last = jax.tree_util.tree_map(lambda x: x[of], sample(state.step[0] - 1))
     metrics = jax.vmap(train.batch_metrics, in_axes=(0, 0, None, 0))(
         state.params, hparams, cfg, last
     )

@@ -214,6 +214,48 @@ def batch_metrics(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -
     )
 
 
+SAMPLE_BLOCK = 50  # training steps whose batches are drawn by one sampler call
+
+
+def scan_steps(update, state, sample, n_steps: int, step_of, block=SAMPLE_BLOCK):
+    """``n_steps`` updates as scans, the batches of ``block`` consecutive steps drawn
+    by ONE vmapped sampler call.
+
+    The trajectory sampler is a sequential loop over the T time steps of tiny
+    ``[B, 2]`` operations; called once per training step, each of its T iterations
+    costs a GPU kernel launch or more per step. Sampling ``block`` steps' batches at
+    once pays that loop once per block, on ``block`` times wider arrays. The batches
+    are the same as sampling each step alone (step ``s`` still uses its own key).
+
+    Args:
+        update: ``(state, batch) -> (state, loss)``, one training step.
+        state: the training state (a pytree).
+        sample: ``step -> batch`` for a traced int32 global step.
+        n_steps: number of updates (static).
+        step_of: ``state -> []`` the global step of the next update.
+        block: steps per sampler call (static; at most ``n_steps``).
+
+    Returns:
+        ``(state, losses [n_steps, ...])``.
+    """
+    block = max(1, min(block, n_steps))
+
+    def run_block(state, length):
+        first = step_of(state)
+        batches = jax.vmap(sample)(first + jnp.arange(length, dtype=first.dtype))
+        return jax.lax.scan(update, state, batches)
+
+    n_blocks, tail = divmod(n_steps, block)
+    state, losses = jax.lax.scan(
+        lambda st, _: run_block(st, block), state, None, length=n_blocks
+    )
+    losses = losses.reshape((n_blocks * block,) + losses.shape[2:])
+    if tail:
+        state, tail_losses = run_block(state, tail)
+        losses = jnp.concatenate([losses, tail_losses])
+    return state, losses
+
+
 def train_chunk(
     state: TrainState,
     key: jax.Array,
@@ -226,24 +268,24 @@ def train_chunk(
     """``n_steps`` training steps as one ``lax.scan`` (jit with
     :func:`make_train_chunk`).
 
-    Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``.
-    After the scan, the full metrics are computed once (forward only) for the updated
-    parameters on the chunk's last training batch, so the top-k decoding is not paid
-    every step.
+    Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``
+    (drawn in blocks, :func:`scan_steps`). After the scan, the full metrics are
+    computed once (forward only) for the updated parameters on the chunk's last
+    training batch, so the top-k decoding is not paid every step.
 
     Returns:
         ``(state, metrics)``: :func:`batch_metrics` after the chunk, plus ``loss_mean``
         (mean training loss over the chunk's steps).
     """
 
-    def body(carry, _):
-        step_key = jax.random.fold_in(key, carry.step)
-        carry, metrics = train_step(
-            carry, step_key, hparams, cfg, traj_cfg, batch_size, full_metrics=False
-        )
-        return carry, metrics["loss"]
+    def sample(step):
+        return sample_trajectories(jax.random.fold_in(key, step), traj_cfg, batch_size)
 
-    state, losses = jax.lax.scan(body, state, None, length=n_steps)
+    def update(carry, traj):
+        carry, loss, _ = update_on_batch(carry, hparams, cfg, traj)
+        return carry, loss
+
+    state, losses = scan_steps(update, state, sample, n_steps, lambda s: s.step)
     last = sample_trajectories(
         jax.random.fold_in(key, state.step - 1), traj_cfg, batch_size
     )

@@ -163,3 +163,32 @@ def test_cli_rejects_bad_files(tmp_path, capsys):
     assert (run / "config.json").read_bytes() == config_before
     (run / "config.json").write_text("{not json")
     _fails(capsys, ["pi", "eval", str(run)], "config.json")
+
+
+def test_block_sampling_equals_sampling_every_step():
+    """scan_steps draws several steps' batches in one vmapped call; the states and
+    losses equal drawing each step's batch alone (blocks of 3 over 7 steps: two full
+    blocks and a tail)."""
+    small = PIConfig(n_hidden=8, n_place=16)
+    hp = model.hparams_for_variant("brain", small)
+    state0 = train.init_train_state(jax.random.key(0), small, hp)
+    key = jax.random.key(5)
+
+    def sample(step):
+        return sample_trajectories(jax.random.fold_in(key, step), TRAJ, 8)
+
+    def update(state, traj):
+        state, loss, _ = train.update_on_batch(state, hp, small, traj)
+        return state, loss
+
+    def run(block):
+        return jax.jit(
+            lambda s: train.scan_steps(update, s, sample, 7, lambda st: st.step, block)
+        )(state0)
+
+    (state_b, losses_b), (state_1, losses_1) = run(3), run(1)
+    assert losses_b.shape == (7,)
+    np.testing.assert_allclose(losses_b, losses_1, rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(state_b), jax.tree.leaves(state_1), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+    assert int(state_b.step) == 7
