@@ -31,20 +31,25 @@ step() {  # step NAME LIMIT_S COMMAND...
 }
 
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/card.txt"
-# issue 2: fused vs autodiff PI step, bf16 decoder, PyTorch eager and compiled
+# issue 2: the PI step (fused f32 / bf16 logits / lane-padded cells / autodiff) beside
+# the PyTorch reference in the same run
 step pi_train 150 python3 benchmarks/pi_train.py --variants brain,rate --unroll 20 \
-  --gradient fused,autodiff --bf16 --torch-compile --repeats 5
-step profile_pi 60 python3 benchmarks/profile_pi.py --top 25
-# issue 6: sweep throughput and the projection of the whole study
-step pi_sweep 120 python3 benchmarks/pi_sweep.py --sizes 1,8,32 --unroll 20 \
-  --repeats 3 --no-unshared
-# issue 5: PC step vs PyTorch, float32 (profiled) and bfloat16
-step pc_train 90 python3 benchmarks/pc_train.py --chunk 0 --profile 3
+  --gradient fused,autodiff --bf16 --pad-place 128 --torch-compile --repeats 5
+# issue 2: name the big fusions (HLO dump) and their times
+step profile_pi 75 python3 benchmarks/profile_pi.py --top 60 --hlo "$out/pi_fused_hlo.txt"
+gzip -f "$out/pi_fused_hlo.txt" 2>/dev/null
+# issue 5: PC step vs PyTorch, float32 (chunked + profiled) and bfloat16
+step pc_train 110 python3 benchmarks/pc_train.py --profile 3 --repeats 10
 step pc_train_bf16 70 python3 benchmarks/pc_train.py --dtype bfloat16 --chunk 0
+# issue 6: sweep throughput, float32 and bf16 logits, and the projection of the study
+step pi_sweep 150 python3 benchmarks/pi_sweep.py --sizes 1,8,32,64 --unroll 20 \
+  --repeats 3 --no-unshared
+step pi_sweep_bf16 70 python3 benchmarks/pi_sweep.py --sizes 32 --unroll 20 \
+  --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16
 # issue 6: as much of the PI study as the rest allows (one seed, 50k steps; training
-# stops at its time budget, then evaluation and reports take up to ~150 s more)
+# stops at its time budget, then evaluation and reports take up to ~240 s more)
 left=$((budget - (SECONDS - start) - 30))
-train_s=$((left - 150))
+train_s=$((left - 240))  # evaluation + the four reports took > 150 s on an H100
 if ((train_s > 60)); then
   step pi_study "$left" python3 experiments/pi_study.py --seeds 1 --unroll 20 \
     --steps 50000 --time-budget "$train_s" --out /tmp/pi_study \
