@@ -178,7 +178,8 @@ def place_cross_entropy(
     :mod:`mpjax.pi.train` without storing the ``[..., n_p]`` targets.
 
     Args:
-        logits: ``[..., n_p]`` (``-inf`` on padded cells is fine).
+        logits: ``[..., n_p]``; padded cells (``place_mask`` 0) are masked here,
+            whatever their values (``-inf`` included), and get zero gradient.
         position: ``[..., 2]`` metres.
         centres: ``[n_p, 2]``.
         place_mask: ``[n_p]`` 0/1.
@@ -193,8 +194,9 @@ def place_cross_entropy(
 def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
     # bf16 logits (decoder_dtype "bfloat16") are read as they are stored and
     # widened inside the kernels: the arithmetic is float32 either way
-    wide = logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
     mask = _lead(place_mask, logits.ndim) > 0
+    wide = logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
+    wide = jnp.where(mask, wide, -jnp.inf)
     norms = code_normalisers(position, centres, cfg, place_mask)
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
@@ -208,8 +210,9 @@ def _cross_entropy_bwd(cfg, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])
-    logits_bar = scale * (jnp.exp(logits.astype(lse.dtype) - lse) - targets)
     mask = _lead(place_mask, logits.ndim) > 0
+    wide = jnp.where(mask, logits.astype(lse.dtype), -jnp.inf)
+    logits_bar = scale * (jnp.exp(wide - lse) - targets)
     logits_bar = jnp.where(mask, logits_bar, 0.0).astype(logits.dtype)
     return (
         logits_bar,

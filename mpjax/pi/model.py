@@ -323,15 +323,27 @@ def initial_latent(
     return (start_code @ params["encoder"]["w"]) * mask
 
 
-def decode_logits(params: dict, hparams: PIHparams, cfg: PIConfig, latent: jax.Array):
-    """``D(g)``: ``[..., n_h] -> [..., n_p]`` logits, -inf on padded place cells."""
+def mask_padded_cells(logits: jax.Array, hparams: PIHparams) -> jax.Array:
+    """``logits [..., n_p]`` with -inf on the padded place cells."""
+    mask = hparams.place_mask.reshape((1,) * (logits.ndim - 1) + (-1,))
+    return jnp.where(mask > 0, logits, jnp.asarray(-jnp.inf, logits.dtype))
+
+
+def decode_logits(
+    params: dict,
+    hparams: PIHparams,
+    cfg: PIConfig,
+    latent: jax.Array,
+    mask: bool = True,
+):
+    """``D(g)``: ``[..., n_h] -> [..., n_p]`` logits, -inf on padded place cells
+    (``mask=False``: left as they are, for a consumer that masks them itself)."""
     w = params["decoder"]["w"]
     if cfg.decoder_dtype == "bfloat16":
         logits = latent.astype(jnp.bfloat16) @ w.astype(jnp.bfloat16)
     else:
         logits = latent @ w
-    mask = hparams.place_mask.reshape((1,) * (logits.ndim - 1) + (-1,))
-    return jnp.where(mask > 0, logits, jnp.asarray(-jnp.inf, logits.dtype))
+    return mask_padded_cells(logits, hparams) if mask else logits
 
 
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
@@ -371,6 +383,7 @@ def apply(
     cfg: PIConfig,
     velocity: jax.Array,
     start_code: jax.Array,
+    mask_logits: bool = True,
 ) -> PIOutputs:
     """Path-integrate one trajectory (or a batch: any leading axes, the same on both).
 
@@ -383,13 +396,15 @@ def apply(
         cfg: static config.
         velocity: ``[..., T, n_v]`` per-step displacement, metres.
         start_code: ``[..., n_p]`` place code of the start position.
+        mask_logits: put -inf on padded place cells (``False`` for a loss that
+            masks them itself, saving a pass over the logits).
 
     Returns:
         :class:`PIOutputs` (fields with the same leading axes).
     """
     latent0 = initial_latent(params, hparams, start_code)
     membrane, spikes, latent = run_core(params, hparams, cfg, velocity, latent0)
-    logits = decode_logits(params, hparams, cfg, latent)
+    logits = decode_logits(params, hparams, cfg, latent, mask=mask_logits)
     return PIOutputs(
         logits=logits,
         latent=jnp.concatenate([latent0[..., None, :], latent], axis=-2),

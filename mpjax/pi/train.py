@@ -122,25 +122,30 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`).
     """
     start_code = batch_targets(hparams, cfg, traj.position[:, 0])  # [B, n_p]
-    outputs = model.apply(params, hparams, cfg, traj.velocity, start_code)
+    fast = cfg.gradient == "fused"
+    outputs = model.apply(
+        params, hparams, cfg, traj.velocity, start_code, mask_logits=not fast
+    )
     position = traj.position[:, 1:]
-    if cfg.gradient == "fused":
+    logits = outputs.logits
+    if fast:  # the fused loss masks padded cells inside its own kernels
         ce = fused.place_cross_entropy(
-            outputs.logits,
+            logits,
             position,
             hparams.centres,
             hparams.place_mask,
             cfg.place_cell_config(),
         )
+        logits = model.mask_padded_cells(logits, hparams)  # metrics only
     else:
         targets = batch_targets(hparams, cfg, position)
-        ce = cross_entropy(outputs.logits, targets, hparams.place_mask)
+        ce = cross_entropy(logits, targets, hparams.place_mask)
     l2 = recurrent_l2(params, hparams)
     loss = ce + hparams.weight_decay * l2
     n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
     active = jnp.sum((outputs.spikes > 0).astype(jnp.float32), axis=-1)
     spike_rate = jnp.mean(active) / n_real
-    aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=outputs.logits)
+    aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=logits)
     return loss, aux
 
 

@@ -140,6 +140,13 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative):
         g_fast, g_ref = jax.grad(fast)(logits), jax.grad(reference)(logits)
         np.testing.assert_allclose(g_fast, g_ref, rtol=1e-10, atol=1e-15)
         assert not np.any(np.asarray(g_fast)[..., 30:])
+        # the fused loss masks padded cells itself: large raw values there change
+        # nothing (the training step passes unmasked logits)
+        raw = jnp.where(mask > 0, logits, 50.0)
+        np.testing.assert_allclose(fast(raw), reference(logits), rtol=1e-12)
+        g_raw = jax.grad(fast)(raw)
+        np.testing.assert_allclose(g_raw, g_ref, rtol=1e-10, atol=1e-15)
+        assert not np.any(np.asarray(g_raw)[..., 30:])
 
 
 def test_fused_training_step_lowers_loss_like_autodiff():
