@@ -20,6 +20,12 @@ CPU smoke run (about a minute)::
 
     python benchmarks/pc_train.py --smoke
 
+On CPU the ``--chunk`` row (a ``lax.scan`` of steps) is several times SLOWER per step
+than the single step: XLA:CPU runs convolutions inside a loop body on a slow path
+(jax-ml/jax#12868, open; a 4-conv forward+backward measured here 328 ms/step alone vs
+14.4 s/step inside a 2-step scan, jax 0.10.2). The row is meant for GPUs, where it
+removes the per-step dispatch; ``mpjax pc train`` runs single steps.
+
 Prints a markdown table: device, dtype, batch, compile time apart from the steady state
 (median of ``--repeats`` steps after ``block_until_ready`` / ``cuda.synchronize``),
 ms/step, steps/s, peak device memory and the speed-up over PyTorch.
