@@ -10,6 +10,7 @@ wall time is bound by launch latency, not by its kernels.
 import collections
 import gzip
 import json
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -104,3 +105,68 @@ def summarise(trace: dict, n_steps: int, top: int = 15) -> str:
     for name, (dur, calls) in ranked[:top]:
         out.append(f"| {name[:90]} | {dur / n_steps:.1f} | {calls / n_steps:.1f} |")
     return "\n".join(out)
+
+
+_INSTRUCTION = re.compile(
+    r"^\s*(?P<root>ROOT )?%(?P<name>[\w.\-]+) = (?P<shape>.+?) (?P<op>[\w\-]+)\("
+    r"(?P<rest>.*)$"
+)
+
+
+def _hlo_name(kernel: str) -> str:
+    """GPU kernel name -> HLO instruction name (``loop_add_fusion_9`` ->
+    ``loop_add_fusion.9``; names without a numeric suffix are unchanged)."""
+    return re.sub(r"_(\d+)$", r".\1", kernel)
+
+
+def ranked_kernels(summary: str) -> list:
+    """Kernel names of :func:`summarise`'s table, slowest first."""
+    rows = [line.split("|") for line in summary.splitlines() if line.startswith("| ")]
+    return [cells[1].strip() for cells in rows if cells[1].strip() not in ("op",)]
+
+
+def annotate_kernels(hlo_text: str, kernels) -> str:
+    """What each profiled kernel is, read from the optimised HLO text.
+
+    For each kernel name that is an HLO instruction: its output shape, fusion kind,
+    the op histogram of the computation it calls and the JAX ``op_name`` of the
+    computation's root (which names the jaxpr op and function it came from).
+    Returns a markdown table; kernels that are not HLO instructions (library
+    kernels such as cuBLAS gemms) are left out.
+    """
+    instructions, computations, current = {}, {}, None
+    for line in hlo_text.splitlines():
+        if line and not line.startswith(" ") and line.rstrip().endswith("{"):
+            current = line.split(" ", 1)[0].lstrip("%")
+            computations[current] = []
+            continue
+        match = _INSTRUCTION.match(line)
+        if not match:
+            continue
+        instructions[match["name"]] = match
+        if current is not None:
+            computations[current].append(match)
+    rows = [
+        "| kernel | output | kind | ops inside | root's op_name |",
+        "|---|---|---|---|---|",
+    ]
+    for kernel in kernels:
+        match = instructions.get(_hlo_name(kernel)) or instructions.get(kernel)
+        if match is None:
+            continue
+        rest = match["rest"]
+        kind = re.search(r"kind=(\w+)", rest)
+        called = re.search(r"calls=%([\w.\-]+)", rest)
+        body = computations.get(called[1], []) if called else []
+        ops = collections.Counter(m["op"] for m in body if m["op"] != "parameter")
+        histogram = ", ".join(f"{op} {n}" for op, n in ops.most_common(8))
+        root = next((m for m in body if m["root"]), None)
+        source = root if root is not None else match
+        op_name = re.search(r'op_name="([^"]+)"', source.string)
+        kind = kind[1] if kind else match["op"]
+        op_name = op_name[1][-110:] if op_name else ""
+        rows.append(
+            f"| {kernel[:40]} | {match['shape'][:60]} | {kind} | {histogram[:120]} "
+            f"| {op_name} |"
+        )
+    return "\n".join(rows)

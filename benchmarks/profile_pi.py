@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from _profile import profile_steps
+from _profile import annotate_kernels, profile_steps, ranked_kernels
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -75,6 +75,9 @@ def main(argv=None) -> int:
         f"wall {1e6 * wall:.1f} us / step (under the profiler)"
     )
     print(summary)
+    if args.hlo:
+        print("\nThe largest kernels in the optimised HLO:\n")
+        print(annotate_kernels(hlo, ranked_kernels(summary)))
     return 0
 
 
