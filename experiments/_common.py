@@ -76,6 +76,12 @@ def sizes(smoke: bool, steps: int | None, seeds: int | None, chunk: int | None):
     """``(steps, seeds, chunk_steps, settings overrides)`` for full or smoke runs."""
     from mpjax.errors import require
 
+    for flag, value in (
+        ("--steps", steps),
+        ("--seeds", seeds),
+        ("--chunk-steps", chunk),
+    ):
+        require(value is None or value >= 1, f"{flag} must be >= 1, got {value}")
     if smoke:
         steps = steps or 60
         chunk = chunk or 20

@@ -82,4 +82,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from mpjax.errors import run_script
+
+    sys.exit(run_script(main, NAME))

@@ -86,6 +86,9 @@ def sizes(args, real: bool = False) -> Sizes:
     }
     out = dataclasses.replace(base, **changes)
     require(out.robots >= 1 and out.steps >= 12, "need >= 1 robot and >= 12 frames")
+    require(out.epochs >= 1, f"--epochs must be >= 1, got {out.epochs}")
+    require(out.max_steps >= 0, f"--max-steps must be >= 0, got {out.max_steps}")
+    require(out.pi_steps >= 0, f"--pi-steps must be >= 0, got {out.pi_steps}")
     return out
 
 
