@@ -164,6 +164,7 @@ def pi_target(
         ``latent [T-1, n_g]`` (``g_2..g_T``).
     """
     from mpjax.pi import model as pi_model
+    from mpjax.pi.fused import widen
 
     params = jax.lax.stop_gradient(source.params)
     hparams = jax.lax.stop_gradient(source.hparams)
@@ -171,9 +172,7 @@ def pi_target(
     out = pi_model.apply(
         params, hparams, pi_cfg, displacement, jax.lax.stop_gradient(source.start_code)
     )
-    log_prob = jax.nn.log_softmax(
-        out.logits.astype(jnp.promote_types(out.logits.dtype, jnp.float32)), axis=-1
-    )
+    log_prob = jax.nn.log_softmax(widen(out.logits), axis=-1)
     if hasattr(hparams, "place_mask"):  # padded place cells carry no mass
         log_prob = jnp.where(hparams.place_mask > 0, log_prob, jnp.log(1e-30))
     return GeoTarget(

@@ -164,6 +164,12 @@ def _lead(x, ndim):
     return x.reshape((1,) * (ndim - x.ndim) + x.shape)
 
 
+def widen(logits: jax.Array) -> jax.Array:
+    """bf16 logits (``decoder_dtype = "bfloat16"``) as float32 for the loss
+    arithmetic; float32/float64 unchanged."""
+    return logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
 def place_cross_entropy(
     logits: jax.Array,
@@ -195,8 +201,7 @@ def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
     # bf16 logits (decoder_dtype "bfloat16") are read as they are stored and
     # widened inside the kernels: the arithmetic is float32 either way
     mask = _lead(place_mask, logits.ndim) > 0
-    wide = logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
-    wide = jnp.where(mask, wide, -jnp.inf)
+    wide = jnp.where(mask, widen(logits), -jnp.inf)
     norms = code_normalisers(position, centres, cfg, place_mask)
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
@@ -211,7 +216,7 @@ def _cross_entropy_bwd(cfg, residuals, loss_bar):
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])
     mask = _lead(place_mask, logits.ndim) > 0
-    wide = jnp.where(mask, logits.astype(lse.dtype), -jnp.inf)
+    wide = jnp.where(mask, widen(logits), -jnp.inf)
     logits_bar = scale * (jnp.exp(wide - lse) - targets)
     logits_bar = jnp.where(mask, logits_bar, 0.0).astype(logits.dtype)
     return (

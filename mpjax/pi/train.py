@@ -86,15 +86,10 @@ def _lead(x, ndim):
     return x.reshape((1,) * (ndim - x.ndim) + x.shape)
 
 
-def _widen(x):
-    """bf16 logits to float32 for the loss arithmetic (float32/64 unchanged)."""
-    return x.astype(jnp.promote_types(x.dtype, jnp.float32))
-
-
 def cross_entropy(logits, targets, place_mask):
     """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells
     0)."""
-    log_probs = jax.nn.log_softmax(_widen(logits), axis=-1)
+    log_probs = jax.nn.log_softmax(fused.widen(logits), axis=-1)
     terms = jnp.where(_lead(place_mask, logits.ndim) > 0, targets * log_probs, 0.0)
     return -jnp.mean(jnp.sum(terms, axis=-1))
 
