@@ -356,7 +356,7 @@ def sweep_chunk(
 ):
     """``n_steps`` training steps of ONE configuration (vmap over configurations).
 
-    Uses ``mpjax.pi.train.train_chunk`` (a ``lax.scan`` over ``train_step``).
+    Uses ``mpjax.pi.train.train_chunk`` (scans of ``update_on_batch``).
 
     Returns:
         ``(carry, metrics)``: metrics of the chunk's last step plus ``loss_mean``.

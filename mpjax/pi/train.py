@@ -155,42 +155,9 @@ def kl_and_error(aux, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> di
     )
 
 
-def train_step(
-    state: TrainState,
-    key: jax.Array,
-    hparams: PIHparams,
-    cfg: PIConfig,
-    traj_cfg: TrajectoryConfig,
-    batch_size: int,
-    full_metrics: bool = True,
-):
-    """One Adam step on a freshly sampled batch (pure; ``cfg``, ``traj_cfg``,
-    ``batch_size``, ``full_metrics`` static).
-
-    Args:
-        state: current :class:`TrainState`.
-        key: PRNG key of this step (consumed by the trajectory sampler).
-        hparams: :class:`PIHparams` of this configuration.
-        cfg: static model config.
-        traj_cfg: static trajectory config.
-        batch_size: trajectories per step.
-        full_metrics: also compute KL and the decoded error (top-k over n_p cells).
-
-    Returns:
-        ``(new_state, metrics)``, metrics a dict of scalars: ``loss``, ``ce``, ``l2``,
-        ``spike_rate`` and, if ``full_metrics``, ``kl`` and ``error_cm``.
-    """
-    traj = sample_trajectories(key, traj_cfg, batch_size)
-    state, loss, aux = update_on_batch(state, hparams, cfg, traj)
-    metrics = dict(loss=loss, ce=aux["ce"], l2=aux["l2"], spike_rate=aux["spike_rate"])
-    if full_metrics:
-        metrics.update(kl_and_error(aux, hparams, cfg, traj))
-    return state, metrics
-
-
 def update_on_batch(state: TrainState, hparams: PIHparams, cfg: PIConfig, traj):
     """One Adam step on the given batch: ``(new_state, loss, aux)`` (``aux`` as
-    :func:`loss_fn`'s). Shared by :func:`train_step` and the sweeps, which sample
+    :func:`loss_fn`'s). Shared by :func:`train_chunk` and the sweeps, which sample
     batches once for all configurations that share a seed."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         state.params, hparams, cfg, traj
@@ -286,10 +253,7 @@ def train_chunk(
         return carry, loss
 
     state, losses = scan_steps(update, state, sample, n_steps, lambda s: s.step)
-    last = sample_trajectories(
-        jax.random.fold_in(key, state.step - 1), traj_cfg, batch_size
-    )
-    metrics = batch_metrics(state.params, hparams, cfg, last)
+    metrics = batch_metrics(state.params, hparams, cfg, sample(state.step - 1))
     metrics["loss_mean"] = jnp.mean(losses)
     return state, metrics
 
