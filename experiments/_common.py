@@ -92,8 +92,6 @@ def sizes(smoke: bool, steps: int | None, seeds: int | None, chunk: int | None):
         chunk = chunk or min(1000, steps)
         settings = dict(batch_size=200, eval_trajectories=500, ratemap_bins=32)
         seeds = seeds or 3
-    require(steps >= 1 and chunk >= 1, "--steps and --chunk-steps must be >= 1")
-    require(seeds >= 1, f"--seeds must be >= 1, got {seeds}")
     require(
         steps % chunk == 0,
         f"--steps {steps} must be a multiple of --chunk-steps {chunk}",
