@@ -9,28 +9,7 @@
 # SECONDS (default 540) is the whole budget; steps that would start with less than
 # their limit left are skipped and say so. Record the numbers with card and date in
 # benchmarks/RESULTS.md.
-set -uo pipefail
-out=${1:?usage: bash benchmarks/gpu_pending.sh OUT_DIR [SECONDS]}
-budget=${2:-540}
-mkdir -p "$out"
-cd "$(dirname "$0")/.."
-export PYTHONUNBUFFERED=1
-start=$SECONDS
-filter='^(WARNING|I0000|E0000|W0000)'
-
-step() {  # step NAME LIMIT_S COMMAND...
-  local name=$1 limit=$2
-  shift 2
-  local left=$((budget - (SECONDS - start)))
-  if ((left < limit)); then
-    echo "skipped $name: ${left}s left, needs ${limit}s" | tee -a "$out/skipped.txt"
-    return
-  fi
-  echo "== $name ($(date -u +%FT%TZ), limit ${limit}s)"
-  timeout "$limit" "$@" 2>&1 | grep -Ev "$filter" | tee "$out/$name.md"
-}
-
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/card.txt"
+source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # issue 2: the PI step (fused f32 / bf16 logits / lane-padded cells / autodiff) beside
 # the PyTorch reference in the same run
 step pi_train 150 python3 benchmarks/pi_train.py --variants brain,rate --unroll 20 \
@@ -48,7 +27,7 @@ step pi_sweep_bf16 70 python3 benchmarks/pi_sweep.py --sizes 32 --unroll 20 \
   --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16
 # issue 6: as much of the PI study as the rest allows (one seed, 50k steps; training
 # stops at its time budget, then evaluation and reports take up to ~240 s more)
-left=$((budget - (SECONDS - start) - 30))
+left=$(($(left_s) - 30))
 train_s=$((left - 240))  # evaluation + the four reports took > 150 s on an H100
 if ((train_s > 60)); then
   step pi_study "$left" python3 experiments/pi_study.py --seeds 1 --unroll 20 \
