@@ -12,8 +12,10 @@
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # issue 2: the PI step (fused f32 / bf16 logits / lane-padded cells / autodiff) beside
 # the PyTorch reference in the same run
-step pi_train 150 python3 benchmarks/pi_train.py --variants brain,rate --unroll 20 \
-  --gradient fused,autodiff --bf16 --pad-place 128 --torch-compile --repeats 5
+step pi_train 120 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --pad-place 128 --torch-compile --repeats 5
+# issue 2: each part of the step timed alone (what the step would cost without it)
+step pi_parts 75 python3 benchmarks/pi_parts.py
 # issue 2: name the big fusions (HLO dump) and their times
 step profile_pi 75 python3 benchmarks/profile_pi.py --top 60 --hlo "$out/pi_fused_hlo.txt"
 gzip -f "$out/pi_fused_hlo.txt" 2>/dev/null

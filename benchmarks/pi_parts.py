@@ -1,0 +1,203 @@
+"""Device time of each part of a PI training step, each timed on its own.
+
+    python benchmarks/pi_parts.py                 # hidden 256, 3600 cells, batch 200
+    python benchmarks/pi_parts.py --smoke         # tiny CPU check
+
+Complements ``profile_pi.py`` (which lists kernels) by answering "what would the step
+cost without this part": every part runs ``--inner`` times inside one jitted
+``lax.fori_loop`` (so the host dispatch is paid once), its inputs perturbed by the loop
+carry so XLA cannot hoist the work out of the loop. Parts, at the training sizes
+(``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells):
+
+- ``sampler``: one batch of trajectories (:func:`mpjax.motion.sample_trajectories`).
+- ``targets``: the place code ``[B, T, n_p]`` of the positions (normalisers + code).
+- ``loss``: the fused cross-entropy and its gradient w.r.t. the ``[B, T, n_p]`` logits.
+- ``decoder``: ``latent @ W_dec`` forward + both backward matmuls.
+- ``recurrence``: the fused recurrent core, forward + backward.
+- ``adam``: one Adam update of the whole parameter tree.
+- ``step``: the whole training step (as :func:`mpjax.pi.train.train_chunk` runs it).
+
+The parts' sum exceeding the step means XLA fuses across them; a part far above its
+memory/FLOP floor is the one to rewrite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _timing import median_time  # noqa: E402
+
+
+def _looped(part, inner):
+    """Jitted ``inputs -> scalar``: ``part`` run ``inner`` times in a fori_loop."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(inputs):
+        def body(_, carry):
+            nudged = jax.tree.map(
+                lambda x: (
+                    x + (carry * 1e-30).astype(x.dtype)
+                    if jnp.issubdtype(x.dtype, jnp.floating)
+                    else x
+                ),
+                inputs,
+            )
+            out = part(nudged)
+            return carry + sum(
+                jnp.sum(leaf[(0,) * leaf.ndim]).astype(jnp.float32)
+                for leaf in jax.tree.leaves(out)
+            )
+
+        return jax.lax.fori_loop(0, inner, body, jnp.zeros((), jnp.float32))
+
+    return jax.jit(run)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="tiny CPU sizes")
+    parser.add_argument("--variant", default="brain")
+    parser.add_argument("--hidden", type=int, default=256)
+    parser.add_argument("--place-cells", type=int, default=3600)
+    parser.add_argument("--batch", type=int, default=200)
+    parser.add_argument("--unroll", type=int, default=20)
+    parser.add_argument("--decoder-dtype", default="float32")
+    parser.add_argument("--inner", type=int, default=50, help="runs per timed call")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.hidden, args.place_cells, args.batch, args.inner = 32, 144, 16, 3
+        args.repeats = 2
+    for name in ("hidden", "place_cells", "batch", "inner", "repeats"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+
+    import jax
+    import jax.numpy as jnp
+
+    from mpjax import optim
+    from mpjax.motion import TrajectoryConfig, sample_trajectories
+    from mpjax.pi import fused, model, train
+    from mpjax.pi.model import PIConfig
+
+    cfg = PIConfig(
+        n_hidden=args.hidden,
+        n_place=args.place_cells,
+        unroll=args.unroll,
+        decoder_dtype=args.decoder_dtype,
+    )
+    traj_cfg = TrajectoryConfig(unroll=args.unroll)
+    hparams = model.hparams_for_variant(args.variant, cfg)
+    key_params, key_traj, key_logits, key_bar = jax.random.split(jax.random.key(0), 4)
+    state = train.init_train_state(key_params, cfg, hparams)
+    params = state.params
+    traj = sample_trajectories(key_traj, traj_cfg, args.batch)
+    steps = traj.velocity.shape[1]
+    place_cfg = cfg.place_cell_config()
+    shape = (args.batch, steps, args.place_cells)
+    logits = jax.random.normal(key_logits, shape).astype(
+        jnp.bfloat16 if args.decoder_dtype == "bfloat16" else jnp.float32
+    )
+    position = traj.position[:, 1:]
+    start_code = train.batch_targets(hparams, cfg, traj.position[:, 0])
+    latent0 = model.initial_latent(params, hparams, start_code)
+    outputs = model.apply(params, hparams, cfg, traj.velocity, start_code)
+    latent = outputs.latent[:, 1:]
+    cell = model.cell_params(params, hparams)
+    cell = cell._replace(
+        threshold=cell.threshold[None], hidden_mask=cell.hidden_mask[None]
+    )
+    drive_in = jnp.moveaxis(traj.velocity @ params["recurrent"]["w_in"], 1, 0)
+    cot = [jax.random.normal(k, drive_in.shape) for k in jax.random.split(key_bar, 3)]
+    opt = train.make_optimizer(hparams)
+
+    def p_sampler(inp):  # the key depends on the loop carry: not hoisted
+        key = jax.random.fold_in(key_traj, inp["x"].astype(jnp.int32))
+        return sample_trajectories(key, traj_cfg, args.batch).position
+
+    def p_targets(inp):
+        return train.batch_targets(hparams, cfg, inp["position"])
+
+    def p_loss(inp):
+        return jax.value_and_grad(fused.place_cross_entropy)(
+            inp["logits"],
+            inp["position"],
+            hparams.centres,
+            hparams.place_mask,
+            place_cfg,
+        )
+
+    def p_decoder(inp):
+        def f(w, lat):
+            out = model.decode_logits(
+                {"decoder": {"w": w}}, hparams, cfg, lat, mask=False
+            )
+            return jnp.sum(out.astype(jnp.float32) * inp["logits"])
+
+        return jax.grad(f, argnums=(0, 1))(inp["w"], inp["latent"])
+
+    def p_recurrence(inp):
+        def f(c, d, g0):
+            outs = fused.recurrence(c, d, g0, cfg.surrogate, cfg.unroll)
+            return sum(jnp.sum(o * b) for o, b in zip(outs, cot, strict=True))
+
+        return jax.grad(f, argnums=(0, 1, 2))(inp["cell"], inp["drive"], inp["g0"])
+
+    def p_adam(inp):
+        updates, opt_state = opt.update(inp["grads"], inp["opt"], inp["params"])
+        return optim.apply_updates(inp["params"], updates), opt_state
+
+    def p_step(inp):
+        new, loss, _ = train.update_on_batch(inp["state"], hparams, cfg, inp["traj"])
+        return new.params, loss
+
+    parts = {
+        "sampler": (p_sampler, {"x": jnp.zeros(())}),
+        "targets": (p_targets, {"position": position}),
+        "loss": (p_loss, {"logits": logits, "position": position}),
+        "decoder": (
+            p_decoder,
+            {"w": params["decoder"]["w"], "latent": latent, "logits": logits},
+        ),
+        "recurrence": (
+            p_recurrence,
+            {"cell": cell, "drive": drive_in, "g0": latent0},
+        ),
+        "adam": (
+            p_adam,
+            {"grads": params, "opt": state.opt_state, "params": params},
+        ),
+        "step": (p_step, {"state": state, "traj": traj}),
+    }
+    print(
+        f"{jax.devices()[0].device_kind}: {args.variant}, hidden {args.hidden}, "
+        f"{args.place_cells} cells, batch {args.batch}, T {steps}, unroll "
+        f"{args.unroll}, decoder {args.decoder_dtype}; {args.inner} runs per timed "
+        f"call, median of {args.repeats}\n"
+    )
+    print("| part | compile (s) | us / run | share of step |")
+    print("|---|---:|---:|---:|")
+    rows = {}
+    for name, (part, inputs) in parts.items():
+        fn = _looped(part, args.inner)
+        start = time.perf_counter()
+        jax.block_until_ready(fn(inputs))
+        compile_s = time.perf_counter() - start
+        seconds = median_time(
+            lambda f=fn, x=inputs: jax.block_until_ready(f(x)), args.repeats
+        )
+        rows[name] = (compile_s, 1e6 * seconds / args.inner)
+    for name, (compile_s, us) in rows.items():
+        share = us / rows["step"][1]
+        print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * share:.0f} % |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
