@@ -118,8 +118,15 @@ class CodeNormalisers(NamedTuple):
 
 
 def _squared_distances(position, centres):
-    diff = position[..., None, :] - _lead(centres, position.ndim + 1)
-    return jnp.sum(jnp.square(diff), axis=-1)  # [..., n_p]
+    """``|x - c_i|^2`` as ``[..., n_p]``, written per coordinate (x then y, the same
+    sum as reducing the coordinate axis) so it is elementwise in the cells: a
+    reduction over a size-2 minor axis would make XLA materialise the ``[..., n_p]``
+    distances instead of fusing them into the kernels that consume them."""
+    total = 0.0
+    for axis in range(position.shape[-1]):
+        diff = position[..., axis : axis + 1] - _lead(centres[:, axis], position.ndim)
+        total = total + jnp.square(diff)
+    return total
 
 
 def _width_power(cfg) -> int:
