@@ -169,19 +169,55 @@ def code_normalisers(
     """The row reductions of :func:`encode` (``[..., 1]`` each), nothing ``[..., n_p]``
     kept: with :func:`code_from_normalisers` a fused kernel can rebuild the code
     elementwise wherever it is needed instead of reading it from memory."""
+    return _normalisers_and_dot(position, centres, cfg, mask, None)[0]
+
+
+def code_normalisers_and_dot(
+    position: jax.Array,
+    centres: jax.Array,
+    values: jax.Array,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    mask: jax.Array | None = None,
+) -> tuple[CodeNormalisers, jax.Array]:
+    """:func:`code_normalisers` and ``sum_i y_i values_i`` (``[..., 1]``, ``y`` the
+    code) from the same passes over the cells.
+
+    The dot product needs the code's L1 total, the last of the normalisers; written as
+    ``sum_i max(u_i, 0) values_i / total`` it is a sibling of that last reduction, so
+    no pass over ``[..., n_p]`` is added for it. Masked cells contribute 0 whatever
+    ``values`` holds there (``-inf`` included).
+
+    Args:
+        position: ``[..., 2]``; centres ``[n_p, 2]``; values ``[..., n_p]``.
+    """
+    return _normalisers_and_dot(position, centres, cfg, mask, values)
+
+
+def _normalisers_and_dot(position, centres, cfg, mask, values):
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
     nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
     excite, inhibit = _gaussians(d2, nearest, cfg)
     excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
     inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
-    _, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
+    excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
     if cfg.nonnegative == "shift":
         lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
     else:
         lowest = jnp.zeros_like(nearest)
-    total = jnp.sum(_nonnegative(u, lowest, mask_b, cfg), axis=-1, keepdims=True)
-    return CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
+    positive = _nonnegative(u, lowest, mask_b, cfg)
+    total = jnp.sum(positive, axis=-1, keepdims=True)
+    norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
+    if values is None:
+        return norms, None
+
+    def weighted(code):
+        return jnp.sum(jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True)
+
+    safe_total = jnp.where(total > 0, total, 1.0)
+    # the zero-total fallback of code_from_normalisers: the excitatory code
+    dot = jnp.where(total > 0, weighted(positive) / safe_total, weighted(excite))
+    return norms, dot
 
 
 def _nonnegative(u, lowest, mask_b, cfg):

@@ -50,7 +50,7 @@ import jax.numpy as jnp
 from mpjax.motion.place_cells import (
     PlaceCellConfig,
     code_from_normalisers,
-    code_normalisers,
+    code_normalisers_and_dot,
 )
 from mpjax.pi.cells import CellParams, PIState, cell_update
 from mpjax.pi.surrogate import surrogate_grad
@@ -202,11 +202,9 @@ def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
     # widened inside the kernels: the arithmetic is float32 either way
     mask = _lead(place_mask, logits.ndim) > 0
     wide = jnp.where(mask, widen(logits), -jnp.inf)
-    norms = code_normalisers(position, centres, cfg, place_mask)
-    targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
+    norms, dot = code_normalisers_and_dot(position, centres, wide, cfg, place_mask)
     top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
     lse = top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
-    dot = jnp.sum(jnp.where(mask, targets * wide, 0.0), axis=-1, keepdims=True)
     loss = jnp.mean(lse - dot)
     return loss, (logits, lse, position, centres, place_mask, norms)
 

@@ -14,6 +14,7 @@ from mpjax.motion import (
     decoding_floor,
     encode,
     place_cell_centres,
+    place_cells,
     validate_place_cell_config,
 )
 
@@ -143,3 +144,32 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     assert np.all(np.isfinite(code))
     np.testing.assert_allclose(code.sum(-1), 1.0, rtol=1e-6)
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
+
+
+@pytest.mark.parametrize(
+    "n_place, nonnegative", [(400, "clip"), (400, "shift"), (4, "clip")]
+)
+def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative):
+    """``code_normalisers_and_dot`` (the fused loss's one-pass ``sum_i y_i z_i``)
+    equals the dot with the stored code: padded cells holding -inf included, and the
+    coarse lattice's zero-total fallback (4 cells) too."""
+    cfg = PlaceCellConfig(n_place=n_place, nonnegative=nonnegative)
+    centres = place_cell_centres(cfg)
+    pad = jnp.concatenate([centres, jnp.full((12, 2), 0.1)], axis=0)
+    mask = jnp.concatenate([jnp.ones(n_place), jnp.zeros(12)])
+    rng = np.random.default_rng(3)
+    position = jnp.asarray(rng.uniform(-0.6, 0.6, (3, 5, 2)), jnp.float32)
+    if n_place == 4:  # on the centres, where the clipped code is all zero
+        position = position.at[0, :4].set(centres)
+    values = jnp.asarray(rng.normal(size=(3, 5, n_place + 12)), jnp.float32)
+    values = values.at[..., n_place:].set(-jnp.inf)
+    norms, dot = jax.jit(place_cells.code_normalisers_and_dot, static_argnums=3)(
+        position, pad, values, cfg, mask
+    )
+    code = encode(position, pad, cfg, mask)
+    expect = jnp.sum(code[..., :n_place] * values[..., :n_place], -1, keepdims=True)
+    assert dot.shape == (3, 5, 1)
+    np.testing.assert_allclose(dot, expect, rtol=2e-5, atol=1e-6)
+    reference = place_cells.code_normalisers(position, pad, cfg, mask)
+    for got, want in zip(norms, reference, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-6)
