@@ -6,8 +6,9 @@
 Complements ``profile_pi.py`` (which lists kernels) by answering "what would the step
 cost without this part": every part runs ``--inner`` times inside one jitted
 ``lax.fori_loop`` (so the host dispatch is paid once), its inputs perturbed by the loop
-carry so XLA cannot hoist the work out of the loop. Parts, at the training sizes
-(``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells):
+carry so XLA cannot hoist the work out of the loop, and every output summed so it
+cannot drop any (each time includes one read of the part's outputs). Parts, at the
+training sizes (``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells):
 
 - ``sampler``: one batch of trajectories (:func:`mpjax.motion.sample_trajectories`).
 - ``targets``: the place code ``[B, T, n_p]`` of the positions (normalisers + code).
@@ -49,9 +50,10 @@ def _looped(part, inner):
                 inputs,
             )
             out = part(nudged)
+            # every output element is consumed: reading one element only would let
+            # XLA drop most of the work (a gradient matmul becomes one dot product)
             return carry + sum(
-                jnp.sum(leaf[(0,) * leaf.ndim]).astype(jnp.float32)
-                for leaf in jax.tree.leaves(out)
+                jnp.sum(leaf.astype(jnp.float32)) for leaf in jax.tree.leaves(out)
             )
 
         return jax.lax.fori_loop(0, inner, body, jnp.zeros((), jnp.float32))

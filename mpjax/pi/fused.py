@@ -23,7 +23,7 @@ keeps the same mathematics and changes only where the work happens:
         v_bar   = m (V_bar_{t+1} + carry_v + s_bar ds/dV)
         I_bar_t = (1 - tau_s) v_bar
         carry_v = tau_s v_bar,     carry_g = alpha g_bar + I_bar_t W_rec^T
-        thr_bar = -sum_{t, b} s_bar m spiking h(x) a(V)
+        thr_bar = -sum_{t, b} s_bar m spiking h(x) a(V)   (summed over t in the carry)
         alpha_bar = sum g_bar (g_t - s_{t+1}),   tau_bar = sum v_bar (V_t - I_t)
 
     The discrete flags (``spiking``, ``analog``, ``hidden_mask``) and the surrogate
@@ -121,19 +121,26 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
     w_rec_t = cell.w_rec.T
 
     def step(carry, inputs):
-        carry_v, carry_g = carry
+        carry_v, carry_g, thr_acc = carry
         v_bar_out, s_bar_out, g_bar_out, dv, dthr = inputs
         g_bar = g_bar_out + carry_g
         s_bar = s_bar_out + (1.0 - cell.alpha) * g_bar
         v_bar = cell.hidden_mask * (v_bar_out + carry_v + s_bar * dv)
         i_bar = (1.0 - cell.tau_s) * v_bar
-        new_carry = (cell.tau_s * v_bar, cell.alpha * g_bar + i_bar @ w_rec_t)
-        return new_carry, (i_bar, v_bar, g_bar, s_bar * dthr)
+        # the threshold gradient accumulates elementwise in the carry (fused into
+        # this step's kernel); summing a stacked [T, ..., n_h] output after the
+        # unrolled scan instead became one reduction kernel per time step on GPU
+        new_carry = (
+            cell.tau_s * v_bar,
+            cell.alpha * g_bar + i_bar @ w_rec_t,
+            thr_acc + s_bar * dthr,
+        )
+        return new_carry, (i_bar, v_bar, g_bar)
 
     zeros = jnp.zeros_like(latent0)
-    (_, latent0_bar), (drive_bar, v_bar, g_bar, thr_terms) = jax.lax.scan(
+    (_, latent0_bar, thr_acc), (drive_bar, v_bar, g_bar) = jax.lax.scan(
         step,
-        (zeros, zeros),
+        (zeros, zeros, zeros),
         (membrane_bar, spikes_bar, latent_bar, ds_dv, ds_dthr),
         reverse=True,
         unroll=unroll,
@@ -144,7 +151,7 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
     w_rec_bar = latent_prev.reshape(-1, n_h).T @ drive_bar.reshape(-1, n_h)
     cell_bar = CellParams(
         w_rec=w_rec_bar,
-        threshold=jnp.sum(thr_terms.reshape(-1, n_h), axis=0).reshape(
+        threshold=jnp.sum(thr_acc.reshape(-1, n_h), axis=0).reshape(
             cell.threshold.shape
         ),
         tau_s=jnp.sum(v_bar * (membrane_prev - drive)),
