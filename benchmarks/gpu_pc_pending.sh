@@ -14,7 +14,9 @@
 # OUT/pc_work_small.tgz. The log of each step is OUT/<step>.md. Re-running with the
 # same --out reuses the dataset and the PIs it already made.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-pip install --quiet --no-index --no-deps .whl/*.whl 2>&1 | tail -3 | tee "$out/install.md"
+# the image's `pip` belongs to another interpreter than `python3`
+python3 -m pip install --quiet --no-index --no-deps .whl/*.whl 2>&1 | grep -v "^WARNING: Running" \
+  | tail -3 | tee "$out/install.md"
 python3 -c "import mujoco, mujoco.mjx; print('mujoco', mujoco.__version__)" \
   | tee -a "$out/install.md"
 step pi_train 75 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
