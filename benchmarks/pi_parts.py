@@ -16,7 +16,11 @@ training sizes (``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells)
 - ``decoder``: ``latent @ W_dec`` forward + both backward matmuls.
 - ``recurrence``: the fused recurrent core, forward + backward.
 - ``adam``: one Adam update of the whole parameter tree.
-- ``step``: the whole training step (as :func:`mpjax.pi.train.train_chunk` runs it).
+- ``step``: the whole training step (:func:`mpjax.pi.train.update_on_batch`) on a fixed
+  batch; ``step, batch sampled inside``: the same with its batch drawn in the step.
+- ``train_chunk``: the real training program (:func:`mpjax.pi.train.make_train_chunk`
+  of ``--inner`` steps, state donated), per step. Its gap to ``step`` is the cost of
+  the training loop around the step (GPU run 7: 0.95 ms vs 0.73 ms in ``pi_train``).
 
 The parts' sum exceeding the step means XLA fuses across them; a part far above its
 memory/FLOP floor is the one to rewrite.
@@ -159,6 +163,12 @@ def main(argv=None) -> int:
         new, loss, _ = train.update_on_batch(inp["state"], hparams, cfg, inp["traj"])
         return new.params, loss
 
+    def p_step_sampled(inp):  # the batch drawn inside the step, as one sampler call
+        key = jax.random.fold_in(key_traj, inp["x"].astype(jnp.int32))
+        batch = sample_trajectories(key, traj_cfg, args.batch)
+        new, loss, _ = train.update_on_batch(inp["state"], hparams, cfg, batch)
+        return new.params, loss
+
     parts = {
         "sampler": (p_sampler, {"x": jnp.zeros(())}),
         "targets": (p_targets, {"position": position}),
@@ -176,6 +186,10 @@ def main(argv=None) -> int:
             {"grads": params, "opt": state.opt_state, "params": params},
         ),
         "step": (p_step, {"state": state, "traj": traj}),
+        "step, batch sampled inside": (
+            p_step_sampled,
+            {"state": state, "x": jnp.zeros(())},
+        ),
     }
     print(
         f"{jax.devices()[0].device_kind}: {args.variant}, hidden {args.hidden}, "
@@ -195,6 +209,20 @@ def main(argv=None) -> int:
             lambda f=fn, x=inputs: jax.block_until_ready(f(x)), args.repeats
         )
         rows[name] = (compile_s, 1e6 * seconds / args.inner)
+    # the real training program: train_chunk of --inner steps (state threaded and
+    # donated, batches drawn in blocks, metrics once per chunk), per step
+    chunk = train.make_train_chunk(cfg, traj_cfg, args.batch, args.inner)
+    carry = {"state": state}
+
+    def run_chunk():
+        carry["state"], metrics = chunk(carry["state"], key_traj, hparams)
+        jax.block_until_ready(metrics)
+
+    start = time.perf_counter()
+    run_chunk()
+    compile_s = time.perf_counter() - start
+    seconds = median_time(run_chunk, args.repeats)
+    rows["train_chunk (the training program)"] = (compile_s, 1e6 * seconds / args.inner)
     for name, (compile_s, us) in rows.items():
         share = us / rows["step"][1]
         print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * share:.0f} % |")
