@@ -10,22 +10,21 @@
 # their limit left are skipped and say so. Record the numbers with card and date in
 # benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-# issue 2: the PI step (fused f32 / bf16 logits / lane-padded cells / autodiff) beside
-# the PyTorch reference in the same run
-step pi_train 120 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --pad-place 128 --torch-compile --repeats 5
-# issue 2: each part of the step timed alone (what the step would cost without it)
-step pi_parts 75 python3 benchmarks/pi_parts.py
-# issue 2: name the big fusions (HLO dump) and their times
-step profile_pi 75 python3 benchmarks/profile_pi.py --top 60 --hlo "$out/pi_fused_hlo.txt"
-gzip -f "$out/pi_fused_hlo.txt" 2>/dev/null
-# issue 5: PC step vs PyTorch, float32 (chunked + profiled) and bfloat16
-step pc_train 110 python3 benchmarks/pc_train.py --profile 3 --repeats 10
-step pc_train_bf16 70 python3 benchmarks/pc_train.py --dtype bfloat16 --chunk 0
-# issue 6: sweep throughput, float32 and bf16 logits, and the projection of the study
-step pi_sweep 150 python3 benchmarks/pi_sweep.py --sizes 1,8,32,64 --unroll 20 \
+# issue 2: each part of the step timed alone, then the step inside the real training
+# program (train_chunk) in the same process: bisects the 0.73 vs 0.95 ms gap of run 7
+step pi_parts 110 python3 benchmarks/pi_parts.py --repeats 3
+# issue 2: the PI step (fused f32 / bf16 logits) beside the PyTorch reference
+step pi_train 90 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --repeats 5
+# issue 2: kernels of the real 200-step training chunk (sampler blocks and metrics
+# included), the slow ones named from the optimised HLO
+step profile_pi 90 python3 benchmarks/profile_pi.py --chunk 200 --chunks 2 --top 40 \
+  --hlo "$out/pi_chunk_hlo.txt"
+gzip -f "$out/pi_chunk_hlo.txt" 2>/dev/null
+# issue 6: the 64-config sweep (1/8/32 ran in run 5), float32 and bf16 logits
+step pi_sweep 120 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
   --repeats 3 --no-unshared
-step pi_sweep_bf16 70 python3 benchmarks/pi_sweep.py --sizes 32 --unroll 20 \
+step pi_sweep_bf16 90 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
   --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16
 # issue 6: as much of the PI study as the rest allows (one seed, 50k steps; training
 # stops at its time budget, then evaluation and reports take up to ~240 s more)
