@@ -211,18 +211,31 @@ def main(argv=None) -> int:
         rows[name] = (compile_s, 1e6 * seconds / args.inner)
     # the real training program: train_chunk of --inner steps (state threaded and
     # donated, batches drawn in blocks, metrics once per chunk), per step
+    # the same with the hparams folded in as constants (as the parts above have them),
+    # to see whether the gap is XLA simplifying masks and variant flags it can see
     chunk = train.make_train_chunk(cfg, traj_cfg, args.batch, args.inner)
-    carry = {"state": state}
+    chunk_const = jax.jit(
+        lambda st, key: train.train_chunk(
+            st, key, hparams, cfg, traj_cfg, args.batch, args.inner
+        ),
+        donate_argnums=(0,),
+    )
+    programs = {
+        "train_chunk (the training program)": lambda st: chunk(st, key_traj, hparams),
+        "train_chunk, hparams as constants": lambda st: chunk_const(st, key_traj),
+    }
+    for name, program in programs.items():
+        carry = {"state": jax.tree.map(jnp.copy, state)}
 
-    def run_chunk():
-        carry["state"], metrics = chunk(carry["state"], key_traj, hparams)
-        jax.block_until_ready(metrics)
+        def run_chunk(program=program, carry=carry):
+            carry["state"], metrics = program(carry["state"])
+            jax.block_until_ready(metrics)
 
-    start = time.perf_counter()
-    run_chunk()
-    compile_s = time.perf_counter() - start
-    seconds = median_time(run_chunk, args.repeats)
-    rows["train_chunk (the training program)"] = (compile_s, 1e6 * seconds / args.inner)
+        start = time.perf_counter()
+        run_chunk()
+        compile_s = time.perf_counter() - start
+        seconds = median_time(run_chunk, args.repeats)
+        rows[name] = (compile_s, 1e6 * seconds / args.inner)
     for name, (compile_s, us) in rows.items():
         share = us / rows["step"][1]
         print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * share:.0f} % |")
