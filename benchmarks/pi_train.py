@@ -9,9 +9,10 @@ place code, forward, backward, Adam) with donated state; compile time is measure
 ``block_until_ready``. The PyTorch reference (same model as the rate variant: linear
 encoder, ReLU ``nn.RNN`` without bias, linear decoder, CE to the place code +
 lambda ||W_rec||^2, Adam; trajectories and place codes generated on the same device with
-torch ops) runs in the same process. Prints a markdown table with the device, and a
-roofline estimate (matmul FLOPs and the bytes of the ``[B, T, n_p]`` elementwise
-passes).
+torch ops, timed both with its trajectory loop in the step and with trajectories drawn
+before timing) runs in the same process; ratios are against the fastest PyTorch row.
+Prints a markdown table with the device, and a roofline estimate (matmul FLOPs and
+the bytes of the ``[B, T, n_p]`` elementwise passes).
 """
 
 from __future__ import annotations
@@ -62,13 +63,27 @@ def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0, pad_place=0)
 
 
 def torch_reference(
-    n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device, compiled=False
+    n_hidden,
+    n_place,
+    batch,
+    n_steps,
+    repeats,
+    steps_per_repeat,
+    device,
+    compiled=False,
+    pregenerated=False,
 ):
     """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device.
 
     ``compiled``: wrap the model and the place code in ``torch.compile`` (default
     inductor backend; the trajectory loop stays eager). Its compile time is the excess
     of the warm-up steps over steady steps.
+
+    ``pregenerated``: the trajectories (a Python loop of T small steps, launch-bound
+    on a GPU) are drawn before timing, a pool of ``steps_per_repeat`` batches cycled
+    through, so the timed step is only place code + forward + backward + Adam: the
+    strongest baseline, as a PyTorch user with a data loader would run it (mpjax's
+    timed step still samples its own trajectories).
     """
     import torch
 
@@ -150,8 +165,17 @@ def torch_reference(
         place_code = torch.compile(place_code)
     opt = torch.optim.Adam(module.parameters(), lr=1e-4)
 
+    pool = [trajectories() for _ in range(steps_per_repeat)] if pregenerated else []
+    drawn = [0]
+
+    def batch_data():
+        if not pregenerated:
+            return trajectories()
+        drawn[0] += 1
+        return pool[drawn[0] % len(pool)]
+
     def step():
-        velocity, position = trajectories()
+        velocity, position = batch_data()
         codes = place_code(position)
         logits = net(velocity, codes[0])
         ce = -(codes[1:] * torch.log_softmax(logits, -1)).sum(-1).mean()
@@ -299,24 +323,28 @@ def main(argv=None) -> int:
             threads = f", {torch.get_num_threads()} thread(s)" if tdev == "cpu" else ""
             modes = ("eager", "torch.compile") if args.torch_compile else ("eager",)
             for mode in modes:
-                r = torch_reference(
-                    args.hidden,
-                    args.place_cells,
-                    args.batch,
-                    args.steps,
-                    args.repeats,
-                    max(5, args.chunk // 4),
-                    tdev,
-                    compiled=mode != "eager",
-                )
-                if mode == "eager":
-                    r["compile_s"] = float("nan")
-                name = f"PyTorch {torch.__version__} rate reference ({tdev}{threads}, "
-                rows.append((name + f"{mode})", r))
-                print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
-                # ratios against the FASTEST PyTorch reference of the run
-                if torch_row is None or r["steps_per_s"] > torch_row["steps_per_s"]:
-                    torch_row = r
+                for pregenerated in (False, True):
+                    r = torch_reference(
+                        args.hidden,
+                        args.place_cells,
+                        args.batch,
+                        args.steps,
+                        args.repeats,
+                        max(5, args.chunk // 4),
+                        tdev,
+                        compiled=mode != "eager",
+                        pregenerated=pregenerated,
+                    )
+                    if mode == "eager":
+                        r["compile_s"] = float("nan")
+                    data = ", trajectories pre-generated" if pregenerated else ""
+                    name = f"PyTorch {torch.__version__} rate reference ({tdev}"
+                    rows.append((name + f"{threads}, {mode}{data})", r))
+                    print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
+                    # ratios against the FASTEST PyTorch reference of the run
+                    fastest = torch_row["steps_per_s"] if torch_row else 0.0
+                    if r["steps_per_s"] > fastest:
+                        torch_row = r
     flops, bytes_ = roofline(args.hidden, args.place_cells, args.batch, args.steps)
     print(
         f"\nDevice: {device.device_kind} ({device.platform}), jax {jax.__version__}; "
