@@ -23,6 +23,7 @@ step pi_train 75 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
   --gradient fused --bf16 --repeats 5
 step fig5 $(($(left_s) - 25)) python3 experiments/fig5_constraints.py --robots 16 \
   --steps 1000 --epochs 10 --pi-steps 10000 --no-progress --out /tmp/pc_work/fig5 \
+  --sources none,brain-pi,rate-pi,velocity,oracle \
   --report /tmp/pc_reports/fig5_constraints
 tar czf "$out/pc_reports.tgz" -C /tmp pc_reports 2>/dev/null
 (cd /tmp && find pc_work \( -name '*.json' -o -name '*.csv' -o -name '*.md' \) \

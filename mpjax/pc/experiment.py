@@ -188,6 +188,8 @@ def ensure_pi(
     ]
     if smoke:
         argv.append("--smoke")
+    if not progress:
+        argv.append("--no-progress")
     if (path / "checkpoint.npz").is_file():
         argv.append("--resume")
     status = main(argv)
