@@ -14,8 +14,8 @@ source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # program (train_chunk) in the same process: bisects the 0.73 vs 0.95 ms gap of run 7
 step pi_parts 110 python3 benchmarks/pi_parts.py --repeats 3
 # issue 2: the PI step (fused f32 / bf16 logits) beside the PyTorch reference
-step pi_train 90 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --repeats 5
+step pi_train 110 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --online-loss --repeats 5
 # issue 2: kernels of the real 200-step training chunk (sampler blocks and metrics
 # included), the slow ones named from the optimised HLO
 step profile_pi 90 python3 benchmarks/profile_pi.py --chunk 200 --chunks 2 --top 40 \

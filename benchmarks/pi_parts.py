@@ -74,6 +74,12 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=200)
     parser.add_argument("--unroll", type=int, default=20)
     parser.add_argument("--decoder-dtype", default="float32")
+    parser.add_argument(
+        "--loss-reduction",
+        default="separate",
+        choices=("separate", "online"),
+        help="PIConfig.loss_reduction",
+    )
     parser.add_argument("--inner", type=int, default=50, help="runs per timed call")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
@@ -97,7 +103,9 @@ def main(argv=None) -> int:
         n_place=args.place_cells,
         unroll=args.unroll,
         decoder_dtype=args.decoder_dtype,
+        loss_reduction=args.loss_reduction,
     )
+    model.validate_config(cfg)
     traj_cfg = TrajectoryConfig(unroll=args.unroll)
     hparams = model.hparams_for_variant(args.variant, cfg)
     key_params, key_traj, key_logits, key_bar = jax.random.split(jax.random.key(0), 4)
@@ -137,6 +145,7 @@ def main(argv=None) -> int:
             hparams.centres,
             hparams.place_mask,
             place_cfg,
+            cfg.loss_reduction == "online",
         )
 
     def p_decoder(inp):

@@ -252,6 +252,11 @@ def main(argv=None) -> int:
         help="also time brain with the decoder padded to a multiple of this many "
         "place cells (the padding masked, as in sweeps)",
     )
+    parser.add_argument(
+        "--online-loss",
+        action="store_true",
+        help="also time brain with loss_reduction='online' (one variadic reduction)",
+    )
     parser.add_argument("--no-torch", action="store_true")
     parser.add_argument(
         "--torch-compile",
@@ -274,22 +279,28 @@ def main(argv=None) -> int:
     gradients = args.gradient.split(",")
     for variant in args.variants.split(","):
         brain = variant == "brain"
-        first = (unrolls[0], "float32", gradients[0], 0)
-        cases = [(u, "float32", gradients[0], 0) for u in (unrolls if brain else [])]
+        sep = "separate"
+        first = (unrolls[0], "float32", gradients[0], 0, sep)
+        cases = [
+            (u, "float32", gradients[0], 0, sep) for u in (unrolls if brain else [])
+        ]
         cases = cases or [first]
         if brain:
-            cases += [(unrolls[0], "float32", g, 0) for g in gradients[1:]]
+            cases += [(unrolls[0], "float32", g, 0, sep) for g in gradients[1:]]
         if brain and args.bf16:
-            cases.append((unrolls[0], "bfloat16", gradients[0], 0))
+            cases.append((unrolls[0], "bfloat16", gradients[0], 0, sep))
         if brain and args.pad_place:
-            cases.append(first[:3] + (args.pad_place,))
-        for unroll, dtype, gradient, pad_place in cases:
+            cases.append(first[:3] + (args.pad_place, sep))
+        if brain and args.online_loss:
+            cases.append(first[:4] + ("online",))
+        for unroll, dtype, gradient, pad_place, reduction in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,
                 n_place=args.place_cells,
                 unroll=unroll,
                 decoder_dtype=dtype,
                 gradient=gradient,
+                loss_reduction=reduction,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
             r = jax_case(
@@ -302,6 +313,7 @@ def main(argv=None) -> int:
                 pad_place=pad_place,
             )
             padded = f", cells padded to x{pad_place}" if pad_place else ""
+            padded += ", online loss reduction" if reduction == "online" else ""
             name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
             name += f"{padded})"
             rows.append((name, r))

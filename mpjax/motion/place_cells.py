@@ -178,28 +178,102 @@ def code_normalisers_and_dot(
     values: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
-) -> tuple[CodeNormalisers, jax.Array]:
-    """:func:`code_normalisers` and ``sum_i y_i values_i`` (``[..., 1]``, ``y`` the
-    code) from the same passes over the cells.
+    online: bool = False,
+) -> tuple[CodeNormalisers, jax.Array, jax.Array | None]:
+    """:func:`code_normalisers`, ``sum_i y_i values_i`` (``y`` the code) and, with
+    ``online``, ``logsumexp_i values_i`` (``[..., 1]`` each), from as few passes over
+    the cells as the dependencies allow.
 
     The dot product needs the code's L1 total, the last of the normalisers; written as
     ``sum_i max(u_i, 0) values_i / total`` it is a sibling of that last reduction, so
     no pass over ``[..., n_p]`` is added for it. Masked cells contribute 0 whatever
     ``values`` holds there (``-inf`` included).
 
+    ``online`` (the "clip" convention only; "shift" needs one more pass and ignores
+    it): the nearest distance, both Gaussian sums and the log-sum-exp of ``values``
+    come from ONE variadic reduction whose combiner rescales running sums to the
+    running minimum / maximum (the online-softmax recurrence), then one more pass
+    gives the total and the dot: two passes over the cells instead of the four of
+    separate reductions (nearest, sums, total and dot; max and sum-exp of
+    ``values``). Same values up to rounding. The third result is ``None`` without
+    ``online`` (the caller computes its own log-sum-exp).
+
     Args:
         position: ``[..., 2]``; centres ``[n_p, 2]``; values ``[..., n_p]``.
     """
-    return _normalisers_and_dot(position, centres, cfg, mask, values)
+    online = online and cfg.nonnegative == "clip"
+    return _normalisers_and_dot(position, centres, cfg, mask, values, online)
 
 
-def _normalisers_and_dot(position, centres, cfg, mask, values):
+def _online_sums(d2, mask_b, values, cfg):
+    """One variadic reduction over the cells: ``(nearest, excite_sum, inhibit_sum,
+    values_max, values_sumexp)``, each ``[..., 1]``.
+
+    Each cell enters as ``(d2, 1, 1, value, 1)`` (masked: ``(inf, 0, 0, -inf, 0)``);
+    two partial results combine by rescaling each one's sums from its own minimum
+    distance (maximum value) to the joint one. ``where(x == joint, 1, exp(...))``
+    keeps ``inf - inf`` out of the arithmetic when both sides are empty.
+    """
+    inv_excite, inv_inhibit = 1 / (2 * cfg.sigma1**2), 1 / (2 * cfg.sigma2**2)
+    power = _width_power(cfg)
+
+    def combine(a, b):
+        (n_a, e_a, i_a, m_a, s_a), (n_b, e_b, i_b, m_b, s_b) = a, b
+        nearest = jnp.minimum(n_a, n_b)
+        top = jnp.maximum(m_a, m_b)
+
+        def factors(n_x):
+            inhibit = jnp.where(
+                n_x == nearest, 1.0, jnp.exp(-(n_x - nearest) * inv_inhibit)
+            )
+            if power:
+                return jax.lax.integer_pow(inhibit, power), inhibit
+            excite = jnp.where(
+                n_x == nearest, 1.0, jnp.exp(-(n_x - nearest) * inv_excite)
+            )
+            return excite, inhibit
+
+        def scale(m_x):
+            return jnp.where(m_x == top, 1.0, jnp.exp(m_x - top))
+
+        (fe_a, fi_a), (fe_b, fi_b) = factors(n_a), factors(n_b)
+        return (
+            nearest,
+            e_a * fe_a + e_b * fe_b,
+            i_a * fi_a + i_b * fi_b,
+            top,
+            s_a * scale(m_a) + s_b * scale(m_b),
+        )
+
+    real = jnp.broadcast_to(mask_b, d2.shape).astype(d2.dtype)
+    operands = (
+        jnp.where(mask_b, d2, jnp.inf),
+        real,
+        real,
+        jnp.where(mask_b, values.astype(d2.dtype), -jnp.inf),
+        real,
+    )
+    init = (jnp.inf, 0.0, 0.0, -jnp.inf, 0.0)
+    init = tuple(jnp.asarray(v, d2.dtype) for v in init)
+    sums = jax.lax.reduce(operands, init, combine, (d2.ndim - 1,))
+    return tuple(x[..., None] for x in sums)
+
+
+def _normalisers_and_dot(position, centres, cfg, mask, values, online=False):
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
-    nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
-    excite, inhibit = _gaussians(d2, nearest, cfg)
-    excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
-    inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
+    lse = None
+    if online:
+        nearest, excite_sum, inhibit_sum, top, sumexp = _online_sums(
+            d2, mask_b, values, cfg
+        )
+        lse = top + jnp.log(sumexp)
+        excite, inhibit = _gaussians(d2, nearest, cfg)
+    else:
+        nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
+        excite, inhibit = _gaussians(d2, nearest, cfg)
+        excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
+        inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
     excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
     if cfg.nonnegative == "shift":
         lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
@@ -209,7 +283,7 @@ def _normalisers_and_dot(position, centres, cfg, mask, values):
     total = jnp.sum(positive, axis=-1, keepdims=True)
     norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
     if values is None:
-        return norms, None
+        return norms, None, None
 
     def weighted(code):
         return jnp.sum(jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True)
@@ -217,7 +291,7 @@ def _normalisers_and_dot(position, centres, cfg, mask, values):
     safe_total = jnp.where(total > 0, total, 1.0)
     # the zero-total fallback of code_from_normalisers: the excitatory code
     dot = jnp.where(total > 0, weighted(positive) / safe_total, weighted(excite))
-    return norms, dot
+    return norms, dot, lse
 
 
 def _nonnegative(u, lowest, mask_b, cfg):

@@ -177,13 +177,14 @@ def widen(logits: jax.Array) -> jax.Array:
     return logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
 def place_cross_entropy(
     logits: jax.Array,
     position: jax.Array,
     centres: jax.Array,
     place_mask: jax.Array,
     cfg: PlaceCellConfig,
+    online: bool = False,
 ) -> jax.Array:
     """Mean cross-entropy of ``logits`` to the place code of ``position``.
 
@@ -197,26 +198,32 @@ def place_cross_entropy(
         centres: ``[n_p, 2]``.
         place_mask: ``[n_p]`` 0/1.
         cfg: place-cell config (static).
+        online: the forward's row reductions as one online variadic reduction plus
+            one pass (:func:`~mpjax.motion.place_cells.code_normalisers_and_dot`)
+            instead of separate reductions (static).
 
     Returns:
         ``[]`` the mean over the leading axes.
     """
-    return _cross_entropy_fwd(logits, position, centres, place_mask, cfg)[0]
+    return _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online)[0]
 
 
-def _cross_entropy_fwd(logits, position, centres, place_mask, cfg):
+def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online=False):
     # bf16 logits (decoder_dtype "bfloat16") are read as they are stored and
     # widened inside the kernels: the arithmetic is float32 either way
     mask = _lead(place_mask, logits.ndim) > 0
     wide = jnp.where(mask, widen(logits), -jnp.inf)
-    norms, dot = code_normalisers_and_dot(position, centres, wide, cfg, place_mask)
-    top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
-    lse = top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
+    norms, dot, lse = code_normalisers_and_dot(
+        position, centres, wide, cfg, place_mask, online
+    )
+    if lse is None:
+        top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
+        lse = top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
     loss = jnp.mean(lse - dot)
     return loss, (logits, lse, position, centres, place_mask, norms)
 
 
-def _cross_entropy_bwd(cfg, residuals, loss_bar):
+def _cross_entropy_bwd(cfg, online, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])

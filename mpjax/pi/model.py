@@ -29,6 +29,7 @@ from mpjax.pi.surrogate import SURROGATES
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
 GRADIENTS = ("fused", "autodiff")
+LOSS_REDUCTIONS = ("separate", "online")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +60,12 @@ class PIConfig:
             cross-entropy with the hand-written VJPs of :mod:`mpjax.pi.fused` (same
             values, far fewer GPU kernels); "autodiff" lets JAX differentiate the
             plain scan (the reference the fused path is tested against).
+        loss_reduction: how the fused cross-entropy reduces over the place cells:
+            "separate" (default: a reduction per normaliser and for the
+            log-sum-exp, fused as XLA decides) or "online" (one variadic
+            online-softmax-style reduction plus one pass; fewer passes over the
+            ``[B, T, n_p]`` logits, same values up to rounding). Only with
+            ``gradient = "fused"`` and the "clip" code.
     """
 
     n_hidden: int = 256
@@ -76,6 +83,7 @@ class PIConfig:
     decoder_scale: float = 1.0
     decoder_dtype: str = "float32"
     gradient: str = "fused"
+    loss_reduction: str = "separate"
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -191,6 +199,11 @@ def validate_config(cfg: PIConfig) -> None:
     require(
         cfg.gradient in GRADIENTS,
         f"gradient must be one of {', '.join(GRADIENTS)}, got {cfg.gradient!r}",
+    )
+    require(
+        cfg.loss_reduction in LOSS_REDUCTIONS,
+        f"loss_reduction must be one of {', '.join(LOSS_REDUCTIONS)}, "
+        f"got {cfg.loss_reduction!r}",
     )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(

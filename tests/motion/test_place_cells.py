@@ -146,13 +146,15 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
 
 
+@pytest.mark.parametrize("online", [False, True])
 @pytest.mark.parametrize(
     "n_place, nonnegative", [(400, "clip"), (400, "shift"), (4, "clip")]
 )
-def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative):
+def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, online):
     """``code_normalisers_and_dot`` (the fused loss's one-pass ``sum_i y_i z_i``)
     equals the dot with the stored code: padded cells holding -inf included, and the
-    coarse lattice's zero-total fallback (4 cells) too."""
+    coarse lattice's zero-total fallback (4 cells) too; with ``online`` (one
+    variadic reduction) also the normalisers and the log-sum-exp."""
     cfg = PlaceCellConfig(n_place=n_place, nonnegative=nonnegative)
     centres = place_cell_centres(cfg)
     pad = jnp.concatenate([centres, jnp.full((12, 2), 0.1)], axis=0)
@@ -163,13 +165,52 @@ def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative):
         position = position.at[0, :4].set(centres)
     values = jnp.asarray(rng.normal(size=(3, 5, n_place + 12)), jnp.float32)
     values = values.at[..., n_place:].set(-jnp.inf)
-    norms, dot = jax.jit(place_cells.code_normalisers_and_dot, static_argnums=3)(
-        position, pad, values, cfg, mask
-    )
+    norms, dot, lse = jax.jit(
+        place_cells.code_normalisers_and_dot, static_argnums=(3, 5)
+    )(position, pad, values, cfg, mask, online)
     code = encode(position, pad, cfg, mask)
     expect = jnp.sum(code[..., :n_place] * values[..., :n_place], -1, keepdims=True)
     assert dot.shape == (3, 5, 1)
     np.testing.assert_allclose(dot, expect, rtol=2e-5, atol=1e-6)
     reference = place_cells.code_normalisers(position, pad, cfg, mask)
     for got, want in zip(norms, reference, strict=True):
-        np.testing.assert_allclose(got, want, rtol=1e-6)
+        np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-12)
+    if online and nonnegative == "clip":
+        want = jax.nn.logsumexp(values[..., :n_place], axis=-1, keepdims=True)
+        np.testing.assert_allclose(lse, want, rtol=1e-6)
+    else:  # "shift" has no online form; the caller computes its own log-sum-exp
+        assert lse is None
+
+
+def test_online_sums_match_float64_with_empty_and_far_cells():
+    """The online combiner against float64 NumPy: a far padded lattice, rows whose
+    real cells are all very far (the running minimum moves a lot), and no NaN from
+    ``inf - inf`` when a partial result is empty."""
+    with jax.enable_x64(True):
+        cfg = PlaceCellConfig(n_place=400)
+        centres = np.asarray(place_cell_centres(cfg), np.float64)
+        pad = np.concatenate([centres, np.full((50, 2), 40.0)])
+        mask = np.concatenate([np.ones(400), np.zeros(50)])
+        rng = np.random.default_rng(5)
+        position = rng.uniform(-0.6, 0.6, (7, 2))
+        position[0] = (3.0, -2.5)  # outside the arena: every Gaussian is tiny
+        values = rng.normal(size=(7, 450)) * 30
+        mask_b = mask[None] > 0
+        d2 = ((position[:, None] - pad[None]) ** 2).sum(-1)
+        got = place_cells._online_sums(
+            jnp.asarray(d2), jnp.asarray(mask_b), jnp.asarray(values), cfg
+        )
+        nearest = np.where(mask_b, d2, np.inf).min(-1, keepdims=True)
+        shifted = np.where(mask_b, d2 - nearest, np.inf)
+        want = (
+            nearest,
+            np.exp(-shifted / (2 * cfg.sigma1**2)).sum(-1, keepdims=True),
+            np.exp(-shifted / (2 * cfg.sigma2**2)).sum(-1, keepdims=True),
+            np.where(mask_b, values, -np.inf).max(-1, keepdims=True),
+        )
+        for g, w in zip(got[:4], want, strict=True):
+            np.testing.assert_allclose(np.asarray(g), w, rtol=1e-12)
+        top = want[3]
+        sumexp = np.where(mask_b, np.exp(values - top), 0).sum(-1, keepdims=True)
+        np.testing.assert_allclose(np.asarray(got[4]), sumexp, rtol=1e-12)
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in got)

@@ -78,6 +78,11 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_f, (grads_f, hgrads_f) = grads(FUSED)
         value_a, (grads_a, hgrads_a) = grads(AUTODIFF)
         np.testing.assert_allclose(value_f, value_a, rtol=1e-12)
+        # the online (one variadic reduction) loss, vmapped over the same configs
+        online = dataclasses.replace(FUSED, loss_reduction="online")
+        value_o, (grads_o, _) = grads(online)
+        np.testing.assert_allclose(value_o, value_a, rtol=1e-12)
+        _close(grads_o, grads_a)
         for i, (variant, padded) in enumerate(CASES):
             case = f"{variant} {'padded' if padded else 'dense'}"
             pick = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
@@ -119,8 +124,9 @@ def test_all_outputs_get_the_right_cotangents(variant):
         _close(jax.grad(loss)(params, FUSED, False), ref)
 
 
+@pytest.mark.parametrize("online", [False, True])
 @pytest.mark.parametrize("nonnegative", ["clip", "shift"])
-def test_place_cross_entropy_matches_materialised_targets(nonnegative):
+def test_place_cross_entropy_matches_materialised_targets(nonnegative, online):
     with jax.enable_x64(True):
         cfg = PlaceCellConfig(n_place=36, nonnegative=nonnegative)
         centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
@@ -134,7 +140,7 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative):
             return train.cross_entropy(z, encode(position, centres, cfg, mask), mask)
 
         def fast(z):
-            return fused.place_cross_entropy(z, position, centres, mask, cfg)
+            return fused.place_cross_entropy(z, position, centres, mask, cfg, online)
 
         np.testing.assert_allclose(fast(logits), reference(logits), rtol=1e-12)
         g_fast, g_ref = jax.grad(fast)(logits), jax.grad(reference)(logits)
