@@ -35,6 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _pi_step import add_step_arguments, step_setup  # noqa: E402
 from _timing import median_time  # noqa: E402
 
 
@@ -67,47 +68,24 @@ def _looped(part, inner):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--smoke", action="store_true", help="tiny CPU sizes")
-    parser.add_argument("--variant", default="brain")
-    parser.add_argument("--hidden", type=int, default=256)
-    parser.add_argument("--place-cells", type=int, default=3600)
-    parser.add_argument("--batch", type=int, default=200)
-    parser.add_argument("--unroll", type=int, default=20)
-    parser.add_argument("--decoder-dtype", default="float32")
-    parser.add_argument(
-        "--loss-reduction",
-        default="separate",
-        choices=("separate", "online"),
-        help="PIConfig.loss_reduction",
-    )
+    add_step_arguments(parser)
     parser.add_argument("--inner", type=int, default=50, help="runs per timed call")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     if args.smoke:
-        args.hidden, args.place_cells, args.batch, args.inner = 32, 144, 16, 3
-        args.repeats = 2
-    for name in ("hidden", "place_cells", "batch", "inner", "repeats"):
+        args.inner, args.repeats = 3, 2
+    for name in ("inner", "repeats"):
         if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+            parser.error(f"--{name} must be >= 1")
+    cfg, traj_cfg, hparams = step_setup(parser, args)
 
     import jax
     import jax.numpy as jnp
 
     from mpjax import optim
-    from mpjax.motion import TrajectoryConfig, sample_trajectories
+    from mpjax.motion import sample_trajectories
     from mpjax.pi import fused, model, train
-    from mpjax.pi.model import PIConfig
 
-    cfg = PIConfig(
-        n_hidden=args.hidden,
-        n_place=args.place_cells,
-        unroll=args.unroll,
-        decoder_dtype=args.decoder_dtype,
-        loss_reduction=args.loss_reduction,
-    )
-    model.validate_config(cfg)
-    traj_cfg = TrajectoryConfig(unroll=args.unroll)
-    hparams = model.hparams_for_variant(args.variant, cfg)
     key_params, key_traj, key_logits, key_bar = jax.random.split(jax.random.key(0), 4)
     state = train.init_train_state(key_params, cfg, hparams)
     params = state.params

@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from _pi_step import add_step_arguments, step_setup
 from _profile import annotate_kernels, profile_steps, ranked_kernels
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -24,37 +25,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--smoke", action="store_true", help="tiny CPU sizes")
-    parser.add_argument("--variant", default="brain")
-    parser.add_argument("--hidden", type=int, default=256)
-    parser.add_argument("--place-cells", type=int, default=3600)
-    parser.add_argument("--batch", type=int, default=200)
-    parser.add_argument("--unroll", type=int, default=20)
-    parser.add_argument("--gradient", default="fused", help="fused or autodiff")
-    parser.add_argument("--decoder-dtype", default="float32")
+    add_step_arguments(parser)
     parser.add_argument("--chunk", type=int, default=20)
     parser.add_argument("--chunks", type=int, default=3)
     parser.add_argument("--top", type=int, default=15)
     parser.add_argument("--hlo", help="also write the optimised HLO text to this file")
     args = parser.parse_args(argv)
-    if args.smoke:
-        args.hidden, args.place_cells, args.batch = 32, 144, 32
+    cfg, traj_cfg, hparams = step_setup(parser, args)
 
     import jax
 
-    from mpjax.motion import TrajectoryConfig
-    from mpjax.pi import model, train
-    from mpjax.pi.model import PIConfig
+    from mpjax.pi import train
 
-    cfg = PIConfig(
-        n_hidden=args.hidden,
-        n_place=args.place_cells,
-        unroll=args.unroll,
-        gradient=args.gradient,
-        decoder_dtype=args.decoder_dtype,
-    )
-    traj_cfg = TrajectoryConfig(unroll=args.unroll)
-    hparams = model.hparams_for_variant(args.variant, cfg)
     state = train.init_train_state(jax.random.key(0), cfg, hparams)
     chunk = train.make_train_chunk(cfg, traj_cfg, args.batch, args.chunk)
     key = jax.random.key(1)
