@@ -10,11 +10,14 @@ keeps the same mathematics and changes only where the work happens:
 :func:`recurrence`
     The recurrent core on a whole batch, time-major, with a ``custom_vjp``. Its
     backward scan carries only the state cotangents (one ``[B, n_h] x [n_h, n_h]``
-    matmul and one elementwise pass per step); the parameter gradients are computed
-    once after the loop from the stacked per-step values (``dW_rec = sum_t g_t^T dI_t``
-    is ONE matmul over ``B * T`` rows). With the notation of :mod:`mpjax.pi.cells`
-    (mask ``m``, ``x = V_{t+1} - thr``, surrogate ``h(x)``, amplitude ``a(V)``), going
-    backward from the output cotangents ``G_bar, S_bar, V_bar``:
+    matmul and one elementwise pass per step, stacking only ``I_bar``); ``dW_rec =
+    sum_t g_t^T dI_t`` is ONE matmul over ``B * T`` rows after the loop, and the
+    threshold, ``alpha`` and ``tau_s`` gradients accumulate elementwise in the carry,
+    summed once after it. The forward stacks only ``(V, s, g)``; the backward rebuilds
+    the drives ``I_t`` with one batched matmul. With the notation of
+    :mod:`mpjax.pi.cells` (mask ``m``, ``x = V_{t+1} - thr``, surrogate ``h(x)``,
+    amplitude ``a(V)``), going backward from the output cotangents ``G_bar, S_bar,
+    V_bar``:
 
         g_bar   = G_bar_{t+1} + carry_g
         s_bar   = S_bar_{t+1} + (1 - alpha) g_bar
@@ -23,7 +26,7 @@ keeps the same mathematics and changes only where the work happens:
         v_bar   = m (V_bar_{t+1} + carry_v + s_bar ds/dV)
         I_bar_t = (1 - tau_s) v_bar
         carry_v = tau_s v_bar,     carry_g = alpha g_bar + I_bar_t W_rec^T
-        thr_bar = -sum_{t, b} s_bar m spiking h(x) a(V)   (summed over t in the carry)
+        thr_bar = -sum_{t, b} s_bar m spiking h(x) a(V)
         alpha_bar = sum g_bar (g_t - s_{t+1}),   tau_bar = sum v_bar (V_t - I_t)
 
     The discrete flags (``spiking``, ``analog``, ``hidden_mask``) and the surrogate
@@ -57,13 +60,17 @@ from mpjax.pi.surrogate import surrogate_grad
 
 
 def _forward(cell: CellParams, drive_in, latent0, surrogate, unroll):
-    """Forward scan: ``(membrane, spikes, latent, drive)`` each ``[T, ..., n_h]``."""
+    """Forward scan: ``(membrane, spikes, latent)`` each ``[T, ..., n_h]``.
+
+    The full drive ``I_t`` is not stacked: with the cell update as its only consumer,
+    XLA can fuse the matmul's epilogue (its split-K sum and ``+ W_in v_t``) into the
+    cell-update kernel. The backward pass rebuilds ``I_t`` with one batched matmul.
+    """
     state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
 
     def step(state, drive_in_t):
         drive = drive_in_t + state.latent @ cell.w_rec
-        new, (membrane, spikes, latent) = cell_update(state, drive, cell, surrogate)
-        return new, (membrane, spikes, latent, drive)
+        return cell_update(state, drive, cell, surrogate)
 
     _, outs = jax.lax.scan(step, state0, drive_in, unroll=unroll)
     return outs
@@ -92,21 +99,25 @@ def recurrence(
     Returns:
         ``(membrane, spikes, latent)``, each ``[T, ..., n_h]`` (steps 2..T+1).
     """
-    membrane, spikes, latent, _ = _forward(cell, drive_in, latent0, surrogate, unroll)
-    return membrane, spikes, latent
+    return _forward(cell, drive_in, latent0, surrogate, unroll)
 
 
 def _recurrence_fwd(cell, drive_in, latent0, surrogate, unroll):
-    membrane, spikes, latent, drive = _forward(
-        cell, drive_in, latent0, surrogate, unroll
-    )
-    residuals = (cell, latent0, membrane, spikes, latent, drive)
+    membrane, spikes, latent = _forward(cell, drive_in, latent0, surrogate, unroll)
+    residuals = (cell, drive_in, latent0, membrane, spikes, latent)
     return (membrane, spikes, latent), residuals
 
 
 def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
-    cell, latent0, membrane, spikes, latent, drive = residuals
+    cell, drive_in, latent0, membrane, spikes, latent = residuals
     membrane_bar, spikes_bar, latent_bar = cotangents
+    n_h = latent0.shape[-1]
+    latent_prev = jnp.concatenate([latent0[None], latent[:-1]], axis=0)
+    membrane_prev = jnp.concatenate([jnp.zeros_like(latent0)[None], membrane[:-1]])
+    # I_t rebuilt for all steps at once (one [T B, n_h] x [n_h, n_h] matmul)
+    drive = drive_in + (latent_prev.reshape(-1, n_h) @ cell.w_rec).reshape(
+        latent_prev.shape
+    )
     mask = cell.hidden_mask[None]  # [1, ..., n_h] against the [T, ..., n_h] stacks
     x = membrane - cell.threshold[None]
     fired = (x >= 0).astype(membrane.dtype)
@@ -121,41 +132,49 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
     w_rec_t = cell.w_rec.T
 
     def step(carry, inputs):
-        carry_v, carry_g, thr_acc = carry
-        v_bar_out, s_bar_out, g_bar_out, dv, dthr = inputs
+        carry_v, carry_g, thr_acc, tau_acc, alpha_acc = carry
+        v_bar_out, s_bar_out, g_bar_out, dv, dthr, dtau, dalpha = inputs
         g_bar = g_bar_out + carry_g
         s_bar = s_bar_out + (1.0 - cell.alpha) * g_bar
         v_bar = cell.hidden_mask * (v_bar_out + carry_v + s_bar * dv)
         i_bar = (1.0 - cell.tau_s) * v_bar
-        # the threshold gradient accumulates elementwise in the carry (fused into
-        # this step's kernel); summing a stacked [T, ..., n_h] output after the
-        # unrolled scan instead became one reduction kernel per time step on GPU
+        # the scalar and per-unit parameter gradients accumulate elementwise in the
+        # carry (fused into this step's kernel), so the scan stacks one output only;
+        # summing stacked [T, ..., n_h] outputs after the unrolled scan instead
+        # became one reduction kernel per time step on GPU
         new_carry = (
             cell.tau_s * v_bar,
             cell.alpha * g_bar + i_bar @ w_rec_t,
             thr_acc + s_bar * dthr,
+            tau_acc + v_bar * dtau,
+            alpha_acc + g_bar * dalpha,
         )
-        return new_carry, (i_bar, v_bar, g_bar)
+        return new_carry, i_bar
 
     zeros = jnp.zeros_like(latent0)
-    (_, latent0_bar, thr_acc), (drive_bar, v_bar, g_bar) = jax.lax.scan(
+    (_, latent0_bar, thr_acc, tau_acc, alpha_acc), drive_bar = jax.lax.scan(
         step,
-        (zeros, zeros, zeros),
-        (membrane_bar, spikes_bar, latent_bar, ds_dv, ds_dthr),
+        (zeros,) * 5,
+        (
+            membrane_bar,
+            spikes_bar,
+            latent_bar,
+            ds_dv,
+            ds_dthr,
+            membrane_prev - drive,
+            latent_prev - spikes,
+        ),
         reverse=True,
         unroll=unroll,
     )
-    latent_prev = jnp.concatenate([latent0[None], latent[:-1]], axis=0)
-    membrane_prev = jnp.concatenate([jnp.zeros_like(latent0)[None], membrane[:-1]])
-    n_h = latent0.shape[-1]
     w_rec_bar = latent_prev.reshape(-1, n_h).T @ drive_bar.reshape(-1, n_h)
     cell_bar = CellParams(
         w_rec=w_rec_bar,
         threshold=jnp.sum(thr_acc.reshape(-1, n_h), axis=0).reshape(
             cell.threshold.shape
         ),
-        tau_s=jnp.sum(v_bar * (membrane_prev - drive)),
-        alpha=jnp.sum(g_bar * (latent_prev - spikes)),
+        tau_s=jnp.sum(tau_acc),
+        alpha=jnp.sum(alpha_acc),
         spiking=jnp.zeros_like(cell.spiking),
         analog=jnp.zeros_like(cell.analog),
         slope=jnp.zeros_like(cell.slope),
