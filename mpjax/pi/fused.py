@@ -227,11 +227,16 @@ def place_cross_entropy(
     return _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online)[0]
 
 
-def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online=False):
-    # bf16 logits (decoder_dtype "bfloat16") are read as they are stored and
-    # widened inside the kernels: the arithmetic is float32 either way
+def _masked_wide(logits, place_mask):
+    """``(mask, wide)``: the real-cell mask against ``logits`` and the logits widened
+    to float32 (bf16 logits are read as stored and widened inside the kernels) with
+    ``-inf`` on padded cells, whatever they held."""
     mask = _lead(place_mask, logits.ndim) > 0
-    wide = jnp.where(mask, widen(logits), -jnp.inf)
+    return mask, jnp.where(mask, widen(logits), -jnp.inf)
+
+
+def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online=False):
+    _, wide = _masked_wide(logits, place_mask)
     norms, dot, lse = code_normalisers_and_dot(
         position, centres, wide, cfg, place_mask, online
     )
@@ -246,8 +251,7 @@ def _cross_entropy_bwd(cfg, online, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])
-    mask = _lead(place_mask, logits.ndim) > 0
-    wide = jnp.where(mask, widen(logits), -jnp.inf)
+    mask, wide = _masked_wide(logits, place_mask)
     logits_bar = scale * (jnp.exp(wide - lse) - targets)
     logits_bar = jnp.where(mask, logits_bar, 0.0).astype(logits.dtype)
     return (
