@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The predictive-coding experiments owed by issue 5, sized for one short GPU lease.
+# The predictive-coding figure runs (Fig. 5 first), sized for one short GPU lease.
 #
 #   run(command="bash benchmarks/gpu_pc_pending.sh $OUT [SECONDS]", carry=[".whl"])
 #

@@ -101,17 +101,16 @@ def main(argv=None) -> int:
     latent0 = model.initial_latent(params, hparams, start_code)
     outputs = model.apply(params, hparams, cfg, traj.velocity, start_code)
     latent = outputs.latent[:, 1:]
-    cell = model.cell_params(params, hparams)
-    cell = cell._replace(
-        threshold=cell.threshold[None], hidden_mask=cell.hidden_mask[None]
-    )
-    drive_in = jnp.moveaxis(traj.velocity @ params["recurrent"]["w_in"], 1, 0)
+    cell, drive_in = model.core_inputs(params, hparams, traj.velocity, latent0)
     cot = [jax.random.normal(k, drive_in.shape) for k in jax.random.split(key_bar, 3)]
     opt = train.make_optimizer(hparams)
 
-    def p_sampler(inp):  # the key depends on the loop carry: not hoisted
+    def sample(inp):  # the key depends on the loop carry: not hoisted
         key = jax.random.fold_in(key_traj, inp["x"].astype(jnp.int32))
-        return sample_trajectories(key, traj_cfg, args.batch).position
+        return sample_trajectories(key, traj_cfg, args.batch)
+
+    def p_sampler(inp):
+        return sample(inp).position
 
     def p_targets(inp):
         return train.batch_targets(hparams, cfg, inp["position"])
@@ -151,9 +150,7 @@ def main(argv=None) -> int:
         return new.params, loss
 
     def p_step_sampled(inp):  # the batch drawn inside the step, as one sampler call
-        key = jax.random.fold_in(key_traj, inp["x"].astype(jnp.int32))
-        batch = sample_trajectories(key, traj_cfg, args.batch)
-        new, loss, _ = train.update_on_batch(inp["state"], hparams, cfg, batch)
+        new, loss, _ = train.update_on_batch(inp["state"], hparams, cfg, sample(inp))
         return new.params, loss
 
     parts = {
@@ -186,20 +183,14 @@ def main(argv=None) -> int:
     )
     print("| part | compile (s) | us / run | share of step |")
     print("|---|---:|---:|---:|")
-    rows = {}
+    runs = {}  # name -> a blocking call of --inner training steps (or part runs)
     for name, (part, inputs) in parts.items():
         fn = _looped(part, args.inner)
-        start = time.perf_counter()
-        jax.block_until_ready(fn(inputs))
-        compile_s = time.perf_counter() - start
-        seconds = median_time(
-            lambda f=fn, x=inputs: jax.block_until_ready(f(x)), args.repeats
-        )
-        rows[name] = (compile_s, 1e6 * seconds / args.inner)
+        runs[name] = lambda f=fn, x=inputs: jax.block_until_ready(f(x))
     # the real training program: train_chunk of --inner steps (state threaded and
-    # donated, batches drawn in blocks, metrics once per chunk), per step
-    # the same with the hparams folded in as constants (as the parts above have them),
-    # to see whether the gap is XLA simplifying masks and variant flags it can see
+    # donated, batches drawn in blocks, metrics once per chunk); and the same with the
+    # hparams folded in as constants (as the parts above have them), to see whether
+    # the gap is XLA simplifying masks and variant flags it can see
     chunk = train.make_train_chunk(cfg, traj_cfg, args.batch, args.inner)
     chunk_const = jax.jit(
         lambda st, key: train.train_chunk(
@@ -218,11 +209,13 @@ def main(argv=None) -> int:
             carry["state"], metrics = program(carry["state"])
             jax.block_until_ready(metrics)
 
+        runs[name] = run_chunk
+    rows = {}
+    for name, run in runs.items():  # the first call compiles; then the median
         start = time.perf_counter()
-        run_chunk()
+        run()
         compile_s = time.perf_counter() - start
-        seconds = median_time(run_chunk, args.repeats)
-        rows[name] = (compile_s, 1e6 * seconds / args.inner)
+        rows[name] = (compile_s, 1e6 * median_time(run, args.repeats) / args.inner)
     for name, (compile_s, us) in rows.items():
         share = us / rows["step"][1]
         print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * share:.0f} % |")

@@ -18,13 +18,25 @@ the bytes of the ``[B, T, n_p]`` elementwise passes).
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import statistics
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+class Case(NamedTuple):
+    """One timed mpjax configuration of the brain (or other) variant."""
+
+    unroll: int
+    dtype: str  # decoder dtype
+    gradient: str
+    pad_place: int = 0  # pad the decoder to a multiple of this many cells (0: no)
+    reduction: str = "separate"  # PIConfig.loss_reduction
 
 
 def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0, pad_place=0):
@@ -165,14 +177,12 @@ def torch_reference(
         place_code = torch.compile(place_code)
     opt = torch.optim.Adam(module.parameters(), lr=1e-4)
 
-    pool = [trajectories() for _ in range(steps_per_repeat)] if pregenerated else []
-    drawn = [0]
-
-    def batch_data():
-        if not pregenerated:
-            return trajectories()
-        drawn[0] += 1
-        return pool[drawn[0] % len(pool)]
+    if pregenerated:
+        batch_data = itertools.cycle(
+            [trajectories() for _ in range(steps_per_repeat)]
+        ).__next__
+    else:
+        batch_data = trajectories
 
     def step():
         velocity, position = batch_data()
@@ -279,20 +289,17 @@ def main(argv=None) -> int:
     gradients = args.gradient.split(",")
     for variant in args.variants.split(","):
         brain = variant == "brain"
-        sep = "separate"
-        first = (unrolls[0], "float32", gradients[0], 0, sep)
-        cases = [
-            (u, "float32", gradients[0], 0, sep) for u in (unrolls if brain else [])
-        ]
+        first = Case(unrolls[0], "float32", gradients[0])
+        cases = [first._replace(unroll=u) for u in (unrolls if brain else [])]
         cases = cases or [first]
         if brain:
-            cases += [(unrolls[0], "float32", g, 0, sep) for g in gradients[1:]]
+            cases += [first._replace(gradient=g) for g in gradients[1:]]
         if brain and args.bf16:
-            cases.append((unrolls[0], "bfloat16", gradients[0], 0, sep))
+            cases.append(first._replace(dtype="bfloat16"))
         if brain and args.pad_place:
-            cases.append(first[:3] + (args.pad_place, sep))
+            cases.append(first._replace(pad_place=args.pad_place))
         if brain and args.online_loss:
-            cases.append(first[:4] + ("online",))
+            cases.append(first._replace(reduction="online"))
         for unroll, dtype, gradient, pad_place, reduction in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,

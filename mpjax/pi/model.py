@@ -359,6 +359,23 @@ def decode_logits(
     return mask_padded_cells(logits, hparams) if mask else logits
 
 
+def core_inputs(params, hparams, velocity, latent0):
+    """What the recurrent core scans over: ``(cell, drive_in)``.
+
+    ``cell`` is :func:`cell_params` with the per-unit vectors given as many leading
+    unit axes as ``latent0 [..., n_h]`` has batch axes; ``drive_in`` is ``W_in v_t``
+    for all steps at once, time-major ``[T, ..., n_h]``.
+    """
+    cell = cell_params(params, hparams)
+    lead = (1,) * (latent0.ndim - 1)  # per-unit vectors against [..., n_h] states
+    cell = cell._replace(
+        threshold=cell.threshold.reshape(lead + cell.threshold.shape),
+        hidden_mask=cell.hidden_mask.reshape(lead + cell.hidden_mask.shape),
+    )
+    drive_in = velocity @ params["recurrent"]["w_in"]  # [..., T, n_h], one matmul
+    return cell, jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
+
+
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     """Run the recurrent core from ``g_1`` over ``velocity [..., T, n_v]``.
 
@@ -369,14 +386,7 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     Returns:
         ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1.
     """
-    cell = cell_params(params, hparams)
-    lead = (1,) * (latent0.ndim - 1)  # per-unit vectors against [..., n_h] states
-    cell = cell._replace(
-        threshold=cell.threshold.reshape(lead + cell.threshold.shape),
-        hidden_mask=cell.hidden_mask.reshape(lead + cell.hidden_mask.shape),
-    )
-    drive_in = velocity @ params["recurrent"]["w_in"]  # [..., T, n_h], one matmul
-    drive_in = jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
+    cell, drive_in = core_inputs(params, hparams, velocity, latent0)
     if cfg.gradient == "fused":
         outs = fused.recurrence(cell, drive_in, latent0, cfg.surrogate, cfg.unroll)
     else:
