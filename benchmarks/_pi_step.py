@@ -25,6 +25,12 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("separate", "online"),
         help="PIConfig.loss_reduction",
     )
+    parser.add_argument(
+        "--recurrence",
+        default="scan",
+        choices=("scan", "pallas", "auto"),
+        help="PIConfig.recurrence",
+    )
 
 
 def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
@@ -48,6 +54,7 @@ def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
         gradient=args.gradient,
         decoder_dtype=args.decoder_dtype,
         loss_reduction=args.loss_reduction,
+        recurrence=args.recurrence,
     )
     try:
         model.validate_config(cfg)

@@ -10,22 +10,25 @@
 # their limit left are skipped and say so. Record the numbers with card and date in
 # benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-# issue 2: each part of the step timed alone, then the step inside the real training
-# program (train_chunk) in the same process: bisects the 0.73 vs 0.95 ms gap of run 7
-step pi_parts 110 python3 benchmarks/pi_parts.py --repeats 3
-# issue 2: the PI step (fused f32 / bf16 logits) beside the PyTorch reference
-step pi_train 110 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --online-loss --repeats 5
-# issue 2: kernels of the real 200-step training chunk (sampler blocks and metrics
-# included), the slow ones named from the optimised HLO
+# issue 2: the Pallas recurrence (persistent kernels) against the scan on the same
+# inputs (parity line), every part of the step, the step with Pallas + online loss
+step pi_parts 170 python3 benchmarks/pi_parts.py --recurrence pallas --repeats 3
+# later steps use the Pallas recurrence only if it compiled and ran above
+recur=scan
+grep -q "^| step |" "$out/pi_parts.md" 2>/dev/null && recur=pallas
+echo "recurrence for the steps below: $recur" | tee "$out/recurrence.txt"
+# issue 2: the PI step (separate / online loss, f32 / bf16 logits, scan / Pallas
+# recurrence) beside the PyTorch reference
+step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --online-loss --pallas --repeats 5
+# issue 6: the 64-config sweep with the fastest step (online loss is the GPU default)
+step pi_sweep_fast 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
+  --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16 \
+  --recurrence "$recur"
+# issue 2: kernels of the real 200-step training chunk with the fastest settings
 step profile_pi 90 python3 benchmarks/profile_pi.py --chunk 200 --chunks 2 --top 40 \
-  --hlo "$out/pi_chunk_hlo.txt"
+  --recurrence "$recur" --hlo "$out/pi_chunk_hlo.txt"
 gzip -f "$out/pi_chunk_hlo.txt" 2>/dev/null
-# issue 6: the 64-config sweep (1/8/32 ran in run 5), float32 and bf16 logits
-step pi_sweep 120 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
-  --repeats 3 --no-unshared
-step pi_sweep_bf16 90 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
-  --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16
 # issue 6: as much of the PI study as the rest allows (one seed, 50k steps; training
 # stops at its time budget, then evaluation and reports take up to ~240 s more)
 left=$(($(left_s) - 30))
@@ -33,7 +36,7 @@ train_s=$((left - 240))  # evaluation + the four reports took > 150 s on an H100
 if ((train_s > 60)); then
   step pi_study "$left" python3 experiments/pi_study.py --seeds 1 --unroll 20 \
     --steps 50000 --time-budget "$train_s" --out /tmp/pi_study \
-    --report /tmp/pi_study_reports
+    --recurrence "$recur" --report /tmp/pi_study_reports
   tar czf "$out/pi_study_reports.tgz" -C /tmp pi_study_reports 2>/dev/null
 else
   echo "skipped pi_study: ${left}s left" | tee -a "$out/skipped.txt"

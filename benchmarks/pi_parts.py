@@ -14,7 +14,8 @@ training sizes (``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells)
 - ``targets``: the place code ``[B, T, n_p]`` of the positions (normalisers + code).
 - ``loss``: the fused cross-entropy and its gradient w.r.t. the ``[B, T, n_p]`` logits.
 - ``decoder``: ``latent @ W_dec`` forward + both backward matmuls.
-- ``recurrence``: the fused recurrent core, forward + backward.
+- ``recurrence``: the fused recurrent core, forward + backward (``lax.scan``); on a
+  GPU also ``recurrence, Pallas kernels`` (:mod:`mpjax.pi.recurrence_kernel`).
 - ``adam``: one Adam update of the whole parameter tree.
 - ``step``: the whole training step (:func:`mpjax.pi.train.update_on_batch`) on a fixed
   batch; ``step, batch sampled inside``: the same with its batch drawn in the step.
@@ -29,6 +30,7 @@ memory/FLOP floor is the one to rewrite.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -84,7 +86,7 @@ def main(argv=None) -> int:
 
     from mpjax import optim
     from mpjax.motion import sample_trajectories
-    from mpjax.pi import fused, model, train
+    from mpjax.pi import fused, model, recurrence_kernel, train
 
     key_params, key_traj, key_logits, key_bar = jax.random.split(jax.random.key(0), 4)
     state = train.init_train_state(key_params, cfg, hparams)
@@ -122,7 +124,7 @@ def main(argv=None) -> int:
             hparams.centres,
             hparams.place_mask,
             place_cfg,
-            cfg.loss_reduction == "online",
+            model.uses_online_loss(cfg),
         )
 
     def p_decoder(inp):
@@ -137,6 +139,13 @@ def main(argv=None) -> int:
     def p_recurrence(inp):
         def f(c, d, g0):
             outs = fused.recurrence(c, d, g0, cfg.surrogate, cfg.unroll)
+            return sum(jnp.sum(o * b) for o, b in zip(outs, cot, strict=True))
+
+        return jax.grad(f, argnums=(0, 1, 2))(inp["cell"], inp["drive"], inp["g0"])
+
+    def p_recurrence_pallas(inp, cols=recurrence_kernel.COLUMNS):
+        def f(c, d, g0):
+            outs = recurrence_kernel.recurrence(c, d, g0, cfg.surrogate, cols)
             return sum(jnp.sum(o * b) for o, b in zip(outs, cot, strict=True))
 
         return jax.grad(f, argnums=(0, 1, 2))(inp["cell"], inp["drive"], inp["g0"])
@@ -165,6 +174,10 @@ def main(argv=None) -> int:
             p_recurrence,
             {"cell": cell, "drive": drive_in, "g0": latent0},
         ),
+        "recurrence, Pallas kernels": (
+            p_recurrence_pallas,
+            {"cell": cell, "drive": drive_in, "g0": latent0},
+        ),
         "adam": (
             p_adam,
             {"grads": params, "opt": state.opt_state, "params": params},
@@ -178,9 +191,37 @@ def main(argv=None) -> int:
     print(
         f"{jax.devices()[0].device_kind}: {args.variant}, hidden {args.hidden}, "
         f"{args.place_cells} cells, batch {args.batch}, T {steps}, unroll "
-        f"{args.unroll}, decoder {args.decoder_dtype}; {args.inner} runs per timed "
+        f"{args.unroll}, decoder {args.decoder_dtype}, recurrence {args.recurrence}; "
+        f"{args.inner} runs per timed "
         f"call, median of {args.repeats}\n"
     )
+    if jax.default_backend() != "gpu":  # Pallas' interpreter: not worth timing
+        del parts["recurrence, Pallas kernels"]
+    else:  # other column blocks of the register-resident state
+        for cols in (32, 128):
+            parts[f"recurrence, Pallas kernels, {cols}-unit blocks"] = (
+                functools.partial(p_recurrence_pallas, cols=cols),
+                parts["recurrence"][1],
+            )
+        # the two recurrences on the same inputs, before timing either
+        args_ = (cell, drive_in, latent0)
+        scan_out = jax.jit(lambda *a: fused.recurrence(*a, cfg.surrogate, cfg.unroll))
+        kernel_out = jax.jit(lambda *a: recurrence_kernel.recurrence(*a, cfg.surrogate))
+        a, b = scan_out(*args_), kernel_out(*args_)
+        ga = jax.jit(p_recurrence)(parts["recurrence"][1])
+        gb = jax.jit(p_recurrence_pallas)(parts["recurrence"][1])
+        rel = [
+            float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(x)), 1e-30))
+            for x, y in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True)
+        ]
+        print(
+            "Pallas vs scan recurrence, same inputs: membrane max |diff| "
+            f"{float(jnp.max(jnp.abs(a[0] - b[0]))):.2e}, spikes differing "
+            f"{float(jnp.mean(a[1] != b[1])):.2e} of elements, gradients max "
+            f"relative diff {max(rel):.2e} (per leaf: "
+            + ", ".join(f"{r:.1e}" for r in rel)
+            + ")\n"
+        )
     print("| part | compile (s) | us / run | share of step |")
     print("|---|---:|---:|---:|")
     runs = {}  # name -> a blocking call of --inner training steps (or part runs)
@@ -210,15 +251,16 @@ def main(argv=None) -> int:
             jax.block_until_ready(metrics)
 
         runs[name] = run_chunk
-    rows = {}
-    for name, run in runs.items():  # the first call compiles; then the median
+    # the step first, so that every row prints (with its share) as soon as it is
+    # measured: a run cut off at its time limit keeps the rows it finished
+    step_us = None
+    for name in ["step"] + [n for n in runs if n != "step"]:
         start = time.perf_counter()
-        run()
+        runs[name]()  # the first call compiles; then the median
         compile_s = time.perf_counter() - start
-        rows[name] = (compile_s, 1e6 * median_time(run, args.repeats) / args.inner)
-    for name, (compile_s, us) in rows.items():
-        share = us / rows["step"][1]
-        print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * share:.0f} % |")
+        us = 1e6 * median_time(runs[name], args.repeats) / args.inner
+        step_us = step_us or us
+        print(f"| {name} | {compile_s:.1f} | {us:.1f} | {100 * us / step_us:.0f} % |")
     return 0
 
 

@@ -101,7 +101,11 @@ def spec_for(n_configs: int, args):
                 "steps": args.chunk,
                 "chunk_steps": args.chunk,
                 "batch_size": args.batch,
-                "model": {"decoder_dtype": args.decoder_dtype, "unroll": args.unroll},
+                "model": {
+                    "decoder_dtype": args.decoder_dtype,
+                    "unroll": args.unroll,
+                    "recurrence": args.recurrence,
+                },
                 "trajectory": {"unroll": args.unroll},
             },
             "configs": configs,
@@ -195,6 +199,12 @@ def main(argv=None) -> int:
     p.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
+    p.add_argument(
+        "--recurrence",
+        default="scan",
+        choices=("scan", "pallas", "auto"),
+        help="PIConfig.recurrence (pallas: persistent recurrence kernels)",
+    )
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
     p.add_argument(
         "--no-unshared",
@@ -225,7 +235,8 @@ def main(argv=None) -> int:
         f"{jax.__version__}; "
         f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
         f"{args.chunk} "
-        f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}; float32 matmul "
+        f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}, recurrence "
+        f"{args.recurrence}; float32 matmul "
         "peak measured "
         f"{_si(peak, 'FLOP/s')}"
     )

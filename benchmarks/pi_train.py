@@ -37,6 +37,7 @@ class Case(NamedTuple):
     gradient: str
     pad_place: int = 0  # pad the decoder to a multiple of this many cells (0: no)
     reduction: str = "separate"  # PIConfig.loss_reduction
+    recurrence: str = "scan"  # PIConfig.recurrence
 
 
 def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0, pad_place=0):
@@ -267,6 +268,12 @@ def main(argv=None) -> int:
         action="store_true",
         help="also time brain with loss_reduction='online' (one variadic reduction)",
     )
+    parser.add_argument(
+        "--pallas",
+        action="store_true",
+        help="also time brain with recurrence='pallas' (persistent recurrence "
+        "kernels) and the online loss reduction",
+    )
     parser.add_argument("--no-torch", action="store_true")
     parser.add_argument(
         "--torch-compile",
@@ -300,7 +307,14 @@ def main(argv=None) -> int:
             cases.append(first._replace(pad_place=args.pad_place))
         if brain and args.online_loss:
             cases.append(first._replace(reduction="online"))
-        for unroll, dtype, gradient, pad_place, reduction in cases:
+        if brain and args.online_loss and args.bf16:
+            cases.append(first._replace(reduction="online", dtype="bfloat16"))
+        if brain and args.pallas:  # with the online loss reduction (GPU default)
+            pallas = first._replace(recurrence="pallas", reduction="online")
+            cases.append(pallas)
+            if args.bf16:
+                cases.append(pallas._replace(dtype="bfloat16"))
+        for unroll, dtype, gradient, pad_place, reduction, recurrence in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,
                 n_place=args.place_cells,
@@ -308,6 +322,7 @@ def main(argv=None) -> int:
                 decoder_dtype=dtype,
                 gradient=gradient,
                 loss_reduction=reduction,
+                recurrence=recurrence,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
             r = jax_case(
@@ -321,6 +336,7 @@ def main(argv=None) -> int:
             )
             padded = f", cells padded to x{pad_place}" if pad_place else ""
             padded += ", online loss reduction" if reduction == "online" else ""
+            padded += ", Pallas recurrence" if recurrence == "pallas" else ""
             name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
             name += f"{padded})"
             rows.append((name, r))

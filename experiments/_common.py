@@ -57,6 +57,12 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
     p.add_argument(
+        "--recurrence",
+        default="scan",
+        choices=("scan", "pallas", "auto"),
+        help="PIConfig.recurrence (pallas: persistent recurrence kernels on a GPU)",
+    )
+    p.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -198,7 +204,8 @@ def reduction(ours: float, baseline: float) -> float:
 
 
 def _speed_settings(args) -> dict:
-    """``--unroll``/``--decoder-dtype`` as sweep settings (only if not the default)."""
+    """``--unroll``/``--decoder-dtype``/``--recurrence`` as sweep settings (only if
+    not the default)."""
     out = {}
     model = {}
     if getattr(args, "unroll", 1) != 1:
@@ -206,6 +213,8 @@ def _speed_settings(args) -> dict:
         out["trajectory"] = {"unroll": args.unroll}
     if getattr(args, "decoder_dtype", "float32") != "float32":
         model["decoder_dtype"] = args.decoder_dtype
+    if getattr(args, "recurrence", "scan") != "scan":
+        model["recurrence"] = args.recurrence
     if model:
         out["model"] = model
     return out

@@ -108,7 +108,21 @@ def _recurrence_fwd(cell, drive_in, latent0, surrogate, unroll):
     return (membrane, spikes, latent), residuals
 
 
-def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
+def backward_terms(residuals, cotangents, surrogate):
+    """What the backward recurrence reads, from the forward's residuals.
+
+    Args:
+        residuals: ``(cell, drive_in, latent0, membrane, spikes, latent)`` as saved
+            by the forward (stacks ``[T, ..., n_h]``).
+        cotangents: ``(membrane_bar, spikes_bar, latent_bar)``, each ``[T, ..., n_h]``.
+        surrogate: surrogate shape (static).
+
+    Returns:
+        ``(latent_prev, per_step)``: ``g_t`` for t = 1..T ``[T, ..., n_h]`` (for
+        ``dW_rec``), and the seven ``[T, ..., n_h]`` stacks the backward scan reads
+        per step: ``(V_bar, S_bar, G_bar, ds/dV, ds/dthr, V_t - I_t, g_t - s_{t+1})``
+        (the last two: the local derivatives for ``tau_s`` and ``alpha``).
+    """
     cell, drive_in, latent0, membrane, spikes, latent = residuals
     membrane_bar, spikes_bar, latent_bar = cotangents
     n_h = latent0.shape[-1]
@@ -129,6 +143,41 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
         cell.spiking * (slope * amplitude + fired * cell.analog * in_range)
         + (1.0 - cell.spiking) * (membrane > 0).astype(membrane.dtype)
     )
+    per_step = (
+        membrane_bar,
+        spikes_bar,
+        latent_bar,
+        ds_dv,
+        ds_dthr,
+        membrane_prev - drive,
+        latent_prev - spikes,
+    )
+    return latent_prev, per_step
+
+
+def cell_cotangent(cell, latent_prev, drive_bar, threshold_bar, tau_bar, alpha_bar):
+    """The :class:`CellParams` cotangent: ``dW_rec = sum_t g_t^T I_bar_t`` as ONE
+    matmul over ``T * B`` rows, the given threshold (``[..., n_h]``, summed over
+    batch rows here), ``tau_s`` and ``alpha`` gradients, zeros for the flags."""
+    n_h = latent_prev.shape[-1]
+    w_rec_bar = latent_prev.reshape(-1, n_h).T @ drive_bar.reshape(-1, n_h)
+    return CellParams(
+        w_rec=w_rec_bar,
+        threshold=jnp.sum(threshold_bar.reshape(-1, n_h), axis=0).reshape(
+            cell.threshold.shape
+        ),
+        tau_s=jnp.sum(tau_bar),
+        alpha=jnp.sum(alpha_bar),
+        spiking=jnp.zeros_like(cell.spiking),
+        analog=jnp.zeros_like(cell.analog),
+        slope=jnp.zeros_like(cell.slope),
+        hidden_mask=jnp.zeros_like(cell.hidden_mask),
+    )
+
+
+def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
+    cell, latent0 = residuals[0], residuals[2]
+    latent_prev, per_step = backward_terms(residuals, cotangents, surrogate)
     w_rec_t = cell.w_rec.T
 
     def step(carry, inputs):
@@ -153,33 +202,9 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
 
     zeros = jnp.zeros_like(latent0)
     (_, latent0_bar, thr_acc, tau_acc, alpha_acc), drive_bar = jax.lax.scan(
-        step,
-        (zeros,) * 5,
-        (
-            membrane_bar,
-            spikes_bar,
-            latent_bar,
-            ds_dv,
-            ds_dthr,
-            membrane_prev - drive,
-            latent_prev - spikes,
-        ),
-        reverse=True,
-        unroll=unroll,
+        step, (zeros,) * 5, per_step, reverse=True, unroll=unroll
     )
-    w_rec_bar = latent_prev.reshape(-1, n_h).T @ drive_bar.reshape(-1, n_h)
-    cell_bar = CellParams(
-        w_rec=w_rec_bar,
-        threshold=jnp.sum(thr_acc.reshape(-1, n_h), axis=0).reshape(
-            cell.threshold.shape
-        ),
-        tau_s=jnp.sum(tau_acc),
-        alpha=jnp.sum(alpha_acc),
-        spiking=jnp.zeros_like(cell.spiking),
-        analog=jnp.zeros_like(cell.analog),
-        slope=jnp.zeros_like(cell.slope),
-        hidden_mask=jnp.zeros_like(cell.hidden_mask),
-    )
+    cell_bar = cell_cotangent(cell, latent_prev, drive_bar, thr_acc, tau_acc, alpha_acc)
     return cell_bar, drive_bar, latent0_bar
 
 

@@ -23,13 +23,14 @@ import jax.numpy as jnp
 
 from mpjax.errors import UserError, require
 from mpjax.motion.place_cells import PlaceCellConfig, place_cell_centres
-from mpjax.pi import fused
+from mpjax.pi import fused, recurrence_kernel
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
 from mpjax.pi.surrogate import SURROGATES
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
 GRADIENTS = ("fused", "autodiff")
-LOSS_REDUCTIONS = ("separate", "online")
+LOSS_REDUCTIONS = ("separate", "online", "auto")
+RECURRENCES = ("scan", "pallas", "auto")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,11 +62,18 @@ class PIConfig:
             values, far fewer GPU kernels); "autodiff" lets JAX differentiate the
             plain scan (the reference the fused path is tested against).
         loss_reduction: how the fused cross-entropy reduces over the place cells:
-            "separate" (default: a reduction per normaliser and for the
-            log-sum-exp, fused as XLA decides) or "online" (one variadic
-            online-softmax-style reduction plus one pass; fewer passes over the
-            ``[B, T, n_p]`` logits, same values up to rounding). Only with
+            "separate" (a reduction per normaliser and for the log-sum-exp, fused as
+            XLA decides), "online" (one variadic online-softmax-style reduction plus
+            one pass; fewer passes over the ``[B, T, n_p]`` logits, same values up to
+            rounding) or "auto" (default: "online" on a GPU, where it measured 0.61
+            vs 0.95 ms per paper-size step on an H100, "separate" elsewhere, where
+            XLA:CPU runs the variadic reduction 2.4x slower). Only with
             ``gradient = "fused"`` and the "clip" code.
+        recurrence: how the fused path runs the T recurrent steps: "scan" (a
+            ``lax.scan``, XLA kernels per step), "pallas" (one persistent Pallas
+            kernel each way, :mod:`mpjax.pi.recurrence_kernel`; off a GPU it runs in
+            Pallas' slow interpreter) or "auto" ("pallas" on a GPU, else "scan").
+            Only with ``gradient = "fused"``; same values up to matmul rounding.
     """
 
     n_hidden: int = 256
@@ -83,7 +91,8 @@ class PIConfig:
     decoder_scale: float = 1.0
     decoder_dtype: str = "float32"
     gradient: str = "fused"
-    loss_reduction: str = "separate"
+    loss_reduction: str = "auto"
+    recurrence: str = "scan"
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -204,6 +213,10 @@ def validate_config(cfg: PIConfig) -> None:
         cfg.loss_reduction in LOSS_REDUCTIONS,
         f"loss_reduction must be one of {', '.join(LOSS_REDUCTIONS)}, "
         f"got {cfg.loss_reduction!r}",
+    )
+    require(
+        cfg.recurrence in RECURRENCES,
+        f"recurrence must be one of {', '.join(RECURRENCES)}, got {cfg.recurrence!r}",
     )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(
@@ -376,6 +389,22 @@ def core_inputs(params, hparams, velocity, latent0):
     return cell, jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
 
 
+def uses_online_loss(cfg: PIConfig) -> bool:
+    """Whether the fused cross-entropy uses the online reduction (``"auto"``: on a
+    GPU backend)."""
+    if cfg.loss_reduction == "auto":
+        return jax.default_backend() == "gpu"
+    return cfg.loss_reduction == "online"
+
+
+def uses_pallas(cfg: PIConfig) -> bool:
+    """Whether the fused path runs the recurrence as Pallas kernels (``"auto"``: on a
+    GPU backend)."""
+    if cfg.recurrence == "auto":
+        return jax.default_backend() == "gpu"
+    return cfg.recurrence == "pallas"
+
+
 def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     """Run the recurrent core from ``g_1`` over ``velocity [..., T, n_v]``.
 
@@ -387,7 +416,9 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
         ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1.
     """
     cell, drive_in = core_inputs(params, hparams, velocity, latent0)
-    if cfg.gradient == "fused":
+    if cfg.gradient == "fused" and uses_pallas(cfg):
+        outs = recurrence_kernel.recurrence(cell, drive_in, latent0, cfg.surrogate)
+    elif cfg.gradient == "fused":
         outs = fused.recurrence(cell, drive_in, latent0, cfg.surrogate, cfg.unroll)
     else:
         state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)

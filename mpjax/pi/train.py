@@ -130,7 +130,7 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
             hparams.centres,
             hparams.place_mask,
             cfg.place_cell_config(),
-            cfg.loss_reduction == "online",
+            model.uses_online_loss(cfg),
         )
         logits = model.mask_padded_cells(logits, hparams)  # metrics only
     else:

@@ -83,6 +83,13 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_o, (grads_o, _) = grads(online)
         np.testing.assert_allclose(value_o, value_a, rtol=1e-12)
         _close(grads_o, grads_a)
+        # the recurrence as persistent Pallas kernels (Pallas' interpreter on CPU),
+        # vmapped over the same configs (pallas_call's batching rule)
+        pallas = dataclasses.replace(FUSED, recurrence="pallas")
+        value_p, (grads_p, hgrads_p) = grads(pallas)
+        np.testing.assert_allclose(value_p, value_a, rtol=1e-12)
+        _close(grads_p, grads_a)
+        _close((hgrads_p.alpha, hgrads_p.tau_s), (hgrads_a.alpha, hgrads_a.tau_s))
         for i, (variant, padded) in enumerate(CASES):
             case = f"{variant} {'padded' if padded else 'dense'}"
             pick = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
@@ -122,6 +129,9 @@ def test_all_outputs_get_the_right_cotangents(variant):
         ref = jax.grad(loss)(params, AUTODIFF, True)
         _close(jax.grad(loss)(params, FUSED, True), ref)
         _close(jax.grad(loss)(params, FUSED, False), ref)
+        pallas = dataclasses.replace(FUSED, recurrence="pallas")
+        _close(jax.grad(loss)(params, pallas, True), ref)
+        _close(jax.grad(loss)(params, pallas, False), ref)
 
 
 @pytest.mark.parametrize("online", [False, True])
