@@ -12,15 +12,17 @@
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # issue 2: the Pallas recurrence (persistent kernels) against the scan on the same
 # inputs (parity line), every part of the step, the step with Pallas + online loss
-step pi_parts 170 python3 benchmarks/pi_parts.py --recurrence pallas --repeats 3
+step pi_parts 150 python3 benchmarks/pi_parts.py --recurrence pallas --repeats 3
 # later steps use the Pallas recurrence only if it compiled and ran above
-recur=scan
-grep -q "^| step |" "$out/pi_parts.md" 2>/dev/null && recur=pallas
+recur=scan pallas_flag=
+if grep -q "^| step |" "$out/pi_parts.md" 2>/dev/null; then
+  recur=pallas pallas_flag=--pallas
+fi
 echo "recurrence for the steps below: $recur" | tee "$out/recurrence.txt"
 # issue 2: the PI step (separate / online loss, f32 / bf16 logits, scan / Pallas
 # recurrence) beside the PyTorch reference
-step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --online-loss --pallas --repeats 5
+step pi_train 150 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --online-loss $pallas_flag --repeats 5
 # issue 6: the 64-config sweep with the fastest step (online loss is the GPU default)
 step pi_sweep_fast 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
   --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16 \
@@ -29,6 +31,9 @@ step pi_sweep_fast 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
 step profile_pi 90 python3 benchmarks/profile_pi.py --chunk 200 --chunks 2 --top 40 \
   --recurrence "$recur" --hlo "$out/pi_chunk_hlo.txt"
 gzip -f "$out/pi_chunk_hlo.txt" 2>/dev/null
+# issue 6: the same 64-config sweep with float32 logits
+step pi_sweep_f32 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
+  --repeats 3 --no-unshared --no-sequential --recurrence "$recur"
 # issue 6: as much of the PI study as the rest allows (one seed, 50k steps; training
 # stops at its time budget, then evaluation and reports take up to ~240 s more)
 left=$(($(left_s) - 30))

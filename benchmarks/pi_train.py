@@ -250,7 +250,11 @@ def main(argv=None) -> int:
         default="20,1",
         help="comma list of scan unrolls; all variants get the first, brain gets all",
     )
-    parser.add_argument("--bf16", action="store_true", help="also time a bf16 decoder")
+    parser.add_argument(
+        "--bf16",
+        action="store_true",
+        help="also time bf16 logits (on the fastest step asked for: Pallas > online)",
+    )
     parser.add_argument(
         "--gradient",
         default="fused,autodiff",
@@ -301,19 +305,17 @@ def main(argv=None) -> int:
         cases = cases or [first]
         if brain:
             cases += [first._replace(gradient=g) for g in gradients[1:]]
-        if brain and args.bf16:
-            cases.append(first._replace(dtype="bfloat16"))
         if brain and args.pad_place:
             cases.append(first._replace(pad_place=args.pad_place))
+        fastest = first
         if brain and args.online_loss:
-            cases.append(first._replace(reduction="online"))
-        if brain and args.online_loss and args.bf16:
-            cases.append(first._replace(reduction="online", dtype="bfloat16"))
+            fastest = first._replace(reduction="online")
+            cases.append(fastest)
         if brain and args.pallas:  # with the online loss reduction (GPU default)
-            pallas = first._replace(recurrence="pallas", reduction="online")
-            cases.append(pallas)
-            if args.bf16:
-                cases.append(pallas._replace(dtype="bfloat16"))
+            fastest = first._replace(recurrence="pallas", reduction="online")
+            cases.append(fastest)
+        if brain and args.bf16:  # bf16 logits on the fastest kind of step asked for
+            cases.append(fastest._replace(dtype="bfloat16"))
         for unroll, dtype, gradient, pad_place, reduction, recurrence in cases:
             cfg = PIConfig(
                 n_hidden=args.hidden,
