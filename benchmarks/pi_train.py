@@ -337,7 +337,8 @@ def main(argv=None) -> int:
                 pad_place=pad_place,
             )
             padded = f", cells padded to x{pad_place}" if pad_place else ""
-            padded += ", online loss reduction" if reduction == "online" else ""
+            plural = "s" if reduction == "separate" else ""
+            padded += f", {reduction} loss reduction{plural}"
             padded += ", Pallas recurrence" if recurrence == "pallas" else ""
             name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
             name += f"{padded})"
