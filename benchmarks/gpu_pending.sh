@@ -10,19 +10,18 @@
 # their limit left are skipped and say so. Record the numbers with card and date in
 # benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-# issue 2: the Pallas recurrence (persistent kernels) against the scan on the same
-# inputs (parity line), every part of the step, the step with Pallas + online loss
-step pi_parts 150 python3 benchmarks/pi_parts.py --recurrence pallas --repeats 3
-# later steps use the Pallas recurrence only if it compiled and ran above
-recur=scan pallas_flag=
-if grep -q "^| step |" "$out/pi_parts.md" 2>/dev/null; then
-  recur=pallas pallas_flag=--pallas
-fi
-echo "recurrence for the steps below: $recur" | tee "$out/recurrence.txt"
-# issue 2: the PI step (separate / online loss, f32 / bf16 logits, scan / Pallas
-# recurrence) beside the PyTorch reference
+# issue 2: the PI step (separate / online loss, scan / Pallas recurrence, f32 / bf16
+# logits) beside the PyTorch reference
 step pi_train 150 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --online-loss $pallas_flag --repeats 5
+  --gradient fused --bf16 --online-loss --pallas --repeats 5
+# later steps use the Pallas recurrence only if it compiled and ran above
+recur=scan
+grep -q "Pallas recurrence) |" "$out/pi_train.md" 2>/dev/null && recur=pallas
+echo "recurrence for the steps below: $recur" | tee "$out/recurrence.txt"
+# issue 2: the Pallas recurrence against the scan on the same inputs (parity line),
+# then every part of the step (the step first)
+step pi_parts 120 python3 benchmarks/pi_parts.py --recurrence "$recur" --inner 20 \
+  --repeats 3
 # issue 6: the 64-config sweep with the fastest step (online loss is the GPU default)
 step pi_sweep_fast 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
   --repeats 3 --no-unshared --no-sequential --decoder-dtype bfloat16 \

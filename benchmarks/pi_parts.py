@@ -203,25 +203,36 @@ def main(argv=None) -> int:
                 functools.partial(p_recurrence_pallas, cols=cols),
                 parts["recurrence"][1],
             )
-        # the two recurrences on the same inputs, before timing either
-        args_ = (cell, drive_in, latent0)
-        scan_out = jax.jit(lambda *a: fused.recurrence(*a, cfg.surrogate, cfg.unroll))
-        kernel_out = jax.jit(lambda *a: recurrence_kernel.recurrence(*a, cfg.surrogate))
-        a, b = scan_out(*args_), kernel_out(*args_)
-        ga = jax.jit(p_recurrence)(parts["recurrence"][1])
-        gb = jax.jit(p_recurrence_pallas)(parts["recurrence"][1])
-        rel = [
-            float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(x)), 1e-30))
-            for x, y in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True)
-        ]
-        print(
-            "Pallas vs scan recurrence, same inputs: membrane max |diff| "
-            f"{float(jnp.max(jnp.abs(a[0] - b[0]))):.2e}, spikes differing "
-            f"{float(jnp.mean(a[1] != b[1])):.2e} of elements, gradients max "
-            f"relative diff {max(rel):.2e} (per leaf: "
-            + ", ".join(f"{r:.1e}" for r in rel)
-            + ")\n"
-        )
+        try:
+            # the two recurrences on the same inputs, before timing either
+            args_ = (cell, drive_in, latent0)
+            scan_out = jax.jit(
+                lambda *a: fused.recurrence(*a, cfg.surrogate, cfg.unroll)
+            )
+            kernel_out = jax.jit(
+                lambda *a: recurrence_kernel.recurrence(*a, cfg.surrogate)
+            )
+            a, b = scan_out(*args_), kernel_out(*args_)
+            ga = jax.jit(p_recurrence)(parts["recurrence"][1])
+            gb = jax.jit(p_recurrence_pallas)(parts["recurrence"][1])
+            rel = [
+                float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(x)), 1e-30))
+                for x, y in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True)
+            ]
+            print(
+                "Pallas vs scan recurrence, same inputs: membrane max |diff| "
+                f"{float(jnp.max(jnp.abs(a[0] - b[0]))):.2e}, spikes differing "
+                f"{float(jnp.mean(a[1] != b[1])):.2e} of elements, gradients max "
+                f"relative diff {max(rel):.2e} (per leaf: "
+                + ", ".join(f"{r:.1e}" for r in rel)
+                + ")\n"
+            )
+        except Exception as err:  # noqa: BLE001 - report the kernel failure, go on
+            print(f"Pallas recurrence failed: {type(err).__name__}: {err}"[:2000])
+            for name in [n for n in parts if "Pallas" in n]:
+                del parts[name]
+            if cfg.recurrence == "pallas":
+                raise
     print("| part | compile (s) | us / run | share of step |")
     print("|---|---:|---:|---:|")
     runs = {}  # name -> a blocking call of --inner training steps (or part runs)
