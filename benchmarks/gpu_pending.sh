@@ -20,7 +20,7 @@ grep -q "Pallas recurrence) |" "$out/pi_train.md" 2>/dev/null && recur=pallas
 echo "recurrence for the steps below: $recur" | tee "$out/recurrence.txt"
 # issue 2: the Pallas recurrence against the scan on the same inputs (parity line),
 # then every part of the step (the step first)
-step pi_parts 120 python3 benchmarks/pi_parts.py --recurrence "$recur" --inner 20 \
+step pi_parts 100 python3 benchmarks/pi_parts.py --recurrence "$recur" --inner 20 \
   --repeats 3
 # issue 6: the 64-config sweep with the fastest step (online loss is the GPU default)
 step pi_sweep_fast 100 python3 benchmarks/pi_sweep.py --sizes 64 --unroll 20 \
