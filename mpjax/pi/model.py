@@ -218,6 +218,11 @@ def validate_config(cfg: PIConfig) -> None:
         cfg.recurrence in RECURRENCES,
         f"recurrence must be one of {', '.join(RECURRENCES)}, got {cfg.recurrence!r}",
     )
+    require(
+        cfg.recurrence != "pallas" or cfg.gradient == "fused",
+        "recurrence 'pallas' needs gradient 'fused' (the kernels carry the fused "
+        f"path's hand-written VJP), got gradient {cfg.gradient!r}",
+    )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(
             getattr(cfg, name) >= 0, f"{name} must be >= 0, got {getattr(cfg, name)}"

@@ -1,6 +1,8 @@
 """The five PI cells and the model vs a float64 NumPy reference of the paper's
 equations."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,3 +187,10 @@ def test_shapes_and_variant_defaults():
         model.hparams_for_variant("lstm", CFG)
     with pytest.raises(UserError, match="alpha"):
         model.hparams_for_variant("brain", CFG, alpha=1.5)
+    for bad, match in [
+        ({"recurrence": "cuda"}, "recurrence must be one of scan, pallas, auto"),
+        ({"recurrence": "pallas", "gradient": "autodiff"}, "needs gradient 'fused'"),
+        ({"loss_reduction": "fast"}, "loss_reduction must be one of"),
+    ]:
+        with pytest.raises(UserError, match=match):
+            model.validate_config(dataclasses.replace(CFG, **bad))
