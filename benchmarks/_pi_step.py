@@ -31,6 +31,12 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("scan", "pallas", "auto"),
         help="PIConfig.recurrence",
     )
+    parser.add_argument(
+        "--loss-kernel",
+        default="xla",
+        choices=("xla", "pallas"),
+        help="PIConfig.loss_kernel",
+    )
 
 
 def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
@@ -55,6 +61,7 @@ def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
         decoder_dtype=args.decoder_dtype,
         loss_reduction=args.loss_reduction,
         recurrence=args.recurrence,
+        loss_kernel=args.loss_kernel,
     )
     try:
         model.validate_config(cfg)

@@ -14,6 +14,9 @@ training sizes (``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells)
 - ``targets``: the place code ``[B, T, n_p]`` of the positions (normalisers + code).
 - ``loss``: the fused cross-entropy and its gradient w.r.t. the ``[B, T, n_p]`` logits.
 - ``decoder``: ``latent @ W_dec`` forward + both backward matmuls.
+- ``decoder + loss (XLA)``: both together, as the step runs them; on a GPU also
+  ``decoder + loss, Pallas kernels`` (:mod:`mpjax.pi.decoder_kernel`, no stored
+  logits).
 - ``recurrence``: the fused recurrent core, forward + backward (``lax.scan``); on a
   GPU also ``recurrence, Pallas kernels`` (:mod:`mpjax.pi.recurrence_kernel`).
 - ``adam``: one Adam update of the whole parameter tree.
@@ -86,7 +89,7 @@ def main(argv=None) -> int:
 
     from mpjax import optim
     from mpjax.motion import sample_trajectories
-    from mpjax.pi import fused, model, recurrence_kernel, train
+    from mpjax.pi import decoder_kernel, fused, model, recurrence_kernel, train
 
     key_params, key_traj, key_logits, key_bar = jax.random.split(jax.random.key(0), 4)
     state = train.init_train_state(key_params, cfg, hparams)
@@ -136,6 +139,34 @@ def main(argv=None) -> int:
 
         return jax.grad(f, argnums=(0, 1))(inp["w"], inp["latent"])
 
+    def decoder_loss(kernel):
+        def f(w, lat):
+            if kernel:
+                return decoder_kernel.cross_entropy(
+                    lat,
+                    w,
+                    position,
+                    hparams.centres,
+                    hparams.place_mask,
+                    place_cfg,
+                    cfg.decoder_dtype,
+                )
+            logits = model.decode_logits(
+                {"decoder": {"w": w}}, hparams, cfg, lat, mask=False
+            )
+            return fused.place_cross_entropy(
+                logits,
+                position,
+                hparams.centres,
+                hparams.place_mask,
+                place_cfg,
+                model.uses_online_loss(cfg),
+            )
+
+        return lambda inp: jax.value_and_grad(f, argnums=(0, 1))(
+            inp["w"], inp["latent"]
+        )
+
     def p_recurrence(inp):
         def f(c, d, g0):
             outs = fused.recurrence(c, d, g0, cfg.surrogate, cfg.unroll)
@@ -170,6 +201,14 @@ def main(argv=None) -> int:
             p_decoder,
             {"w": params["decoder"]["w"], "latent": latent, "logits": logits},
         ),
+        "decoder + loss (XLA)": (
+            decoder_loss(False),
+            {"w": params["decoder"]["w"], "latent": latent},
+        ),
+        "decoder + loss, Pallas kernels": (
+            decoder_loss(True),
+            {"w": params["decoder"]["w"], "latent": latent},
+        ),
         "recurrence": (
             p_recurrence,
             {"cell": cell, "drive": drive_in, "g0": latent0},
@@ -197,6 +236,7 @@ def main(argv=None) -> int:
     )
     if jax.default_backend() != "gpu":  # Pallas' interpreter: not worth timing
         del parts["recurrence, Pallas kernels"]
+        del parts["decoder + loss, Pallas kernels"]
     else:  # other column blocks of the register-resident state
         for cols in (32, 128):
             parts[f"recurrence, Pallas kernels, {cols}-unit blocks"] = (

@@ -105,6 +105,7 @@ def spec_for(n_configs: int, args):
                     "decoder_dtype": args.decoder_dtype,
                     "unroll": args.unroll,
                     "recurrence": args.recurrence,
+                    "loss_kernel": args.loss_kernel,
                 },
                 "trajectory": {"unroll": args.unroll},
             },
@@ -205,6 +206,12 @@ def main(argv=None) -> int:
         choices=("scan", "pallas", "auto"),
         help="PIConfig.recurrence (pallas: persistent recurrence kernels)",
     )
+    p.add_argument(
+        "--loss-kernel",
+        default="xla",
+        choices=("xla", "pallas"),
+        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
+    )
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
     p.add_argument(
         "--no-unshared",
@@ -236,7 +243,7 @@ def main(argv=None) -> int:
         f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
         f"{args.chunk} "
         f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}, recurrence "
-        f"{args.recurrence}; float32 matmul "
+        f"{args.recurrence}, loss kernel {args.loss_kernel}; float32 matmul "
         "peak measured "
         f"{_si(peak, 'FLOP/s')}"
     )

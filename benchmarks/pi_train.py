@@ -38,6 +38,7 @@ class Case(NamedTuple):
     pad_place: int = 0  # pad the decoder to a multiple of this many cells (0: no)
     reduction: str = "separate"  # PIConfig.loss_reduction
     recurrence: str = "scan"  # PIConfig.recurrence
+    loss_kernel: str = "xla"  # PIConfig.loss_kernel
 
 
 def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, seed=0, pad_place=0):
@@ -278,6 +279,12 @@ def main(argv=None) -> int:
         help="also time brain with recurrence='pallas' (persistent recurrence "
         "kernels) and the online loss reduction",
     )
+    parser.add_argument(
+        "--pallas-loss",
+        action="store_true",
+        help="also time brain with loss_kernel='pallas' on top of the fastest step "
+        "(decoder + cross-entropy kernels that never store the logits)",
+    )
     parser.add_argument("--no-torch", action="store_true")
     parser.add_argument(
         "--torch-compile",
@@ -314,9 +321,13 @@ def main(argv=None) -> int:
         if brain and args.pallas:  # with the online loss reduction (GPU default)
             fastest = first._replace(recurrence="pallas", reduction="online")
             cases.append(fastest)
+        if brain and args.pallas_loss:  # + decoder/loss kernels (no stored logits)
+            fastest = fastest._replace(loss_kernel="pallas")
+            cases.append(fastest)
         if brain and args.bf16:  # bf16 logits on the fastest kind of step asked for
             cases.append(fastest._replace(dtype="bfloat16"))
-        for unroll, dtype, gradient, pad_place, reduction, recurrence in cases:
+        for case in cases:
+            unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k = case
             cfg = PIConfig(
                 n_hidden=args.hidden,
                 n_place=args.place_cells,
@@ -325,23 +336,31 @@ def main(argv=None) -> int:
                 gradient=gradient,
                 loss_reduction=reduction,
                 recurrence=recurrence,
+                loss_kernel=loss_k,
             )
             traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
-            r = jax_case(
-                variant,
-                cfg,
-                traj_cfg,
-                args.batch,
-                args.chunk,
-                args.repeats,
-                pad_place=pad_place,
-            )
             padded = f", cells padded to x{pad_place}" if pad_place else ""
             plural = "s" if reduction == "separate" else ""
             padded += f", {reduction} loss reduction{plural}"
             padded += ", Pallas recurrence" if recurrence == "pallas" else ""
+            padded += ", Pallas decoder + loss" if loss_k == "pallas" else ""
             name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
             name += f"{padded})"
+            try:
+                r = jax_case(
+                    variant,
+                    cfg,
+                    traj_cfg,
+                    args.batch,
+                    args.chunk,
+                    args.repeats,
+                    pad_place=pad_place,
+                )
+            except Exception as err:  # noqa: BLE001 - a kernel that fails to build
+                if not (recurrence == "pallas" or loss_k == "pallas"):
+                    raise
+                print(f"# FAILED {name}: {type(err).__name__}: {err}"[:3000])
+                continue
             rows.append((name, r))
             print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
     torch_row = None

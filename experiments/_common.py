@@ -63,6 +63,12 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
         help="PIConfig.recurrence (pallas: persistent recurrence kernels on a GPU)",
     )
     p.add_argument(
+        "--loss-kernel",
+        default="xla",
+        choices=("xla", "pallas"),
+        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
+    )
+    p.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -204,8 +210,8 @@ def reduction(ours: float, baseline: float) -> float:
 
 
 def _speed_settings(args) -> dict:
-    """``--unroll``/``--decoder-dtype``/``--recurrence`` as sweep settings (only if
-    not the default)."""
+    """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel`` as sweep
+    settings (only if not the default)."""
     out = {}
     model = {}
     if getattr(args, "unroll", 1) != 1:
@@ -215,6 +221,8 @@ def _speed_settings(args) -> dict:
         model["decoder_dtype"] = args.decoder_dtype
     if getattr(args, "recurrence", "scan") != "scan":
         model["recurrence"] = args.recurrence
+    if getattr(args, "loss_kernel", "xla") != "xla":
+        model["loss_kernel"] = args.loss_kernel
     if model:
         out["model"] = model
     return out

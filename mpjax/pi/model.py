@@ -31,6 +31,7 @@ VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
 GRADIENTS = ("fused", "autodiff")
 LOSS_REDUCTIONS = ("separate", "online", "auto")
 RECURRENCES = ("scan", "pallas", "auto")
+LOSS_KERNELS = ("xla", "pallas")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +75,12 @@ class PIConfig:
             kernel each way, :mod:`mpjax.pi.recurrence_kernel`; off a GPU it runs in
             Pallas' slow interpreter) or "auto" ("pallas" on a GPU, else "scan").
             Only with ``gradient = "fused"``; same values up to matmul rounding.
+        loss_kernel: "xla" (default: the decoder matmul, then the fused
+            cross-entropy over the stored ``[B, T, n_p]`` logits) or "pallas" (the
+            decoder and the cross-entropy as Pallas kernels that keep the logits in
+            registers block by block, :mod:`mpjax.pi.decoder_kernel`; training
+            loss and gradients only, metrics still decode with XLA). Only with
+            ``gradient = "fused"``.
     """
 
     n_hidden: int = 256
@@ -93,6 +100,7 @@ class PIConfig:
     gradient: str = "fused"
     loss_reduction: str = "auto"
     recurrence: str = "scan"
+    loss_kernel: str = "xla"
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -217,6 +225,15 @@ def validate_config(cfg: PIConfig) -> None:
     require(
         cfg.recurrence in RECURRENCES,
         f"recurrence must be one of {', '.join(RECURRENCES)}, got {cfg.recurrence!r}",
+    )
+    require(
+        cfg.loss_kernel in LOSS_KERNELS,
+        f"loss_kernel must be one of {', '.join(LOSS_KERNELS)}, "
+        f"got {cfg.loss_kernel!r}",
+    )
+    require(
+        cfg.loss_kernel == "xla" or cfg.gradient == "fused",
+        f"loss_kernel 'pallas' needs gradient 'fused', got gradient {cfg.gradient!r}",
     )
     require(
         cfg.recurrence != "pallas" or cfg.gradient == "fused",

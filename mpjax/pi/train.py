@@ -38,7 +38,7 @@ from mpjax.motion.trajectory import (
     sample_trajectories,
     validate_trajectory_config,
 )
-from mpjax.pi import fused, model
+from mpjax.pi import decoder_kernel, fused, model
 from mpjax.pi.model import PIConfig, PIHparams
 
 
@@ -123,7 +123,18 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     )
     position = traj.position[:, 1:]
     logits = outputs.logits
-    if fast:  # the fused loss masks padded cells inside its own kernels
+    if fast and cfg.loss_kernel == "pallas":  # logits never stored (metrics: XLA)
+        ce = decoder_kernel.cross_entropy(
+            outputs.latent[:, 1:],
+            params["decoder"]["w"],
+            position,
+            hparams.centres,
+            hparams.place_mask,
+            cfg.place_cell_config(),
+            cfg.decoder_dtype,
+        )
+        logits = model.mask_padded_cells(logits, hparams)  # metrics only
+    elif fast:  # the fused loss masks padded cells inside its own kernels
         ce = fused.place_cross_entropy(
             logits,
             position,

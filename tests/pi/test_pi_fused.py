@@ -14,7 +14,7 @@ import pytest
 
 from mpjax.motion import TrajectoryConfig, sample_trajectories
 from mpjax.motion.place_cells import PlaceCellConfig, encode, place_cell_centres
-from mpjax.pi import fused, model, train
+from mpjax.pi import decoder_kernel, fused, model, train
 from mpjax.pi.model import VARIANTS, PIConfig
 
 FUSED = PIConfig(n_hidden=16, n_place=25, gradient="fused")
@@ -90,6 +90,11 @@ def test_fused_loss_and_gradients_equal_autodiff():
         np.testing.assert_allclose(value_p, value_a, rtol=1e-12)
         _close(grads_p, grads_a)
         _close((hgrads_p.alpha, hgrads_p.tau_s), (hgrads_a.alpha, hgrads_a.tau_s))
+        # decoder + cross-entropy as Pallas kernels (logits never stored)
+        kernel_loss = dataclasses.replace(FUSED, loss_kernel="pallas")
+        value_k, (grads_k, _) = grads(kernel_loss)
+        np.testing.assert_allclose(value_k, value_a, rtol=1e-12)
+        _close(grads_k, grads_a)
         for i, (variant, padded) in enumerate(CASES):
             case = f"{variant} {'padded' if padded else 'dense'}"
             pick = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
@@ -254,3 +259,54 @@ def test_fused_backward_does_one_matmul_per_step():
     cotangent (one matmul per step); autodiff also accumulates dW_rec per step."""
     assert _scan_dot_counts(FUSED) == [1, 1]  # forward: g W_rec; backward: dI W_rec^T
     assert _scan_dot_counts(AUTODIFF) == [1, 2]  # backward: dI W_rec^T and g^T dI
+
+
+@pytest.mark.parametrize("nonnegative", ["clip", "shift"])
+def test_decoder_kernel_equals_decoder_then_fused_loss(nonnegative):
+    """Value and gradients (latent, weights) of the Pallas decoder + cross-entropy
+    against ``latent @ w`` then the fused loss, float64, with padded cells and a row
+    count that is not a multiple of the kernels' row block."""
+    with jax.enable_x64(True):
+        cfg = PlaceCellConfig(n_place=144, nonnegative=nonnegative)
+        centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
+        mask = jnp.asarray(np.r_[np.ones(130), np.zeros(14)], jnp.float64)
+        rng = np.random.default_rng(1)
+        position = jnp.asarray(rng.uniform(-0.6, 0.6, (5, 7, 2)))
+        latent = jnp.asarray(rng.normal(size=(5, 7, 40)))
+        w = jnp.asarray(rng.normal(size=(40, 144)) * 0.3)
+
+        def xla(latent, w):
+            return fused.place_cross_entropy(latent @ w, position, centres, mask, cfg)
+
+        def kernel(latent, w):
+            return decoder_kernel.cross_entropy(latent, w, position, centres, mask, cfg)
+
+        ref = jax.value_and_grad(xla, argnums=(0, 1))(latent, w)
+        got = jax.value_and_grad(kernel, argnums=(0, 1))(latent, w)
+        _close(got, ref, rtol=1e-12)
+
+
+def test_decoder_kernel_bfloat16_operands_stay_close():
+    """bf16 matmul operands (float32 accumulation): loss and gradients within bf16
+    rounding of the float32 kernel."""
+    cfg = PlaceCellConfig(n_place=64)
+    centres = place_cell_centres(cfg)
+    mask = jnp.ones(64)
+    rng = np.random.default_rng(2)
+    position = jnp.asarray(rng.uniform(-0.6, 0.6, (3, 6, 2)), jnp.float32)
+    latent = jnp.asarray(rng.normal(size=(3, 6, 32)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(32, 64)) * 0.3, jnp.float32)
+
+    def loss(dtype):
+        return jax.value_and_grad(
+            lambda lat, w: decoder_kernel.cross_entropy(
+                lat, w, position, centres, mask, cfg, dtype
+            ),
+            argnums=(0, 1),
+        )(latent, w)
+
+    (v32, g32), (v16, g16) = loss("float32"), loss("bfloat16")
+    assert abs(float(v16) - float(v32)) < 2e-2 * abs(float(v32))
+    for a, b in zip(g16, g32, strict=True):
+        assert float(jnp.max(jnp.abs(a - b))) < 3e-2 * float(jnp.max(jnp.abs(b)))
+    assert float(jnp.max(jnp.abs(g16[1] - g32[1]))) > 0  # bf16 really was used
