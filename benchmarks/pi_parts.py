@@ -139,7 +139,7 @@ def main(argv=None) -> int:
 
         return jax.grad(f, argnums=(0, 1))(inp["w"], inp["latent"])
 
-    def decoder_loss(kernel):
+    def decoder_loss(kernel, blocks=decoder_kernel.BLOCKS):
         def f(w, lat):
             if kernel:
                 return decoder_kernel.cross_entropy(
@@ -150,6 +150,7 @@ def main(argv=None) -> int:
                     hparams.place_mask,
                     place_cfg,
                     cfg.decoder_dtype,
+                    blocks,
                 )
             logits = model.decode_logits(
                 {"decoder": {"w": w}}, hparams, cfg, lat, mask=False
@@ -237,7 +238,12 @@ def main(argv=None) -> int:
     if jax.default_backend() != "gpu":  # Pallas' interpreter: not worth timing
         del parts["recurrence, Pallas kernels"]
         del parts["decoder + loss, Pallas kernels"]
-    else:  # other column blocks of the register-resident state
+    else:  # other block sizes of both kernel families
+        small = decoder_kernel.Blocks(32, 128, 32)  # 2x the programs of the default
+        parts["decoder + loss, Pallas kernels, blocks 32/128/32"] = (
+            decoder_loss(True, small),
+            parts["decoder + loss (XLA)"][1],
+        )
         for cols in (32, 128):
             parts[f"recurrence, Pallas kernels, {cols}-unit blocks"] = (
                 functools.partial(p_recurrence_pallas, cols=cols),

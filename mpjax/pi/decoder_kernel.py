@@ -30,6 +30,8 @@ run in Pallas' interpreter (tests check float64 parity with the XLA loss there).
 from __future__ import annotations
 
 import functools
+import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,9 +40,23 @@ from jax.experimental.pallas import triton as pl_triton
 
 from mpjax.motion.place_cells import PlaceCellConfig, _width_power, code_normalisers
 
-BLOCK_ROWS = 64  # rows (trajectory steps) per block
-BLOCK_CELLS = 128  # place cells per block (forward, latent gradient)
-BLOCK_CELLS_W = 64  # place cells per program of the weight-gradient kernel
+
+class Blocks(NamedTuple):
+    """Block sizes of the kernels (static; powers of two >= 16).
+
+    Attributes:
+        rows: rows (trajectory steps) per program of the forward and latent-gradient
+            kernels, and per iteration of the weight-gradient kernel.
+        cells: place cells per iteration (forward, latent gradient).
+        cells_w: place cells per program of the weight-gradient kernel.
+    """
+
+    rows: int = 64
+    cells: int = 128
+    cells_w: int = 64
+
+
+BLOCKS = Blocks()
 CHUNK = 64  # hidden units per matmul chunk (the K dimension, in pieces)
 
 # columns of the per-row table the kernels read
@@ -128,16 +144,18 @@ def _logits(latent_ref, w_ref, row_slice, cell_slice, n_chunks, chunk):
     return z
 
 
-def _forward_kernel(latent_ref, w_ref, rows_ref, cells_ref, out_ref, *, cfg, chunk):
+def _forward_kernel(
+    latent_ref, w_ref, rows_ref, cells_ref, out_ref, *, cfg, chunk, blocks
+):
     """Rows block: ``out [R, 2]`` = (log-sum-exp, target dot) per row."""
-    n_cells = w_ref.shape[1] // BLOCK_CELLS
+    n_cells = w_ref.shape[1] // blocks.cells
     n_chunks = w_ref.shape[0] // chunk
-    all_rows = pl.ds(0, BLOCK_ROWS)
+    all_rows = pl.ds(0, blocks.rows)
     rows = _row_columns(rows_ref, all_rows)
 
     def body(j, carry):
         top, sumexp, dot = carry
-        cols = pl.ds(j * BLOCK_CELLS, BLOCK_CELLS)
+        cols = pl.ds(j * blocks.cells, blocks.cells)
         z = _logits(latent_ref, w_ref, all_rows, cols, n_chunks, chunk)
         y, real = _code(rows, _cell_columns(cells_ref, cols), cfg)
         z = z.astype(y.dtype)
@@ -149,7 +167,7 @@ def _forward_kernel(latent_ref, w_ref, rows_ref, cells_ref, out_ref, *, cfg, chu
         dot = dot + jnp.sum(jnp.where(real, y * z, 0.0), axis=1)
         return new_top, sumexp, dot
 
-    zero = jnp.zeros((BLOCK_ROWS,), rows_ref.dtype)
+    zero = jnp.zeros((blocks.rows,), rows_ref.dtype)
     top, sumexp, dot = jax.lax.fori_loop(0, n_cells, body, (zero - jnp.inf, zero, zero))
     out_ref[:, 0] = top + jnp.log(sumexp)
     out_ref[:, 1] = dot
@@ -165,16 +183,16 @@ def _logit_grad(z, rows, cells, cfg):
 
 
 def _latent_grad_kernel(
-    latent_ref, w_ref, rows_ref, cells_ref, dlatent_ref, *, cfg, chunk
+    latent_ref, w_ref, rows_ref, cells_ref, dlatent_ref, *, cfg, chunk, blocks
 ):
     """Rows block: ``dlatent [R, H] = sum_cells dz W[:, cells]^T``."""
-    n_cells = w_ref.shape[1] // BLOCK_CELLS
+    n_cells = w_ref.shape[1] // blocks.cells
     n_chunks = w_ref.shape[0] // chunk
-    all_rows = pl.ds(0, BLOCK_ROWS)
+    all_rows = pl.ds(0, blocks.rows)
     rows = _row_columns(rows_ref, all_rows)
 
     def body(j, acc):
-        cols = pl.ds(j * BLOCK_CELLS, BLOCK_CELLS)
+        cols = pl.ds(j * blocks.cells, blocks.cells)
         z = _logits(latent_ref, w_ref, all_rows, cols, n_chunks, chunk)
         dz = _logit_grad(z, rows, _cell_columns(cells_ref, cols), cfg)
         dz = dz.astype(w_ref.dtype)
@@ -184,22 +202,24 @@ def _latent_grad_kernel(
         )
 
     init = tuple(
-        jnp.zeros((BLOCK_ROWS, chunk), dlatent_ref.dtype) for _ in range(n_chunks)
+        jnp.zeros((blocks.rows, chunk), dlatent_ref.dtype) for _ in range(n_chunks)
     )
     acc = jax.lax.fori_loop(0, n_cells, body, init)
     for k in range(n_chunks):
         dlatent_ref[:, pl.ds(k * chunk, chunk)] = acc[k]
 
 
-def _weight_grad_kernel(latent_ref, w_ref, rows_ref, cells_ref, dw_ref, *, cfg, chunk):
+def _weight_grad_kernel(
+    latent_ref, w_ref, rows_ref, cells_ref, dw_ref, *, cfg, chunk, blocks
+):
     """Cells block: ``dW[:, cells] = sum_rows g^T dz``."""
-    n_rows = latent_ref.shape[0] // BLOCK_ROWS
+    n_rows = latent_ref.shape[0] // blocks.rows
     n_chunks = w_ref.shape[0] // chunk
-    cols = pl.ds(0, BLOCK_CELLS_W)
+    cols = pl.ds(0, blocks.cells_w)
     cells = _cell_columns(cells_ref, cols)
 
     def body(i, acc):
-        row_slice = pl.ds(i * BLOCK_ROWS, BLOCK_ROWS)
+        row_slice = pl.ds(i * blocks.rows, blocks.rows)
         z = _logits(latent_ref, w_ref, row_slice, cols, n_chunks, chunk)
         dz = _logit_grad(z, _row_columns(rows_ref, row_slice), cells, cfg)
         dz = dz.astype(latent_ref.dtype)
@@ -209,14 +229,14 @@ def _weight_grad_kernel(latent_ref, w_ref, rows_ref, cells_ref, dw_ref, *, cfg, 
         )
 
     init = tuple(
-        jnp.zeros((chunk, BLOCK_CELLS_W), dw_ref.dtype) for _ in range(n_chunks)
+        jnp.zeros((chunk, blocks.cells_w), dw_ref.dtype) for _ in range(n_chunks)
     )
     acc = jax.lax.fori_loop(0, n_rows, body, init)
     for k in range(n_chunks):
         dw_ref[pl.ds(k * chunk, chunk), :] = acc[k]
 
 
-def _prepare(latent, w, position, centres, place_mask, cfg, operand_dtype):
+def _prepare(latent, w, position, centres, place_mask, cfg, operand_dtype, blocks):  # noqa: E501
     """Padded operands: ``latent [Rp, Hp]``, ``w [Hp, Pp]`` (operand dtype), the
     row table ``[Rp, 16]`` and the cell table ``[8, Pp]`` (float32 or wider)."""
     n_h, n_p = w.shape
@@ -224,9 +244,9 @@ def _prepare(latent, w, position, centres, place_mask, cfg, operand_dtype):
     position = position.reshape(-1, 2)
     n_rows = latent.shape[0]
     dtype = jnp.promote_types(position.dtype, jnp.float32)
-    rows_p = _round_up(n_rows, BLOCK_ROWS)
+    rows_p = _round_up(n_rows, blocks.rows)
     h_p = _hidden_padded(n_h)
-    p_p = _round_up(n_p, BLOCK_CELLS)
+    p_p = _round_up(n_p, math.lcm(blocks.cells, blocks.cells_w))
     norms = code_normalisers(position, centres, cfg, place_mask)
     columns = [position[:, 0:1], position[:, 1:2]] + [x.astype(dtype) for x in norms]
     columns.append(jnp.ones((n_rows, 1), dtype))  # row weight (0 on padded rows)
@@ -243,23 +263,23 @@ def _prepare(latent, w, position, centres, place_mask, cfg, operand_dtype):
     return latent.astype(operand_dtype), w.astype(operand_dtype), table, cells
 
 
-def _forward(latent, w, position, centres, place_mask, cfg, operand_dtype):
+def _forward(latent, w, position, centres, place_mask, cfg, operand_dtype, blocks):
     lat, w_p, table, cells = _prepare(
-        latent, w, position, centres, place_mask, cfg, operand_dtype
+        latent, w, position, centres, place_mask, cfg, operand_dtype, blocks
     )
     rows_p, h_p = lat.shape
     p_p = w_p.shape[1]
     chunk = min(CHUNK, h_p)
     out = pl.pallas_call(
-        functools.partial(_forward_kernel, cfg=cfg, chunk=chunk),
-        grid=(rows_p // BLOCK_ROWS,),
+        functools.partial(_forward_kernel, cfg=cfg, chunk=chunk, blocks=blocks),
+        grid=(rows_p // blocks.rows,),
         in_specs=[
-            pl.BlockSpec((BLOCK_ROWS, h_p), lambda i: (i, 0)),
+            pl.BlockSpec((blocks.rows, h_p), lambda i: (i, 0)),
             pl.BlockSpec((h_p, p_p), lambda i: (0, 0)),
-            pl.BlockSpec((BLOCK_ROWS, _ROW_COLUMNS), lambda i: (i, 0)),
+            pl.BlockSpec((blocks.rows, _ROW_COLUMNS), lambda i: (i, 0)),
             pl.BlockSpec((8, p_p), lambda i: (0, 0)),
         ],
-        out_specs=pl.BlockSpec((BLOCK_ROWS, 2), lambda i: (i, 0)),
+        out_specs=pl.BlockSpec((blocks.rows, 2), lambda i: (i, 0)),
         out_shape=jax.ShapeDtypeStruct((rows_p, 2), table.dtype),
         interpret=_interpret(),
         compiler_params=_TRITON,
@@ -271,7 +291,7 @@ def _forward(latent, w, position, centres, place_mask, cfg, operand_dtype):
     return loss, (lat, w_p, table.at[:n_rows, _LSE].set(lse), cells)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6, 7))
 def cross_entropy(
     latent: jax.Array,
     w: jax.Array,
@@ -280,6 +300,7 @@ def cross_entropy(
     place_mask: jax.Array,
     cfg: PlaceCellConfig,
     operand_dtype: str = "float32",
+    blocks: Blocks = BLOCKS,
 ) -> jax.Array:
     """Mean cross-entropy of the logits ``latent @ w`` to the place code of
     ``position``, without the ``[..., n_p]`` logits in memory.
@@ -294,27 +315,31 @@ def cross_entropy(
         centres: ``[n_p, 2]``; place_mask: ``[n_p]`` 0/1.
         cfg: place-cell config (static).
         operand_dtype: "float32" or "bfloat16" matmul operands (static).
+        blocks: kernel block sizes (static, :class:`Blocks`).
 
     Returns:
         ``[]`` the mean over the rows.
     """
     dtype = _dtype(latent, operand_dtype)
-    return _forward(latent, w, position, centres, place_mask, cfg, dtype)[0]
+    return _forward(latent, w, position, centres, place_mask, cfg, dtype, blocks)[0]
 
 
 def _dtype(latent, operand_dtype):
     return jnp.bfloat16 if operand_dtype == "bfloat16" else latent.dtype
 
 
-def _cross_entropy_fwd(latent, w, position, centres, place_mask, cfg, operand_dtype):
+def _cross_entropy_fwd(
+    latent, w, position, centres, place_mask, cfg, operand_dtype, blocks
+):
+    dtype = _dtype(latent, operand_dtype)
     loss, residuals = _forward(
-        latent, w, position, centres, place_mask, cfg, _dtype(latent, operand_dtype)
+        latent, w, position, centres, place_mask, cfg, dtype, blocks
     )
     # the inputs themselves (alive anyway) tell the backward their shapes and dtypes
     return loss, (residuals, latent, w, position, centres, place_mask)
 
 
-def _cross_entropy_bwd(cfg, operand_dtype, saved, loss_bar):
+def _cross_entropy_bwd(cfg, operand_dtype, blocks, saved, loss_bar):
     (lat, w_p, table, cells), latent, w, position, centres, mask = saved
     n_rows = position.size // 2
     rows_p, h_p = lat.shape
@@ -325,29 +350,29 @@ def _cross_entropy_bwd(cfg, operand_dtype, saved, loss_bar):
     table = table.at[:, _WEIGHT].multiply((loss_bar / n_rows).astype(acc_dtype))
     common = dict(interpret=_interpret(), compiler_params=_TRITON)
     dlatent = pl.pallas_call(
-        functools.partial(_latent_grad_kernel, cfg=cfg, chunk=chunk),
-        grid=(rows_p // BLOCK_ROWS,),
+        functools.partial(_latent_grad_kernel, cfg=cfg, chunk=chunk, blocks=blocks),
+        grid=(rows_p // blocks.rows,),
         in_specs=[
-            pl.BlockSpec((BLOCK_ROWS, h_p), lambda i: (i, 0)),
+            pl.BlockSpec((blocks.rows, h_p), lambda i: (i, 0)),
             pl.BlockSpec((h_p, p_p), lambda i: (0, 0)),
-            pl.BlockSpec((BLOCK_ROWS, _ROW_COLUMNS), lambda i: (i, 0)),
+            pl.BlockSpec((blocks.rows, _ROW_COLUMNS), lambda i: (i, 0)),
             pl.BlockSpec((8, p_p), lambda i: (0, 0)),
         ],
-        out_specs=pl.BlockSpec((BLOCK_ROWS, h_p), lambda i: (i, 0)),
+        out_specs=pl.BlockSpec((blocks.rows, h_p), lambda i: (i, 0)),
         out_shape=jax.ShapeDtypeStruct((rows_p, h_p), acc_dtype),
         name="pi_decoder_cross_entropy_dlatent",
         **common,
     )(lat, w_p, table, cells)
     dw = pl.pallas_call(
-        functools.partial(_weight_grad_kernel, cfg=cfg, chunk=chunk),
-        grid=(p_p // BLOCK_CELLS_W,),
+        functools.partial(_weight_grad_kernel, cfg=cfg, chunk=chunk, blocks=blocks),
+        grid=(p_p // blocks.cells_w,),
         in_specs=[
             pl.BlockSpec((rows_p, h_p), lambda j: (0, 0)),
-            pl.BlockSpec((h_p, BLOCK_CELLS_W), lambda j: (0, j)),
+            pl.BlockSpec((h_p, blocks.cells_w), lambda j: (0, j)),
             pl.BlockSpec((rows_p, _ROW_COLUMNS), lambda j: (0, 0)),
-            pl.BlockSpec((8, BLOCK_CELLS_W), lambda j: (0, j)),
+            pl.BlockSpec((8, blocks.cells_w), lambda j: (0, j)),
         ],
-        out_specs=pl.BlockSpec((h_p, BLOCK_CELLS_W), lambda j: (0, j)),
+        out_specs=pl.BlockSpec((h_p, blocks.cells_w), lambda j: (0, j)),
         out_shape=jax.ShapeDtypeStruct((h_p, p_p), acc_dtype),
         name="pi_decoder_cross_entropy_dweight",
         **common,

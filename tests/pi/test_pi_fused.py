@@ -261,8 +261,11 @@ def test_fused_backward_does_one_matmul_per_step():
     assert _scan_dot_counts(AUTODIFF) == [1, 2]  # backward: dI W_rec^T and g^T dI
 
 
-@pytest.mark.parametrize("nonnegative", ["clip", "shift"])
-def test_decoder_kernel_equals_decoder_then_fused_loss(nonnegative):
+@pytest.mark.parametrize(
+    "nonnegative, blocks",
+    [("clip", decoder_kernel.BLOCKS), ("shift", decoder_kernel.Blocks(32, 32, 16))],
+)
+def test_decoder_kernel_equals_decoder_then_fused_loss(nonnegative, blocks):
     """Value and gradients (latent, weights) of the Pallas decoder + cross-entropy
     against ``latent @ w`` then the fused loss, float64, with padded cells and a row
     count that is not a multiple of the kernels' row block."""
@@ -279,7 +282,9 @@ def test_decoder_kernel_equals_decoder_then_fused_loss(nonnegative):
             return fused.place_cross_entropy(latent @ w, position, centres, mask, cfg)
 
         def kernel(latent, w):
-            return decoder_kernel.cross_entropy(latent, w, position, centres, mask, cfg)
+            return decoder_kernel.cross_entropy(
+                latent, w, position, centres, mask, cfg, "float32", blocks
+            )
 
         ref = jax.value_and_grad(xla, argnums=(0, 1))(latent, w)
         got = jax.value_and_grad(kernel, argnums=(0, 1))(latent, w)
