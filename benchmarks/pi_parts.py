@@ -239,9 +239,9 @@ def main(argv=None) -> int:
         del parts["recurrence, Pallas kernels"]
         del parts["decoder + loss, Pallas kernels"]
     else:  # other block sizes of both kernel families
-        small = decoder_kernel.Blocks(32, 128, 32)  # 2x the programs of the default
-        parts["decoder + loss, Pallas kernels, blocks 32/128/32"] = (
-            decoder_loss(True, small),
+        other = decoder_kernel.Blocks(64, 64, 32)  # half the programs of the default
+        parts["decoder + loss, Pallas kernels, blocks 64/64/32"] = (
+            decoder_loss(True, other),
             parts["decoder + loss (XLA)"][1],
         )
         for cols in (32, 128):

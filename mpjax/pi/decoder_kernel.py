@@ -44,6 +44,11 @@ from mpjax.motion.place_cells import PlaceCellConfig, _width_power, code_normali
 class Blocks(NamedTuple):
     """Block sizes of the kernels (static; powers of two >= 16).
 
+    The defaults were chosen offline (``benchmarks/kernel_resources.py``: Triton
+    3.9 + ptxas for sm_90a at paper size, 8 warps): no register spills in float32
+    except 24 bytes in the latent-gradient kernel, at most 104 KB of shared memory;
+    (64, 128, 64) needed 224 KB of shared memory and spilled in all three.
+
     Attributes:
         rows: rows (trajectory steps) per program of the forward and latent-gradient
             kernels, and per iteration of the weight-gradient kernel.
@@ -51,8 +56,8 @@ class Blocks(NamedTuple):
         cells_w: place cells per program of the weight-gradient kernel.
     """
 
-    rows: int = 64
-    cells: int = 128
+    rows: int = 32
+    cells: int = 64
     cells_w: int = 64
 
 

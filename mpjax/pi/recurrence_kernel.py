@@ -194,8 +194,11 @@ def _backward_kernel(
             sums_ref[r, bj] = final[2 * n + r * n + j]
 
 
-# Triton, not Mosaic GPU: the state lives in registers, no shared-memory staging
-_TRITON = pl_triton.CompilerParams(num_warps=4, num_stages=1)
+# Triton, not Mosaic GPU: the state lives in registers, no shared-memory staging.
+# 8 warps: Triton keeps the loop-invariant W blocks in registers across the steps;
+# with 4 warps that spilled ~900 bytes per thread each way, with 8 104 / 432 bytes
+# (benchmarks/kernel_resources.py, 64-unit blocks, paper size)
+_TRITON = pl_triton.CompilerParams(num_warps=8, num_stages=1)
 
 
 def _interpret() -> bool:
