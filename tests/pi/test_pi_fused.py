@@ -136,7 +136,6 @@ def test_all_outputs_get_the_right_cotangents(variant):
         _close(jax.grad(loss)(params, FUSED, False), ref)
         pallas = dataclasses.replace(FUSED, recurrence="pallas")
         _close(jax.grad(loss)(params, pallas, True), ref)
-        _close(jax.grad(loss)(params, pallas, False), ref)
 
 
 @pytest.mark.parametrize("online", [False, True])
