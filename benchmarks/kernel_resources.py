@@ -33,7 +33,7 @@ def capture_ir(cols_list, blocks_list):
     from jax._src.pallas.triton import pallas_call_registration as registration
 
     from mpjax.motion.place_cells import PlaceCellConfig, place_cell_centres
-    from mpjax.pi import decoder_kernel, recurrence_kernel
+    from mpjax.pi import decoder_kernel, pallas_support, recurrence_kernel
     from mpjax.pi.cells import CellParams
 
     captured = []
@@ -45,7 +45,7 @@ def capture_ir(cols_list, blocks_list):
         return result
 
     registration.lowering.lower_jaxpr_to_triton_module = capture
-    recurrence_kernel._interpret = decoder_kernel._interpret = lambda: False
+    pallas_support.interpret = lambda: False  # lower for CUDA on this machine
     out = []
 
     def take(label):

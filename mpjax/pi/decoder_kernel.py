@@ -39,6 +39,7 @@ from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
 from mpjax.motion.place_cells import PlaceCellConfig, _width_power, code_normalisers
+from mpjax.pi import pallas_support
 
 
 class Blocks(NamedTuple):
@@ -70,18 +71,6 @@ _ROW_COLUMNS = 16
 _CX, _CY, _MASK = range(3)
 
 _TRITON = pl_triton.CompilerParams(num_warps=8, num_stages=1)
-
-
-def _interpret() -> bool:
-    return jax.default_backend() != "gpu"
-
-
-def _round_up(n: int, m: int) -> int:
-    return -(-n // m) * m
-
-
-def _hidden_padded(n_h: int) -> int:
-    return max(16, 1 << (n_h - 1).bit_length())
 
 
 def _code(rows, cells, cfg: PlaceCellConfig):
@@ -249,9 +238,9 @@ def _prepare(latent, w, position, centres, place_mask, cfg, operand_dtype, block
     position = position.reshape(-1, 2)
     n_rows = latent.shape[0]
     dtype = jnp.promote_types(position.dtype, jnp.float32)
-    rows_p = _round_up(n_rows, blocks.rows)
-    h_p = _hidden_padded(n_h)
-    p_p = _round_up(n_p, math.lcm(blocks.cells, blocks.cells_w))
+    rows_p = pallas_support.round_up(n_rows, blocks.rows)
+    h_p = pallas_support.units_padded(n_h)
+    p_p = pallas_support.round_up(n_p, math.lcm(blocks.cells, blocks.cells_w))
     norms = code_normalisers(position, centres, cfg, place_mask)
     columns = [position[:, 0:1], position[:, 1:2]] + [x.astype(dtype) for x in norms]
     columns.append(jnp.ones((n_rows, 1), dtype))  # row weight (0 on padded rows)
@@ -286,7 +275,7 @@ def _forward(latent, w, position, centres, place_mask, cfg, operand_dtype, block
         ],
         out_specs=pl.BlockSpec((blocks.rows, 2), lambda i: (i, 0)),
         out_shape=jax.ShapeDtypeStruct((rows_p, 2), table.dtype),
-        interpret=_interpret(),
+        interpret=pallas_support.interpret(),
         compiler_params=_TRITON,
         name="pi_decoder_cross_entropy",
     )(lat, w_p, table, cells)
@@ -353,7 +342,7 @@ def _cross_entropy_bwd(cfg, operand_dtype, blocks, saved, loss_bar):
     acc_dtype = table.dtype
     # the row weight (1 real, 0 padded) times loss_bar / N: dz's whole scale
     table = table.at[:, _WEIGHT].multiply((loss_bar / n_rows).astype(acc_dtype))
-    common = dict(interpret=_interpret(), compiler_params=_TRITON)
+    common = dict(interpret=pallas_support.interpret(), compiler_params=_TRITON)
     dlatent = pl.pallas_call(
         functools.partial(_latent_grad_kernel, cfg=cfg, chunk=chunk, blocks=blocks),
         grid=(rows_p // blocks.rows,),

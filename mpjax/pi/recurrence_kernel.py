@@ -40,7 +40,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
-from mpjax.pi import fused
+from mpjax.pi import fused, pallas_support
 from mpjax.pi.cells import CellParams
 
 BLOCK_ROWS = 16  # trajectories per program (Triton's smallest matmul M)
@@ -48,10 +48,6 @@ COLUMNS = 64  # units per column block of the register-resident state
 
 # rows of the per-unit parameter table the kernels read
 _THRESHOLD, _MASK, _TAU, _ALPHA, _SPIKING, _ANALOG = range(6)
-
-
-def _units_padded(n_h: int) -> int:
-    return max(16, 1 << (n_h - 1).bit_length())
 
 
 def _unit_table(cell: CellParams, n_pad: int, dtype) -> jax.Array:
@@ -201,10 +197,6 @@ def _backward_kernel(
 _TRITON = pl_triton.CompilerParams(num_warps=8, num_stages=1)
 
 
-def _interpret() -> bool:
-    return jax.default_backend() != "gpu"
-
-
 def _rows_spec(steps: int, n_pad: int):
     return pl.BlockSpec((steps, BLOCK_ROWS, n_pad), lambda i: (0, i, 0))
 
@@ -223,8 +215,8 @@ def _forward(cell: CellParams, drive_in, latent0, cols: int):
     steps, n_h = drive_in.shape[0], latent0.shape[-1]
     batch_shape = latent0.shape[:-1]
     n_rows = math.prod(batch_shape)
-    rows = -(-n_rows // BLOCK_ROWS) * BLOCK_ROWS
-    n_pad = _units_padded(n_h)
+    rows = pallas_support.round_up(n_rows, BLOCK_ROWS)
+    n_pad = pallas_support.units_padded(n_h)
     dtype = drive_in.dtype
     drive = _pad_stack(drive_in, rows, n_pad)
     start = _pad_stack(latent0[None], rows, n_pad)[0]
@@ -242,7 +234,7 @@ def _forward(cell: CellParams, drive_in, latent0, cols: int):
         ],
         out_specs=[_rows_spec(steps, n_pad)] * 3,
         out_shape=[stack] * 3,
-        interpret=_interpret(),
+        interpret=pallas_support.interpret(),
         compiler_params=_TRITON,
         name="pi_recurrence_forward",
     )(drive, start, w, table)
@@ -254,8 +246,8 @@ def _backward(cell: CellParams, per_step, latent0, cols: int):
     steps, n_h = per_step[0].shape[0], latent0.shape[-1]
     batch_shape = latent0.shape[:-1]
     n_rows = math.prod(batch_shape)
-    rows = -(-n_rows // BLOCK_ROWS) * BLOCK_ROWS
-    n_pad = _units_padded(n_h)
+    rows = pallas_support.round_up(n_rows, BLOCK_ROWS)
+    n_pad = pallas_support.units_padded(n_h)
     dtype = per_step[0].dtype
     stacks = [_pad_stack(x, rows, n_pad) for x in per_step]
     w_t = jnp.pad(cell.w_rec.T.astype(dtype), ((0, n_pad - n_h),) * 2)
@@ -276,7 +268,7 @@ def _backward(cell: CellParams, per_step, latent0, cols: int):
             jax.ShapeDtypeStruct((rows, n_pad), dtype),
             jax.ShapeDtypeStruct((3, tiles * n_pad), dtype),
         ],
-        interpret=_interpret(),
+        interpret=pallas_support.interpret(),
         compiler_params=_TRITON,
         name="pi_recurrence_backward",
     )(*stacks, w_t, table)
