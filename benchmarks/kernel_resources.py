@@ -3,6 +3,7 @@
     pip install triton                  # not a dependency of mpjax; any recent 3.x
     python benchmarks/kernel_resources.py
     python benchmarks/kernel_resources.py --warps 4,8 --cols 32,64 --blocks 32,64,64
+    python benchmarks/kernel_resources.py --smoke   # the recurrence kernels only
 
 Lowers the PI recurrence kernels (:mod:`mpjax.pi.recurrence_kernel`) and the decoder
 + cross-entropy kernels (:mod:`mpjax.pi.decoder_kernel`) at paper size for a CUDA
@@ -97,6 +98,9 @@ def capture_ir(cols_list, blocks_list):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--smoke", action="store_true", help="the two recurrence kernels only"
+    )
     p.add_argument("--warps", default="8", help="comma list of num_warps")
     p.add_argument("--cols", default="64", help="recurrence column blocks")
     p.add_argument(
@@ -117,7 +121,9 @@ def main(argv=None) -> int:
         if args.blocks
         else decoder_kernel.BLOCKS
     )
-    kernels = capture_ir([int(c) for c in args.cols.split(",")], [blocks])
+    kernels = capture_ir(
+        [int(c) for c in args.cols.split(",")], [] if args.smoke else [blocks]
+    )
     bin_dir = Path(triton.__file__).parent / "backends" / "nvidia" / "bin"
     ptxas = next(
         (str(p) for p in sorted(glob.glob(str(bin_dir / "ptxas*")), reverse=True)), None
