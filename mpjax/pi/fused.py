@@ -155,6 +155,18 @@ def backward_terms(residuals, cotangents, surrogate):
     return latent_prev, per_step
 
 
+def local_cotangents(v_bar_out, s_bar_out, g_bar_out, dv, carry_v, carry_g, cell):
+    """One backward step's elementwise part: ``(g_bar, s_bar, v_bar, I_bar)`` from the
+    step's output cotangents, ``ds/dV`` and the carried ``(carry_v, carry_g)`` (the
+    equations of the module docstring; any shapes that broadcast against
+    ``cell.alpha``, ``cell.tau_s`` and ``cell.hidden_mask``). The carries for the step
+    before are ``tau_s v_bar`` and ``alpha g_bar + I_bar W_rec^T``."""
+    g_bar = g_bar_out + carry_g
+    s_bar = s_bar_out + (1.0 - cell.alpha) * g_bar
+    v_bar = cell.hidden_mask * (v_bar_out + carry_v + s_bar * dv)
+    return g_bar, s_bar, v_bar, (1.0 - cell.tau_s) * v_bar
+
+
 def cell_cotangent(cell, latent_prev, drive_bar, threshold_bar, tau_bar, alpha_bar):
     """The :class:`CellParams` cotangent: ``dW_rec = sum_t g_t^T I_bar_t`` as ONE
     matmul over ``T * B`` rows, the given threshold (``[..., n_h]``, summed over
@@ -183,10 +195,9 @@ def _recurrence_bwd(surrogate, unroll, residuals, cotangents):
     def step(carry, inputs):
         carry_v, carry_g, thr_acc, tau_acc, alpha_acc = carry
         v_bar_out, s_bar_out, g_bar_out, dv, dthr, dtau, dalpha = inputs
-        g_bar = g_bar_out + carry_g
-        s_bar = s_bar_out + (1.0 - cell.alpha) * g_bar
-        v_bar = cell.hidden_mask * (v_bar_out + carry_v + s_bar * dv)
-        i_bar = (1.0 - cell.tau_s) * v_bar
+        g_bar, s_bar, v_bar, i_bar = local_cotangents(
+            v_bar_out, s_bar_out, g_bar_out, dv, carry_v, carry_g, cell
+        )
         # the scalar and per-unit parameter gradients accumulate elementwise in the
         # carry (fused into this step's kernel), so the scan stacks one output only;
         # summing stacked [T, ..., n_h] outputs after the unrolled scan instead

@@ -41,13 +41,13 @@ from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
 from mpjax.pi import fused, pallas_support
-from mpjax.pi.cells import CellParams
+from mpjax.pi.cells import CellParams, PIState, cell_update
 
 BLOCK_ROWS = 16  # trajectories per program (Triton's smallest matmul M)
 COLUMNS = 64  # units per column block of the register-resident state
 
 # rows of the per-unit parameter table the kernels read
-_THRESHOLD, _MASK, _TAU, _ALPHA, _SPIKING, _ANALOG = range(6)
+_THRESHOLD, _MASK, _TAU, _ALPHA, _SPIKING, _ANALOG, _SLOPE = range(7)
 
 
 def _unit_table(cell: CellParams, n_pad: int, dtype) -> jax.Array:
@@ -65,6 +65,7 @@ def _unit_table(cell: CellParams, n_pad: int, dtype) -> jax.Array:
         cell.alpha,
         cell.spiking,
         cell.analog,
+        cell.slope,
     ]
     table = jnp.stack([row(r) for r in rows])
     return jnp.pad(table, ((0, 8 - len(rows)), (0, 0)))
@@ -79,6 +80,25 @@ def _unit_rows(unit_ref, blocks, row):
     return [unit_ref[row, b][None, :] for b in blocks]
 
 
+def _block_cells(unit_ref, blocks):
+    """One :class:`CellParams` per column block, every field a ``[1, cols]`` row of
+    the unit table (no ``w_rec``: the kernels read it block by block)."""
+    fields = {
+        "threshold": _THRESHOLD,
+        "hidden_mask": _MASK,
+        "tau_s": _TAU,
+        "alpha": _ALPHA,
+        "spiking": _SPIKING,
+        "analog": _ANALOG,
+        "slope": _SLOPE,
+    }
+    rows = {name: _unit_rows(unit_ref, blocks, row) for name, row in fields.items()}
+    return [
+        CellParams(w_rec=None, **{name: rows[name][j] for name in fields})
+        for j in range(len(blocks))
+    ]
+
+
 def _forward_kernel(
     drive_ref,
     latent0_ref,
@@ -90,16 +110,13 @@ def _forward_kernel(
     *,
     steps: int,
     cols: int,
+    surrogate: str,
 ):
     """One tile of rows over all T steps (refs: ``drive [T, R, H]``, ``latent0 [R,
-    H]``, ``w [H, H]``, ``unit [8, H]``; outputs ``[T, R, H]``)."""
+    H]``, ``w [H, H]``, ``unit [8, H]``; outputs ``[T, R, H]``). Each column block's
+    update is :func:`mpjax.pi.cells.cell_update`."""
     blocks = _blocks(w_ref.shape[0], cols)
-    threshold = _unit_rows(unit_ref, blocks, _THRESHOLD)
-    mask = _unit_rows(unit_ref, blocks, _MASK)
-    tau = _unit_rows(unit_ref, blocks, _TAU)
-    alpha = _unit_rows(unit_ref, blocks, _ALPHA)
-    spiking = _unit_rows(unit_ref, blocks, _SPIKING)
-    analog = _unit_rows(unit_ref, blocks, _ANALOG)
+    block_cells = _block_cells(unit_ref, blocks)
     n = len(blocks)
 
     def step(t, carry):
@@ -109,12 +126,8 @@ def _forward_kernel(
             drive = drive_ref[t, :, bj]
             for k, bk in enumerate(blocks):
                 drive += jnp.dot(latent[k], w_ref[bk, bj])
-            v = (tau[j] * membrane[j] + (1.0 - tau[j]) * drive) * mask[j]
-            fired = (v - threshold[j] >= 0).astype(v.dtype)
-            amplitude = analog[j] * jnp.clip(v, 0.0, 1.0) + (1.0 - analog[j])
-            rate = jnp.maximum(v, 0.0)
-            out = (spiking[j] * fired * amplitude + (1.0 - spiking[j]) * rate) * mask[j]
-            g = alpha[j] * latent[j] + (1.0 - alpha[j]) * out
+            state = PIState(membrane=membrane[j], latent=latent[j])
+            _, (v, out, g) = cell_update(state, drive, block_cells[j], surrogate)
             membrane_ref[t, :, bj] = v
             spikes_ref[t, :, bj] = out
             latent_ref[t, :, bj] = g
@@ -149,9 +162,7 @@ def _backward_kernel(
     tile's threshold / tau / alpha gradient sums ``[3, H]``, the tile's column block
     of a ``[3, tiles * H]`` array)."""
     blocks = _blocks(w_t_ref.shape[0], cols)
-    mask = _unit_rows(unit_ref, blocks, _MASK)
-    tau = _unit_rows(unit_ref, blocks, _TAU)
-    alpha = _unit_rows(unit_ref, blocks, _ALPHA)
+    block_cells = _block_cells(unit_ref, blocks)
     n = len(blocks)
 
     def step(i, carry):
@@ -160,22 +171,26 @@ def _backward_kernel(
         sums = carry[2 * n :]  # threshold, tau, alpha: n vectors each
         new_v, i_bars, g_bars, new_sums = [], [], [], list(sums)
         for j, bj in enumerate(blocks):
-            g_bar = g_bar_ref[t, :, bj] + carry_g[j]
-            s_bar = s_bar_ref[t, :, bj] + (1.0 - alpha[j]) * g_bar
-            v_bar = mask[j] * (
-                v_bar_ref[t, :, bj] + carry_v[j] + s_bar * dv_ref[t, :, bj]
+            cell = block_cells[j]
+            g_bar, s_bar, v_bar, i_bar = fused.local_cotangents(
+                v_bar_ref[t, :, bj],
+                s_bar_ref[t, :, bj],
+                g_bar_ref[t, :, bj],
+                dv_ref[t, :, bj],
+                carry_v[j],
+                carry_g[j],
+                cell,
             )
-            i_bar = (1.0 - tau[j]) * v_bar
             drive_bar_ref[t, :, bj] = i_bar
             new_sums[j] += jnp.sum(s_bar * dthr_ref[t, :, bj], axis=0)
             new_sums[n + j] += jnp.sum(v_bar * dtau_ref[t, :, bj], axis=0)
             new_sums[2 * n + j] += jnp.sum(g_bar * dalpha_ref[t, :, bj], axis=0)
-            new_v.append(tau[j] * v_bar)
+            new_v.append(cell.tau_s * v_bar)
             i_bars.append(i_bar)
             g_bars.append(g_bar)
         new_g = []
         for j, bj in enumerate(blocks):
-            back = alpha[j] * g_bars[j]
+            back = block_cells[j].alpha * g_bars[j]
             for k, bk in enumerate(blocks):
                 back += jnp.dot(i_bars[k], w_t_ref[bk, bj])
             new_g.append(back)
@@ -211,7 +226,7 @@ def _pad_stack(x, rows, n_pad):
     return jnp.pad(x, ((0, 0), (0, rows - x.shape[1]), (0, n_pad - x.shape[2])))
 
 
-def _forward(cell: CellParams, drive_in, latent0, cols: int):
+def _forward(cell: CellParams, drive_in, latent0, cols: int, surrogate: str):
     steps, n_h = drive_in.shape[0], latent0.shape[-1]
     batch_shape = latent0.shape[:-1]
     n_rows = math.prod(batch_shape)
@@ -224,7 +239,7 @@ def _forward(cell: CellParams, drive_in, latent0, cols: int):
     table = _unit_table(cell, n_pad, dtype)
     stack = jax.ShapeDtypeStruct((steps, rows, n_pad), dtype)
     outs = pl.pallas_call(
-        functools.partial(_forward_kernel, steps=steps, cols=cols),
+        functools.partial(_forward_kernel, steps=steps, cols=cols, surrogate=surrogate),
         grid=(rows // BLOCK_ROWS,),
         in_specs=[
             _rows_spec(steps, n_pad),
@@ -300,11 +315,11 @@ def recurrence(
     Returns:
         ``(membrane, spikes, latent)``, each ``[T, ..., n_h]`` (steps 2..T+1).
     """
-    return _forward(cell, drive_in, latent0, cols)
+    return _forward(cell, drive_in, latent0, cols, surrogate)
 
 
 def _recurrence_fwd(cell, drive_in, latent0, surrogate, cols):
-    outs = _forward(cell, drive_in, latent0, cols)
+    outs = _forward(cell, drive_in, latent0, cols, surrogate)
     return outs, (cell, drive_in, latent0) + tuple(outs)
 
 
