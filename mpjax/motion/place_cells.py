@@ -315,6 +315,14 @@ def code_from_normalisers(
     """The code ``[..., n_p]`` from its normalisers: elementwise in the cells."""
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
+    return code_from_distances(d2, mask_b, norms, cfg)
+
+
+def code_from_distances(d2, mask_b, norms: CodeNormalisers, cfg: PlaceCellConfig):
+    """:func:`code_from_normalisers` given the squared distances ``d2`` and the
+    real-cell mask ``mask_b`` (bool), any shapes that broadcast against the ``[...,
+    1]`` normalisers: elementwise, so a kernel holding one block of positions x cells
+    can call it."""
     excite, inhibit = _gaussians(d2, norms.nearest, cfg)
     excite, u = _difference(
         excite, inhibit, mask_b, norms.excite_sum, norms.inhibit_sum

@@ -38,7 +38,12 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pl_triton
 
-from mpjax.motion.place_cells import PlaceCellConfig, _width_power, code_normalisers
+from mpjax.motion.place_cells import (
+    CodeNormalisers,
+    PlaceCellConfig,
+    code_from_distances,
+    code_normalisers,
+)
 from mpjax.pi import pallas_support
 
 
@@ -74,29 +79,16 @@ _TRITON = pl_triton.CompilerParams(num_warps=8, num_stages=1)
 
 
 def _code(rows, cells, cfg: PlaceCellConfig):
-    """Targets ``y [R, C]`` of one block from the row table columns ``rows`` (a dict
-    of ``[R, 1]``) and the cell columns ``cells`` (``[1, C]`` each), as
-    :func:`mpjax.motion.place_cells.code_from_normalisers`."""
+    """Targets ``y [R, C]`` of one block and its real-cell mask, from the row table
+    columns ``rows`` (a dict of ``[R, 1]``) and the cell columns ``cells`` (``[1, C]``
+    each): :func:`mpjax.motion.place_cells.code_from_distances`."""
     dx = rows["px"] - cells["cx"]
     dy = rows["py"] - cells["cy"]
-    shifted = dx * dx + dy * dy - rows["nearest"]
-    inhibit = jnp.exp(-shifted * (1.0 / (2 * cfg.sigma2**2)))
-    power = _width_power(cfg)
-    if power:
-        excite = jax.lax.integer_pow(inhibit, power)
-    else:
-        excite = jnp.exp(-shifted * (1.0 / (2 * cfg.sigma1**2)))
     real = cells["mask"] > 0
-    excite = jnp.where(real, excite, 0.0) / rows["excite"]
-    u = excite - jnp.where(real, inhibit, 0.0) / rows["inhibit"]
-    if cfg.nonnegative == "shift":
-        u = u - rows["lowest"]
-    else:
-        u = jnp.maximum(u, 0.0)
-    u = jnp.where(real, u, 0.0)
-    total = rows["total"]
-    safe = jnp.where(total > 0, total, 1.0)
-    return jnp.where(total > 0, u / safe, excite), real
+    norms = CodeNormalisers(
+        rows["nearest"], rows["excite"], rows["inhibit"], rows["lowest"], rows["total"]
+    )
+    return code_from_distances(dx * dx + dy * dy, real, norms, cfg), real
 
 
 def _row_columns(rows_ref, row_slice):
