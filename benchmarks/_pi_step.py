@@ -25,17 +25,23 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("separate", "online"),
         help="PIConfig.loss_reduction",
     )
+    add_kernel_arguments(parser)
+
+
+def add_kernel_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--recurrence`` and ``--loss-kernel`` (the Pallas kernel choices of
+    :class:`mpjax.pi.model.PIConfig`), shared with ``pi_sweep.py``."""
     parser.add_argument(
         "--recurrence",
         default="scan",
         choices=("scan", "pallas", "auto"),
-        help="PIConfig.recurrence",
+        help="PIConfig.recurrence (pallas: persistent recurrence kernels)",
     )
     parser.add_argument(
         "--loss-kernel",
         default="xla",
         choices=("xla", "pallas"),
-        help="PIConfig.loss_kernel",
+        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
     )
 
 

@@ -31,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+from _pi_step import add_kernel_arguments
 from _timing import median_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -200,18 +201,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
-    p.add_argument(
-        "--recurrence",
-        default="scan",
-        choices=("scan", "pallas", "auto"),
-        help="PIConfig.recurrence (pallas: persistent recurrence kernels)",
-    )
-    p.add_argument(
-        "--loss-kernel",
-        default="xla",
-        choices=("xla", "pallas"),
-        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
-    )
+    add_kernel_arguments(p)
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
     p.add_argument(
         "--no-unshared",
