@@ -17,8 +17,10 @@ source "$(dirname "$0")/_gpu_lease.sh" "$@"
 step pi_train 170 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
   --gradient fused --bf16 --online-loss --barrier --repeats 5
 # later steps use the barrier scan only if it measured faster than the plain one
+# (RECURRENCE=scan-barrier forces it, for a lease that SKIPs pi_train)
 recur=scan
-python3 - "$out/pi_train.md" <<'PY' && recur=scan-barrier
+if [[ -n "${RECURRENCE:-}" ]]; then recur=$RECURRENCE
+elif python3 - "$out/pi_train.md" <<'PY'; then recur=scan-barrier; fi
 import re, sys
 rows = [l for l in open(sys.argv[1]) if l.startswith("| mpjax brain")]
 rate = lambda l: float(l.split("|")[4])
