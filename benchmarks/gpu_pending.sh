@@ -54,12 +54,13 @@ gzip -f "$out/sweep_hlo.txt" 2>/dev/null
 # issue 6: the study as one program per place-cell count, and as ONE padded program
 step study_cells 140 python3 benchmarks/pi_sweep.py $sweep --study cells
 step study_none 80 python3 benchmarks/pi_sweep.py $sweep --study none
-# issue 6: as much of the PI study as the rest allows (bucketed, one seed, 50k steps;
-# training stops at its time budget, then evaluation and reports take up to ~240 s)
+# issue 6: as much of the PI study as the rest allows (one seed, 50k steps, ONE padded
+# program: in a lease of minutes the 7 extra compiles of --buckets cost more than the
+# padding; training stops at its time budget, then evaluation and reports take ~240 s)
 left=$(($(left_s) - 30))
 train_s=$((left - 240))  # evaluation + the four reports took > 150 s on an H100
 if ((train_s > 60)); then
-  step pi_study "$left" python3 experiments/pi_study.py --buckets --seeds 1 \
+  step pi_study "$left" python3 experiments/pi_study.py --seeds 1 \
     --unroll 20 --steps 50000 --time-budget "$train_s" --out /tmp/pi_study \
     --decoder-dtype bfloat16 --recurrence "$recur" --report /tmp/pi_study_reports
   tar czf "$out/pi_study_reports.tgz" -C /tmp pi_study_reports 2>/dev/null

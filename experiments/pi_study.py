@@ -77,7 +77,10 @@ def main(argv=None) -> int:
         "--buckets",
         action="store_true",
         help="one compiled sweep per (hidden, cells) shape instead of one for all: "
-        "fewer padded FLOPs (~2x less work for this study), one compile per shape",
+        "fewer padded FLOPs (~2x less work for this study), one compile per shape; "
+        "with --time-budget the largest shape gets a share by its work (configs x "
+        "hidden x cells) and no other trains further than it got, so the figures "
+        "compare configurations at one step count",
     )
     args = p.parse_args(argv)
     steps, _, chunk, _ = C.sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
@@ -99,15 +102,23 @@ def main(argv=None) -> int:
             / "runs"
             / (NAME + ("-buckets-smoke" if args.smoke else "-buckets"))
         )
+        order = sorted(groups.items(), reverse=True)  # the largest shape first
+        cost = [len(g) * h * n_p for (h, n_p), g in order]  # ~ decoder work per step
         t0 = time.perf_counter()
-        results, metas = [], []
-        for i, ((h, n_p), group) in enumerate(sorted(groups.items(), reverse=True)):
+        results, metas, cap = [], [], None
+        for i, ((h, n_p), group) in enumerate(order):
             sub = copy.copy(args)
             sub.out = str(base_out / f"h{h}_p{n_p}")
-            if args.time_budget is not None:  # share what is left between the rest
-                left = args.time_budget - (time.perf_counter() - t0)
-                sub.time_budget = max(0.0, left / (len(groups) - i))
+            if args.time_budget is not None:
+                left = max(0.0, args.time_budget - (time.perf_counter() - t0))
+                # the first (largest) shape: its share by work, less room for the
+                # other shapes' compiles; the rest: what is left, up to its steps
+                sub.time_budget = left * 0.85 * cost[0] / sum(cost) if i == 0 else left
+            if cap is not None:  # no shape trains further than the first got
+                sub.steps = cap
             _, rs, m = C.run(NAME, group, sub, eval_steps=wanted)
+            if args.time_budget is not None and cap is None:
+                cap = max(m["steps_run"], chunk)
             results += rs
             metas.append(m)
         meta = dict(metas[0])

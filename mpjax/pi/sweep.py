@@ -806,7 +806,9 @@ def run_sweep(
         dtype: float dtype of the training state (see :func:`plan_sweep`).
         evaluate: run the evaluations at ``eval_steps`` (off: training only).
         time_budget_s: stop before a chunk that would end after this many seconds of
-            this call (judged by the mean chunk time so far); the sweep is then also
+            this call (judged by the mean time of this call's chunks after its first,
+            which holds the compilation: the second chunk always runs unless the
+            first already spent the budget); the sweep is then also
             evaluated at the step reached and checkpointed, so a later call resumes.
         config_group: configurations per program call (see :func:`plan_sweep`); the
             results do not depend on it.
@@ -885,13 +887,15 @@ def run_sweep(
             _write_ratemaps(out_dir, names, step, values)
 
     out_of_time = False
-    t_chunks = 0.0
+    t_chunks = 0.0  # time of the chunks after this process's first (compiles)
     for chunk in range(chunk0, total_chunks):
         if stop_after_chunks is not None and chunks_run >= stop_after_chunks:
             break
         if time_budget_s is not None and chunks_run:
-            projected = time.perf_counter() - t_start + t_chunks / chunks_run
-            if projected > time_budget_s:
+            # the next chunk is projected from the chunks after the first, whose time
+            # holds the compilation; so after one chunk, only a spent budget stops
+            per_chunk = t_chunks / (chunks_run - 1) if chunks_run > 1 else 0.0
+            if time.perf_counter() - t_start + per_chunk > time_budget_s:
                 out_of_time = True
                 break
         t_chunk = time.perf_counter()
@@ -901,7 +905,8 @@ def run_sweep(
         history.setdefault("step", []).append(np.asarray(step))
         for k, v in metrics.items():
             history.setdefault(k, []).append(np.asarray(v)[: plan.n_configs])
-        t_chunks += time.perf_counter() - t_chunk
+        if chunks_run:
+            t_chunks += time.perf_counter() - t_chunk
         if evaluate and step in eval_at and not any(s == step for s, _ in evals):
             evaluate_now(step)
         chunks_run += 1
