@@ -31,21 +31,28 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_kernel_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--recurrence`` and ``--loss-kernel`` (the Pallas kernel choices of
-    :class:`mpjax.pi.model.PIConfig`), shared with ``pi_sweep.py``."""
+    """``--recurrence``, ``--loss-kernel`` and ``--loss-fence`` (the kernel choices
+    of :class:`mpjax.pi.model.PIConfig`), shared with ``pi_sweep.py``."""
     from mpjax.pi.choices import LOSS_KERNELS, RECURRENCES
 
     parser.add_argument(
         "--recurrence",
-        default="scan",
+        default="auto",
         choices=RECURRENCES,
-        help="PIConfig.recurrence (pallas: persistent recurrence kernels)",
+        help="PIConfig.recurrence (auto: scan-barrier on a GPU, else scan; pallas: "
+        "persistent recurrence kernels)",
     )
     parser.add_argument(
         "--loss-kernel",
         default="xla",
         choices=LOSS_KERNELS,
         help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
+    )
+    parser.add_argument(
+        "--loss-fence",
+        action="store_true",
+        help="PIConfig.loss_fence (the loss backward rebuilds the place code behind "
+        "a barrier instead of sharing the forward's)",
     )
 
 
@@ -72,6 +79,7 @@ def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
         loss_reduction=args.loss_reduction,
         recurrence=args.recurrence,
         loss_kernel=args.loss_kernel,
+        loss_fence=args.loss_fence,
     )
     try:
         model.validate_config(cfg)

@@ -40,6 +40,7 @@ class Case(NamedTuple):
     recurrence: str = "scan"  # PIConfig.recurrence
     loss_kernel: str = "xla"  # PIConfig.loss_kernel
     xla: tuple = ()  # extra XLA compiler options, ((name, value), ...)
+    loss_fence: bool = False  # PIConfig.loss_fence
 
 
 def jax_case(
@@ -245,7 +246,7 @@ def run_case(args, variant, case, rows, measured):
     from mpjax.motion import TrajectoryConfig
     from mpjax.pi.model import PIConfig
 
-    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla = case
+    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla = case[:8]
     cfg = PIConfig(
         n_hidden=args.hidden,
         n_place=args.place_cells,
@@ -255,6 +256,7 @@ def run_case(args, variant, case, rows, measured):
         loss_reduction=reduction,
         recurrence=recurrence,
         loss_kernel=loss_k,
+        loss_fence=case.loss_fence,
     )
     traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
     padded = f", cells padded to x{pad_place}" if pad_place else ""
@@ -264,6 +266,7 @@ def run_case(args, variant, case, rows, measured):
     padded += ", steps behind barriers" if recurrence == "scan-barrier" else ""
     padded += "".join(f", {k}={v}" for k, v in xla)
     padded += ", Pallas decoder + loss" if loss_k == "pallas" else ""
+    padded += ", loss backward fenced" if case.loss_fence else ""
     name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
     name += f"{padded})"
     try:
@@ -364,6 +367,12 @@ def main(argv=None) -> int:
         "step's results behind an optimization barrier)",
     )
     parser.add_argument(
+        "--loss-fence",
+        action="store_true",
+        help="also time the fastest case with loss_fence=True (the loss backward "
+        "rebuilds the place code behind a barrier instead of sharing the forward's)",
+    )
+    parser.add_argument(
         "--xla-option",
         action="append",
         default=[],
@@ -416,6 +425,9 @@ def main(argv=None) -> int:
             best = max(scans or measured, key=lambda m: m[1]["steps_per_s"])[0]
             barrier = best._replace(recurrence="scan-barrier")
             run_case(args, variant, barrier, rows, measured)
+        if brain and args.loss_fence and measured:  # the fastest step, loss fenced
+            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            run_case(args, variant, best._replace(loss_fence=True), rows, measured)
         for options in args.xla_option if brain and measured else []:
             best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
             run_case(args, variant, best._replace(xla=options), rows, measured)

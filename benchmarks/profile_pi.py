@@ -41,6 +41,7 @@ def sweep_runner(args):
         unroll=args.unroll,
         recurrence=args.recurrence,
         loss_kernel=args.loss_kernel,
+        loss_fence=args.loss_fence,
     )
     plan = sweep.plan_sweep(spec_for(args.sweep, opts), n_devices=1)
     program = sweep.make_train_program(plan)

@@ -60,10 +60,16 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--recurrence",
-        default="scan",
+        default="auto",
         choices=RECURRENCES,
-        help="PIConfig.recurrence (pallas: persistent recurrence kernels; "
-        "auto: the scan, measured faster)",
+        help="PIConfig.recurrence (auto: scan-barrier on a GPU, measured fastest, "
+        "else scan; pallas: persistent recurrence kernels)",
+    )
+    p.add_argument(
+        "--loss-fence",
+        action="store_true",
+        help="PIConfig.loss_fence (the loss backward rebuilds the place code behind "
+        "a barrier)",
     )
     p.add_argument(
         "--loss-kernel",
@@ -213,8 +219,8 @@ def reduction(ours: float, baseline: float) -> float:
 
 
 def _speed_settings(args) -> dict:
-    """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel`` as sweep
-    settings (only if not the default)."""
+    """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel``/
+    ``--loss-fence`` as sweep settings (only if not the default)."""
     out = {}
     model = {}
     if getattr(args, "unroll", 1) != 1:
@@ -222,8 +228,10 @@ def _speed_settings(args) -> dict:
         out["trajectory"] = {"unroll": args.unroll}
     if getattr(args, "decoder_dtype", "float32") != "float32":
         model["decoder_dtype"] = args.decoder_dtype
-    if getattr(args, "recurrence", "scan") != "scan":
+    if getattr(args, "recurrence", "auto") != "auto":
         model["recurrence"] = args.recurrence
+    if getattr(args, "loss_fence", False):
+        model["loss_fence"] = True
     if getattr(args, "loss_kernel", "xla") != "xla":
         model["loss_kernel"] = args.loss_kernel
     if model:

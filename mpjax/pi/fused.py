@@ -60,10 +60,12 @@ from mpjax.pi.surrogate import surrogate_grad
 
 
 def _fence(values, barrier: bool):
-    """``values`` unchanged; with ``barrier`` behind ``lax.optimization_barrier``, so
-    that XLA materialises one step's results instead of fusing (and recomputing) the
-    elementwise chain of earlier steps into later steps' kernels of an unrolled
-    scan."""
+    """``values`` unchanged; with ``barrier`` behind ``lax.optimization_barrier``:
+    XLA sees new values it can neither fuse across nor merge with equal expressions
+    of the same inputs. Used so that an unrolled scan materialises one step's results
+    instead of recomputing the elementwise chain of earlier steps inside later
+    steps' kernels, and so that the loss backward rebuilds its code itself. (XLA:GPU
+    removes barriers after fusion; XLA:CPU before it, where they change nothing.)"""
     return jax.lax.optimization_barrier(values) if barrier else values
 
 
@@ -246,7 +248,7 @@ def widen(logits: jax.Array) -> jax.Array:
     return logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5, 6))
 def place_cross_entropy(
     logits: jax.Array,
     position: jax.Array,
@@ -254,6 +256,7 @@ def place_cross_entropy(
     place_mask: jax.Array,
     cfg: PlaceCellConfig,
     online: bool = False,
+    fence: bool = False,
 ) -> jax.Array:
     """Mean cross-entropy of ``logits`` to the place code of ``position``.
 
@@ -270,11 +273,17 @@ def place_cross_entropy(
         online: the forward's row reductions as one online variadic reduction plus
             one pass (:func:`~mpjax.motion.place_cells.code_normalisers_and_dot`)
             instead of separate reductions (static).
+        fence: the backward rebuilds the code from its inputs behind
+            ``lax.optimization_barrier`` (static; same values): XLA then cannot
+            merge the backward's Gaussians with the forward's and store the shared
+            ``[..., n_p]`` array, but recomputes them inside each kernel.
 
     Returns:
         ``[]`` the mean over the leading axes.
     """
-    return _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online)[0]
+    return _cross_entropy_fwd(
+        logits, position, centres, place_mask, cfg, online, fence
+    )[0]
 
 
 def _masked_wide(logits, place_mask):
@@ -285,7 +294,9 @@ def _masked_wide(logits, place_mask):
     return mask, jnp.where(mask, widen(logits), -jnp.inf)
 
 
-def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online=False):
+def _cross_entropy_fwd(
+    logits, position, centres, place_mask, cfg, online=False, fence=False
+):
     _, wide = _masked_wide(logits, place_mask)
     norms, dot, lse = code_normalisers_and_dot(
         position, centres, wide, cfg, place_mask, online
@@ -297,8 +308,11 @@ def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, online=False)
     return loss, (logits, lse, position, centres, place_mask, norms)
 
 
-def _cross_entropy_bwd(cfg, online, residuals, loss_bar):
+def _cross_entropy_bwd(cfg, online, fence, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
+    # fenced: the code's inputs are new values to XLA, so no common subexpression
+    # with the forward's pass over the cells (the barrier itself is an identity)
+    position, norms = _fence((position, norms), fence)
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     scale = loss_bar / (logits.size // logits.shape[-1])
     mask, wide = _masked_wide(logits, place_mask)

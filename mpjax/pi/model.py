@@ -73,11 +73,14 @@ class PIConfig:
             scan does not recompute earlier steps' elementwise chains inside later
             steps' kernels, as the H100 profile shows XLA doing), "pallas" (one
             persistent Pallas kernel each way, :mod:`mpjax.pi.recurrence_kernel`;
-            off a GPU it runs in Pallas' slow interpreter) or "auto" (the path
-            measured fastest: "scan" everywhere for now; on an H100 at paper sizes
-            the Pallas recurrence made the step 1.05 ms against the scan's 0.61 ms,
-            its 200 trajectories filling only 13 programs of 16 rows). Only with
-            ``gradient = "fused"``; same values up to matmul rounding.
+            off a GPU it runs in Pallas' slow interpreter) or "auto" (default: the
+            path measured fastest, "scan-barrier" on a GPU, where it made the
+            paper-size step 0.527 ms against the plain scan's 0.560 ms on an H100,
+            GPU run 10 of benchmarks/RESULTS.md, and "scan" elsewhere, where XLA
+            removes the barriers before fusion anyway; the Pallas recurrence made
+            the step 1.05 ms against the scan's 0.61 ms, its 200 trajectories
+            filling only 13 programs of 16 rows). Only with ``gradient = "fused"``
+            (autodiff runs the plain scan); same values up to matmul rounding.
         loss_kernel: "xla" (default: the decoder matmul, then the fused
             cross-entropy over the stored ``[B, T, n_p]`` logits) or "pallas" (the
             decoder and the cross-entropy as Pallas kernels that keep the logits in
@@ -85,6 +88,13 @@ class PIConfig:
             loss and gradients only, metrics still decode with XLA; measured
             slower on an H100 at paper sizes: 1.42 vs 0.61 ms per step). Only with
             ``gradient = "fused"``.
+        loss_fence: the fused cross-entropy's backward rebuilds the place code
+            from inputs behind an optimization barrier, so that XLA cannot share
+            the forward's ``[B, T, n_p]`` Gaussians with it: in the H100 profile of
+            GPU run 10 XLA stored them (57.6 MB of float32 written, then read by
+            the forward's second pass and by the backward) instead of recomputing
+            them in each kernel. Same values (the barrier is an identity); off by
+            default until a GPU run measures it.
     """
 
     n_hidden: int = 256
@@ -103,8 +113,9 @@ class PIConfig:
     decoder_dtype: str = "float32"
     gradient: str = "fused"
     loss_reduction: str = "auto"
-    recurrence: str = "scan"
+    recurrence: str = "auto"
     loss_kernel: str = "xla"
+    loss_fence: bool = False
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -234,6 +245,10 @@ def validate_config(cfg: PIConfig) -> None:
         cfg.loss_kernel in LOSS_KERNELS,
         f"loss_kernel must be one of {', '.join(LOSS_KERNELS)}, "
         f"got {cfg.loss_kernel!r}",
+    )
+    require(
+        isinstance(cfg.loss_fence, bool),
+        f"loss_fence must be true or false, got {cfg.loss_fence!r}",
     )
     require(
         cfg.loss_kernel == "xla" or cfg.gradient == "fused",
@@ -423,6 +438,14 @@ def uses_online_loss(cfg: PIConfig) -> bool:
     return cfg.loss_reduction == "online"
 
 
+def uses_barrier(cfg: PIConfig) -> bool:
+    """Whether the fused scan puts each step behind an optimization barrier
+    (``"auto"``: on a GPU backend, where it measured faster)."""
+    if cfg.recurrence == "auto":
+        return jax.default_backend() == "gpu"
+    return cfg.recurrence == "scan-barrier"
+
+
 def uses_pallas(cfg: PIConfig) -> bool:
     """Whether the fused path runs the recurrence as Pallas kernels: only when named
     (``"auto"`` picks the scan, measured faster on an H100, see :class:`PIConfig`)."""
@@ -443,9 +466,8 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     if cfg.gradient == "fused" and uses_pallas(cfg):
         outs = recurrence_kernel.recurrence(cell, drive_in, latent0, cfg.surrogate)
     elif cfg.gradient == "fused":
-        barrier = cfg.recurrence == "scan-barrier"
         outs = fused.recurrence(
-            cell, drive_in, latent0, cfg.surrogate, cfg.unroll, barrier
+            cell, drive_in, latent0, cfg.surrogate, cfg.unroll, uses_barrier(cfg)
         )
     else:
         state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)

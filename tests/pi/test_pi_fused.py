@@ -146,9 +146,11 @@ def test_all_outputs_get_the_right_cotangents(variant):
         _close(jax.grad(loss)(params, barrier, True), ref)
 
 
-@pytest.mark.parametrize("online", [False, True])
+@pytest.mark.parametrize(
+    ("online", "fence"), [(False, False), (True, False), (True, True)]
+)
 @pytest.mark.parametrize("nonnegative", ["clip", "shift"])
-def test_place_cross_entropy_matches_materialised_targets(nonnegative, online):
+def test_place_cross_entropy_matches_materialised_targets(nonnegative, online, fence):
     with jax.enable_x64(True):
         cfg = PlaceCellConfig(n_place=36, nonnegative=nonnegative)
         centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
@@ -162,9 +164,14 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative, online):
             return train.cross_entropy(z, encode(position, centres, cfg, mask), mask)
 
         def fast(z):
-            return fused.place_cross_entropy(z, position, centres, mask, cfg, online)
+            return fused.place_cross_entropy(
+                z, position, centres, mask, cfg, online, fence
+            )
 
         np.testing.assert_allclose(fast(logits), reference(logits), rtol=1e-12)
+        # fence: the backward's code is rebuilt from inputs behind a barrier
+        backward = str(jax.make_jaxpr(jax.grad(fast))(logits))
+        assert ("optimization_barrier" in backward) == fence
         g_fast, g_ref = jax.grad(fast)(logits), jax.grad(reference)(logits)
         np.testing.assert_allclose(g_fast, g_ref, rtol=1e-10, atol=1e-15)
         assert not np.any(np.asarray(g_fast)[..., 30:])
