@@ -15,25 +15,28 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--place-cells", type=int, default=3600)
     parser.add_argument("--batch", type=int, default=200)
     parser.add_argument("--unroll", type=int, default=20)
-    from mpjax.pi.choices import GRADIENTS, LOSS_REDUCTIONS
+    from mpjax.pi.choices import GRADIENTS
 
     parser.add_argument("--gradient", default="fused", choices=GRADIENTS)
     parser.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
-    parser.add_argument(
-        "--loss-reduction",
-        default="auto",
-        choices=LOSS_REDUCTIONS,
-        help="PIConfig.loss_reduction (auto: online on a GPU, separate elsewhere)",
-    )
     add_kernel_arguments(parser)
 
 
 def add_kernel_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--recurrence``, ``--loss-kernel`` and ``--loss-fence`` (the kernel choices
-    of :class:`mpjax.pi.model.PIConfig`), shared with ``pi_sweep.py``."""
-    from mpjax.pi.choices import LOSS_KERNELS, RECURRENCES
+    """``--recurrence``, ``--loss-reduction``, ``--loss-kernel`` and ``--loss-fence``
+    (the kernel choices of :class:`mpjax.pi.model.PIConfig`), shared with
+    ``pi_sweep.py``."""
+    from mpjax.pi.choices import LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES
+
+    parser.add_argument(
+        "--loss-reduction",
+        default="auto",
+        choices=LOSS_REDUCTIONS,
+        help="PIConfig.loss_reduction (auto: online on a GPU, separate elsewhere; "
+        "lattice: closed-form normalisers, one pass)",
+    )
 
     parser.add_argument(
         "--recurrence",

@@ -10,42 +10,43 @@
 # their limit left are skipped and say so. Record the numbers with card and date in
 # benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-# issue 2: the PI step (separate / online loss, f32 / bf16 logits, the scan with its
-# steps behind optimization barriers, the loss backward fenced) beside the PyTorch
-# reference. The Pallas kernels measured slower in GPU run 9 (benchmarks/RESULTS.md):
-# add --pallas --pallas-loss to time them again.
-step pi_train 170 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
-  --gradient fused --bf16 --online-loss --barrier --loss-fence --repeats 5
-# later steps fence the loss backward only if that measured faster than the fastest
-# case without it (FENCE=1 forces it, for a lease that SKIPs pi_train); the recurrence
-# is the default "auto" (scan-barrier on a GPU, measured faster in run 10) unless
-# RECURRENCE names another
+# issue 2: the PI step (separate / online / lattice loss, f32 / bf16 logits, the scan
+# with its steps behind optimization barriers, the loss backward fenced) beside the
+# PyTorch reference. The Pallas kernels measured slower in GPU run 9
+# (benchmarks/RESULTS.md): add --pallas --pallas-loss to time them again.
+step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --online-loss --barrier --loss-fence --lattice-loss \
+  --repeats 5
+# later steps take the loss reduction and fence of the fastest bf16 case measured
+# (LOSS="--loss-reduction lattice --loss-fence" forces them, for a lease that SKIPs
+# pi_train); the recurrence is the default "auto" (scan-barrier on a GPU, measured
+# faster in run 10) unless RECURRENCE names another
 recur=${RECURRENCE:-auto}
-fence=""
-if [[ -n "${FENCE:-}" ]]; then fence="--loss-fence"
-elif python3 - "$out/pi_train.md" <<'PY'; then fence="--loss-fence"; fi
+loss=${LOSS:-$(python3 - "$out/pi_train.md" <<'PY'
 import sys
-rows = [l for l in open(sys.argv[1]) if l.startswith("| mpjax brain")]
-rate = lambda l: float(l.split("|")[4])
-fenced = [rate(l) for l in rows if "loss backward fenced" in l]
-plain = [rate(l) for l in rows if "loss backward fenced" not in l]
-sys.exit(0 if fenced and plain and max(fenced) > max(plain) else 1)
+rows = [l.split("|") for l in open(sys.argv[1]) if l.startswith("| mpjax brain")]
+rows = [r for r in rows if "decoder bfloat16" in r[1]]
+if rows:
+    name = max(rows, key=lambda r: float(r[4]))[1]
+    reduction = next(w for w in ("lattice", "online", "separate") if w in name)
+    print(f"--loss-reduction {reduction}" + (" --loss-fence" if "fenced" in name else ""))
 PY
-echo "recurrence $recur, loss fence '${fence}' for the steps below" \
-  | tee "$out/recurrence.txt"
+)}
+loss=${loss:---loss-reduction online}
+echo "recurrence $recur, loss '$loss' for the steps below" | tee "$out/recurrence.txt"
 sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
-  --no-sequential --no-unshared --recurrence $recur $fence"
+  --no-sequential --no-unshared --recurrence $recur $loss"
 # issue 6: the real study's programs, one per (hidden, cells) shape as
 # `pi_study.py --buckets` runs them, timed; the projection from measured rates
 step study_shape 240 python3 benchmarks/pi_sweep.py $sweep --study shape
 # issue 2: kernels of the fastest step (online loss, bf16 logits)
 step profile_pi 80 python3 benchmarks/profile_pi.py --chunk 200 --chunks 2 --top 40 \
-  --decoder-dtype bfloat16 --loss-reduction online --recurrence "$recur" $fence \
+  --decoder-dtype bfloat16 --recurrence "$recur" $loss \
   --hlo "$out/pi_chunk_hlo.txt"
 gzip -f "$out/pi_chunk_hlo.txt" 2>/dev/null
 # issue 6: where the 64-config sweep step spends its time
 step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
-  --chunks 2 --top 40 --decoder-dtype bfloat16 --recurrence "$recur" $fence \
+  --chunks 2 --top 40 --decoder-dtype bfloat16 --recurrence "$recur" $loss \
   --hlo "$out/sweep_hlo.txt"
 gzip -f "$out/sweep_hlo.txt" 2>/dev/null
 # issue 6: the study as one program per place-cell count, and as ONE padded program
@@ -59,7 +60,7 @@ train_s=$((left - 240))  # evaluation + the four reports took > 150 s on an H100
 if ((train_s > 60)); then
   step pi_study "$left" python3 experiments/pi_study.py --seeds 1 \
     --unroll 20 --steps 50000 --time-budget "$train_s" --out /tmp/pi_study \
-    --decoder-dtype bfloat16 --recurrence "$recur" $fence \
+    --decoder-dtype bfloat16 --recurrence "$recur" $loss \
     --report /tmp/pi_study_reports
   tar czf "$out/pi_study_reports.tgz" -C /tmp pi_study_reports 2>/dev/null
 else

@@ -127,7 +127,8 @@ def main(argv=None) -> int:
             hparams.centres,
             hparams.place_mask,
             place_cfg,
-            model.uses_online_loss(cfg),
+            model.loss_reduction(cfg),
+            cfg.loss_fence,
         )
 
     def p_decoder(inp):
@@ -161,7 +162,8 @@ def main(argv=None) -> int:
                 hparams.centres,
                 hparams.place_mask,
                 place_cfg,
-                model.uses_online_loss(cfg),
+                model.loss_reduction(cfg),
+                cfg.loss_fence,
             )
 
         return lambda inp: jax.value_and_grad(f, argnums=(0, 1))(

@@ -113,6 +113,7 @@ def study_spec(configs: list[dict], args):
                     "recurrence": args.recurrence,
                     "loss_kernel": args.loss_kernel,
                     "loss_fence": args.loss_fence,
+                    "loss_reduction": args.loss_reduction,
                 },
                 "trajectory": {"unroll": args.unroll},
             },
@@ -318,8 +319,8 @@ def main(argv=None) -> int:
         f"hidden {args.hidden}, cells {args.cells}, batch {args.batch}, chunk "
         f"{args.chunk} "
         f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}, recurrence "
-        f"{args.recurrence}, loss kernel {args.loss_kernel}, loss fence "
-        f"{args.loss_fence}; float32 matmul "
+        f"{args.recurrence}, loss reduction {args.loss_reduction}, loss kernel "
+        f"{args.loss_kernel}, loss fence {args.loss_fence}; float32 matmul "
         "peak measured "
         f"{_si(peak, 'FLOP/s')}"
     )

@@ -367,6 +367,12 @@ def main(argv=None) -> int:
         "step's results behind an optimization barrier)",
     )
     parser.add_argument(
+        "--lattice-loss",
+        action="store_true",
+        help="also time the fastest case with loss_reduction='lattice' (closed-form "
+        "normalisers from the lattice's axes, one pass over the cells)",
+    )
+    parser.add_argument(
         "--loss-fence",
         action="store_true",
         help="also time the fastest case with loss_fence=True (the loss backward "
@@ -428,6 +434,13 @@ def main(argv=None) -> int:
         if brain and args.loss_fence and measured:  # the fastest step, loss fenced
             best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
             run_case(args, variant, best._replace(loss_fence=True), rows, measured)
+        if brain and args.lattice_loss and measured:  # the fastest, lattice loss
+            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            # with and without the fence: the lattice loss's single forward pass and
+            # its backward build the same Gaussians, which XLA may share again
+            for fence in sorted({best.loss_fence, True}):
+                lattice = best._replace(reduction="lattice", loss_fence=fence)
+                run_case(args, variant, lattice, rows, measured)
         for options in args.xla_option if brain and measured else []:
             best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
             run_case(args, variant, best._replace(xla=options), rows, measured)

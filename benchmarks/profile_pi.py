@@ -42,6 +42,7 @@ def sweep_runner(args):
         recurrence=args.recurrence,
         loss_kernel=args.loss_kernel,
         loss_fence=args.loss_fence,
+        loss_reduction=args.loss_reduction,
     )
     plan = sweep.plan_sweep(spec_for(args.sweep, opts), n_devices=1)
     program = sweep.make_train_program(plan)
@@ -80,7 +81,6 @@ def main(argv=None) -> int:
         for name, default in (
             ("variant", "brain"),
             ("gradient", "fused"),
-            ("loss_reduction", "auto"),
         )
         if getattr(args, name) != default
     ]

@@ -36,7 +36,7 @@ VARIANT_LABELS = {
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     """Common command line: --smoke, --steps, --seeds, --out, --chunk-steps, "
     "--report."""
-    from mpjax.pi.choices import LOSS_KERNELS, RECURRENCES  # jax-free
+    from mpjax.pi.choices import LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES  # jax-free
 
     p = argparse.ArgumentParser(prog=f"experiments/{name}.py", description=description)
     p.add_argument("--smoke", action="store_true", help="tiny CPU run (~1-2 min)")
@@ -64,6 +64,13 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
         choices=RECURRENCES,
         help="PIConfig.recurrence (auto: scan-barrier on a GPU, measured fastest, "
         "else scan; pallas: persistent recurrence kernels)",
+    )
+    p.add_argument(
+        "--loss-reduction",
+        default="auto",
+        choices=LOSS_REDUCTIONS,
+        help="PIConfig.loss_reduction (auto: online on a GPU, else separate; "
+        "lattice: closed-form normalisers, one pass)",
     )
     p.add_argument(
         "--loss-fence",
@@ -220,7 +227,8 @@ def reduction(ours: float, baseline: float) -> float:
 
 def _speed_settings(args) -> dict:
     """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel``/
-    ``--loss-fence`` as sweep settings (only if not the default)."""
+    ``--loss-fence``/``--loss-reduction`` as sweep settings (only if not the
+    default)."""
     out = {}
     model = {}
     if getattr(args, "unroll", 1) != 1:
@@ -232,6 +240,8 @@ def _speed_settings(args) -> dict:
         model["recurrence"] = args.recurrence
     if getattr(args, "loss_fence", False):
         model["loss_fence"] = True
+    if getattr(args, "loss_reduction", "auto") != "auto":
+        model["loss_reduction"] = args.loss_reduction
     if getattr(args, "loss_kernel", "xla") != "xla":
         model["loss_kernel"] = args.loss_kernel
     if model:

@@ -178,31 +178,144 @@ def code_normalisers_and_dot(
     values: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
-    online: bool = False,
+    reduction: str = "separate",
 ) -> tuple[CodeNormalisers, jax.Array, jax.Array | None]:
     """:func:`code_normalisers`, ``sum_i y_i values_i`` (``y`` the code) and, with
-    ``online``, ``logsumexp_i values_i`` (``[..., 1]`` each), from as few passes over
-    the cells as the dependencies allow.
+    the "online" or "lattice" reduction, ``logsumexp_i values_i`` (``[..., 1]``
+    each), from as few passes over the cells as the dependencies allow.
 
     The dot product needs the code's L1 total, the last of the normalisers; written as
     ``sum_i max(u_i, 0) values_i / total`` it is a sibling of that last reduction, so
     no pass over ``[..., n_p]`` is added for it. Masked cells contribute 0 whatever
     ``values`` holds there (``-inf`` included).
 
-    ``online`` (the "clip" convention only; "shift" needs one more pass and ignores
-    it): the nearest distance, both Gaussian sums and the log-sum-exp of ``values``
-    come from ONE variadic reduction whose combiner rescales running sums to the
-    running minimum / maximum (the online-softmax recurrence), then one more pass
-    gives the total and the dot: two passes over the cells instead of the four of
-    separate reductions (nearest, sums, total and dot; max and sum-exp of
-    ``values``). Same values up to rounding. The third result is ``None`` without
-    ``online`` (the caller computes its own log-sum-exp).
+    ``reduction`` (static):
+
+    * ``"separate"``: a reduction per normaliser (nearest, sums, total and dot);
+      the third result is ``None`` (the caller computes its own log-sum-exp).
+    * ``"online"`` (the "clip" convention only; "shift" needs one more pass and
+      falls back to "separate"): the nearest distance, both Gaussian sums and the
+      log-sum-exp of ``values`` come from ONE variadic reduction whose combiner
+      rescales running sums to the running minimum / maximum (the online-softmax
+      recurrence), then one more pass gives the total and the dot: two passes over
+      the cells.
+    * ``"lattice"`` ("clip" only, else "separate"): the nearest distance and both
+      Gaussian sums in closed form from the lattice's two axes
+      (:func:`lattice_normalisers`: the Gaussians of an ``m x m`` lattice factor
+      into x and y parts, so each sum is a product of two sums over ``m`` cells),
+      then ONE pass gives the log-sum-exp (online), the total and the dot. Only for
+      centres laid out as :func:`place_cell_centres` makes them, the real cells
+      first (the sweeps' padding keeps that).
+
+    Same values up to rounding.
 
     Args:
         position: ``[..., 2]``; centres ``[n_p, 2]``; values ``[..., n_p]``.
     """
-    online = online and cfg.nonnegative == "clip"
-    return _normalisers_and_dot(position, centres, cfg, mask, values, online)
+    require_reduction(reduction)
+    if cfg.nonnegative != "clip":
+        reduction = "separate"
+    return _normalisers_and_dot(position, centres, cfg, mask, values, reduction)
+
+
+REDUCTIONS = ("separate", "online", "lattice")
+
+
+def require_reduction(reduction: str) -> None:
+    """A :class:`~mpjax.errors.UserError` naming an unknown ``reduction``."""
+    if reduction not in REDUCTIONS:
+        from mpjax.errors import UserError
+
+        raise UserError(
+            f"reduction must be one of {', '.join(REDUCTIONS)}, got {reduction!r}"
+        )
+
+
+def lattice_normalisers(
+    position: jax.Array,
+    centres: jax.Array,
+    cfg: PlaceCellConfig = PlaceCellConfig(),
+    mask: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(nearest, excite_sum, inhibit_sum)`` (each ``[..., 1]``) of the code in
+    closed form, for centres on the lattice of :func:`place_cell_centres`.
+
+    The real cells (``mask``; all without one) must come first and be an ``m x m``
+    lattice, x varying fastest (``m = sqrt(number of real cells)``, which may differ
+    per configuration of a vmapped sweep). Then ``|x - c_jk|^2 = dx_j + dy_k`` and
+    each Gaussian is a product of an x and a y factor, so
+
+        nearest = min_j dx_j + min_k dy_k,
+        sum_jk exp(-(dx_j + dy_k - nearest) s) = (sum_j exp(-(dx_j - min dx) s))
+                                                 (sum_k exp(-(dy_k - min dy) s)),
+
+    ``O(m)`` work per position instead of a pass over the ``m^2`` cells. The axes are
+    read from ``centres`` (the x of the first row, the y of each row's first cell).
+    Same values as the reductions of :func:`code_normalisers` up to rounding.
+    """
+    n_cells = centres.shape[0]
+    side_max = math.isqrt(n_cells)  # the real side is at most this (static)
+    if mask is None:
+        side = jnp.asarray(side_max)
+    else:
+        real = jnp.sum(jnp.asarray(mask) > 0)
+        side = jnp.round(jnp.sqrt(real.astype(jnp.float32))).astype(jnp.int32)
+    index = jnp.arange(side_max)
+    valid = _lead(index < side, position.ndim)
+    x_axis = centres[:side_max, 0]
+    y_axis = centres[jnp.minimum(index * side, n_cells - 1), 1]
+
+    def factors(coordinate, axis):
+        """``(min over the axis, sum of the inhibitory and excitatory factors)``."""
+        d2 = jnp.square(coordinate - _lead(axis, position.ndim))
+        d2 = jnp.where(valid, d2, jnp.inf)
+        lowest = jnp.min(d2, axis=-1, keepdims=True)
+        excite, inhibit = _gaussians(d2, lowest, cfg)
+        excite_sum = jnp.sum(jnp.where(valid, excite, 0.0), -1, keepdims=True)
+        inhibit_sum = jnp.sum(jnp.where(valid, inhibit, 0.0), -1, keepdims=True)
+        return lowest, excite_sum, inhibit_sum
+
+    x_low, x_excite, x_inhibit = factors(position[..., 0:1], x_axis)
+    y_low, y_excite, y_inhibit = factors(position[..., 1:2], y_axis)
+    return x_low + y_low, x_excite * y_excite, x_inhibit * y_inhibit
+
+
+def _rescale(x_a, x_b, inv):
+    """``(factor_a, factor_b)`` that bring two partial sums, kept relative to ``x_a``
+    and ``x_b``, to ``min(x_a, x_b)``: the side already there gets 1, the other
+    ``exp(-|x_a - x_b| inv)`` (one ``exp``; equal sides give gap 0, which keeps
+    ``inf - inf`` out when both are empty)."""
+    gap = jnp.where(x_a == x_b, 0.0, jnp.abs(x_a - x_b))
+    other = jnp.exp(-gap * inv)
+    a_lowest = x_a <= x_b
+    return jnp.where(a_lowest, 1.0, other), jnp.where(a_lowest, other, 1.0)
+
+
+def _lse_and_sums(values, mask_b, sums):
+    """One variadic reduction over the cells: ``(values_max, values_sumexp, *sums)``,
+    each ``[..., 1]``: the log-sum-exp's running maximum and rescaled sum (the
+    online-softmax recurrence) beside plain sums of the ``[..., n_p]`` arrays
+    ``sums`` (masked cells contribute 0 to all)."""
+    shape = jnp.broadcast_shapes(values.shape, mask_b.shape)
+    dtype = sums[0].dtype
+
+    def combine(a, b):
+        (m_a, s_a, *t_a), (m_b, s_b, *t_b) = a, b
+        f_a, f_b = _rescale(-m_a, -m_b, 1.0)  # the largest value, negated
+        return (
+            jnp.maximum(m_a, m_b),
+            s_a * f_a + s_b * f_b,
+            *(x + y for x, y in zip(t_a, t_b, strict=True)),
+        )
+
+    operands = (
+        jnp.where(mask_b, values.astype(dtype), -jnp.inf),
+        jnp.broadcast_to(mask_b, shape).astype(dtype),
+        *(jnp.broadcast_to(jnp.where(mask_b, x, 0.0), shape) for x in sums),
+    )
+    init = tuple(jnp.asarray(v, dtype) for v in (-jnp.inf, 0.0, *([0.0] * len(sums))))
+    out = jax.lax.reduce(operands, init, combine, (len(shape) - 1,))
+    return tuple(x[..., None] for x in out)
 
 
 def _online_sums(d2, mask_b, values, cfg):
@@ -220,23 +333,15 @@ def _online_sums(d2, mask_b, values, cfg):
     inv_excite, inv_inhibit = 1 / (2 * cfg.sigma1**2), 1 / (2 * cfg.sigma2**2)
     power = _width_power(cfg)
 
-    def rescale(x_a, x_b, inv):
-        """``(factor_a, factor_b)`` to bring both sides to ``min(x_a, x_b)`` (the
-        other side's factor is ``exp(-|x_a - x_b| inv)``)."""
-        gap = jnp.where(x_a == x_b, 0.0, jnp.abs(x_a - x_b))
-        other = jnp.exp(-gap * inv)
-        a_lowest = x_a <= x_b
-        return jnp.where(a_lowest, 1.0, other), jnp.where(a_lowest, other, 1.0)
-
     def combine(a, b):
         (n_a, e_a, i_a, m_a, s_a), (n_b, e_b, i_b, m_b, s_b) = a, b
-        fi_a, fi_b = rescale(n_a, n_b, inv_inhibit)
+        fi_a, fi_b = _rescale(n_a, n_b, inv_inhibit)
         if power:
             fe_a, fe_b = (jax.lax.integer_pow(f, power) for f in (fi_a, fi_b))
         else:
-            fe_a, fe_b = rescale(n_a, n_b, inv_excite)
+            fe_a, fe_b = _rescale(n_a, n_b, inv_excite)
         # the largest value is the lowest negated one
-        fs_a, fs_b = rescale(-m_a, -m_b, 1.0)
+        fs_a, fs_b = _rescale(-m_a, -m_b, 1.0)
         return (
             jnp.minimum(n_a, n_b),
             e_a * fe_a + e_b * fe_b,
@@ -259,11 +364,28 @@ def _online_sums(d2, mask_b, values, cfg):
     return tuple(x[..., None] for x in sums)
 
 
-def _normalisers_and_dot(position, centres, cfg, mask, values, online=False):
+def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separate"):
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
     lse = None
-    if online:
+    if reduction == "lattice" and values is not None:  # "clip" (the caller checks)
+        nearest, excite_sum, inhibit_sum = lattice_normalisers(
+            position, centres, cfg, mask
+        )
+        excite, inhibit = _gaussians(d2, nearest, cfg)
+        excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
+        positive = _nonnegative(u, 0.0, mask_b, cfg)
+        top, sumexp, total, dot_code, dot_excite = _lse_and_sums(
+            values, mask_b, (positive, positive * values, excite * values)
+        )
+        norms = CodeNormalisers(
+            nearest, excite_sum, inhibit_sum, jnp.zeros_like(nearest), total
+        )
+        safe_total = jnp.where(total > 0, total, 1.0)
+        # the zero-total fallback of code_from_normalisers: the excitatory code
+        dot = jnp.where(total > 0, dot_code / safe_total, dot_excite)
+        return norms, dot, top + jnp.log(sumexp)
+    if reduction == "online":
         nearest, excite_sum, inhibit_sum, top, sumexp = _online_sums(
             d2, mask_b, values, cfg
         )

@@ -6,6 +6,6 @@ are set.
 """
 
 GRADIENTS = ("fused", "autodiff")
-LOSS_REDUCTIONS = ("separate", "online", "auto")
+LOSS_REDUCTIONS = ("separate", "online", "lattice", "auto")
 RECURRENCES = ("scan", "scan-barrier", "pallas", "auto")
 LOSS_KERNELS = ("xla", "pallas")

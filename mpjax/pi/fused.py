@@ -255,7 +255,7 @@ def place_cross_entropy(
     centres: jax.Array,
     place_mask: jax.Array,
     cfg: PlaceCellConfig,
-    online: bool = False,
+    reduction: str = "separate",
     fence: bool = False,
 ) -> jax.Array:
     """Mean cross-entropy of ``logits`` to the place code of ``position``.
@@ -270,9 +270,10 @@ def place_cross_entropy(
         centres: ``[n_p, 2]``.
         place_mask: ``[n_p]`` 0/1.
         cfg: place-cell config (static).
-        online: the forward's row reductions as one online variadic reduction plus
-            one pass (:func:`~mpjax.motion.place_cells.code_normalisers_and_dot`)
-            instead of separate reductions (static).
+        reduction: how the forward reduces over the cells (static): "separate",
+            "online" (one online variadic reduction plus one pass) or "lattice"
+            (normalisers in closed form from the lattice's axes, then one pass), as
+            :func:`~mpjax.motion.place_cells.code_normalisers_and_dot` does them.
         fence: the backward rebuilds the code from its inputs behind
             ``lax.optimization_barrier`` (static; same values): XLA then cannot
             merge the backward's Gaussians with the forward's and store the shared
@@ -282,7 +283,7 @@ def place_cross_entropy(
         ``[]`` the mean over the leading axes.
     """
     return _cross_entropy_fwd(
-        logits, position, centres, place_mask, cfg, online, fence
+        logits, position, centres, place_mask, cfg, reduction, fence
     )[0]
 
 
@@ -295,11 +296,11 @@ def _masked_wide(logits, place_mask):
 
 
 def _cross_entropy_fwd(
-    logits, position, centres, place_mask, cfg, online=False, fence=False
+    logits, position, centres, place_mask, cfg, reduction="separate", fence=False
 ):
     _, wide = _masked_wide(logits, place_mask)
     norms, dot, lse = code_normalisers_and_dot(
-        position, centres, wide, cfg, place_mask, online
+        position, centres, wide, cfg, place_mask, reduction
     )
     if lse is None:
         top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
@@ -308,7 +309,7 @@ def _cross_entropy_fwd(
     return loss, (logits, lse, position, centres, place_mask, norms)
 
 
-def _cross_entropy_bwd(cfg, online, fence, residuals, loss_bar):
+def _cross_entropy_bwd(cfg, reduction, fence, residuals, loss_bar):
     logits, lse, position, centres, place_mask, norms = residuals
     # fenced: the code's inputs are new values to XLA, so no common subexpression
     # with the forward's pass over the cells (the barrier itself is an identity)

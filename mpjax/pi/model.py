@@ -63,10 +63,16 @@ class PIConfig:
             "separate" (a reduction per normaliser and for the log-sum-exp, fused as
             XLA decides), "online" (one variadic online-softmax-style reduction plus
             one pass; fewer passes over the ``[B, T, n_p]`` logits, same values up to
-            rounding) or "auto" (default: "online" on a GPU, where it measured 0.61
-            vs 0.95 ms per paper-size step on an H100, "separate" elsewhere, where
-            XLA:CPU runs the variadic reduction 2.4x slower). Only with
-            ``gradient = "fused"`` and the "clip" code.
+            rounding), "lattice" (the normalisers in closed form from the
+            lattice's two axes, the Gaussians of an ``m x m`` lattice being
+            products of an x and a y factor, then ONE pass for the log-sum-exp,
+            total and dot: the passes of "online" cost ~83 us of a 0.53 ms step in
+            GPU run 10's H100 profile, instruction- not memory-bound; not yet
+            timed on a GPU; needs the centres of ``place_cell_centres``, which
+            training and sweeps use) or "auto" (default: "online" on a GPU, where
+            it measured 0.61 vs 0.95 ms per paper-size step on an H100,
+            "separate" elsewhere, where XLA:CPU runs the variadic reduction 2.4x
+            slower). Only with ``gradient = "fused"`` and the "clip" code.
         recurrence: how the fused path runs the T recurrent steps: "scan" (a
             ``lax.scan``, XLA kernels per step), "scan-barrier" (the same scan with
             each step's results behind an optimization barrier, so that an unrolled
@@ -430,12 +436,12 @@ def core_inputs(params, hparams, velocity, latent0):
     return cell, jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
 
 
-def uses_online_loss(cfg: PIConfig) -> bool:
-    """Whether the fused cross-entropy uses the online reduction (``"auto"``: on a
-    GPU backend)."""
+def loss_reduction(cfg: PIConfig) -> str:
+    """The fused cross-entropy's reduction over the cells: ``cfg.loss_reduction``,
+    with ``"auto"`` resolved ("online" on a GPU backend, else "separate")."""
     if cfg.loss_reduction == "auto":
-        return jax.default_backend() == "gpu"
-    return cfg.loss_reduction == "online"
+        return "online" if jax.default_backend() == "gpu" else "separate"
+    return cfg.loss_reduction
 
 
 def uses_barrier(cfg: PIConfig) -> bool:

@@ -141,7 +141,7 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
             hparams.centres,
             hparams.place_mask,
             cfg.place_cell_config(),
-            model.uses_online_loss(cfg),
+            model.loss_reduction(cfg),
             cfg.loss_fence,
         )
         logits = model.mask_padded_cells(logits, hparams)  # metrics only

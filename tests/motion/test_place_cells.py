@@ -146,15 +146,16 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
 
 
-@pytest.mark.parametrize("online", [False, True])
+@pytest.mark.parametrize("reduction", ["separate", "online", "lattice"])
 @pytest.mark.parametrize(
     "n_place, nonnegative", [(400, "clip"), (400, "shift"), (4, "clip")]
 )
-def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, online):
+def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, reduction):
     """``code_normalisers_and_dot`` (the fused loss's one-pass ``sum_i y_i z_i``)
     equals the dot with the stored code: padded cells holding -inf included, and the
-    coarse lattice's zero-total fallback (4 cells) too; with ``online`` (one
-    variadic reduction) also the normalisers and the log-sum-exp."""
+    coarse lattice's zero-total fallback (4 cells) too; with the "online" (one
+    variadic reduction) and "lattice" (closed-form normalisers) reductions also the
+    normalisers and the log-sum-exp."""
     cfg = PlaceCellConfig(n_place=n_place, nonnegative=nonnegative)
     centres = place_cell_centres(cfg)
     pad = jnp.concatenate([centres, jnp.full((12, 2), 0.1)], axis=0)
@@ -167,18 +168,22 @@ def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, online):
     values = values.at[..., n_place:].set(-jnp.inf)
     norms, dot, lse = jax.jit(
         place_cells.code_normalisers_and_dot, static_argnums=(3, 5)
-    )(position, pad, values, cfg, mask, online)
+    )(position, pad, values, cfg, mask, reduction)
     code = encode(position, pad, cfg, mask)
     expect = jnp.sum(code[..., :n_place] * values[..., :n_place], -1, keepdims=True)
     assert dot.shape == (3, 5, 1)
     np.testing.assert_allclose(dot, expect, rtol=2e-5, atol=1e-6)
     reference = place_cells.code_normalisers(position, pad, cfg, mask)
+    # the lattice's sums are products of per-axis sums, rounded differently; the
+    # total (of the clipped difference of two softmaxes, O(1) terms) then differs by
+    # float32 rounding of those terms where it is a small cancellation (4 cells)
+    atol = 2e-6 if reduction == "lattice" else 1e-12
     for got, want in zip(norms, reference, strict=True):
-        np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-12)
-    if online and nonnegative == "clip":
+        np.testing.assert_allclose(got, want, rtol=2e-6, atol=atol)
+    if reduction != "separate" and nonnegative == "clip":
         want = jax.nn.logsumexp(values[..., :n_place], axis=-1, keepdims=True)
         np.testing.assert_allclose(lse, want, rtol=1e-6)
-    else:  # "shift" has no online form; the caller computes its own log-sum-exp
+    else:  # "shift" has no one-pass form; the caller computes its own log-sum-exp
         assert lse is None
 
 
@@ -214,3 +219,38 @@ def test_online_sums_match_float64_with_empty_and_far_cells():
         sumexp = np.where(mask_b, np.exp(values - top), 0).sum(-1, keepdims=True)
         np.testing.assert_allclose(np.asarray(got[4]), sumexp, rtol=1e-12)
         assert all(np.all(np.isfinite(np.asarray(g))) for g in got)
+
+
+def test_lattice_normalisers_equal_the_reductions_float64():
+    """The closed-form normalisers of ``lattice_normalisers`` (per-axis sums of the
+    factored Gaussians) against the reductions over every cell, in float64: a dense
+    lattice, and lattices of 400 and 900 cells padded to 3600 (far centres) in ONE
+    vmapped call, so each configuration's lattice side is traced data."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(11)
+        position = jnp.asarray(rng.uniform(-0.6, 0.6, (6, 2)))
+        position = position.at[0].set(jnp.asarray([0.6, -0.6]))  # a corner
+        padded = []
+        for n_place in (400, 900, 3600):
+            real = np.asarray(place_cell_centres(PlaceCellConfig(n_place=n_place)))
+            centres = np.full((3600, 2), 1e3)
+            centres[:n_place] = real
+            padded.append((centres, (np.arange(3600) < n_place).astype(np.float64)))
+        centres = jnp.asarray(np.stack([c for c, _ in padded]))
+        masks = jnp.asarray(np.stack([m for _, m in padded]))
+        for sigma2 in (0.12, 0.1):  # a width ratio of 4 (integer power) and not
+            cfg = PlaceCellConfig(sigma2=sigma2)
+
+            def both(c, m, cfg=cfg):
+                closed = place_cells.lattice_normalisers(position, c, cfg, m)
+                reduced = place_cells.code_normalisers(position, c, cfg, m)[:3]
+                return closed, reduced
+
+            closed, reduced = jax.vmap(both)(centres, masks)
+            for got, want in zip(closed, reduced, strict=True):
+                np.testing.assert_allclose(got, want, rtol=1e-12)
+            dense = place_cells.lattice_normalisers(
+                position, centres[2], cfg
+            )  # no mask: the whole array is the lattice
+            for got, want in zip(dense, reduced, strict=True):
+                np.testing.assert_allclose(got, want[2], rtol=1e-12)

@@ -83,6 +83,12 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_o, (grads_o, _) = grads(online)
         np.testing.assert_allclose(value_o, value_a, rtol=1e-12)
         _close(grads_o, grads_a)
+        # normalisers in closed form from each config's own lattice (the padded
+        # configs have a smaller one), the backward fenced
+        lattice = dataclasses.replace(FUSED, loss_reduction="lattice", loss_fence=True)
+        value_l, (grads_l, _) = grads(lattice)
+        np.testing.assert_allclose(value_l, value_a, rtol=1e-12)
+        _close(grads_l, grads_a)
         # the unrolled scan with each step behind an optimization barrier
         barrier = dataclasses.replace(FUSED, recurrence="scan-barrier", unroll=3)
         value_b, (grads_b, hgrads_b) = grads(barrier)
@@ -147,14 +153,30 @@ def test_all_outputs_get_the_right_cotangents(variant):
 
 
 @pytest.mark.parametrize(
-    ("online", "fence"), [(False, False), (True, False), (True, True)]
+    ("reduction", "fence"),
+    [
+        ("separate", False),
+        ("online", False),
+        ("online", True),
+        ("lattice", False),
+        ("lattice", True),
+    ],
 )
 @pytest.mark.parametrize("nonnegative", ["clip", "shift"])
-def test_place_cross_entropy_matches_materialised_targets(nonnegative, online, fence):
+def test_place_cross_entropy_matches_materialised_targets(
+    nonnegative, reduction, fence
+):
     with jax.enable_x64(True):
-        cfg = PlaceCellConfig(n_place=36, nonnegative=nonnegative)
-        centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
-        mask = jnp.asarray(np.r_[np.ones(30), np.zeros(6)], jnp.float64)
+        if reduction == "lattice":  # a 5 x 5 lattice padded as the sweeps pad it
+            cfg = PlaceCellConfig(n_place=25, nonnegative=nonnegative)
+            real = np.asarray(place_cell_centres(cfg), np.float64)
+            centres = jnp.asarray(np.r_[real, np.full((11, 2), 1e3)])
+            mask = jnp.asarray(np.r_[np.ones(25), np.zeros(11)], jnp.float64)
+        else:  # any 30 of a 6 x 6 lattice
+            cfg = PlaceCellConfig(n_place=36, nonnegative=nonnegative)
+            centres = jnp.asarray(place_cell_centres(cfg), jnp.float64)
+            mask = jnp.asarray(np.r_[np.ones(30), np.zeros(6)], jnp.float64)
+        n_real = int(mask.sum())
         rng = np.random.default_rng(0)
         position = jnp.asarray(rng.uniform(-0.6, 0.6, (4, 5, 2)))
         logits = jnp.asarray(rng.normal(0, 3, (4, 5, 36)))
@@ -165,7 +187,7 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative, online, f
 
         def fast(z):
             return fused.place_cross_entropy(
-                z, position, centres, mask, cfg, online, fence
+                z, position, centres, mask, cfg, reduction, fence
             )
 
         np.testing.assert_allclose(fast(logits), reference(logits), rtol=1e-12)
@@ -174,14 +196,14 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative, online, f
         assert ("optimization_barrier" in backward) == fence
         g_fast, g_ref = jax.grad(fast)(logits), jax.grad(reference)(logits)
         np.testing.assert_allclose(g_fast, g_ref, rtol=1e-10, atol=1e-15)
-        assert not np.any(np.asarray(g_fast)[..., 30:])
+        assert not np.any(np.asarray(g_fast)[..., n_real:])
         # the fused loss masks padded cells itself: large raw values there change
         # nothing (the training step passes unmasked logits)
         raw = jnp.where(mask > 0, logits, 50.0)
         np.testing.assert_allclose(fast(raw), reference(logits), rtol=1e-12)
         g_raw = jax.grad(fast)(raw)
         np.testing.assert_allclose(g_raw, g_ref, rtol=1e-10, atol=1e-15)
-        assert not np.any(np.asarray(g_raw)[..., 30:])
+        assert not np.any(np.asarray(g_raw)[..., n_real:])
 
 
 def test_fused_training_step_lowers_loss_like_autodiff():
