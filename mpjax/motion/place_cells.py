@@ -266,7 +266,7 @@ def lattice_normalisers(
     y_axis = centres[jnp.minimum(index * side, n_cells - 1), 1]
 
     def factors(coordinate, axis):
-        """``(min over the axis, sum of the inhibitory and excitatory factors)``."""
+        """``(min over the axis, sums of the excitatory and inhibitory factors)``."""
         d2 = jnp.square(coordinate - _lead(axis, position.ndim))
         d2 = jnp.where(valid, d2, jnp.inf)
         lowest = jnp.min(d2, axis=-1, keepdims=True)
