@@ -14,7 +14,7 @@ source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # with its steps behind optimization barriers, the loss backward fenced) beside the
 # PyTorch reference. The Pallas kernels measured slower in GPU run 9
 # (benchmarks/RESULTS.md): add --pallas --pallas-loss to time them again.
-step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+step pi_train 260 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
   --gradient fused --bf16 --online-loss --barrier --loss-fence --lattice-loss \
   --repeats 5
 # later steps take the loss reduction and fence of the fastest bf16 case measured
@@ -23,11 +23,12 @@ step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
 # faster in run 10) unless RECURRENCE names another
 recur=${RECURRENCE:-auto}
 loss=${LOSS:-$(python3 - "$out/pi_train.md" <<'PY'
-import sys
-rows = [l.split("|") for l in open(sys.argv[1]) if l.startswith("| mpjax brain")]
-rows = [r for r in rows if "decoder bfloat16" in r[1]]
-if rows:
-    name = max(rows, key=lambda r: float(r[4]))[1]
+import re, sys
+# the per-case lines pi_train prints as each case ends (there even if it was cut off)
+cases = re.findall(r"^# (mpjax brain .*decoder bfloat16.*): \{.*'steps_per_s': ([\d.]+)",
+                   open(sys.argv[1]).read(), re.M)
+if cases:
+    name = max(cases, key=lambda c: float(c[1]))[0]
     reduction = next(w for w in ("lattice", "online", "separate") if w in name)
     print(f"--loss-reduction {reduction}" + (" --loss-fence" if "fenced" in name else ""))
 PY
