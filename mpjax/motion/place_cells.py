@@ -165,11 +165,19 @@ def code_normalisers(
     centres: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
+    reduction: str = "separate",
 ) -> CodeNormalisers:
     """The row reductions of :func:`encode` (``[..., 1]`` each), nothing ``[..., n_p]``
     kept: with :func:`code_from_normalisers` a fused kernel can rebuild the code
-    elementwise wherever it is needed instead of reading it from memory."""
-    return _normalisers_and_dot(position, centres, cfg, mask, None)[0]
+    elementwise wherever it is needed instead of reading it from memory.
+
+    ``reduction = "lattice"`` ("clip" only; the layout of :func:`lattice_normalisers`)
+    takes the nearest distance and both sums in closed form, leaving one reduction
+    (the total); "separate" and "online" reduce over the cells."""
+    require_reduction(reduction)
+    if reduction != "lattice" or cfg.nonnegative != "clip":
+        reduction = "separate"
+    return _normalisers_and_dot(position, centres, cfg, mask, None, reduction)[0]
 
 
 def code_normalisers_and_dot(
@@ -368,19 +376,25 @@ def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separa
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
     lse = None
-    if reduction == "lattice" and values is not None:  # "clip" (the caller checks)
+    if reduction == "lattice":  # "clip" (the callers check)
         nearest, excite_sum, inhibit_sum = lattice_normalisers(
             position, centres, cfg, mask
         )
         excite, inhibit = _gaussians(d2, nearest, cfg)
         excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
         positive = _nonnegative(u, 0.0, mask_b, cfg)
+        zero = jnp.zeros_like(nearest)
+        if values is None:
+            total = jnp.sum(positive, axis=-1, keepdims=True)
+            return (
+                CodeNormalisers(nearest, excite_sum, inhibit_sum, zero, total),
+                None,
+                None,
+            )
         top, sumexp, total, dot_code, dot_excite = _lse_and_sums(
             values, mask_b, (positive, positive * values, excite * values)
         )
-        norms = CodeNormalisers(
-            nearest, excite_sum, inhibit_sum, jnp.zeros_like(nearest), total
-        )
+        norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, zero, total)
         safe_total = jnp.where(total > 0, total, 1.0)
         # the zero-total fallback of code_from_normalisers: the excitatory code
         dot = jnp.where(total > 0, dot_code / safe_total, dot_excite)
@@ -462,6 +476,7 @@ def encode(
     centres: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
+    reduction: str = "separate",
 ) -> jax.Array:
     """Place-cell code of positions.
 
@@ -471,11 +486,14 @@ def encode(
         cfg: place-cell config (widths, non-negativity rule).
         mask: optional ``[n_p]`` 0/1 mask; masked-out cells get exactly zero activity
             and do not enter the normalisations (padding for sweeps).
+        reduction: "separate" (default) or "lattice" (normalisers in closed form for
+            centres laid out as :func:`place_cell_centres` makes them, real cells
+            first; see :func:`code_normalisers`).
 
     Returns:
         ``[..., n_p]`` non-negative code summing to one over the cells.
     """
-    norms = code_normalisers(position, centres, cfg, mask)
+    norms = code_normalisers(position, centres, cfg, mask, reduction)
     return code_from_normalisers(position, centres, norms, cfg, mask)
 
 

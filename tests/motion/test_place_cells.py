@@ -19,7 +19,7 @@ from mpjax.motion import (
 )
 
 CFG = PlaceCellConfig(n_place=400)
-encode = jax.jit(encode, static_argnums=2)  # one compile per shape, not per eager op
+encode = jax.jit(encode, static_argnums=(2, 4))  # one compile per shape, not per op
 decode = jax.jit(decode, static_argnums=2)
 
 
@@ -254,3 +254,11 @@ def test_lattice_normalisers_equal_the_reductions_float64():
             )  # no mask: the whole array is the lattice
             for got, want in zip(dense, reduced, strict=True):
                 np.testing.assert_allclose(got, want[2], rtol=1e-12)
+            # the code itself (the training targets with loss_reduction "lattice")
+            codes = jax.vmap(
+                lambda c, m, cfg=cfg: (
+                    encode(position, c, cfg, m, "lattice"),
+                    encode(position, c, cfg, m),
+                )
+            )(centres, masks)
+            np.testing.assert_allclose(*codes, rtol=1e-10, atol=1e-14)
