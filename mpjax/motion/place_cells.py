@@ -173,10 +173,9 @@ def code_normalisers(
 
     ``reduction = "lattice"`` ("clip" only; the layout of :func:`lattice_normalisers`)
     takes the nearest distance and both sums in closed form, leaving one reduction
-    (the total); "separate" and "online" reduce over the cells."""
+    (the total); "separate" and "online" (which needs a log-sum-exp to share its
+    pass with) reduce over the cells."""
     require_reduction(reduction)
-    if reduction != "lattice" or cfg.nonnegative != "clip":
-        reduction = "separate"
     return _normalisers_and_dot(position, centres, cfg, mask, None, reduction)[0]
 
 
@@ -221,8 +220,6 @@ def code_normalisers_and_dot(
         position: ``[..., 2]``; centres ``[n_p, 2]``; values ``[..., n_p]``.
     """
     require_reduction(reduction)
-    if cfg.nonnegative != "clip":
-        reduction = "separate"
     return _normalisers_and_dot(position, centres, cfg, mask, values, reduction)
 
 
@@ -373,41 +370,25 @@ def _online_sums(d2, mask_b, values, cfg):
 
 
 def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separate"):
+    if cfg.nonnegative != "clip" or (reduction == "online" and values is None):
+        reduction = "separate"  # the fewer-pass forms need the clipped code (and
+        # "online" a log-sum-exp to share its reduction with)
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
     lse = None
-    if reduction == "lattice":  # "clip" (the callers check)
+    if reduction == "lattice":
         nearest, excite_sum, inhibit_sum = lattice_normalisers(
             position, centres, cfg, mask
         )
-        excite, inhibit = _gaussians(d2, nearest, cfg)
-        excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
-        positive = _nonnegative(u, 0.0, mask_b, cfg)
-        zero = jnp.zeros_like(nearest)
-        if values is None:
-            total = jnp.sum(positive, axis=-1, keepdims=True)
-            return (
-                CodeNormalisers(nearest, excite_sum, inhibit_sum, zero, total),
-                None,
-                None,
-            )
-        top, sumexp, total, dot_code, dot_excite = _lse_and_sums(
-            values, mask_b, (positive, positive * values, excite * values)
-        )
-        norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, zero, total)
-        safe_total = jnp.where(total > 0, total, 1.0)
-        # the zero-total fallback of code_from_normalisers: the excitatory code
-        dot = jnp.where(total > 0, dot_code / safe_total, dot_excite)
-        return norms, dot, top + jnp.log(sumexp)
-    if reduction == "online":
+    elif reduction == "online":
         nearest, excite_sum, inhibit_sum, top, sumexp = _online_sums(
             d2, mask_b, values, cfg
         )
         lse = top + jnp.log(sumexp)
-        excite, inhibit = _gaussians(d2, nearest, cfg)
     else:
         nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
-        excite, inhibit = _gaussians(d2, nearest, cfg)
+    excite, inhibit = _gaussians(d2, nearest, cfg)
+    if reduction == "separate":
         excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
         inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
     excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
@@ -416,17 +397,27 @@ def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separa
     else:
         lowest = jnp.zeros_like(nearest)
     positive = _nonnegative(u, lowest, mask_b, cfg)
-    total = jnp.sum(positive, axis=-1, keepdims=True)
+    if reduction == "lattice" and values is not None:  # all in ONE pass over the cells
+        top, sumexp, total, dot_code, dot_excite = _lse_and_sums(
+            values, mask_b, (positive, positive * values, excite * values)
+        )
+        lse = top + jnp.log(sumexp)
+    else:
+        total = jnp.sum(positive, axis=-1, keepdims=True)
     norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
     if values is None:
         return norms, None, None
+    if reduction != "lattice":
 
-    def weighted(code):
-        return jnp.sum(jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True)
+        def weighted(code):
+            return jnp.sum(
+                jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True
+            )
 
+        dot_code, dot_excite = weighted(positive), weighted(excite)
     safe_total = jnp.where(total > 0, total, 1.0)
     # the zero-total fallback of code_from_normalisers: the excitatory code
-    dot = jnp.where(total > 0, weighted(positive) / safe_total, weighted(excite))
+    dot = jnp.where(total > 0, dot_code / safe_total, dot_excite)
     return norms, dot, lse
 
 

@@ -72,13 +72,12 @@ def init_train_state(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> Train
 def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax.Array:
     """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0;
     normalisers in closed form with ``loss_reduction = "lattice"``)."""
-    reduction = "lattice" if cfg.loss_reduction == "lattice" else "separate"
     return encode(
         position,
         hparams.centres,
         cfg.place_cell_config(),
         hparams.place_mask,
-        reduction,
+        model.loss_reduction(cfg),
     )
 
 
