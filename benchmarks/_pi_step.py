@@ -15,48 +15,13 @@ def add_step_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--place-cells", type=int, default=3600)
     parser.add_argument("--batch", type=int, default=200)
     parser.add_argument("--unroll", type=int, default=20)
-    from mpjax.pi.choices import GRADIENTS
+    from mpjax.pi.choices import GRADIENTS, add_kernel_arguments
 
     parser.add_argument("--gradient", default="fused", choices=GRADIENTS)
     parser.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
     add_kernel_arguments(parser)
-
-
-def add_kernel_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--recurrence``, ``--loss-reduction``, ``--loss-kernel`` and ``--loss-fence``
-    (the kernel choices of :class:`mpjax.pi.model.PIConfig`), shared with
-    ``pi_sweep.py``."""
-    from mpjax.pi.choices import LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES
-
-    parser.add_argument(
-        "--loss-reduction",
-        default="auto",
-        choices=LOSS_REDUCTIONS,
-        help="PIConfig.loss_reduction (auto: online on a GPU, separate elsewhere; "
-        "lattice: closed-form normalisers, one pass)",
-    )
-
-    parser.add_argument(
-        "--recurrence",
-        default="auto",
-        choices=RECURRENCES,
-        help="PIConfig.recurrence (auto: scan-barrier on a GPU, else scan; pallas: "
-        "persistent recurrence kernels)",
-    )
-    parser.add_argument(
-        "--loss-kernel",
-        default="xla",
-        choices=LOSS_KERNELS,
-        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
-    )
-    parser.add_argument(
-        "--loss-fence",
-        action="store_true",
-        help="PIConfig.loss_fence (the loss backward rebuilds the place code behind "
-        "a barrier instead of sharing the forward's)",
-    )
 
 
 def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):

@@ -31,7 +31,6 @@ import sys
 import time
 from pathlib import Path
 
-from _pi_step import add_kernel_arguments
 from _timing import median_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -275,6 +274,8 @@ def main(argv=None) -> int:
     p.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
+    from mpjax.pi.choices import add_kernel_arguments
+
     add_kernel_arguments(p)
     p.add_argument("--no-sequential", action="store_true", help="skip the baseline")
     p.add_argument(

@@ -36,7 +36,7 @@ VARIANT_LABELS = {
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     """Common command line: --smoke, --steps, --seeds, --out, --chunk-steps, "
     "--report."""
-    from mpjax.pi.choices import LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES  # jax-free
+    from mpjax.pi.choices import add_kernel_arguments  # jax-free
 
     p = argparse.ArgumentParser(prog=f"experiments/{name}.py", description=description)
     p.add_argument("--smoke", action="store_true", help="tiny CPU run (~1-2 min)")
@@ -58,32 +58,7 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
-    p.add_argument(
-        "--recurrence",
-        default="auto",
-        choices=RECURRENCES,
-        help="PIConfig.recurrence (auto: scan-barrier on a GPU, measured fastest, "
-        "else scan; pallas: persistent recurrence kernels)",
-    )
-    p.add_argument(
-        "--loss-reduction",
-        default="auto",
-        choices=LOSS_REDUCTIONS,
-        help="PIConfig.loss_reduction (auto: online on a GPU, else separate; "
-        "lattice: closed-form normalisers, one pass)",
-    )
-    p.add_argument(
-        "--loss-fence",
-        action="store_true",
-        help="PIConfig.loss_fence (the loss backward rebuilds the place code behind "
-        "a barrier)",
-    )
-    p.add_argument(
-        "--loss-kernel",
-        default="xla",
-        choices=LOSS_KERNELS,
-        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
-    )
+    add_kernel_arguments(p)
     p.add_argument(
         "--time-budget",
         type=float,

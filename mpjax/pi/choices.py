@@ -9,3 +9,36 @@ GRADIENTS = ("fused", "autodiff")
 LOSS_REDUCTIONS = ("separate", "online", "lattice", "auto")
 RECURRENCES = ("scan", "scan-barrier", "pallas", "auto")
 LOSS_KERNELS = ("xla", "pallas")
+
+
+def add_kernel_arguments(parser) -> None:
+    """``--recurrence``, ``--loss-reduction``, ``--loss-kernel`` and ``--loss-fence``
+    (the kernel choices of :class:`mpjax.pi.model.PIConfig`, with its defaults) on an
+    ``argparse`` parser: the one definition the experiment and benchmark command lines
+    share."""
+    parser.add_argument(
+        "--recurrence",
+        default="auto",
+        choices=RECURRENCES,
+        help="PIConfig.recurrence (auto: scan-barrier on a GPU, measured fastest, "
+        "else scan; pallas: persistent recurrence kernels)",
+    )
+    parser.add_argument(
+        "--loss-reduction",
+        default="auto",
+        choices=LOSS_REDUCTIONS,
+        help="PIConfig.loss_reduction (auto: online on a GPU, else separate; "
+        "lattice: closed-form normalisers, one pass)",
+    )
+    parser.add_argument(
+        "--loss-kernel",
+        default="xla",
+        choices=LOSS_KERNELS,
+        help="PIConfig.loss_kernel (pallas: decoder + loss kernels, no stored logits)",
+    )
+    parser.add_argument(
+        "--loss-fence",
+        action="store_true",
+        help="PIConfig.loss_fence (the loss backward rebuilds the place code behind "
+        "a barrier instead of sharing the forward's)",
+    )
