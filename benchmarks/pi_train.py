@@ -246,7 +246,7 @@ def run_case(args, variant, case, rows, measured):
     from mpjax.motion import TrajectoryConfig
     from mpjax.pi.model import PIConfig
 
-    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla = case[:8]
+    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla, fence = case
     cfg = PIConfig(
         n_hidden=args.hidden,
         n_place=args.place_cells,
@@ -256,7 +256,7 @@ def run_case(args, variant, case, rows, measured):
         loss_reduction=reduction,
         recurrence=recurrence,
         loss_kernel=loss_k,
-        loss_fence=case.loss_fence,
+        loss_fence=fence,
     )
     traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
     padded = f", cells padded to x{pad_place}" if pad_place else ""
@@ -266,7 +266,7 @@ def run_case(args, variant, case, rows, measured):
     padded += ", steps behind barriers" if recurrence == "scan-barrier" else ""
     padded += "".join(f", {k}={v}" for k, v in xla)
     padded += ", Pallas decoder + loss" if loss_k == "pallas" else ""
-    padded += ", loss backward fenced" if case.loss_fence else ""
+    padded += ", loss backward fenced" if fence else ""
     name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
     name += f"{padded})"
     try:
@@ -288,6 +288,12 @@ def run_case(args, variant, case, rows, measured):
     rows.append((name, r))
     measured.append((case, r))
     print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
+
+
+def fastest(measured) -> Case:
+    """The ``Case`` of the most steps/s among ``measured`` ``(case, result)`` pairs:
+    the case later options stack on."""
+    return max(measured, key=lambda m: m[1]["steps_per_s"])[0]
 
 
 def xla_options(text: str) -> tuple:
@@ -421,28 +427,28 @@ def main(argv=None) -> int:
         for case in cases:
             run_case(args, variant, case, rows, measured)
         if brain and args.pallas_loss and measured:  # + decoder/loss kernels
-            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(measured)
             run_case(args, variant, best._replace(loss_kernel="pallas"), rows, measured)
         if brain and args.bf16 and measured:  # bf16 logits on the fastest step measured
-            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(measured)
             run_case(args, variant, best._replace(dtype="bfloat16"), rows, measured)
         if brain and args.barrier and measured:  # the fastest scan, steps fenced
             scans = [m for m in measured if m[0].recurrence == "scan"]
-            best = max(scans or measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(scans or measured)
             barrier = best._replace(recurrence="scan-barrier")
             run_case(args, variant, barrier, rows, measured)
         if brain and args.loss_fence and measured:  # the fastest step, loss fenced
-            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(measured)
             run_case(args, variant, best._replace(loss_fence=True), rows, measured)
         if brain and args.lattice_loss and measured:  # the fastest, lattice loss
-            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(measured)
             # with and without the fence: the lattice loss's single forward pass and
             # its backward build the same Gaussians, which XLA may share again
             for fence in sorted({best.loss_fence, True}):
                 lattice = best._replace(reduction="lattice", loss_fence=fence)
                 run_case(args, variant, lattice, rows, measured)
         for options in args.xla_option if brain and measured else []:
-            best = max(measured, key=lambda m: m[1]["steps_per_s"])[0]
+            best = fastest(measured)
             run_case(args, variant, best._replace(xla=options), rows, measured)
     torch_row = None
     if not args.no_torch:
@@ -480,8 +486,8 @@ def main(argv=None) -> int:
                     rows.append((name + f"{threads}, {mode}{data})", r))
                     print(f"# {rows[-1][0]}: {r}", file=sys.stderr, flush=True)
                     # ratios against the FASTEST PyTorch reference of the run
-                    fastest = torch_row["steps_per_s"] if torch_row else 0.0
-                    if r["steps_per_s"] > fastest:
+                    best_torch = torch_row["steps_per_s"] if torch_row else 0.0
+                    if r["steps_per_s"] > best_torch:
                         torch_row = r
     flops, bytes_ = roofline(args.hidden, args.place_cells, args.batch, args.steps)
     print(
