@@ -197,3 +197,14 @@ def test_shapes_and_variant_defaults():
     ]:
         with pytest.raises(UserError, match=match):
             model.validate_config(dataclasses.replace(CFG, **bad))
+
+
+def test_loss_reduction_choices_are_the_place_code_reductions():
+    """PIConfig's loss reductions (jax-free ``choices``, what the parsers offer) are
+    the place code's own reductions plus "auto": the two lists cannot drift apart."""
+    from mpjax.motion import place_cells
+    from mpjax.pi import choices
+
+    assert set(choices.LOSS_REDUCTIONS) == {*place_cells.REDUCTIONS, "auto"}
+    for name in place_cells.REDUCTIONS:  # each is accepted by the config
+        model.validate_config(model.PIConfig(loss_reduction=name))
