@@ -40,13 +40,14 @@ PY
 echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/recurrence.txt"
 # issue 6: then as much of the PI study as the budget allows, less AFTER seconds
 # (default 0) kept for the measurement steps after it (~530 s for all three): one seed,
-# 50k steps, ONE padded program (in a lease of minutes the 7 extra compiles of
+# STEPS (default 100k) steps, ONE padded program (in a lease of minutes the 7 extra compiles of
 # --buckets cost more than the padding). The sweep lives in runs/pi_study_gpu, which a
 # later call on the same warm machine resumes: STUDY=train trains to the budget and
 # only checkpoints, for a call that another follows (`STUDY=train SKIP=sweep_loss
 # LOSS=... bash benchmarks/gpu_pending.sh $OUT 580`); otherwise training stops ~240 s
 # before the end and the study is evaluated and its reports written
-# (OUT/pi_study_reports.tgz)
+# (OUT/pi_study_reports.tgz). Its compiled programs are cached in runs/jax_cache, so a
+# resuming call on the same machine does not compile them again
 left=$(($(left_s) - 30 - ${AFTER:-0}))
 if [[ ${STUDY:-} == train ]]; then
   train_s=$((left - 30)) study_end=--train-only
@@ -54,8 +55,9 @@ else
   train_s=$((left - 240)) study_end=""  # evaluation + the reports took > 150 s on an H100
 fi
 if ((train_s > 60)); then
-  step pi_study "$left" python3 experiments/pi_study.py --seeds 1 \
-    --unroll 20 --steps 50000 --time-budget "$train_s" --out runs/pi_study_gpu \
+  step pi_study "$left" env JAX_COMPILATION_CACHE_DIR="$PWD/runs/jax_cache" \
+    python3 experiments/pi_study.py --seeds 1 \
+    --unroll 20 --steps "${STEPS:-100000}" --time-budget "$train_s" --out runs/pi_study_gpu \
     --decoder-dtype bfloat16 --recurrence "$recur" $loss $study_end \
     --report /tmp/pi_study_reports
   if [[ -z $study_end && -d /tmp/pi_study_reports ]]; then
