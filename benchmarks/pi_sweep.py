@@ -263,13 +263,12 @@ def _cost_flops(compiled) -> float | None:
 
 
 def _resolved(loss_reduction: str) -> str:
-    """`` (lattice in a sweep)``: what "auto" runs as in the sweeps timed here."""
+    """`` (window here)``: what "auto" runs as on this backend."""
     if loss_reduction != "auto":
         return ""
     from mpjax.pi import model
 
-    cfg = model.for_sweep(model.PIConfig())
-    return f" ({model.loss_reduction(cfg)} in a sweep)"
+    return f" ({model.loss_reduction(model.PIConfig())} here)"
 
 
 def main(argv=None) -> int:

@@ -29,10 +29,10 @@ def add_kernel_arguments(parser) -> None:
         "--loss-reduction",
         default="auto",
         choices=LOSS_REDUCTIONS,
-        help="PIConfig.loss_reduction (auto: on a GPU online for a single run, "
-        "lattice in a sweep; else separate; lattice: closed-form normalisers, one "
-        "pass; window: the code on each position's window of cells, one pass for "
-        "the log-sum-exp)",
+        help="PIConfig.loss_reduction (auto: window on a GPU, measured fastest "
+        "there, lattice over an arena under 1.2 m; else separate; lattice: "
+        "closed-form normalisers, one pass; window: the code on each position's "
+        "window of cells, one pass for the log-sum-exp)",
     )
     parser.add_argument(
         "--loss-kernel",

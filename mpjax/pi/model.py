@@ -71,18 +71,17 @@ class PIConfig:
             is exactly zero outside a window of ``(2 W + 1)^2`` cells around each
             position, 225 of the paper's 3600, so the one pass over the cells is
             the log-sum-exp's alone, the target dot a gather and the backward a
-            dense ``softmax / N`` plus a scatter over the window; 80 vs 129 ms
-            ("lattice") per paper-size loss forward + backward on 2 CPU cores, not
-            yet timed on a GPU; the window is sized for lattices over the 1.2 m arena
-            of ``place_cell_config()``: centres of a smaller arena make the loss NaN,
-            never silently wrong) or "auto" (default: on a GPU "online" for a
-            single run, where it measured 0.61 vs 0.95 ms per paper-size step on
-            an H100 and the same as "lattice", 0.497 vs 0.501 ms, and "lattice"
-            in a vmapped sweep, where it measured 4,698 vs 4,219 config-steps/s
-            at 64 configurations, GPU run 11 of benchmarks/RESULTS.md, see
-            :func:`for_sweep`; "separate" elsewhere, where XLA:CPU runs the
-            variadic reduction 2.4x slower). Only with ``gradient = "fused"`` and
-            the "clip" code.
+            dense ``softmax / N`` plus a scatter over the window; the window is
+            sized for lattices over the 1.2 m arena of ``place_cell_config()``, see
+            :func:`for_arena`; a position it cannot cover makes the loss NaN, never
+            silently wrong) or "auto" (default: on a GPU "window" for the "clip"
+            code, the fastest measured on an H100 both in a single paper-size step,
+            0.458 ms against 0.496 for "online", and in a vmapped sweep, 5,152
+            against 4,704 config-steps/s for "lattice" at 64 configurations, GPU
+            run 12 of benchmarks/RESULTS.md, and "lattice" over an arena smaller
+            than 1.2 m; "separate" elsewhere, where XLA:CPU runs the variadic
+            reduction 2.4x slower). Only with ``gradient = "fused"`` and the
+            "clip" code.
         recurrence: how the fused path runs the T recurrent steps: "scan" (a
             ``lax.scan``, XLA kernels per step), "scan-barrier" (the same scan with
             each step's results behind an optimization barrier, so that an unrolled
@@ -450,22 +449,35 @@ def core_inputs(params, hparams, velocity, latent0):
 
 def loss_reduction(cfg: PIConfig) -> str:
     """The fused cross-entropy's reduction over the cells: ``cfg.loss_reduction``,
-    with ``"auto"`` resolved ("online" on a GPU backend, else "separate")."""
+    with ``"auto"`` resolved ("window" on a GPU backend, else "separate"; the
+    "shift" code reduces as "separate" whatever is named). Runs over an arena
+    smaller than the code's pass through :func:`for_arena` first."""
     if cfg.loss_reduction == "auto":
-        return "online" if jax.default_backend() == "gpu" else "separate"
+        return "window" if jax.default_backend() == "gpu" else "separate"
     return cfg.loss_reduction
 
 
-def for_sweep(cfg: PIConfig) -> PIConfig:
-    """``cfg`` as a vmapped sweep program runs it: ``loss_reduction = "auto"`` becomes
-    "lattice" on a GPU backend, measured faster there in the sweep (4,698 vs 4,219
-    config-steps/s for the "online" that a single run's "auto" picks, 64
-    configurations at 256 / 3600 on an H100, GPU run 11); otherwise unchanged. The
-    sweep's centres are each configuration's own lattice, real cells first, as the
-    lattice reduction needs."""
-    if cfg.loss_reduction == "auto" and jax.default_backend() == "gpu":
-        return dataclasses.replace(cfg, loss_reduction="lattice")
-    return cfg
+def for_arena(cfg: PIConfig, arena_size: float) -> PIConfig:
+    """``cfg`` for trajectories (and a lattice of centres) over an arena of side
+    ``arena_size`` m. The window loss's static window is sized for lattices over
+    ``cfg.place_cell_config()``'s 1.2 m arena; a smaller arena makes the lattice
+    finer than that, so there "auto" runs "lattice" (one dense pass, any lattice)
+    instead of "window", and a named "window" is an error naming both sizes.
+    Otherwise ``cfg`` unchanged.
+
+    Raises:
+        UserError: ``loss_reduction = "window"`` with a smaller arena.
+    """
+    code_arena = cfg.place_cell_config().arena_size
+    if arena_size >= code_arena or loss_reduction(cfg) != "window":
+        return cfg
+    require(
+        cfg.loss_reduction == "auto",
+        f"loss_reduction 'window' is sized for place-cell lattices over a "
+        f"{code_arena} m arena, but the trajectories' arena_size is {arena_size} m "
+        "(a finer lattice): use loss_reduction 'lattice' or 'auto'",
+    )
+    return dataclasses.replace(cfg, loss_reduction="lattice")
 
 
 def uses_barrier(cfg: PIConfig) -> bool:

@@ -276,7 +276,8 @@ def plan_sweep(
     n_place = max(c["n_place"] for c in spec.configs)
     from mpjax.pi import model
 
-    cfg = model.for_sweep(_pi_cfg(n_hidden, n_place, spec.settings.model))
+    cfg = _pi_cfg(n_hidden, n_place, spec.settings.model)
+    cfg = model.for_arena(cfg, traj_cfg.arena_size)
     own_cfgs, own_hparams, padded = [], [], []
     for c in spec.configs:
         own_cfg, hp = config_hparams(c, spec, traj_cfg)

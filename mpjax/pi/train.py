@@ -71,13 +71,16 @@ def init_train_state(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> Train
 
 def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax.Array:
     """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0;
-    normalisers in closed form with ``loss_reduction = "lattice"``)."""
+    normalisers in closed form with ``loss_reduction = "lattice"`` or "window"; the
+    code is materialised here, so the window's gain is moot and "window" runs as
+    "lattice", which holds for a lattice over any arena)."""
+    reduction = model.loss_reduction(cfg)
     return encode(
         position,
         hparams.centres,
         cfg.place_cell_config(),
         hparams.place_mask,
-        model.loss_reduction(cfg),
+        "lattice" if reduction == "window" else reduction,
     )
 
 
@@ -256,12 +259,15 @@ def train_chunk(
     Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``
     (drawn in blocks, :func:`scan_steps`). After the scan, the full metrics are
     computed once (forward only) for the updated parameters on the chunk's last
-    training batch, so the top-k decoding is not paid every step.
+    training batch, so the top-k decoding is not paid every step. The loss reduction
+    is the one for ``traj_cfg``'s arena (:func:`mpjax.pi.model.for_arena`).
 
     Returns:
         ``(state, metrics)``: :func:`batch_metrics` after the chunk, plus ``loss_mean``
         (mean training loss over the chunk's steps).
     """
+
+    cfg = model.for_arena(cfg, traj_cfg.arena_size)
 
     def sample(step):
         return sample_trajectories(jax.random.fold_in(key, step), traj_cfg, batch_size)
@@ -360,6 +366,7 @@ def validate_run_config(run: RunConfig) -> None:
     require(t.seed >= 0, f"seed must be >= 0, got {t.seed}")
     model.validate_config(run.model)
     validate_trajectory_config(run.trajectory)
+    model.for_arena(run.model, run.trajectory.arena_size)  # its error, if any
     model.validate_hparam_values(
         {k: v for k, v in t.hparam_overrides().items() if v is not None}
     )

@@ -210,20 +210,27 @@ def test_loss_reduction_choices_are_the_place_code_reductions():
         model.validate_config(model.PIConfig(loss_reduction=name))
 
 
-def test_auto_settings_resolve_by_backend_and_program(monkeypatch):
-    """ "auto" picks what measured fastest where it runs: on a GPU the online loss for a
-    single run and the lattice loss in a sweep (``for_sweep``), the barrier scan;
-    elsewhere the separate loss and the plain scan. A named setting is kept."""
+def test_auto_settings_resolve_by_backend_and_arena(monkeypatch):
+    """ "auto" picks what measured fastest where it runs: on a GPU the window loss
+    (single runs and sweeps alike) and the barrier scan, the lattice loss over an
+    arena finer than the window was sized for; elsewhere the separate loss and the
+    plain scan. A named setting is kept, and a named window over a smaller arena is
+    a clear error."""
     cfg = model.PIConfig()
     assert cfg.loss_fence  # on by default (an identity; faster on an H100)
     cpu = jax.default_backend() != "gpu"
     if cpu:
-        assert model.for_sweep(cfg) == cfg
         assert model.loss_reduction(cfg) == "separate"
+        assert model.for_arena(cfg, 0.8) == cfg
         assert not model.uses_barrier(cfg)
     monkeypatch.setattr(model.jax, "default_backend", lambda: "gpu")
-    assert model.loss_reduction(cfg) == "online"
-    assert model.loss_reduction(model.for_sweep(cfg)) == "lattice"
+    assert model.loss_reduction(cfg) == "window"
+    assert model.for_arena(cfg, 1.2) == cfg
+    assert model.for_arena(cfg, 2.0) == cfg  # a coarser lattice: the window covers
+    assert model.loss_reduction(model.for_arena(cfg, 1.0)) == "lattice"
     assert model.uses_barrier(cfg)
     named = dataclasses.replace(cfg, loss_reduction="separate")
-    assert model.for_sweep(named) == named
+    assert model.for_arena(named, 1.0) == named
+    window = dataclasses.replace(cfg, loss_reduction="window")
+    with pytest.raises(UserError, match="arena_size is 1.0 m"):
+        model.for_arena(window, 1.0)

@@ -120,6 +120,10 @@ def _fails(capsys, argv, *words):
         (["--set=model.nonsense=3"], ["nonsense"]),
         (["--set=arena.size=3"], ["arena"]),
         (["--surrogate=sigmoidal"], ["sigmoidal"]),
+        (  # the window loss's static window is sized for the 1.2 m arena
+            ["--set=model.loss_reduction=window", "--set=trajectory.arena_size=0.9"],
+            ["window", "arena_size is 0.9 m", "lattice"],
+        ),
     ],
 )
 def test_cli_rejects_bad_training_input(tmp_path, capsys, argv, words):

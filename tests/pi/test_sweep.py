@@ -279,3 +279,18 @@ def test_a_stop_without_evaluation_only_checkpoints(sweeps):
     assert rest.steps == 30 and [s for s, _ in rest.evals] == [10, 30]
     for a, b in zip(_leaves(full), _leaves(rest), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
+    """The window loss's static window is sized for lattices over the code's 1.2 m
+    arena: a sweep over a smaller one is refused before anything compiles, naming
+    the arena ("auto" runs the lattice loss there instead, tests/pi/test_pi_model)."""
+    from mpjax.errors import UserError
+
+    spec = _spec(
+        [{"variant": "rate", **SMALL}],
+        model={"loss_reduction": "window"},
+        trajectory={**TRAJ, "arena_size": 0.6},
+    )
+    with pytest.raises(UserError, match="arena_size is 0.6 m"):
+        sweep.plan_sweep(spec, n_devices=1)
