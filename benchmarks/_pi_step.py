@@ -48,6 +48,7 @@ def step_setup(parser: argparse.ArgumentParser, args: argparse.Namespace):
         recurrence=args.recurrence,
         loss_kernel=args.loss_kernel,
         loss_fence=args.loss_fence,
+        time_major=args.time_major,
     )
     try:
         model.validate_config(cfg)

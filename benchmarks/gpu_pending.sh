@@ -6,16 +6,41 @@
 #
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
-# the 64-config sweep's kernels with the window loss (the GPU default since run 12),
-# then the PI study (all the budget but AFTER seconds; STUDY=train for a call that
-# another resumes), then study_shape. SECONDS (default 540) is the whole budget; steps
-# that would start with less than their limit left are skipped and say so. Record the
-# numbers with card and date in benchmarks/RESULTS.md.
+# the time-major loss against the batch-major one in the 64-config sweep (the faster is
+# used below), the sweep's kernels, then the PI study (all the budget but AFTER
+# seconds; STUDY=train for a call that another resumes), then pi_train and
+# study_shape. SECONDS (default 540) is the whole budget; steps that would start with
+# less than their limit left are skipped and say so. Record the numbers with card and
+# date in benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
-# LOSS="--loss-reduction R" / RECURRENCE override the defaults ("auto": on a GPU the
-# window loss and the barrier scan, measured fastest in GPU runs 10-12)
+# LOSS="--loss-reduction R" / RECURRENCE / LAYOUT="--time-major" override the defaults
+# ("auto": on a GPU the window loss and the barrier scan, measured fastest in GPU runs
+# 10-12)
 recur=${RECURRENCE:-auto}
 loss=${LOSS:-}
+# issue 6: PIConfig.time_major (the loss on the scan's time-major states: no
+# transposes, 13.3 us per config-step in run 12's sweep profile) at 64 configurations
+sweep64="--sizes 64 --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
+  --no-sequential --no-unshared --recurrence $recur $loss"
+step sweep_layout 130 bash -c "for l in --no-time-major --time-major; do \
+  python3 benchmarks/pi_sweep.py $sweep64 \$l ${SMOKE:+--smoke}; done"
+layout=${LAYOUT-$(python3 - "$out/sweep_layout.md" <<'PY'
+import re, sys
+try:
+    text = open(sys.argv[1]).read()
+except OSError:
+    sys.exit()
+rates = {}  # time-major True/False -> config-steps/s of its 64-config sweep
+for part in text.split("device: ")[1:]:
+    name = re.search(r"time-major (True|False)", part)
+    row = re.search(r"^\| 64 \| vmapped sweep \| [\d.]+ \| [\d.]+ \| ([\d,]+) \|", part, re.M)
+    if name and row:
+        rates[name.group(1)] = float(row.group(1).replace(",", ""))
+if rates.get("True", 0) > rates.get("False", float("inf")):
+    print("--time-major")
+PY
+)}
+loss="$loss $layout"
 # issue 6: the 64-config sweep's kernels with the window loss (run 12 profiled the
 # lattice loss: 235.5 us per config-step under the profiler)
 step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
@@ -24,11 +49,12 @@ step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
 gzip -f "$out/sweep_hlo.txt" 2>/dev/null || true
 echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/recurrence.txt"
 # issue 6: then as much of the PI study as the budget allows, less AFTER seconds
-# (default 0) kept for study_shape (240 s): one seed, STEPS (default 100k) steps, ONE
-# padded program (in a lease of minutes the 7 extra compiles of --buckets cost more
-# than the padding). The sweep lives in runs/pi_study_gpu, which a later call on the
-# same warm machine resumes: STUDY=train trains to the budget and only checkpoints, for
-# a call that another follows (`STUDY=train SKIP=profile_sweep bash
+# (default 0) kept for the steps after it (440 s for both): one seed, STEPS (default
+# 100k) steps, ONE padded program (in a lease of minutes the 7 extra compiles of
+# --buckets cost more than the padding). The sweep lives in runs/pi_study_gpu, which a
+# later call on the same warm machine resumes with the same settings: STUDY=train
+# trains to the budget and only checkpoints, for a call that another follows
+# (`STUDY=train SKIP="sweep_layout profile_sweep" LAYOUT=<the first call's pick> bash
 # benchmarks/gpu_pending.sh $OUT 580`); otherwise training stops 150 s before the end
 # and the study is evaluated and its reports written (OUT/pi_study_reports.tgz; run 12:
 # ~50 s for the evaluation at the stop and the reports). Its compiled programs are
@@ -52,6 +78,11 @@ if ((train_s > 60)); then
 else
   echo "skipped pi_study: ${left}s left" | tee -a "$out/skipped.txt"
 fi
+# issue 2: the time-major loss in the single-run step, beside the window loss that a
+# GPU's "auto" runs (0.458 ms in run 12)
+step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
+  --gradient fused --bf16 --online-loss --barrier --loss-fence --window-loss \
+  --time-major --no-torch --repeats 5
 # issue 6: the real study's programs, one per (hidden, cells) shape as
 # `pi_study.py --buckets` runs them, timed; the projection from measured rates (run 12,
 # window loss: 2.01 device-hours)

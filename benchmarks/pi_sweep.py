@@ -112,6 +112,7 @@ def study_spec(configs: list[dict], args):
                     "recurrence": args.recurrence,
                     "loss_kernel": args.loss_kernel,
                     "loss_fence": args.loss_fence,
+                    "time_major": args.time_major,
                     "loss_reduction": args.loss_reduction,
                 },
                 "trajectory": {"unroll": args.unroll},
@@ -331,7 +332,8 @@ def main(argv=None) -> int:
         f"steps, decoder {args.decoder_dtype}, unroll {args.unroll}, recurrence "
         f"{args.recurrence}, loss reduction {args.loss_reduction}"
         f"{_resolved(args.loss_reduction)}, loss kernel "
-        f"{args.loss_kernel}, loss fence {args.loss_fence}; float32 matmul "
+        f"{args.loss_kernel}, loss fence {args.loss_fence}, time-major "
+        f"{args.time_major}; float32 matmul "
         "peak measured "
         f"{_si(peak, 'FLOP/s')}"
     )

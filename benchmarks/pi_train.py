@@ -41,6 +41,7 @@ class Case(NamedTuple):
     loss_kernel: str = "xla"  # PIConfig.loss_kernel
     xla: tuple = ()  # extra XLA compiler options, ((name, value), ...)
     loss_fence: bool = False  # PIConfig.loss_fence
+    time_major: bool = False  # PIConfig.time_major
 
 
 def jax_case(
@@ -246,7 +247,9 @@ def run_case(args, variant, case, rows, measured):
     from mpjax.motion import TrajectoryConfig
     from mpjax.pi.model import PIConfig
 
-    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla, fence = case
+    unroll, dtype, gradient, pad_place, reduction, recurrence, loss_k, xla, fence = (
+        case[:9]
+    )
     cfg = PIConfig(
         n_hidden=args.hidden,
         n_place=args.place_cells,
@@ -257,6 +260,7 @@ def run_case(args, variant, case, rows, measured):
         recurrence=recurrence,
         loss_kernel=loss_k,
         loss_fence=fence,
+        time_major=case.time_major,
     )
     traj_cfg = TrajectoryConfig(n_steps=args.steps, unroll=unroll)
     padded = f", cells padded to x{pad_place}" if pad_place else ""
@@ -267,6 +271,7 @@ def run_case(args, variant, case, rows, measured):
     padded += "".join(f", {k}={v}" for k, v in xla)
     padded += ", Pallas decoder + loss" if loss_k == "pallas" else ""
     padded += ", loss backward fenced" if fence else ""
+    padded += ", time-major loss" if case.time_major else ""
     name = f"mpjax {variant} ({gradient}, unroll {unroll}, decoder {dtype}"
     name += f"{padded})"
     try:
@@ -392,6 +397,12 @@ def main(argv=None) -> int:
         "rebuilds the place code behind a barrier instead of sharing the forward's)",
     )
     parser.add_argument(
+        "--time-major",
+        action="store_true",
+        help="also time the fastest case with time_major=True (the loss decodes the "
+        "recurrence's time-major states: no transposes)",
+    )
+    parser.add_argument(
         "--xla-option",
         action="append",
         default=[],
@@ -458,6 +469,9 @@ def main(argv=None) -> int:
             best = fastest(measured)  # (no fence: its backward builds no dense code)
             window = best._replace(reduction="window", loss_fence=False)
             run_case(args, variant, window, rows, measured)
+        if brain and args.time_major and measured:  # the fastest, time-major loss
+            best = fastest(measured)
+            run_case(args, variant, best._replace(time_major=True), rows, measured)
         for options in args.xla_option if brain and measured else []:
             best = fastest(measured)
             run_case(args, variant, best._replace(xla=options), rows, measured)

@@ -42,6 +42,7 @@ def sweep_runner(args):
         recurrence=args.recurrence,
         loss_kernel=args.loss_kernel,
         loss_fence=args.loss_fence,
+        time_major=args.time_major,
         loss_reduction=args.loss_reduction,
     )
     plan = sweep.plan_sweep(spec_for(args.sweep, opts), n_devices=1)

@@ -202,8 +202,8 @@ def reduction(ours: float, baseline: float) -> float:
 
 def _speed_settings(args) -> dict:
     """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel``/
-    ``--loss-fence``/``--loss-reduction`` as sweep settings (only if not the
-    default)."""
+    ``--loss-fence``/``--time-major``/``--loss-reduction`` as sweep settings (only if
+    not the default)."""
     out = {}
     model = {}
     if getattr(args, "unroll", 1) != 1:
@@ -215,6 +215,8 @@ def _speed_settings(args) -> dict:
         model["recurrence"] = args.recurrence
     if not getattr(args, "loss_fence", True):
         model["loss_fence"] = False
+    if getattr(args, "time_major", False):
+        model["time_major"] = True
     if getattr(args, "loss_reduction", "auto") != "auto":
         model["loss_reduction"] = args.loss_reduction
     if getattr(args, "loss_kernel", "xla") != "xla":

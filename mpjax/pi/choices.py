@@ -14,10 +14,10 @@ LOSS_KERNELS = ("xla", "pallas")
 
 
 def add_kernel_arguments(parser) -> None:
-    """``--recurrence``, ``--loss-reduction``, ``--loss-kernel`` and ``--loss-fence``
-    (the kernel choices of :class:`mpjax.pi.model.PIConfig`, with its defaults) on an
-    ``argparse`` parser: the one definition the experiment and benchmark command lines
-    share."""
+    """``--recurrence``, ``--loss-reduction``, ``--loss-kernel``, ``--loss-fence`` and
+    ``--time-major`` (the kernel choices of :class:`mpjax.pi.model.PIConfig`, with
+    its defaults) on an ``argparse`` parser: the one definition the experiment and
+    benchmark command lines share."""
     parser.add_argument(
         "--recurrence",
         default="auto",
@@ -46,4 +46,11 @@ def add_kernel_arguments(parser) -> None:
         default=True,
         help="PIConfig.loss_fence (default on: the loss backward rebuilds the place "
         "code behind a barrier instead of sharing the forward's)",
+    )
+    parser.add_argument(
+        "--time-major",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="PIConfig.time_major (default off: on, the training loss decodes the "
+        "recurrence's time-major states, no transposes)",
     )

@@ -112,6 +112,18 @@ class PIConfig:
             default: it made the paper-size bf16 step 0.496 vs 0.526 ms on an H100
             (GPU run 11); XLA:CPU removes the barrier before fusion, so it changes
             nothing there.
+        time_major: the fused training loss decodes the recurrence's states in the
+            time-major ``[T, B, n_h]`` layout its scan makes them (logits ``[T, B,
+            n_p]``; the loss is a mean over all rows, so only the summation order
+            changes), instead of moving them to :func:`apply`'s ``[B, T, ...]``
+            first: no transposes of the stacked states forward or of their
+            gradient backward (GPU run 12's sweep profile: 13.3 us per config-step
+            of transposes). Same values up to summation order (float64 tests).
+            Off by default until a GPU times it: on 2 CPU cores a paper-size loss
+            and gradient take the same within noise (medians of 15: 296 and 312
+            ms against 302 and 316 batch-major). Only with ``gradient = "fused"``
+            and ``loss_kernel = "xla"``; metrics and :func:`apply` stay
+            batch-major.
     """
 
     n_hidden: int = 256
@@ -133,6 +145,7 @@ class PIConfig:
     recurrence: str = "auto"
     loss_kernel: str = "xla"
     loss_fence: bool = True
+    time_major: bool = False
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -263,10 +276,9 @@ def validate_config(cfg: PIConfig) -> None:
         f"loss_kernel must be one of {', '.join(LOSS_KERNELS)}, "
         f"got {cfg.loss_kernel!r}",
     )
-    require(
-        isinstance(cfg.loss_fence, bool),
-        f"loss_fence must be true or false, got {cfg.loss_fence!r}",
-    )
+    for name in ("loss_fence", "time_major"):
+        value = getattr(cfg, name)
+        require(isinstance(value, bool), f"{name} must be true or false, got {value!r}")
     require(
         cfg.loss_kernel == "xla" or cfg.gradient == "fused",
         f"loss_kernel 'pallas' needs gradient 'fused', got gradient {cfg.gradient!r}",
@@ -494,7 +506,7 @@ def uses_pallas(cfg: PIConfig) -> bool:
     return cfg.recurrence == "pallas"
 
 
-def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
+def run_core(params, hparams, cfg: PIConfig, velocity, latent0, time_major=False):
     """Run the recurrent core from ``g_1`` over ``velocity [..., T, n_v]``.
 
     Leading batch axes are allowed (``latent0 [..., n_h]``); the training step passes
@@ -502,7 +514,8 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     matmul.
 
     Returns:
-        ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1.
+        ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1
+        (``time_major``: ``[T, ..., n_h]``, as the scan stacks them).
     """
     cell, drive_in = core_inputs(params, hparams, velocity, latent0)
     if cfg.gradient == "fused" and uses_pallas(cfg):
@@ -518,6 +531,8 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
             return cell_step(state, drive_t, cell, cfg.surrogate)
 
         _, outs = jax.lax.scan(step, state0, drive_in, unroll=cfg.unroll)
+    if time_major:
+        return tuple(outs)
     membrane, spikes, latent = (jnp.moveaxis(x, 0, -2) for x in outs)
     return membrane, spikes, latent
 

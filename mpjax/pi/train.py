@@ -122,47 +122,79 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     ``logits [B, T, n_p]``) for one batch.
 
     With ``cfg.gradient == "fused"`` the targets of steps 2..T+1 are never stored: the
-    cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`).
+    cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`), on the
+    time-major states with ``cfg.time_major``.
     """
     start_code = batch_targets(hparams, cfg, traj.position[:, 0])  # [B, n_p]
     fast = cfg.gradient == "fused"
-    outputs = model.apply(
-        params, hparams, cfg, traj.velocity, start_code, mask_logits=not fast
-    )
     position = traj.position[:, 1:]
-    logits = outputs.logits
-    if fast and cfg.loss_kernel == "pallas":  # logits never stored (metrics: XLA)
-        ce = decoder_kernel.cross_entropy(
-            outputs.latent[:, 1:],
-            params["decoder"]["w"],
-            position,
-            hparams.centres,
-            hparams.place_mask,
-            cfg.place_cell_config(),
-            cfg.decoder_dtype,
+    if fast and cfg.loss_kernel == "xla" and cfg.time_major:
+        spikes, logits, ce = _time_major_loss(
+            params, hparams, cfg, traj.velocity, position, start_code
         )
-        logits = model.mask_padded_cells(logits, hparams)  # metrics only
-    elif fast:  # the fused loss masks padded cells inside its own kernels
-        ce = fused.place_cross_entropy(
-            logits,
-            position,
-            hparams.centres,
-            hparams.place_mask,
-            cfg.place_cell_config(),
-            model.loss_reduction(cfg),
-            cfg.loss_fence,
-        )
-        logits = model.mask_padded_cells(logits, hparams)  # metrics only
     else:
-        targets = batch_targets(hparams, cfg, position)
-        ce = cross_entropy(logits, targets, hparams.place_mask)
+        outputs = model.apply(
+            params, hparams, cfg, traj.velocity, start_code, mask_logits=not fast
+        )
+        spikes, logits = outputs.spikes, outputs.logits
+        if fast and cfg.loss_kernel == "pallas":  # logits never stored (metrics: XLA)
+            ce = decoder_kernel.cross_entropy(
+                outputs.latent[:, 1:],
+                params["decoder"]["w"],
+                position,
+                hparams.centres,
+                hparams.place_mask,
+                cfg.place_cell_config(),
+                cfg.decoder_dtype,
+            )
+            logits = model.mask_padded_cells(logits, hparams)  # metrics only
+        elif fast:  # the fused loss masks padded cells inside its own kernels
+            ce = _fused_cross_entropy(logits, position, hparams, cfg)
+            logits = model.mask_padded_cells(logits, hparams)  # metrics only
+        else:
+            targets = batch_targets(hparams, cfg, position)
+            ce = cross_entropy(logits, targets, hparams.place_mask)
     l2 = recurrent_l2(params, hparams)
     loss = ce + hparams.weight_decay * l2
     n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
-    active = jnp.sum((outputs.spikes > 0).astype(jnp.float32), axis=-1)
+    active = jnp.sum((spikes > 0).astype(jnp.float32), axis=-1)
     spike_rate = jnp.mean(active) / n_real
     aux = dict(ce=ce, l2=l2, spike_rate=spike_rate, logits=logits)
     return loss, aux
+
+
+def _fused_cross_entropy(logits, position, hparams: PIHparams, cfg: PIConfig):
+    """:func:`mpjax.pi.fused.place_cross_entropy` of ``logits [..., n_p]`` against
+    the codes of ``position [..., 2]`` (the same leading axes, any order)."""
+    return fused.place_cross_entropy(
+        logits,
+        position,
+        hparams.centres,
+        hparams.place_mask,
+        cfg.place_cell_config(),
+        model.loss_reduction(cfg),
+        cfg.loss_fence,
+    )
+
+
+def _time_major_loss(params, hparams, cfg, velocity, position, start_code):
+    """The fused loss on the recurrence's states as its scan stacks them (``[T, B,
+    n_h]``, ``PIConfig.time_major``): no transposes of the states or, backward, of
+    their gradient. ``velocity [B, T, n_v]``, ``position [B, T, 2]`` (steps
+    2..T+1), ``start_code [B, n_p]``.
+
+    Returns:
+        ``(spikes [T, B, n_h], logits [B, T, n_p], ce)``; the logits (padded cells
+        -inf) are for the metrics only, which a training step does not compute.
+    """
+    latent0 = model.initial_latent(params, hparams, start_code)
+    _, spikes, latent = model.run_core(
+        params, hparams, cfg, velocity, latent0, time_major=True
+    )
+    logits = model.decode_logits(params, hparams, cfg, latent, mask=False)
+    ce = _fused_cross_entropy(logits, jnp.moveaxis(position, -2, 0), hparams, cfg)
+    logits = jnp.moveaxis(model.mask_padded_cells(logits, hparams), 0, -2)
+    return spikes, logits, ce
 
 
 def kl_and_error(aux, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> dict:

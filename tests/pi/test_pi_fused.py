@@ -97,6 +97,15 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_w, (grads_w, _) = grads(window)
         np.testing.assert_allclose(value_w, value_a, rtol=1e-12)
         _close(grads_w, grads_a)
+        # the loss on the recurrence's time-major states (no transposes), with the
+        # window loss a GPU's "auto" runs
+        assert not FUSED.time_major
+        time_major = dataclasses.replace(
+            FUSED, time_major=True, loss_reduction="window"
+        )
+        value_t, (grads_t, _) = grads(time_major)
+        np.testing.assert_allclose(value_t, value_a, rtol=1e-12)
+        _close(grads_t, grads_a)
         # the unrolled scan with each step behind an optimization barrier
         barrier = dataclasses.replace(FUSED, recurrence="scan-barrier", unroll=3)
         value_b, (grads_b, hgrads_b) = grads(barrier)
