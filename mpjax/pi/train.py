@@ -430,6 +430,19 @@ def config_record(run: RunConfig, hparams: PIHparams) -> dict:
     }
 
 
+def _with_defaults(cls, part):
+    """A ``config.json`` part as :func:`config_record` writes it today: settings
+    added since it was written (e.g. ``PIConfig.time_major``) at their defaults, so
+    a run made by an older mpjax still resumes; ``part`` itself if it does not
+    parse."""
+    from mpjax.config import from_dict
+
+    try:
+        return to_dict(from_dict(cls, part))
+    except (UserError, TypeError, AttributeError):
+        return part
+
+
 def run_config_from_record(record: dict) -> RunConfig:
     """Inverse of :func:`config_record` (configs only)."""
     from mpjax.config import from_dict
@@ -534,9 +547,9 @@ def train_run(
                 old = json.loads(config_path.read_text())
             except json.JSONDecodeError as err:
                 raise UserError(f"corrupt {config_path}: {err}") from None
-            for part in ("model", "trajectory"):
+            for part, cls in (("model", PIConfig), ("trajectory", TrajectoryConfig)):
                 require(
-                    old.get(part) == record[part],
+                    _with_defaults(cls, old.get(part)) == record[part],
                     f"--resume: {part} config differs from the run in {out}",
                 )
             same_train = {

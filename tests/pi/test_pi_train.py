@@ -65,14 +65,23 @@ def _checkpoint(run_dir):
     return load_npz(run_dir / "checkpoint.npz")
 
 
-def test_resume_equals_uninterrupted_run_and_eval(tmp_path):
+def test_resume_equals_uninterrupted_run_and_eval(tmp_path, capsys):
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     assert main(["pi", "train", "--steps=100", f"--out={straight}", *CLI_SIZES]) == 0
     assert main(["pi", "train", "--steps=50", f"--out={resumed}", *CLI_SIZES]) == 0
+    # as an older mpjax wrote it: without the model settings added since
+    config_path = resumed / "config.json"
+    record = json.loads(config_path.read_text())
+    for added in ("time_major", "loss_fence"):
+        del record["model"][added]
+    config_path.write_text(json.dumps(record))
     assert (
         main(["pi", "train", "--steps=100", "--resume", f"--out={resumed}", *CLI_SIZES])
         == 0
     )
+    resume_other = ["pi", "train", "--steps=150", "--resume", f"--out={resumed}"]
+    resume_other += [*CLI_SIZES, "--set=model.sigma1=0.05"]  # not the run's code
+    _fails(capsys, resume_other, "--resume: model config differs")
     a, b = _checkpoint(straight), _checkpoint(resumed)
     assert a.keys() == b.keys()
     for name in a:
