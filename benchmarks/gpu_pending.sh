@@ -7,9 +7,9 @@
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
 # the time-major loss against the batch-major one in the 64-config sweep (the faster is
-# used below), the sweep's kernels, then the PI study (all the budget but AFTER
-# seconds; STUDY=train for a call that another resumes), then pi_train and
-# study_shape. SECONDS (default 540) is the whole budget; steps that would start with
+# used below), the loss passes against their yardsticks, the sweep's kernels, then the
+# PI study (all the budget but AFTER seconds; STUDY=train for a call that another
+# resumes), then pi_train and study_shape. SECONDS (default 540) is the whole budget; steps that would start with
 # less than their limit left are skipped and say so. Record the numbers with card and
 # date in benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
@@ -41,6 +41,11 @@ if rates.get("True", 0) > rates.get("False", float("inf")):
 PY
 )}
 loss="$loss $layout"
+# issue 6: the loss passes (forward, forward + backward) against yardsticks on the same
+# bf16 logits: one plain read, a maximum, a two-pass log-sum-exp (run 12's profile put
+# the loss passes at ~3x their memory floor)
+step parts 150 python3 benchmarks/pi_parts.py --decoder-dtype bfloat16 \
+  --only logits,loss --repeats 3 $loss
 # issue 6: the 64-config sweep's kernels with the window loss (run 12 profiled the
 # lattice loss: 235.5 us per config-step under the profiler)
 step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
@@ -54,7 +59,7 @@ echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/r
 # --buckets cost more than the padding). The sweep lives in runs/pi_study_gpu, which a
 # later call on the same warm machine resumes with the same settings: STUDY=train
 # trains to the budget and only checkpoints, for a call that another follows
-# (`STUDY=train SKIP="sweep_layout profile_sweep" LAYOUT=<the first call's pick> bash
+# (`STUDY=train SKIP="sweep_layout parts profile_sweep" LAYOUT=<the first pick> bash
 # benchmarks/gpu_pending.sh $OUT 580`); otherwise training stops 150 s before the end
 # and the study is evaluated and its reports written (OUT/pi_study_reports.tgz; run 12:
 # ~50 s for the evaluation at the stop and the reports). Its compiled programs are

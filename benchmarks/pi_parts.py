@@ -19,6 +19,10 @@ training sizes (``B`` trajectories of ``T`` steps, ``n_h`` units, ``n_p`` cells)
   logits).
 - ``recurrence``: the fused recurrent core, forward + backward (``lax.scan``); on a
   GPU also ``recurrence, Pallas kernels`` (:mod:`mpjax.pi.recurrence_kernel`).
+- ``logits: ...``: passes over the ``[B, T, n_p]`` logits alone, the loss passes'
+  yardsticks: a plain sum (one read: the memory floor as XLA reaches it), a maximum,
+  the log-sum-exp as a maximum then a sum of ``exp`` (two reads), and the fused
+  loss's forward alone (``loss forward``).
 - ``adam``: one Adam update of the whole parameter tree.
 - ``step``: the whole training step (:func:`mpjax.pi.train.update_on_batch`) on a fixed
   batch; ``step, batch sampled inside``: the same with its batch drawn in the step.
@@ -76,6 +80,13 @@ def main(argv=None) -> int:
     add_step_arguments(parser)
     parser.add_argument("--inner", type=int, default=50, help="runs per timed call")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--only",
+        default="",
+        metavar="WORD[,WORD]",
+        help="time only the parts whose names contain one of these words (and the "
+        "step, the shares' reference)",
+    )
     args = parser.parse_args(argv)
     if args.smoke:
         args.inner, args.repeats = 3, 2
@@ -130,6 +141,28 @@ def main(argv=None) -> int:
             model.loss_reduction(cfg),
             cfg.loss_fence,
         )
+
+    def p_loss_forward(inp):
+        return fused.place_cross_entropy(
+            inp["logits"],
+            inp["position"],
+            hparams.centres,
+            hparams.place_mask,
+            place_cfg,
+            model.loss_reduction(cfg),
+            cfg.loss_fence,
+        )
+
+    def p_logits_sum(inp):
+        return jnp.sum(fused.widen(inp["logits"]), axis=-1)
+
+    def p_logits_max(inp):
+        return jnp.max(fused.widen(inp["logits"]), axis=-1)
+
+    def p_logits_lse(inp):
+        wide = fused.widen(inp["logits"])
+        top = jnp.max(wide, axis=-1, keepdims=True)
+        return top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
 
     def p_decoder(inp):
         def f(w, lat):
@@ -200,6 +233,13 @@ def main(argv=None) -> int:
         "sampler": (p_sampler, {"x": jnp.zeros(())}),
         "targets": (p_targets, {"position": position}),
         "loss": (p_loss, {"logits": logits, "position": position}),
+        "loss forward": (p_loss_forward, {"logits": logits, "position": position}),
+        "logits: sum over the cells (one read)": (p_logits_sum, {"logits": logits}),
+        "logits: maximum over the cells": (p_logits_max, {"logits": logits}),
+        "logits: log-sum-exp, maximum then sum of exp": (
+            p_logits_lse,
+            {"logits": logits},
+        ),
         "decoder": (
             p_decoder,
             {"w": params["decoder"]["w"], "latent": latent, "logits": logits},
@@ -237,7 +277,9 @@ def main(argv=None) -> int:
         f"{args.inner} runs per timed "
         f"call, median of {args.repeats}\n"
     )
-    if jax.default_backend() != "gpu":  # Pallas' interpreter: not worth timing
+    words = [w for w in args.only.split(",") if w]
+    pallas = not words or any(w in "Pallas kernels" for w in words)
+    if jax.default_backend() != "gpu" or not pallas:  # (off a GPU: interpreted)
         del parts["recurrence, Pallas kernels"]
         del parts["decoder + loss, Pallas kernels"]
     else:  # other block sizes of both kernel families
@@ -281,6 +323,10 @@ def main(argv=None) -> int:
                 del parts[name]
             if cfg.recurrence == "pallas":
                 raise
+    if words:
+        parts = {
+            n: p for n, p in parts.items() if n == "step" or any(w in n for w in words)
+        }
     print("| part | compile (s) | us / run | share of step |")
     print("|---|---:|---:|---:|")
     runs = {}  # name -> a blocking call of --inner training steps (or part runs)
@@ -302,6 +348,8 @@ def main(argv=None) -> int:
         "train_chunk (the training program)": lambda st: chunk(st, key_traj, hparams),
         "train_chunk, hparams as constants": lambda st: chunk_const(st, key_traj),
     }
+    if words:
+        programs = {n: p for n, p in programs.items() if any(w in n for w in words)}
     for name, program in programs.items():
         carry = {"state": jax.tree.map(jnp.copy, state)}
 
