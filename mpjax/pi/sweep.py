@@ -42,6 +42,7 @@ import functools
 import io
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -780,6 +781,17 @@ def _history_from_arrays(extra: dict) -> tuple[dict, list]:
     return history, ordered
 
 
+def newly_diverged(loss, seen: set[int]) -> list[int]:
+    """The configurations whose training loss ``loss [n_configs]`` is not finite and
+    that ``seen`` did not hold yet (added to it): the sweep names each once and
+    trains the others on (vmapped, a diverged configuration cannot disturb them)."""
+    import numpy as np
+
+    new = [int(i) for i in np.flatnonzero(~np.isfinite(loss)) if int(i) not in seen]
+    seen.update(new)
+    return new
+
+
 def run_sweep(
     spec: SweepSpec,
     out_dir: str | Path,
@@ -895,6 +907,7 @@ def run_sweep(
             _write_ratemaps(out_dir, names, step, values)
 
     out_of_time = False
+    diverged: set[int] = set()  # configurations whose loss is no longer finite
     t_chunks = 0.0  # time of the chunks after this process's first (compiles)
     for chunk in range(chunk0, total_chunks):
         if stop_after_chunks is not None and chunks_run >= stop_after_chunks:
@@ -921,9 +934,17 @@ def run_sweep(
         bar.update(1)
         loss = metrics.get("loss")
         if loss is not None:
-            bar.set_postfix(
-                loss=f"{float(np.mean(np.asarray(loss)[: plan.n_configs])):.4f}"
-            )
+            loss = np.asarray(loss)[: plan.n_configs]
+            for i in newly_diverged(loss, diverged):
+                tqdm.write(
+                    f"sweep: configuration {names[i]} diverged by step {step} (loss "
+                    f"{loss[i]}); the other configurations go on",
+                    file=sys.stderr,
+                )
+            finite = loss[np.isfinite(loss)]
+            mean = f"{float(np.mean(finite)):.4f}" if finite.size else "nan"
+            shown = {"loss": mean, **({"diverged": len(diverged)} if diverged else {})}
+            bar.set_postfix(**shown)
         if chunks_run % settings.checkpoint_every == 0 or chunk + 1 == total_chunks:
             save()
     bar.close()

@@ -294,3 +294,26 @@ def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
     )
     with pytest.raises(UserError, match="arena_size is 0.6 m"):
         sweep.plan_sweep(spec, n_devices=1)
+
+
+def test_a_diverging_configuration_is_named_once_and_the_others_train_on(
+    tmp_path, capsys
+):
+    """A configuration whose loss stops being finite (here an absurd learning rate)
+    is named once on stderr, and the one beside it in the same vmapped program
+    trains as it does alone (to float32 rounding; bit-equal on this machine)."""
+    good = {"variant": "rate", **SMALL}
+    bad = {**good, "learning_rate": 1e30}
+    both = sweep.run_sweep(
+        _spec([good, bad], steps=20, chunk=10), tmp_path / "both", progress=False
+    )
+    err = capsys.readouterr().err
+    assert err.count("diverged") == 1 and "learning_rate=1e+30" in err, err
+    alone = sweep.run_sweep(
+        _spec([good], steps=20, chunk=10), tmp_path / "alone", progress=False
+    )
+    loss_both, loss_alone = both.history["loss"], alone.history["loss"]
+    assert not np.isfinite(loss_both[-1, 1])
+    np.testing.assert_allclose(loss_both[:, 0], loss_alone[:, 0], rtol=1e-5)
+    assert "diverged" not in capsys.readouterr().err
+    assert sweep.newly_diverged(np.array([1.0, np.nan, np.inf]), {1}) == [2]
