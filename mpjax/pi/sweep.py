@@ -575,7 +575,9 @@ def evaluate_config(
         training metric ``error_cm`` on held-out data), ``error_cm_t`` [T] per step,
         ``ratemaps`` [n_hidden, n_bins, n_bins] of the latent state ``g``,
         ``hex``/``square`` [n_hidden] gridness (NaN for padded units, and everywhere
-        when ``mpjax.metrics.gridness`` is unavailable).
+        when ``mpjax.metrics.gridness`` is unavailable). All NaN when the parameters
+        are not finite (a diverged configuration), whose decoding would otherwise
+        report an arbitrary cell's error.
     """
     import jax
     import jax.numpy as jnp
@@ -625,7 +627,10 @@ def evaluate_config(
     result["ratemaps"] = maps
     result["hex"] = jnp.where(real, hexs, jnp.nan)
     result["square"] = jnp.where(real, squares, jnp.nan)
-    return result
+    finite = jnp.all(
+        jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)])
+    )
+    return jax.tree.map(lambda x: jnp.where(finite, x, jnp.nan), result)
 
 
 def _gridness_module():

@@ -300,8 +300,9 @@ def test_a_diverging_configuration_is_named_once_and_the_others_train_on(
     tmp_path, capsys
 ):
     """A configuration whose loss stops being finite (here an absurd learning rate)
-    is named once on stderr, and the one beside it in the same vmapped program
-    trains as it does alone (to float32 rounding; bit-equal on this machine)."""
+    is named once on stderr, its evaluation is NaN, and the one beside it in the
+    same vmapped program trains as it does alone (to float32 rounding; bit-equal on
+    this machine)."""
     good = {"variant": "rate", **SMALL}
     bad = {**good, "learning_rate": 1e30}
     both = sweep.run_sweep(
@@ -314,6 +315,9 @@ def test_a_diverging_configuration_is_named_once_and_the_others_train_on(
     )
     loss_both, loss_alone = both.history["loss"], alone.history["loss"]
     assert not np.isfinite(loss_both[-1, 1])
+    rows = (tmp_path / "both" / "sweep.csv").read_text().splitlines()
+    header, bad_row = rows[0].split(","), rows[2].split(",")
+    assert bad_row[header.index("error_cm")] == "nan"  # not a decoded error
     np.testing.assert_allclose(loss_both[:, 0], loss_alone[:, 0], rtol=1e-5)
     assert "diverged" not in capsys.readouterr().err
     assert sweep.newly_diverged(np.array([1.0, np.nan, np.inf]), {1}) == [2]
