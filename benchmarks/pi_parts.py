@@ -131,27 +131,14 @@ def main(argv=None) -> int:
     def p_targets(inp):
         return train.batch_targets(hparams, cfg, inp["position"])
 
+    def cross_entropy(logits, position):  # the fused training loss's own call
+        return train.fused_cross_entropy(logits, position, hparams, cfg)
+
     def p_loss(inp):
-        return jax.value_and_grad(fused.place_cross_entropy)(
-            inp["logits"],
-            inp["position"],
-            hparams.centres,
-            hparams.place_mask,
-            place_cfg,
-            model.loss_reduction(cfg),
-            cfg.loss_fence,
-        )
+        return jax.value_and_grad(cross_entropy)(inp["logits"], inp["position"])
 
     def p_loss_forward(inp):
-        return fused.place_cross_entropy(
-            inp["logits"],
-            inp["position"],
-            hparams.centres,
-            hparams.place_mask,
-            place_cfg,
-            model.loss_reduction(cfg),
-            cfg.loss_fence,
-        )
+        return cross_entropy(inp["logits"], inp["position"])
 
     def p_logits_sum(inp):
         return jnp.sum(fused.widen(inp["logits"]), axis=-1)
@@ -189,15 +176,7 @@ def main(argv=None) -> int:
             logits = model.decode_logits(
                 {"decoder": {"w": w}}, hparams, cfg, lat, mask=False
             )
-            return fused.place_cross_entropy(
-                logits,
-                position,
-                hparams.centres,
-                hparams.place_mask,
-                place_cfg,
-                model.loss_reduction(cfg),
-                cfg.loss_fence,
-            )
+            return cross_entropy(logits, position)
 
         return lambda inp: jax.value_and_grad(f, argnums=(0, 1))(
             inp["w"], inp["latent"]

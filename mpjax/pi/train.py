@@ -149,7 +149,7 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
             )
             logits = model.mask_padded_cells(logits, hparams)  # metrics only
         elif fast:  # the fused loss masks padded cells inside its own kernels
-            ce = _fused_cross_entropy(logits, position, hparams, cfg)
+            ce = fused_cross_entropy(logits, position, hparams, cfg)
             logits = model.mask_padded_cells(logits, hparams)  # metrics only
         else:
             targets = batch_targets(hparams, cfg, position)
@@ -163,9 +163,10 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     return loss, aux
 
 
-def _fused_cross_entropy(logits, position, hparams: PIHparams, cfg: PIConfig):
+def fused_cross_entropy(logits, position, hparams: PIHparams, cfg: PIConfig):
     """:func:`mpjax.pi.fused.place_cross_entropy` of ``logits [..., n_p]`` against
-    the codes of ``position [..., 2]`` (the same leading axes, any order)."""
+    the codes of ``position [..., 2]`` (the same leading axes, any order), as the
+    fused training loss calls it."""
     return fused.place_cross_entropy(
         logits,
         position,
@@ -192,7 +193,7 @@ def _time_major_loss(params, hparams, cfg, velocity, position, start_code):
         params, hparams, cfg, velocity, latent0, time_major=True
     )
     logits = model.decode_logits(params, hparams, cfg, latent, mask=False)
-    ce = _fused_cross_entropy(logits, jnp.moveaxis(position, -2, 0), hparams, cfg)
+    ce = fused_cross_entropy(logits, jnp.moveaxis(position, -2, 0), hparams, cfg)
     logits = jnp.moveaxis(model.mask_padded_cells(logits, hparams), 0, -2)
     return spikes, logits, ce
 
