@@ -7,9 +7,9 @@
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
 # the time-major loss against the batch-major one in the 64-config sweep (the faster is
-# used below), the loss passes against their yardsticks, the sweep's kernels, then the
-# PI study (all the budget but AFTER seconds; STUDY=train for a call that another
-# resumes), then pi_train and study_shape. SECONDS (default 540) is the whole budget; steps that would start with
+# used below), the loss passes against their yardsticks, the sweep's kernels, the
+# study's programs in larger groupings and by shape, then (with STUDY=run or
+# STUDY=train) the PI study itself (all the budget but AFTER seconds), then pi_train. SECONDS (default 540) is the whole budget; steps that would start with
 # less than their limit left are skipped and say so. Record the numbers with card and
 # date in benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
@@ -53,7 +53,18 @@ step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
   --hlo "$out/sweep_hlo.txt"
 gzip -f "$out/sweep_hlo.txt" 2>/dev/null || true
 echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/recurrence.txt"
-# issue 6: then as much of the PI study as the budget allows, less AFTER seconds
+sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
+  --no-sequential --no-unshared --recurrence $recur $loss"
+# issue 6: the study in fewer, larger programs (run 12 by shape: 2.01 device-hours, the
+# seven small shapes' programs of 9 trainings each 1.12 h of it, latency-bound at
+# 79-156 us per config-step): "two" = all 3600-cell trainings padded to 256 / 3600 and
+# all others to 256 / 1600; "hidden" = one program per hidden size, cells padded
+step study_groupings 200 python3 benchmarks/pi_sweep.py $sweep --study two,hidden
+# issue 6: the real study's programs, one per (hidden, cells) shape as
+# `pi_study.py --buckets` runs them, timed; the projection from measured rates (run 12,
+# window loss: 2.01 device-hours)
+step study_shape 240 python3 benchmarks/pi_sweep.py $sweep --study shape
+# issue 6: with STUDY=run (or STUDY=train) as much of the PI study as the budget allows, less AFTER seconds
 # (default 0) kept for the steps after it (440 s for both): one seed, STEPS (default
 # 100k) steps, ONE padded program (in a lease of minutes the 7 extra compiles of
 # --buckets cost more than the padding). The sweep lives in runs/pi_study_gpu, which a
@@ -71,7 +82,7 @@ if [[ ${STUDY:-} == train ]]; then
 else
   train_s=$((left - 150)) study_end=""  # the evaluation at the stop, the reports
 fi
-if ((train_s > 60)); then
+if [[ -n ${STUDY:-} ]] && ((train_s > 60)); then
   step pi_study "$left" env JAX_COMPILATION_CACHE_DIR="$PWD/runs/jax_cache" \
     python3 experiments/pi_study.py --seeds 1 \
     --unroll 20 --steps "${STEPS:-100000}" --time-budget "$train_s" --out runs/pi_study_gpu \
@@ -81,16 +92,10 @@ if ((train_s > 60)); then
     tar czf "$out/pi_study_reports.tgz" -C /tmp pi_study_reports
   fi
 else
-  echo "skipped pi_study: ${left}s left" | tee -a "$out/skipped.txt"
+  echo "skipped pi_study: STUDY='${STUDY:-}', ${left}s left" | tee -a "$out/skipped.txt"
 fi
 # issue 2: the time-major loss in the single-run step, beside the window loss that a
 # GPU's "auto" runs (0.458 ms in run 12)
 step pi_train 200 python3 benchmarks/pi_train.py --variants brain --unroll 20 \
   --gradient fused --bf16 --online-loss --barrier --loss-fence --window-loss \
   --time-major --no-torch --repeats 5
-# issue 6: the real study's programs, one per (hidden, cells) shape as
-# `pi_study.py --buckets` runs them, timed; the projection from measured rates (run 12,
-# window loss: 2.01 device-hours)
-sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
-  --no-sequential --no-unshared --recurrence $recur $loss"
-step study_shape 240 python3 benchmarks/pi_sweep.py $sweep --study shape

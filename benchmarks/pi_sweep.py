@@ -153,12 +153,19 @@ def bench_vmapped(n_configs: int, args, share: bool = True, spec=None) -> dict:
     }
 
 
+STUDY_GROUPINGS = ("shape", "cells", "hidden", "two", "none")
+
+
 def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
     """The study's configurations x seeds, grouped into one sweep program per
     ``(hidden, cells)`` shape (``by="shape"``, as ``pi_study.py --buckets``), per
-    place-cell count with the hidden layer padded to its largest (``"cells"``), or all
-    in one program padded to 256 / 3600 (``"none"``). ``smoke``: hidden sizes / 8,
-    lattices of side / 5 (400 cells -> 16)."""
+    place-cell count with the hidden layer padded to its largest (``"cells"``), per
+    hidden size with the cells padded to their largest (``"hidden"``), in two programs
+    (``"two"``: the largest cell count padded to 256 / 3600, every smaller one padded
+    to 256 / its largest, 1600: the small shapes' programs of 9 trainings each are
+    latency-bound, run 12 measured 128 / 400 at 79 us per config-step against 200 at
+    256 / 3600), or all in one program padded to 256 / 3600 (``"none"``). ``smoke``:
+    hidden sizes / 8, lattices of side / 5 (400 cells -> 16)."""
     import math
 
     from experiments.pi_study import union_configs
@@ -175,11 +182,16 @@ def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
         ]
     top_hidden = max(c["n_hidden"] for c in configs)
     top_cells = max(c["n_place"] for c in configs)
+    below_top = max(
+        (c["n_place"] for c in configs if c["n_place"] < top_cells), default=0
+    )
     groups: dict[tuple, list[dict]] = {}
     for c in configs:
         shape = {
             "shape": (c["n_hidden"], c["n_place"]),
             "cells": (top_hidden, c["n_place"]),
+            "hidden": (c["n_hidden"], top_cells),
+            "two": (top_hidden, top_cells if c["n_place"] == top_cells else below_top),
             "none": (top_hidden, top_cells),
         }[by]
         for seed in range(STUDY_SEEDS):
@@ -299,7 +311,8 @@ def main(argv=None) -> int:
     p.add_argument(
         "--study",
         default="",
-        help="comma list of groupings (shape, cells, none) for which to time the "
+        help="comma list of groupings (shape, cells, hidden, two, none) for which to "
+        "time the "
         "real study's programs and project its time from them",
     )
     args = p.parse_args(argv)
@@ -311,8 +324,11 @@ def main(argv=None) -> int:
     ]
     studies = [b for b in args.study.split(",") if b]
     for by in studies:
-        if by not in ("shape", "cells", "none"):
-            p.error(f"--study: unknown grouping {by!r} (known: shape, cells, none)")
+        if by not in STUDY_GROUPINGS:
+            p.error(
+                f"--study: unknown grouping {by!r} "
+                f"(known: {', '.join(STUDY_GROUPINGS)})"
+            )
     args.hidden = args.hidden or (256 if full else 16)
     args.cells = args.cells or (3600 if full else 36)
     args.batch = args.batch or (200 if full else 16)
