@@ -6,11 +6,12 @@
 #
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
-# the time-major loss against the batch-major one in the 64-config sweep (the faster is
-# used below), the loss passes against their yardsticks, the sweep's kernels, the
-# study's programs in larger groupings and by shape, then (with STUDY=run or
-# STUDY=train) the PI study itself (all the budget but AFTER seconds), then pi_train. SECONDS (default 540) is the whole budget; steps that would start with
-# less than their limit left are skipped and say so. Record the numbers with card and
+# the time-major loss and the two-pass window loss against the defaults in the
+# 64-config sweep (the faster of each is used below), the loss passes against their
+# yardsticks, the sweep's kernels, the study's programs in larger groupings and by
+# shape, then (with STUDY=run or STUDY=train) the PI study itself (all the budget but
+# AFTER seconds), then pi_train. SECONDS (default 540) is the whole budget; steps that
+# would start with less than their limit left are skipped and say so. Record the numbers with card and
 # date in benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # LOSS="--loss-reduction R" / RECURRENCE / LAYOUT="--time-major" override the defaults
@@ -18,28 +19,43 @@ source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # 10-12)
 recur=${RECURRENCE:-auto}
 loss=${LOSS:-}
-# issue 6: PIConfig.time_major (the loss on the scan's time-major states: no
-# transposes, 13.3 us per config-step in run 12's sweep profile) at 64 configurations
+# issue 6: at 64 configurations, PIConfig.time_major (the loss on the scan's time-major
+# states: no transposes, 13.3 us per config-step in run 12's sweep profile) and the
+# "window-two-pass" loss (the log-sum-exp as two plain reductions instead of one online
+# variadic one), each against the default (batch-major, "window") in one step; the
+# faster of each pair is used below (LAYOUT / LOSS, if set, win)
 sweep64="--sizes 64 --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
-  --no-sequential --no-unshared --recurrence $recur $loss"
-step sweep_layout 130 bash -c "for l in --no-time-major --time-major; do \
-  python3 benchmarks/pi_sweep.py $sweep64 \$l ${SMOKE:+--smoke}; done"
-layout=${LAYOUT-$(python3 - "$out/sweep_layout.md" <<'PY'
+  --no-sequential --no-unshared --recurrence $recur"
+step sweep_options 200 bash -c "for o in '--no-time-major $loss' '--time-major $loss' \
+  '--no-time-major --loss-reduction window-two-pass'; do \
+  python3 benchmarks/pi_sweep.py $sweep64 \$o ${SMOKE:+--smoke}; done"
+picked=$(python3 - "$out/sweep_options.md" <<'PY'
 import re, sys
 try:
     text = open(sys.argv[1]).read()
 except OSError:
     sys.exit()
-rates = {}  # time-major True/False -> config-steps/s of its 64-config sweep
+rates = {}  # (time-major, loss reduction) -> config-steps/s of its 64-config sweep
 for part in text.split("device: ")[1:]:
-    name = re.search(r"time-major (True|False)", part)
-    row = re.search(r"^\| 64 \| vmapped sweep \| [\d.]+ \| [\d.]+ \| ([\d,]+) \|", part, re.M)
-    if name and row:
-        rates[name.group(1)] = float(row.group(1).replace(",", ""))
-if rates.get("True", 0) > rates.get("False", float("inf")):
-    print("--time-major")
+    major = re.search(r"time-major (True|False)", part)
+    loss = re.search(r"loss reduction ([\w-]+)", part)
+    row = re.search(r"^\| \d+ \| vmapped sweep \| [\d.]+ \| [\d.]+ \| ([\d,]+) \|", part, re.M)
+    if major and loss and row:
+        rates[major.group(1), loss.group(1)] = float(row.group(1).replace(",", ""))
+base = [r for (m, l), r in rates.items() if m == "False" and l != "window-two-pass"]
+base = base[0] if base else float("inf")
+flags = []
+if max((r for (m, _), r in rates.items() if m == "True"), default=0) > base:
+    flags.append("--time-major")
+if rates.get(("False", "window-two-pass"), 0) > base:
+    flags.append("--loss-reduction window-two-pass")
+print(" ".join(flags))
 PY
-)}
+)
+layout=${LAYOUT-$([[ $picked == *--time-major* ]] && echo --time-major)}
+if [[ -z $loss && $picked == *window-two-pass* ]]; then
+  loss="--loss-reduction window-two-pass"
+fi
 loss="$loss $layout"
 # issue 6: the loss passes (forward, forward + backward) against yardsticks on the same
 # bf16 logits: one plain read, a maximum, a two-pass log-sum-exp (run 12's profile put
@@ -70,7 +86,7 @@ step study_shape 240 python3 benchmarks/pi_sweep.py $sweep --study shape
 # --buckets cost more than the padding). The sweep lives in runs/pi_study_gpu, which a
 # later call on the same warm machine resumes with the same settings: STUDY=train
 # trains to the budget and only checkpoints, for a call that another follows
-# (`STUDY=train SKIP="sweep_layout parts profile_sweep" LAYOUT=<the first pick> bash
+# (`STUDY=train SKIP="sweep_options parts profile_sweep" LAYOUT=<the first pick> bash
 # benchmarks/gpu_pending.sh $OUT 580`); otherwise training stops 150 s before the end
 # and the study is evaluated and its reports written (OUT/pi_study_reports.tgz; run 12:
 # ~50 s for the evaluation at the stop and the reports). Its compiled programs are

@@ -218,7 +218,10 @@ def code_normalisers_and_dot(
       code is exactly zero outside a ``(2 W + 1)^2`` window of cells around each
       position (:func:`window_code`), so the total and the dot are sums over that
       window (225 of the paper's 3600 cells), and the one pass over all cells is
-      the log-sum-exp's alone.
+      the log-sum-exp's alone (an online variadic reduction).
+    * ``"window-two-pass"``: "window" with the log-sum-exp as two plain
+      reductions, the maximum and then the sum of ``exp(values - maximum)``: one
+      more read of ``values``, no variadic combiner.
 
     Same values up to rounding.
 
@@ -229,7 +232,8 @@ def code_normalisers_and_dot(
     return _normalisers_and_dot(position, centres, cfg, mask, values, reduction)
 
 
-REDUCTIONS = ("separate", "online", "lattice", "window")
+REDUCTIONS = ("separate", "online", "lattice", "window", "window-two-pass")
+WINDOW_REDUCTIONS = ("window", "window-two-pass")  # the code on each window of cells
 
 
 def require_reduction(reduction: str) -> None:
@@ -436,17 +440,30 @@ def window_code(
 
 
 def window_dot_and_lse(
-    window: WindowCode, values: jax.Array, mask: jax.Array | None = None
+    window: WindowCode,
+    values: jax.Array,
+    mask: jax.Array | None = None,
+    two_pass: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """``(sum_i y_i values_i, logsumexp_i values_i)`` (``[..., 1]`` each) for
     ``values [..., n_p]``: the dot from the window's cells (cells outside it and
     padded cells, ``-inf`` included, add nothing), the log-sum-exp over the real
-    cells (``mask``) in one online pass."""
+    cells (``mask``) in one online pass, or (``two_pass``, static) as a maximum
+    then a sum of ``exp(values - maximum)``."""
     picked = jnp.take_along_axis(values, window.index, axis=-1, mode="clip")
     terms = jnp.where(window.valid, window.code * picked, 0.0)
     real = jnp.ones(values.shape[-1], bool) if mask is None else jnp.asarray(mask) > 0
     mask_b = _lead(real, values.ndim)
-    top, sumexp = _lse_and_sums(values, mask_b, ())
+    if two_pass:
+        wide = jnp.where(
+            mask_b,
+            values.astype(jnp.promote_types(values.dtype, jnp.float32)),
+            -jnp.inf,
+        )
+        top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
+        sumexp = jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True)
+    else:
+        top, sumexp = _lse_and_sums(values, mask_b, ())
     return jnp.sum(terms, axis=-1, keepdims=True), top + jnp.log(sumexp)
 
 
@@ -538,11 +555,12 @@ def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separa
     if cfg.nonnegative != "clip" or (reduction == "online" and values is None):
         reduction = "separate"  # the fewer-pass forms need the clipped code (and
         # "online" a log-sum-exp to share its reduction with)
-    if reduction == "window":  # the code lives on a window: one pass for the lse
-        window = window_code(position, centres, cfg, mask)
+    if reduction in WINDOW_REDUCTIONS:  # the code lives on a window: the lse alone
+        window = window_code(position, centres, cfg, mask)  # passes over the cells
         if values is None:
             return window.norms, None, None
-        return window.norms, *window_dot_and_lse(window, values, mask)
+        two_pass = reduction == "window-two-pass"
+        return window.norms, *window_dot_and_lse(window, values, mask, two_pass)
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
     lse = None

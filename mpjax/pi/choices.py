@@ -8,7 +8,7 @@ are set.
 import argparse
 
 GRADIENTS = ("fused", "autodiff")
-LOSS_REDUCTIONS = ("separate", "online", "lattice", "window", "auto")
+LOSS_REDUCTIONS = ("separate", "online", "lattice", "window", "window-two-pass", "auto")
 RECURRENCES = ("scan", "scan-barrier", "pallas", "auto")
 LOSS_KERNELS = ("xla", "pallas")
 
@@ -32,7 +32,8 @@ def add_kernel_arguments(parser) -> None:
         help="PIConfig.loss_reduction (auto: window on a GPU, measured fastest "
         "there, lattice over an arena under 1.2 m; else separate; lattice: "
         "closed-form normalisers, one pass; window: the code on each position's "
-        "window of cells, one pass for the log-sum-exp)",
+        "window of cells, one pass for the log-sum-exp; window-two-pass: the same "
+        "with the log-sum-exp as a maximum then a sum of exp)",
     )
     parser.add_argument(
         "--loss-kernel",

@@ -56,6 +56,7 @@ import jax
 import jax.numpy as jnp
 
 from mpjax.motion.place_cells import (
+    WINDOW_REDUCTIONS,
     PlaceCellConfig,
     code_from_normalisers,
     code_normalisers_and_dot,
@@ -325,7 +326,7 @@ def _cross_entropy_fwd(
 def _windowed(cfg: PlaceCellConfig, reduction: str) -> bool:
     """Whether the loss runs on the code's window (the "window" reduction of the
     clipped code; "shift" has no window and reduces as "separate")."""
-    return reduction == "window" and cfg.nonnegative == "clip"
+    return reduction in WINDOW_REDUCTIONS and cfg.nonnegative == "clip"
 
 
 def _logsumexp(wide):

@@ -22,7 +22,11 @@ import jax
 import jax.numpy as jnp
 
 from mpjax.errors import UserError, require
-from mpjax.motion.place_cells import PlaceCellConfig, place_cell_centres
+from mpjax.motion.place_cells import (
+    WINDOW_REDUCTIONS,
+    PlaceCellConfig,
+    place_cell_centres,
+)
 from mpjax.pi import fused, recurrence_kernel
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
 from mpjax.pi.choices import GRADIENTS, LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES
@@ -74,7 +78,9 @@ class PIConfig:
             dense ``softmax / N`` plus a scatter over the window; the window is
             sized for lattices over the 1.2 m arena of ``place_cell_config()``, see
             :func:`for_arena`; a position it cannot cover makes the loss NaN, never
-            silently wrong) or "auto" (default: on a GPU "window" for the "clip"
+            silently wrong), "window-two-pass" (the same, the log-sum-exp as a
+            maximum then a sum of exp instead of one online variadic reduction)
+            or "auto" (default: on a GPU "window" for the "clip"
             code, the fastest measured on an H100 both in a single paper-size step,
             0.458 ms against 0.496 for "online", and in a vmapped sweep, 5,152
             against 4,704 config-steps/s for "lattice" at 64 configurations, GPU
@@ -474,20 +480,20 @@ def for_arena(cfg: PIConfig, arena_size: float) -> PIConfig:
     ``arena_size`` m. The window loss's static window is sized for lattices over
     ``cfg.place_cell_config()``'s 1.2 m arena; a smaller arena makes the lattice
     finer than that, so there "auto" runs "lattice" (one dense pass, any lattice)
-    instead of "window", and a named "window" is an error naming both sizes.
-    Otherwise ``cfg`` unchanged.
+    instead of "window", and a named "window" (or "window-two-pass") is an error
+    naming both sizes. Otherwise ``cfg`` unchanged.
 
     Raises:
-        UserError: ``loss_reduction = "window"`` with a smaller arena.
+        UserError: a window reduction named with a smaller arena.
     """
     code_arena = cfg.place_cell_config().arena_size
-    if arena_size >= code_arena or loss_reduction(cfg) != "window":
+    if arena_size >= code_arena or loss_reduction(cfg) not in WINDOW_REDUCTIONS:
         return cfg
     require(
         cfg.loss_reduction == "auto",
-        f"loss_reduction 'window' is sized for place-cell lattices over a "
-        f"{code_arena} m arena, but the trajectories' arena_size is {arena_size} m "
-        "(a finer lattice): use loss_reduction 'lattice' or 'auto'",
+        f"loss_reduction {cfg.loss_reduction!r} is sized for place-cell lattices "
+        f"over a {code_arena} m arena, but the trajectories' arena_size is "
+        f"{arena_size} m (a finer lattice): use loss_reduction 'lattice' or 'auto'",
     )
     return dataclasses.replace(cfg, loss_reduction="lattice")
 

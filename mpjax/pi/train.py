@@ -31,7 +31,7 @@ import numpy as np
 from mpjax import optim
 from mpjax.config import to_dict
 from mpjax.errors import UserError, require
-from mpjax.motion.place_cells import decode, encode
+from mpjax.motion.place_cells import WINDOW_REDUCTIONS, decode, encode
 from mpjax.motion.trajectory import (
     Trajectory,
     TrajectoryConfig,
@@ -80,7 +80,7 @@ def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax
         hparams.centres,
         cfg.place_cell_config(),
         hparams.place_mask,
-        "lattice" if reduction == "window" else reduction,
+        "lattice" if reduction in WINDOW_REDUCTIONS else reduction,
     )
 
 

@@ -146,7 +146,9 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
 
 
-@pytest.mark.parametrize("reduction", ["separate", "online", "lattice", "window"])
+@pytest.mark.parametrize(
+    "reduction", ["separate", "online", "lattice", "window", "window-two-pass"]
+)
 @pytest.mark.parametrize(
     "n_place, nonnegative", [(400, "clip"), (400, "shift"), (4, "clip")]
 )
@@ -177,7 +179,7 @@ def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, reduction):
     # the lattice's sums are products of per-axis sums, rounded differently; the
     # total (of the clipped difference of two softmaxes, O(1) terms) then differs by
     # float32 rounding of those terms where it is a small cancellation (4 cells)
-    atol = 2e-6 if reduction in ("lattice", "window") else 1e-12
+    atol = 2e-6 if reduction in ("lattice", "window", "window-two-pass") else 1e-12
     for got, want in zip(norms, reference, strict=True):
         np.testing.assert_allclose(got, want, rtol=2e-6, atol=atol)
     if reduction != "separate" and nonnegative == "clip":

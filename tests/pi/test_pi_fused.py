@@ -97,6 +97,11 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_w, (grads_w, _) = grads(window)
         np.testing.assert_allclose(value_w, value_a, rtol=1e-12)
         _close(grads_w, grads_a)
+        # the same with the log-sum-exp as a maximum, then a sum of exp
+        two_pass = dataclasses.replace(window, loss_reduction="window-two-pass")
+        value_2, (grads_2, _) = grads(two_pass)
+        np.testing.assert_allclose(value_2, value_a, rtol=1e-12)
+        _close(grads_2, grads_a)
         # the loss on the recurrence's time-major states (no transposes), with the
         # window loss a GPU's "auto" runs
         assert not FUSED.time_major
@@ -178,6 +183,7 @@ def test_all_outputs_get_the_right_cotangents(variant):
         ("lattice", False),
         ("lattice", True),
         ("window", False),
+        ("window-two-pass", False),
     ],
 )
 @pytest.mark.parametrize("nonnegative", ["clip", "shift"])
@@ -185,7 +191,7 @@ def test_place_cross_entropy_matches_materialised_targets(
     nonnegative, reduction, fence
 ):
     with jax.enable_x64(True):
-        if reduction in ("lattice", "window"):  # 5 x 5, padded as sweeps pad it
+        if reduction in ("lattice", "window", "window-two-pass"):  # 5 x 5, padded
             cfg = PlaceCellConfig(n_place=25, nonnegative=nonnegative)
             real = np.asarray(place_cell_centres(cfg), np.float64)
             centres = jnp.asarray(np.r_[real, np.full((11, 2), 1e3)])
