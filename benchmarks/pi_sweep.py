@@ -153,7 +153,7 @@ def bench_vmapped(n_configs: int, args, share: bool = True, spec=None) -> dict:
     }
 
 
-STUDY_GROUPINGS = ("shape", "cells", "hidden", "two", "none")
+STUDY_GROUPINGS = ("shape", "cells", "hidden", "two", "none")  # none: all in one
 
 
 def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
@@ -169,6 +169,7 @@ def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
     import math
 
     from experiments.pi_study import union_configs
+    from mpjax.pi.sweep_spec import program_groups
 
     configs = union_configs()
     if smoke:
@@ -180,23 +181,8 @@ def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
             )
             for c in configs
         ]
-    top_hidden = max(c["n_hidden"] for c in configs)
-    top_cells = max(c["n_place"] for c in configs)
-    below_top = max(
-        (c["n_place"] for c in configs if c["n_place"] < top_cells), default=0
-    )
-    groups: dict[tuple, list[dict]] = {}
-    for c in configs:
-        shape = {
-            "shape": (c["n_hidden"], c["n_place"]),
-            "cells": (top_hidden, c["n_place"]),
-            "hidden": (c["n_hidden"], top_cells),
-            "two": (top_hidden, top_cells if c["n_place"] == top_cells else below_top),
-            "none": (top_hidden, top_cells),
-        }[by]
-        for seed in range(STUDY_SEEDS):
-            groups.setdefault(shape, []).append(dict(c, seed=seed))
-    return groups
+    trainings = [dict(c, seed=seed) for c in configs for seed in range(STUDY_SEEDS)]
+    return program_groups(trainings, "one" if by == "none" else by)
 
 
 def bench_study(by: str, args) -> None:

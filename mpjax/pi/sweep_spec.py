@@ -378,3 +378,58 @@ def load_spec(
     """Read a TOML spec file (or none) and apply command-line axes/overrides."""
     data = read_toml(path) if path else {}
     return build_spec(data, axes=axes, sets=sets)
+
+
+# How a list of configurations is split into sweep programs (each padded to its
+# largest shape), from fewest padded FLOPs to fewest programs
+PROGRAM_GROUPINGS = ("shape", "cells", "hidden", "two", "one")
+
+
+def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[dict]]:
+    """``configs`` split into sweep programs, keyed by the ``(n_hidden, n_place)`` each
+    pads to (sizes missing from a config are :data:`DEFAULT_BASE`'s), in ``configs``'
+    order within each:
+
+    * ``"shape"``: one program per distinct shape (no padding);
+    * ``"cells"``: one per place-cell count, hidden sizes padded to their largest;
+    * ``"hidden"``: one per hidden size, cell counts padded to their largest;
+    * ``"two"``: the largest cell count in one program and every other in a second,
+      each padded to its largest hidden size and cell count (the small shapes'
+      programs of a study are latency-bound on a GPU: fewer, larger ones fill it);
+    * ``"one"``: everything in one program.
+
+    Raises:
+        UserError: an unknown ``by``.
+    """
+    from mpjax.errors import UserError
+
+    if by not in PROGRAM_GROUPINGS:
+        raise UserError(
+            f"grouping must be one of {', '.join(PROGRAM_GROUPINGS)}, got {by!r}"
+        )
+
+    def shape(c):
+        return (
+            int(c.get("n_hidden", DEFAULT_BASE["n_hidden"])),
+            int(c.get("n_place", DEFAULT_BASE["n_place"])),
+        )
+
+    shapes = [shape(c) for c in configs]
+    top_hidden = max((h for h, _ in shapes), default=0)
+    top_cells = max((p for _, p in shapes), default=0)
+    smaller = [(h, p) for h, p in shapes if p < top_cells]
+    second = (
+        max((h for h, _ in smaller), default=0),
+        max((p for _, p in smaller), default=0),
+    )
+    groups: dict[tuple[int, int], list[dict]] = {}
+    for c, (h, p) in zip(configs, shapes, strict=True):
+        key = {
+            "shape": (h, p),
+            "cells": (top_hidden, p),
+            "hidden": (h, top_cells),
+            "two": (top_hidden, top_cells) if p == top_cells else second,
+            "one": (top_hidden, top_cells),
+        }[by]
+        groups.setdefault(key, []).append(c)
+    return groups
