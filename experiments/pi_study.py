@@ -25,6 +25,7 @@ from experiments import (  # noqa: E402
     figS1_convergence,
     figS2_alpha,
 )
+from mpjax.pi.sweep_spec import PROGRAM_GROUPINGS, program_groups  # noqa: E402
 
 NAME = "pi_study"
 EXPERIMENTS = (fig3_pi_variants, fig4_capacity, figS1_convergence, figS2_alpha)
@@ -74,13 +75,23 @@ def subset(results: list, configs: list[dict], smoke: bool) -> list:
 def main(argv=None) -> int:
     p = C.parser(NAME, __doc__.splitlines()[0])
     p.add_argument(
-        "--buckets",
-        action="store_true",
-        help="one compiled sweep per (hidden, cells) shape instead of one for all: "
-        "fewer padded FLOPs (~2x less work for this study), one compile per shape; "
-        "with --time-budget the largest shape gets a share by its work (configs x "
+        "--group",
+        default="one",
+        choices=PROGRAM_GROUPINGS,
+        help="how the configurations are split into compiled sweeps, each padded to "
+        "its largest (hidden, cells): one (default: all in one), shape (one per "
+        "shape: ~2x fewer padded FLOPs for this study, 8 compiles), cells, hidden, "
+        "two (the 3600-cell configurations, then all the others); with "
+        "--time-budget the largest program gets a share by its work (configs x "
         "hidden x cells) and no other trains further than it got, so the figures "
         "compare configurations at one step count",
+    )
+    p.add_argument(
+        "--buckets",
+        dest="group",
+        action="store_const",
+        const="shape",
+        help="the same as --group shape",
     )
     p.add_argument(
         "--train-only",
@@ -93,21 +104,18 @@ def main(argv=None) -> int:
     steps, _, chunk, _ = C.sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)
     wanted = [-(-s // chunk) * chunk for s in figS1_convergence.eval_steps(steps)]
     configs = union_configs()
-    if not args.buckets:
+    if args.group == "one":
         _, results, meta = C.run(NAME, configs, args, eval_steps=wanted)
     else:
         import copy
         import time
 
-        groups: dict[tuple, list] = {}
-        for c in configs:
-            groups.setdefault((c["n_hidden"], c["n_place"]), []).append(c)
+        groups = program_groups(configs, args.group)
+        suffix = "-buckets" if args.group == "shape" else f"-{args.group}"
         base_out = (
             Path(args.out)
             if args.out
-            else C.REPO
-            / "runs"
-            / (NAME + ("-buckets-smoke" if args.smoke else "-buckets"))
+            else C.REPO / "runs" / (NAME + suffix + ("-smoke" if args.smoke else ""))
         )
         order = sorted(groups.items(), reverse=True)  # the largest shape first
         cost = [len(g) * h * n_p for (h, n_p), g in order]  # ~ decoder work per step
@@ -142,9 +150,9 @@ def main(argv=None) -> int:
     for exp in EXPERIMENTS:
         part = subset(results, exp.configs(), args.smoke)
         n_cfg = f"{len(part)} (of {meta['n_configs']} in the study sweep"
-        n_cfg += ", bucketed by shape)" if args.buckets else ")"
+        n_cfg += f", in {args.group} programs)" if args.group != "one" else ")"
         sub_meta = dict(meta, n_configs=n_cfg)
-        if args.buckets:  # each figure's configurations share one bucket per shape
+        if args.group != "one":  # a figure's configurations may span programs
             sub_meta["steps_run"] = min(
                 (int(r.step[-1]) for r in part if len(r.step)), default=0
             )

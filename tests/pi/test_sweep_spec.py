@@ -79,3 +79,30 @@ def test_command_line_errors_exit_2_with_one_line(capsys, tmp_path):
     with pytest.raises(SystemExit) as exit_info:
         main(["pi", "sweep"])  # --out is required
     assert exit_info.value.code == 2
+
+
+def test_program_groups_pad_each_program_to_its_largest_shape():
+    """Every grouping keeps each configuration exactly once, in order, and keys each
+    program by the largest hidden size and cell count among its configurations."""
+    from mpjax.pi.sweep_spec import PROGRAM_GROUPINGS, program_groups
+
+    configs = [
+        {"variant": v, "n_hidden": h, "n_place": p}
+        for v in ("rate", "brain")
+        for h in (128, 256)
+        for p in (400, 900, 3600)
+    ] + [{"variant": "spike"}]  # the defaults: 256 / 3600
+    expected_programs = {"shape": 6, "cells": 3, "hidden": 2, "two": 2, "one": 1}
+    for by in PROGRAM_GROUPINGS:
+        groups = program_groups(configs, by)
+        assert len(groups) == expected_programs[by], by
+        flat = [c for group in groups.values() for c in group]
+        assert sorted(map(repr, flat)) == sorted(map(repr, configs)), by
+        for (hidden, cells), group in groups.items():
+            assert hidden == max(c.get("n_hidden", 256) for c in group), by
+            assert cells == max(c.get("n_place", 3600) for c in group), by
+    two = program_groups(configs, "two")
+    assert {c.get("n_place", 3600) for c in two[256, 3600]} == {3600}
+    assert {c["n_place"] for c in two[256, 900]} == {400, 900}
+    with pytest.raises(UserError, match="'pairs'"):
+        program_groups(configs, "pairs")
