@@ -7,12 +7,12 @@
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
 # the time-major loss and the two-pass window loss against the defaults in the
-# 64-config sweep (the faster of each is used below), the loss passes against their
-# yardsticks, the sweep's kernels, the study's programs in larger groupings and by
-# shape, then (with STUDY=run or STUDY=train) the PI study itself (all the budget but
-# AFTER seconds), then pi_train. SECONDS (default 540) is the whole budget; steps that
-# would start with less than their limit left are skipped and say so. Record the numbers with card and
-# date in benchmarks/RESULTS.md.
+# 64-config sweep (the faster of each is used below), the study in two programs, the
+# loss passes against their yardsticks, the sweep's kernels, the study in one program
+# per hidden size and by shape, then (with STUDY=run or STUDY=train) the PI study
+# itself (all the budget but AFTER seconds), then pi_train. SECONDS (default 540) is
+# the whole budget; steps that would start with less than their limit left are skipped
+# and say so. Record the numbers with card and date in benchmarks/RESULTS.md.
 source "$(dirname "$0")/_gpu_lease.sh" "$@"
 # LOSS="--loss-reduction R" / RECURRENCE / LAYOUT="--time-major" override the defaults
 # ("auto": on a GPU the window loss and the barrier scan, measured fastest in GPU runs
@@ -57,6 +57,14 @@ if [[ -z $loss && $picked == *window-two-pass* ]]; then
   loss="--loss-reduction window-two-pass"
 fi
 loss="$loss $layout"
+echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/recurrence.txt"
+sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
+  --no-sequential --no-unshared --recurrence $recur $loss"
+# issue 6: the study in fewer, larger programs (run 12 by shape: 2.01 device-hours, the
+# seven small shapes' programs of 9 trainings each 1.12 h of it, latency-bound at
+# 79-156 us per config-step): "two" = all 3600-cell trainings padded to 256 / 3600 and
+# all others to 256 / 1600; "hidden" = one program per hidden size, cells padded
+step study_two 130 python3 benchmarks/pi_sweep.py $sweep --study two
 # issue 6: the loss passes (forward, forward + backward) against yardsticks on the same
 # bf16 logits: one plain read, a maximum, a two-pass log-sum-exp (run 12's profile put
 # the loss passes at ~3x their memory floor)
@@ -68,14 +76,7 @@ step profile_sweep 90 python3 benchmarks/profile_pi.py --sweep 64 --chunk 20 \
   --chunks 2 --top 40 --decoder-dtype bfloat16 --recurrence "$recur" $loss \
   --hlo "$out/sweep_hlo.txt"
 gzip -f "$out/sweep_hlo.txt" 2>/dev/null || true
-echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/recurrence.txt"
-sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
-  --no-sequential --no-unshared --recurrence $recur $loss"
-# issue 6: the study in fewer, larger programs (run 12 by shape: 2.01 device-hours, the
-# seven small shapes' programs of 9 trainings each 1.12 h of it, latency-bound at
-# 79-156 us per config-step): "two" = all 3600-cell trainings padded to 256 / 3600 and
-# all others to 256 / 1600; "hidden" = one program per hidden size, cells padded
-step study_groupings 200 python3 benchmarks/pi_sweep.py $sweep --study two,hidden
+step study_hidden 130 python3 benchmarks/pi_sweep.py $sweep --study hidden
 # issue 6: the real study's programs, one per (hidden, cells) shape as
 # `pi_study.py --buckets` runs them, timed; the projection from measured rates (run 12,
 # window loss: 2.01 device-hours)
