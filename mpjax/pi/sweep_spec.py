@@ -394,8 +394,10 @@ def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[d
     * ``"cells"``: one per place-cell count, hidden sizes padded to their largest;
     * ``"hidden"``: one per hidden size, cell counts padded to their largest;
     * ``"two"``: the largest cell count in one program and every other in a second,
-      each padded to its largest hidden size and cell count (the small shapes'
-      programs of a study are latency-bound on a GPU: fewer, larger ones fill it);
+      each padded to its largest hidden size and cell count (for a study whose
+      small shapes' programs run far from their FLOP and memory floors, as GPU run
+      12 measured the PI study's: whether fewer, larger ones run faster is what
+      ``benchmarks/pi_sweep.py --study two`` measures);
     * ``"one"``: everything in one program.
 
     Raises:
