@@ -97,11 +97,8 @@ def test_fused_loss_and_gradients_equal_autodiff():
         value_w, (grads_w, _) = grads(window)
         np.testing.assert_allclose(value_w, value_a, rtol=1e-12)
         _close(grads_w, grads_a)
-        # the same with the log-sum-exp as a maximum, then a sum of exp
-        two_pass = dataclasses.replace(window, loss_reduction="window-two-pass")
-        value_2, (grads_2, _) = grads(two_pass)
-        np.testing.assert_allclose(value_2, value_a, rtol=1e-12)
-        _close(grads_2, grads_a)
+        # ("window-two-pass" differs from "window" only in the log-sum-exp: checked,
+        # values and gradients, padded, in the materialised-targets test below)
         # the loss on the recurrence's time-major states (no transposes), with the
         # window loss a GPU's "auto" runs
         assert not FUSED.time_major
