@@ -29,29 +29,7 @@ sweep64="--sizes 64 --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 
 step sweep_options 200 bash -c "for o in '--no-time-major $loss' '--time-major $loss' \
   '--no-time-major --loss-reduction window-two-pass'; do \
   python3 benchmarks/pi_sweep.py $sweep64 \$o ${SMOKE:+--smoke}; done"
-picked=$(python3 - "$out/sweep_options.md" <<'PY'
-import re, sys
-try:
-    text = open(sys.argv[1]).read()
-except OSError:
-    sys.exit()
-rates = {}  # (time-major, loss reduction) -> config-steps/s of its 64-config sweep
-for part in text.split("device: ")[1:]:
-    major = re.search(r"time-major (True|False)", part)
-    loss = re.search(r"loss reduction ([\w-]+)", part)
-    row = re.search(r"^\| \d+ \| vmapped sweep \| [\d.]+ \| [\d.]+ \| ([\d,]+) \|", part, re.M)
-    if major and loss and row:
-        rates[major.group(1), loss.group(1)] = float(row.group(1).replace(",", ""))
-base = [r for (m, l), r in rates.items() if m == "False" and l != "window-two-pass"]
-base = base[0] if base else float("inf")
-flags = []
-if max((r for (m, _), r in rates.items() if m == "True"), default=0) > base:
-    flags.append("--time-major")
-if rates.get(("False", "window-two-pass"), 0) > base:
-    flags.append("--loss-reduction window-two-pass")
-print(" ".join(flags))
-PY
-)
+picked=$(python3 benchmarks/_pick_options.py "$out/sweep_options.md")
 layout=${LAYOUT-$([[ $picked == *--time-major* ]] && echo --time-major)}
 if [[ -z $loss && $picked == *window-two-pass* ]]; then
   loss="--loss-reduction window-two-pass"
@@ -61,8 +39,8 @@ echo "recurrence $recur, loss '${loss:-auto}' for the steps below" | tee "$out/r
 sweep="--sizes none --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 \
   --no-sequential --no-unshared --recurrence $recur $loss"
 # issue 6: the study in fewer, larger programs (run 12 by shape: 2.01 device-hours, the
-# seven small shapes' programs of 9 trainings each 1.12 h of it, latency-bound at
-# 79-156 us per config-step): "two" = all 3600-cell trainings padded to 256 / 3600 and
+# seven small shapes' programs of 9 trainings each 1.12 h of it, at 79-156 us per
+# config-step, far from their floors): "two" = all 3600-cell trainings padded to 256 / 3600 and
 # all others to 256 / 1600; "hidden" = one program per hidden size, cells padded
 step study_two 130 python3 benchmarks/pi_sweep.py $sweep --study two
 # issue 6: the loss passes (forward, forward + backward) against yardsticks on the same
