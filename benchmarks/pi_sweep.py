@@ -162,9 +162,10 @@ def study_groups(by: str, smoke: bool = False) -> dict[tuple, list[dict]]:
     place-cell count with the hidden layer padded to its largest (``"cells"``), per
     hidden size with the cells padded to their largest (``"hidden"``), in two programs
     (``"two"``: the largest cell count padded to 256 / 3600, every smaller one padded
-    to 256 / its largest, 1600: the small shapes' programs of 9 trainings each are
-    latency-bound, run 12 measured 128 / 400 at 79 us per config-step against 200 at
-    256 / 3600), or all in one program padded to 256 / 3600 (``"none"``). ``smoke``:
+    to 256 / its largest, 1600; run 12 measured the small shapes' programs of 9
+    trainings each far from their floors, 128 / 400 at 79 us per config-step against
+    200 at 256 / 3600), or all in one program padded to 256 / 3600 (``"none"``); see
+    :func:`mpjax.pi.sweep_spec.program_groups`. ``smoke``:
     hidden sizes / 8, lattices of side / 5 (400 cells -> 16)."""
     import math
 
@@ -298,8 +299,7 @@ def main(argv=None) -> int:
         "--study",
         default="",
         help="comma list of groupings (shape, cells, hidden, two, none) for which to "
-        "time the "
-        "real study's programs and project its time from them",
+        "time the real study's programs and project its time from them",
     )
     args = p.parse_args(argv)
     full = not args.smoke
