@@ -454,17 +454,20 @@ def window_dot_and_lse(
     terms = jnp.where(window.valid, window.code * picked, 0.0)
     real = jnp.ones(values.shape[-1], bool) if mask is None else jnp.asarray(mask) > 0
     mask_b = _lead(real, values.ndim)
+    dot = jnp.sum(terms, axis=-1, keepdims=True)
     if two_pass:
-        wide = jnp.where(
-            mask_b,
-            values.astype(jnp.promote_types(values.dtype, jnp.float32)),
-            -jnp.inf,
-        )
-        top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
-        sumexp = jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True)
-    else:
-        top, sumexp = _lse_and_sums(values, mask_b, ())
-    return jnp.sum(terms, axis=-1, keepdims=True), top + jnp.log(sumexp)
+        wide = values.astype(jnp.promote_types(values.dtype, jnp.float32))
+        return dot, logsumexp_cells(jnp.where(mask_b, wide, -jnp.inf))
+    top, sumexp = _lse_and_sums(values, mask_b, ())
+    return dot, top + jnp.log(sumexp)
+
+
+def logsumexp_cells(wide: jax.Array) -> jax.Array:
+    """``[..., 1]`` log-sum-exp of ``wide [..., n_p]`` over the cells (``-inf`` on
+    padded ones) as two plain reductions: the maximum (no gradient: it cancels),
+    then the sum of ``exp(wide - maximum)``."""
+    top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
+    return top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
 
 
 def _rescale(x_a, x_b, inv):

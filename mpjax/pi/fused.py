@@ -60,6 +60,7 @@ from mpjax.motion.place_cells import (
     PlaceCellConfig,
     code_from_normalisers,
     code_normalisers_and_dot,
+    logsumexp_cells,
     window_code,
     window_dot_and_lse,
 )
@@ -318,7 +319,7 @@ def _cross_entropy_fwd(
         position, centres, wide, cfg, place_mask, reduction
     )
     if lse is None:
-        lse = _logsumexp(wide)
+        lse = logsumexp_cells(wide)
     loss = jnp.mean(lse - dot)
     return loss, (logits, lse, position, centres, place_mask, norms)
 
@@ -327,12 +328,6 @@ def _windowed(cfg: PlaceCellConfig, reduction: str) -> bool:
     """Whether the loss runs on the code's window (the "window" reduction of the
     clipped code; "shift" has no window and reduces as "separate")."""
     return reduction in WINDOW_REDUCTIONS and cfg.nonnegative == "clip"
-
-
-def _logsumexp(wide):
-    """``[..., 1]`` log-sum-exp over the cells (``-inf`` on padded ones)."""
-    top = jax.lax.stop_gradient(jnp.max(wide, axis=-1, keepdims=True))
-    return top + jnp.log(jnp.sum(jnp.exp(wide - top), axis=-1, keepdims=True))
 
 
 def _window_logits_bar(logits, wide, mask, lse, window, scale):
