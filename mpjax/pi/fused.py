@@ -326,7 +326,8 @@ def _cross_entropy_fwd(
     _, wide = _masked_wide(logits, place_mask)
     if _windowed(cfg, reduction):
         window = window_code(position, centres, cfg, place_mask)
-        dot, lse = window_dot_and_lse(window, wide, place_mask)
+        two_pass = reduction == "window-two-pass"
+        dot, lse = window_dot_and_lse(window, wide, place_mask, two_pass)
         loss = jnp.mean(lse - dot)
         return loss, (logits, lse, position, centres, place_mask, window)
     norms, dot, lse = code_normalisers_and_dot(

@@ -233,6 +233,28 @@ def test_without_leak_grads_the_other_gradients_are_unchanged(barrier):
         assert step_carries(dataclasses.replace(cfg, leak_grads=True)) == [2, 5]
 
 
+def test_window_two_pass_runs_its_own_log_sum_exp():
+    """The fused loss's "window-two-pass" takes the log-sum-exp as a maximum and a
+    sum (a plain ``reduce_max``), "window" as one online variadic reduction (none):
+    the named reduction reaches the forward (the sweep once ran "window" for both)."""
+    cfg = PlaceCellConfig(n_place=25)
+    centres = place_cell_centres(cfg)
+    mask = jnp.ones(25)
+    position = jnp.zeros((2, 3, 2))
+    logits = jnp.zeros((2, 3, 25))
+
+    def primitives(reduction):
+        jaxpr = jax.make_jaxpr(
+            lambda z: fused.place_cross_entropy(
+                z, position, centres, mask, cfg, reduction
+            )
+        )(logits)
+        return {e.primitive.name for e in _equations(jaxpr.jaxpr)}
+
+    assert "reduce_max" in primitives("window-two-pass")
+    assert "reduce_max" not in primitives("window")
+
+
 @pytest.mark.parametrize(
     ("reduction", "fence"),
     [
