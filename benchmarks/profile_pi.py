@@ -44,6 +44,7 @@ def sweep_runner(args):
         loss_fence=args.loss_fence,
         time_major=args.time_major,
         loss_reduction=args.loss_reduction,
+        leak_grads=None,  # the training step's default
     )
     plan = sweep.plan_sweep(spec_for(args.sweep, opts), n_devices=1)
     program = sweep.make_train_program(plan)
