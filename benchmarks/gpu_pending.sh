@@ -7,8 +7,7 @@
 # Writes one markdown/log file per step into OUT_DIR (partial output survives a step
 # that hits its limit) and the PI study reports as OUT_DIR/pi_study_reports.tgz. Order:
 # the time-major loss and the two-pass window loss against the defaults in the
-# 64-config sweep (the faster of each is used below), the step with and without the
-# leak factors' gradients, the study in two programs, the
+# 64-config sweep (the faster of each is used below), the study in two programs, the
 # loss passes against their yardsticks, the sweep's kernels, the study in one program
 # per hidden size and by shape, then (with STUDY=run or STUDY=train) the PI study
 # itself (all the budget but AFTER seconds), then pi_train. SECONDS (default 540) is
@@ -30,11 +29,6 @@ sweep64="--sizes 64 --unroll 20 --repeats 2 --chunk 50 --decoder-dtype bfloat16 
 step sweep_options 200 bash -c "for o in '--no-time-major $loss' '--time-major $loss' \
   '--no-time-major --loss-reduction window-two-pass'; do \
   python3 benchmarks/pi_sweep.py $sweep64 \$o ${SMOKE:+--smoke}; done"
-# issue 6: the training step without the tau_s / alpha gradients (PIConfig.leak_grads
-# auto, session 11: behind the barriers XLA kept their work, which the step discards)
-# against the step that computes them, in one step (default layout and loss)
-step sweep_leak 140 bash -c "for o in '--leak-grads' '--no-leak-grads'; do \
-  python3 benchmarks/pi_sweep.py $sweep64 $loss \$o ${SMOKE:+--smoke}; done"
 picked=$(python3 benchmarks/_pick_options.py "$out/sweep_options.md")
 layout=${LAYOUT-$([[ $picked == *--time-major* ]] && echo --time-major)}
 if [[ -z $loss && $picked == *window-two-pass* ]]; then

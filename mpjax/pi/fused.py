@@ -125,9 +125,8 @@ def recurrence(
             ``False`` returns zeros for them and the backward skips their work: the
             rebuilt drives ``I_t``, two of the seven per-step stacks and two of the
             backward scan's five carries. For callers whose leak factors are
-            hyperparameters (the PI model's): there XLA would drop that work as dead
-            code by itself, but not through the barriers, which keep every value
-            they carry.
+            hyperparameters (the PI model's); XLA drops that work as dead code too
+            (on GPU as well, through the barriers: ``benchmarks/gpu_hlo.py``).
 
     Returns:
         ``(membrane, spikes, latent)``, each ``[T, ..., n_h]`` (steps 2..T+1).

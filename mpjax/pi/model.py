@@ -135,8 +135,11 @@ class PIConfig:
             (default): yes for ``jax.grad`` of the model (exact with respect to
             :class:`PIHparams`), no in the training step, which differentiates the
             params only: its backward then skips their work (the rebuilt drives,
-            two per-step stacks and two carries of its scan, which behind the GPU's
-            barriers XLA cannot drop as dead code) and returns zeros for them.
+            two per-step stacks and two carries of its scan) and returns zeros for
+            them. XLA drops that dead work itself, barriers or not (a deviceless
+            XLA:GPU compile of the 64-config sweep for an H100 gives the same
+            program either way, ``benchmarks/gpu_hlo.py``); skipping it at the
+            source keeps the jaxpr free of it.
             ``True``/``False`` force either everywhere. Only the fused scan reads it
             (the Pallas recurrence always computes them).
     """

@@ -414,12 +414,13 @@ def _live_primitives(fn, *args):
 
 @pytest.mark.parametrize("leak_grads", [None, True])
 def test_barriers_keep_no_dead_work_alive_in_the_training_step(monkeypatch, leak_grads):
-    """The GPU default puts each scan step behind an optimization barrier, which XLA
-    removes only after fusion and scheduling: work whose results only a barrier
-    reads is never removed. So the training step's live equations must be the same
-    with the barriers as with identities in their place, barriers aside. With the
-    leak factors' gradients forced on (``leak_grads=True``, the step before session
-    11) the barriers kept the rebuilt drives' matmul and two carries alive."""
+    """The GPU default puts each scan step behind an optimization barrier; in the
+    jaxpr, work whose results only a barrier reads stays live (XLA:GPU drops it
+    later all the same, see ``benchmarks/gpu_hlo.py``). The training step's live
+    equations must be the same with the barriers as with identities in their place,
+    barriers aside. With the leak factors' gradients forced on (``leak_grads=True``,
+    the step before session 11) the barriers kept the rebuilt drives' matmul and two
+    carries alive in the jaxpr."""
     cfg = PIConfig(
         n_hidden=16,
         n_place=25,
