@@ -45,6 +45,10 @@ NO_KERNEL = {
     "add-dependency", "domain",
 }  # fmt: skip
 SLICES = {"slice", "dynamic-slice"}
+# ops that update their operand 0 in place (XLA shares its buffer with the output),
+# with the index of the operand holding the update (a scatter reads the old values
+# there too)
+IN_PLACE = {"dynamic-update-slice": 1, "scatter": 2}
 H100_HBM_BYTES_PER_S = 3.35e12
 
 H100_TARGET = """
@@ -205,16 +209,23 @@ def _read_of_parameter(name: str, uses, full: int) -> int:
             total += _read_of_parameter(user.name, uses, full)
         elif user.opcode in SLICES and user.operands[0] == name:
             total += shape_bytes(user.shape)
-        elif user.opcode == "dynamic-update-slice" and user.operands[0] == name:
-            pass
+        elif user.opcode in IN_PLACE and user.operands[0] == name:
+            pass  # updated in place: charged as the update written
         else:
             return full
     return min(total, full)
 
 
+def _through_bitcasts(name: str, by_name: dict) -> str:
+    while name in by_name and by_name[name].opcode == "bitcast":
+        name = by_name[name].operands[0]
+    return name
+
+
 def fusion_bytes(comps, inst: Instruction, shapes: dict) -> int:
     """HBM bytes of one fusion: its operands as read (slices, in-place buffers) plus
-    its outputs as written (an in-place dynamic-update-slice writes its update)."""
+    its outputs as written (an in-place dynamic-update-slice writes its update, an
+    in-place scatter reads and writes its updates' places)."""
     callee = (_called(inst.attributes, "calls") or [None])[0]
     body = comps.get(callee)
     if body is None:
@@ -223,6 +234,7 @@ def fusion_bytes(comps, inst: Instruction, shapes: dict) -> int:
         )
     uses = _uses(body)
     params = {int(b.args): b for b in body if b.opcode == "parameter"}
+    params_by_name = {b.name for b in params.values()}
     read = 0
     for index, operand in enumerate(inst.operands):
         full = shape_bytes(shapes.get(operand, ""))
@@ -239,12 +251,12 @@ def fusion_bytes(comps, inst: Instruction, shapes: dict) -> int:
     for out in outputs:
         if out is None:
             continue
-        if out.opcode == "dynamic-update-slice":
-            written += (
-                shape_bytes(by_name[out.operands[1]].shape)
-                if out.operands[1] in by_name
-                else 0
-            )
+        update = IN_PLACE.get(out.opcode)
+        if update is not None and _through_bitcasts(out.operands[0], by_name) in (
+            params_by_name
+        ):
+            touched = shape_bytes(by_name[out.operands[update]].shape)
+            written += touched * (2 if out.opcode == "scatter" else 1)
         else:
             written += shape_bytes(out.shape)
     return read + written

@@ -112,3 +112,35 @@ def test_bad_options_are_named():
     }
     with pytest.raises(ValueError, match="'time_major'"):
         hlo.parse_options("time_major")
+
+
+SCATTER = """HloModule jit_scatter, is_scheduled=true
+
+%add (a: f32[], b: f32[]) -> f32[] {
+  %a = f32[] parameter(0)
+  %b = f32[] parameter(1)
+  ROOT %sum = f32[] add(%a, %b)
+}
+
+%fused_scatter (param_0: f32[100], param_1: s32[3,1], param_2: f32[3]) -> f32[100] {
+  %param_0 = f32[100]{0} parameter(0)
+  %param_1 = s32[3,1]{1,0} parameter(1)
+  %param_2 = f32[3]{0} parameter(2)
+  ROOT %scatter.1 = f32[100]{0} scatter(%param_0, %param_1, %param_2), update_window_dims={}, inserted_window_dims={0}, scatter_dims_to_operand_dims={0}, index_vector_dim=1, to_apply=%add
+}
+
+ENTRY %main (x: f32[100], i: s32[3,1], u: f32[3]) -> f32[100] {
+  %x = f32[100]{0} parameter(0)
+  %i = s32[3,1]{1,0} parameter(1)
+  %u = f32[3]{0} parameter(2)
+  ROOT %input_scatter_fusion = f32[100]{0} fusion(%x, %i, %u), kind=kInput, calls=%fused_scatter
+}
+"""  # noqa: E501 - HLO lines as XLA prints them
+
+
+def test_an_in_place_scatter_is_charged_its_updates_not_its_operand():
+    comps, entry = hlo.parse_module(SCATTER)
+    (scatter,) = hlo.kernels(comps, entry)
+    # indices (12) and updates (12) read; the 3 places read and written (2 x 12);
+    # none of the other 97 elements of the [100] operand
+    assert scatter.bytes == 12 + 12 + 2 * 12
