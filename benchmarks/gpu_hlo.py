@@ -49,6 +49,19 @@ SLICES = {"slice", "dynamic-slice"}
 # with the index of the operand holding the update (a scatter reads the old values
 # there too)
 IN_PLACE = {"dynamic-update-slice": 1, "scatter": 2}
+# ops whose operands' elements map one to one (or in blocks) onto theirs
+PASS_THROUGH = {
+    "bitcast", "convert", "transpose", "reshape", "copy", "concatenate", "reverse",
+    "pad", "bitcast-convert", "tuple", "get-tuple-element",
+}  # fmt: skip
+ELEMENTWISE = {
+    "add", "subtract", "multiply", "divide", "maximum", "minimum", "select",
+    "compare", "and", "or", "xor", "not", "negate", "abs", "exponential", "log",
+    "sqrt", "rsqrt", "tanh", "logistic", "power", "remainder", "sign", "floor",
+    "ceil", "round-nearest-even", "clamp", "sine", "cosine", "shift-left",
+    "shift-right-logical", "shift-right-arithmetic", "exponential-minus-one",
+    "log-plus-one", "is-finite", "atan2", "erf", "cbrt",
+}  # fmt: skip
 H100_HBM_BYTES_PER_S = 3.35e12
 
 H100_TARGET = """
@@ -191,29 +204,41 @@ def _cublas_flops(inst: Instruction, shapes: dict) -> float:
     return 2.0 * math.prod(_dims(inst.shape)) * math.prod(lhs[d] for d in contract)
 
 
-def _uses(body: list[Instruction]) -> dict[str, list[Instruction]]:
-    uses: dict[str, list[Instruction]] = {}
-    for inst in body:
-        for op in inst.operands:
-            uses.setdefault(op, []).append(inst)
-    return uses
+def _elements(shape: str) -> int:
+    return sum(
+        math.prod(int(d) for d in dims.split(",") if d)
+        for _, dims in ARRAY.findall(shape)
+    )
 
 
-def _read_of_parameter(name: str, uses, full: int) -> int:
-    """Bytes a fused computation reads of its parameter ``name``: the slices it takes,
-    nothing when it only updates it in place, else all of it (through bitcasts)."""
-    users = uses.get(name, [])
-    total = 0
-    for user in users:
-        if user.opcode == "bitcast":
-            total += _read_of_parameter(user.name, uses, full)
-        elif user.opcode in SLICES and user.operands[0] == name:
-            total += shape_bytes(user.shape)
-        elif user.opcode in IN_PLACE and user.operands[0] == name:
-            pass  # updated in place: charged as the update written
-        else:
-            return full
-    return min(total, full)
+def utilization(body: list[Instruction]) -> dict[str, float]:
+    """The fraction of each value of a fused computation that its kernel computes
+    (or, for a parameter, reads): 1 at the root, an operand's share through slices
+    (a slice of 1 / 20 of its operand needs 1 / 20 of it), passed through ops that
+    keep the element count (elementwise, bitcast, transpose, concatenate ...), 0 for
+    the buffer an in-place update writes into, a gather's share of its operand as if
+    its picks did not overlap, 1 for an operand of any other op (reductions, dots,
+    broadcasts read all of theirs). Users' shares add up,
+    capped at 1. As XLA's operand utilisation, simplified."""
+    shapes = {inst.name: inst.shape for inst in body}
+    share: dict[str, float] = {}
+    for inst in reversed(body):
+        mine = 1.0 if inst.root else min(share.get(inst.name, 0.0), 1.0)
+        share[inst.name] = mine
+        if mine == 0.0:
+            continue
+        for k, operand in enumerate(inst.operands):
+            if inst.opcode in SLICES | {"gather"} and k == 0:  # reads its picks
+                size = _elements(inst.shape) / max(_elements(shapes[operand]), 1)
+                given = mine * size
+            elif inst.opcode in IN_PLACE and k == 0:
+                given = 0.0
+            elif inst.opcode in PASS_THROUGH or inst.opcode in ELEMENTWISE:
+                given = mine
+            else:
+                given = 1.0
+            share[operand] = share.get(operand, 0.0) + given
+    return share
 
 
 def _through_bitcasts(name: str, by_name: dict) -> str:
@@ -232,14 +257,14 @@ def fusion_bytes(comps, inst: Instruction, shapes: dict) -> int:
         return sum(shape_bytes(shapes.get(o, "")) for o in inst.operands) + shape_bytes(
             inst.shape
         )
-    uses = _uses(body)
+    share = utilization(body)
     params = {int(b.args): b for b in body if b.opcode == "parameter"}
     params_by_name = {b.name for b in params.values()}
     read = 0
     for index, operand in enumerate(inst.operands):
         full = shape_bytes(shapes.get(operand, ""))
         param = params.get(index)
-        read += full if param is None else _read_of_parameter(param.name, uses, full)
+        read += full if param is None else full * min(share.get(param.name, 0), 1)
     by_name = {b.name: b for b in body}
     root = next((b for b in body if b.root), None)
     outputs = (

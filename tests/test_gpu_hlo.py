@@ -144,3 +144,26 @@ def test_an_in_place_scatter_is_charged_its_updates_not_its_operand():
     # indices (12) and updates (12) read; the 3 places read and written (2 x 12);
     # none of the other 97 elements of the [100] operand
     assert scatter.bytes == 12 + 12 + 2 * 12
+
+
+def test_a_slice_through_a_transpose_reads_its_share_and_a_gather_its_picks():
+    body = [
+        hlo.parse_instruction(line)
+        for line in (
+            "  %p0 = bf16[20,8,16]{2,1,0} parameter(0)",
+            "  %t = bf16[8,20,16]{2,1,0} transpose(%p0), dimensions={1,0,2}",
+            "  %c = f32[8,20,16]{2,1,0} convert(%t)",
+            "  %s = f32[8,1,16]{2,1,0} slice(%c), slice={[0:8], [3:4], [0:16]}",
+            "  %p1 = f32[100,16]{1,0} parameter(1)",
+            "  %i = s32[8,1]{1,0} parameter(2)",
+            "  %g = f32[8,16]{1,0} gather(%p1, %i), offset_dims={1}, "
+            "collapsed_slice_dims={0}, start_index_map={0}, index_vector_dim=1, "
+            "slice_sizes={1,16}",
+            "  %b = f32[8,1,16]{2,1,0} bitcast(%g)",
+            "  ROOT %out = f32[8,1,16]{2,1,0} add(%s, %b)",
+        )
+    ]
+    share = hlo.utilization(body)
+    assert share["p0"] == pytest.approx(1 / 20)
+    assert share["p1"] == pytest.approx(8 / 100)
+    assert share["i"] == 1.0
