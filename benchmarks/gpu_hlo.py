@@ -445,7 +445,11 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=12, help="largest kernels to list")
     p.add_argument("--no-triton-gemm", action="store_true")
     p.add_argument("--save-hlo", default=None, help="folder for the HLO texts")
+    p.add_argument("--smoke", action="store_true", help="tiny sizes (2 configs)")
     args = p.parse_args(argv)
+    if args.smoke:
+        args.configs, args.hidden, args.cells, args.batch = 2, 32, 144, 16
+        args.steps = 2
     for name in ("configs", "hidden", "cells", "batch", "unroll", "steps"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1")
