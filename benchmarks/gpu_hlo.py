@@ -380,14 +380,22 @@ def compile_sweep_hlo(n_configs: int, options: dict, args) -> str:
 
     from mpjax.pi import sweep
 
-    bench = argparse.Namespace(
-        chunk=args.steps, batch=args.batch, decoder_dtype=args.decoder_dtype,
-        unroll=args.unroll, hidden=args.hidden, cells=args.cells,
-        recurrence="scan-barrier", loss_kernel="xla", loss_fence=False,
-        time_major=False, loss_reduction="window", leak_grads=None,
-    )  # fmt: skip
-    for key, value in options.items():
-        setattr(bench, key, value)
+    bench = pi_sweep.spec_options(
+        **dict(
+            chunk=args.steps,
+            batch=args.batch,
+            decoder_dtype=args.decoder_dtype,
+            unroll=args.unroll,
+            hidden=args.hidden,
+            cells=args.cells,
+            recurrence="scan-barrier",
+            loss_kernel="xla",
+            loss_fence=False,
+            time_major=False,
+            loss_reduction="window",
+        )  # fmt: skip
+        | options
+    )
     plan = sweep.plan_sweep(pi_sweep.spec_for(n_configs, bench), n_devices=1)
     carry = sweep.init_sweep_carry(plan)
     topology = topologies.get_topology_desc(
@@ -396,12 +404,7 @@ def compile_sweep_hlo(n_configs: int, options: dict, args) -> str:
     mesh = jax.sharding.Mesh(
         topologies.make_mesh(topology, (1,), ("x",)).devices, (sweep.CONFIG_AXIS,)
     )
-    layout = sweep.batch_groups(plan) if plan.group is None else None
-    if layout is not None and len(layout[1]) == plan.n_total:
-        layout = None
-    program = sweep._train_program(
-        plan.cfg, plan.traj_cfg, args.batch, args.steps, mesh, layout
-    )
+    program = sweep.make_train_program(plan._replace(mesh=mesh))  # on the H100
     sharding = sweep.config_sharding(mesh)
 
     def abstract(tree):
@@ -457,6 +460,12 @@ def main(argv=None) -> int:
         option_sets = [parse_options(o) for o in args.options]
     except ValueError as err:
         p.error(str(err))
+    from pi_sweep import SPEC_OPTIONS
+
+    for options in option_sets:
+        for key in options:
+            if key not in SPEC_OPTIONS:
+                p.error(f"option {key!r} is not one of {', '.join(SPEC_OPTIONS)}")
     if args.no_triton_gemm:
         flags = os.environ.get("XLA_FLAGS", "")
         os.environ["XLA_FLAGS"] = f"{flags} --xla_gpu_enable_triton_gemm=false"

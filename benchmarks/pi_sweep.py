@@ -81,6 +81,29 @@ def analytic_step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> 
     return 3.0 * forward
 
 
+# what spec_for / study_spec read of their ``args``
+SPEC_OPTIONS = (
+    "hidden", "cells", "batch", "chunk", "decoder_dtype", "unroll", "recurrence",
+    "loss_kernel", "loss_fence", "time_major", "loss_reduction", "leak_grads",
+)  # fmt: skip
+
+
+def spec_options(**given) -> argparse.Namespace:
+    """``args`` for :func:`spec_for` from callers without this script's parser
+    (``profile_pi.py --sweep``, ``gpu_hlo.py``): every name of ``SPEC_OPTIONS``,
+    ``leak_grads`` defaulting to None (the training step's own choice).
+
+    Raises:
+        TypeError: a name missing or not one of ``SPEC_OPTIONS``.
+    """
+    given.setdefault("leak_grads", None)
+    missing = sorted(set(SPEC_OPTIONS) - set(given))
+    unknown = sorted(set(given) - set(SPEC_OPTIONS))
+    if missing or unknown:
+        raise TypeError(f"spec options missing {missing}, unknown {unknown}")
+    return argparse.Namespace(**given)
+
+
 def spec_for(n_configs: int, args):
     # 8 distinct configurations per seed, as in the study (93 configs, 12 groups of
     # (seed, place-cell count) that share their batches and targets): the five

@@ -28,11 +28,11 @@ def sweep_runner(args):
     """``(run, hlo)``: one call of the vmapped sweep program of ``args.sweep``
     configurations (``pi_sweep.spec_for``, one chunk of ``args.chunk`` steps) and its
     optimised HLO text."""
-    from pi_sweep import spec_for
+    from pi_sweep import spec_for, spec_options
 
     from mpjax.pi import sweep
 
-    opts = argparse.Namespace(
+    opts = spec_options(
         hidden=args.hidden,
         cells=args.place_cells,
         batch=args.batch,
@@ -44,7 +44,6 @@ def sweep_runner(args):
         loss_fence=args.loss_fence,
         time_major=args.time_major,
         loss_reduction=args.loss_reduction,
-        leak_grads=None,  # the training step's default
     )
     plan = sweep.plan_sweep(spec_for(args.sweep, opts), n_devices=1)
     program = sweep.make_train_program(plan)
