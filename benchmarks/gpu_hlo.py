@@ -218,26 +218,35 @@ def utilization(body: list[Instruction]) -> dict[str, float]:
     keep the element count (elementwise, bitcast, transpose, concatenate ...), 0 for
     the buffer an in-place update writes into, a gather's share of its operand as if
     its picks did not overlap, 1 for an operand of any other op (reductions, dots,
-    broadcasts read all of theirs). Users' shares add up,
-    capped at 1. As XLA's operand utilisation, simplified."""
+    broadcasts read all of theirs). As XLA's operand utilisation, simplified.
+
+    Users that read a value element for element need the same elements, so the
+    largest of their shares counts (a kernel reads ``x[8]`` once for ``x[8] - m`` and
+    ``clip(x[8])``); slices and gathers pick pieces, which add up. A value's share is
+    the larger of the two, capped at 1."""
     shapes = {inst.name: inst.shape for inst in body}
+    dense: dict[str, float] = {}  # largest share of element-for-element users
+    picked: dict[str, float] = {}  # summed shares of slicing / gathering users
     share: dict[str, float] = {}
     for inst in reversed(body):
-        mine = 1.0 if inst.root else min(share.get(inst.name, 0.0), 1.0)
+        mine = 1.0 if inst.root else min(
+            max(dense.get(inst.name, 0.0), picked.get(inst.name, 0.0)), 1.0
+        )
         share[inst.name] = mine
         if mine == 0.0:
             continue
         for k, operand in enumerate(inst.operands):
             if inst.opcode in SLICES | {"gather"} and k == 0:  # reads its picks
                 size = _elements(inst.shape) / max(_elements(shapes[operand]), 1)
-                given = mine * size
-            elif inst.opcode in IN_PLACE and k == 0:
+                picked[operand] = picked.get(operand, 0.0) + mine * size
+                continue
+            if inst.opcode in IN_PLACE and k == 0:
                 given = 0.0
             elif inst.opcode in PASS_THROUGH or inst.opcode in ELEMENTWISE:
                 given = mine
             else:
                 given = 1.0
-            share[operand] = share.get(operand, 0.0) + given
+            dense[operand] = max(dense.get(operand, 0.0), given)
     return share
 
 
