@@ -229,8 +229,10 @@ def utilization(body: list[Instruction]) -> dict[str, float]:
     picked: dict[str, float] = {}  # summed shares of slicing / gathering users
     share: dict[str, float] = {}
     for inst in reversed(body):
-        mine = 1.0 if inst.root else min(
-            max(dense.get(inst.name, 0.0), picked.get(inst.name, 0.0)), 1.0
+        mine = (
+            1.0
+            if inst.root
+            else min(max(dense.get(inst.name, 0.0), picked.get(inst.name, 0.0)), 1.0)
         )
         share[inst.name] = mine
         if mine == 0.0:
