@@ -223,7 +223,8 @@ def utilization(body: list[Instruction]) -> dict[str, float]:
     Users that read a value element for element need the same elements, so the
     largest of their shares counts (a kernel reads ``x[8]`` once for ``x[8] - m`` and
     ``clip(x[8])``); slices and gathers pick pieces, which add up. A value's share is
-    the larger of the two, capped at 1."""
+    the larger of the two, capped at 1. (Element-wise paths that end in different
+    slices of one value are undercounted by this rule.)"""
     shapes = {inst.name: inst.shape for inst in body}
     dense: dict[str, float] = {}  # largest share of element-for-element users
     picked: dict[str, float] = {}  # summed shares of slicing / gathering users
