@@ -151,12 +151,27 @@ def parse_module(text: str) -> tuple[dict[str, list[Instruction]], str]:
     return computations, entry
 
 
+def _arrays(shape: str) -> list[tuple[str, int]]:
+    """``(dtype, elements)`` of every array in a (possibly tuple) HLO type."""
+    return [
+        (dtype, math.prod(int(d) for d in dims.split(",") if d))
+        for dtype, dims in ARRAY.findall(shape)
+    ]
+
+
 def shape_bytes(shape: str) -> int:
     """Bytes of every array in a (possibly tuple) HLO type."""
-    total = 0
-    for dtype, dims in ARRAY.findall(shape):
-        total += DTYPE_BYTES[dtype] * math.prod(int(d) for d in dims.split(",") if d)
-    return total
+    return sum(DTYPE_BYTES[dtype] * n for dtype, n in _arrays(shape))
+
+
+def _elements(shape: str) -> int:
+    return sum(n for _, n in _arrays(shape))
+
+
+def _plain_bytes(inst: Instruction, shapes: dict) -> int:
+    """HBM bytes of a kernel that reads all its operands and writes its output."""
+    read = sum(shape_bytes(shapes.get(o, "")) for o in inst.operands)
+    return read + shape_bytes(inst.shape)
 
 
 def _dims(shape: str) -> list[int]:
@@ -169,13 +184,20 @@ def _called(attributes: str, key: str) -> list[str]:
     return re.findall(r"%?([\w.\-]+)", m.group(1)) if m else []
 
 
-def _one_dot_flops(inst: Instruction, shapes: dict) -> float:
-    """2 x output elements x contracted size of one ``dot``."""
-    m = re.search(r"lhs_contracting_dims=\{([0-9,]*)\}", inst.attributes)
+def _gemm_flops(inst: Instruction, shapes: dict, contracting: str | None) -> float:
+    """2 x output elements x contracted size, ``contracting`` the lhs dimensions as
+    the HLO text lists them (None or no lhs shape: 0)."""
     lhs = _dims(shapes.get(inst.operands[0], ""))
-    contract = [int(d) for d in m.group(1).split(",") if d] if m else []
-    k = math.prod(lhs[d] for d in contract) if lhs else 0
-    return 2.0 * math.prod(_dims(inst.shape)) * k
+    if contracting is None or not lhs:
+        return 0.0
+    contract = [int(d) for d in re.findall(r"\d+", contracting)]
+    return 2.0 * math.prod(_dims(inst.shape)) * math.prod(lhs[d] for d in contract)
+
+
+def _one_dot_flops(inst: Instruction, shapes: dict) -> float:
+    """FLOPs of one ``dot`` instruction."""
+    m = re.search(r"lhs_contracting_dims=\{([0-9,]*)\}", inst.attributes)
+    return _gemm_flops(inst, shapes, m.group(1) if m else None)
 
 
 def _dot_flops(comps, comp: str, seen=None) -> float:
@@ -196,19 +218,9 @@ def _dot_flops(comps, comp: str, seen=None) -> float:
 
 
 def _cublas_flops(inst: Instruction, shapes: dict) -> float:
+    """FLOPs of one cuBLAS gemm custom call (its backend config's dimensions)."""
     m = re.search(r'"lhs_contracting_dimensions":\[([^\]]*)\]', inst.attributes)
-    lhs = _dims(shapes.get(inst.operands[0], ""))
-    if not m or not lhs:
-        return 0.0
-    contract = [int(d) for d in re.findall(r"\d+", m.group(1))]
-    return 2.0 * math.prod(_dims(inst.shape)) * math.prod(lhs[d] for d in contract)
-
-
-def _elements(shape: str) -> int:
-    return sum(
-        math.prod(int(d) for d in dims.split(",") if d)
-        for _, dims in ARRAY.findall(shape)
-    )
+    return _gemm_flops(inst, shapes, m.group(1) if m else None)
 
 
 def utilization(body: list[Instruction]) -> dict[str, float]:
@@ -266,9 +278,7 @@ def fusion_bytes(comps, inst: Instruction, shapes: dict) -> int:
     callee = (_called(inst.attributes, "calls") or [None])[0]
     body = comps.get(callee)
     if body is None:
-        return sum(shape_bytes(shapes.get(o, "")) for o in inst.operands) + shape_bytes(
-            inst.shape
-        )
+        return _plain_bytes(inst, shapes)
     share = utilization(body)
     params = {int(b.args): b for b in body if b.opcode == "parameter"}
     params_by_name = {b.name for b in params.values()}
@@ -339,8 +349,7 @@ def kernels(comps, entry: str) -> list[Kernel]:
                 callee = _called(inst.attributes, "calls")
                 flops = _dot_flops(comps, callee[0]) if callee else 0.0
             else:
-                nbytes = sum(shape_bytes(shapes.get(o, "")) for o in inst.operands)
-                nbytes += shape_bytes(inst.shape)
+                nbytes = _plain_bytes(inst, shapes)
                 flops = 0.0
                 if inst.opcode == "custom-call":
                     flops = _cublas_flops(inst, shapes)
@@ -384,8 +393,18 @@ def per_step(found: list[Kernel], n_steps: int, n_configs: int) -> dict:
     }
 
 
-def compile_sweep_hlo(n_configs: int, options: dict, args) -> str:
-    """Optimised HLO text of the ``n_configs`` sweep chunk for an H100 (deviceless)."""
+def h100_topology():
+    """A compile-only H100 (``jax[cuda12]``'s plugin, no GPU or driver needed)."""
+    from jax.experimental import topologies
+
+    return topologies.get_topology_desc(
+        platform="cuda", target_config=H100_TARGET, topology="1x1x1"
+    )
+
+
+def compile_sweep_hlo(n_configs: int, options: dict, args, topology) -> str:
+    """Optimised HLO text of the ``n_configs`` sweep chunk for ``topology`` (from
+    :func:`h100_topology`)."""
     import jax
     import pi_sweep
     from jax.experimental import topologies
@@ -410,9 +429,6 @@ def compile_sweep_hlo(n_configs: int, options: dict, args) -> str:
     )
     plan = sweep.plan_sweep(pi_sweep.spec_for(n_configs, bench), n_devices=1)
     carry = sweep.init_sweep_carry(plan)
-    topology = topologies.get_topology_desc(
-        platform="cuda", target_config=H100_TARGET, topology="1x1x1"
-    )
     mesh = jax.sharding.Mesh(
         topologies.make_mesh(topology, (1,), ("x",)).devices, (sweep.CONFIG_AXIS,)
     )
@@ -486,11 +502,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_platforms", "cpu")  # the H100 is a compile-only target
     try:
-        from jax.experimental import topologies
-
-        topologies.get_topology_desc(
-            platform="cuda", target_config=H100_TARGET, topology="1x1x1"
-        )
+        topology = h100_topology()
     except Exception as err:  # noqa: BLE001 - the plugin's error, named
         p.error(
             f"no deviceless CUDA compiler ({type(err).__name__}: {err}); "
@@ -505,7 +517,7 @@ def main(argv=None) -> int:
     rows = []
     for options in option_sets:
         label = " ".join(f"{k}={v}" for k, v in options.items()) or "defaults"
-        text = compile_sweep_hlo(args.configs, options, args)
+        text = compile_sweep_hlo(args.configs, options, args, topology)
         if args.save_hlo:
             os.makedirs(args.save_hlo, exist_ok=True)
             path = os.path.join(

@@ -146,23 +146,25 @@ def test_an_in_place_scatter_is_charged_its_updates_not_its_operand():
     assert scatter.bytes == 12 + 12 + 2 * 12
 
 
+def _body(*lines: str) -> list:
+    """A fused computation's instructions from its HLO lines."""
+    return [hlo.parse_instruction(line) for line in lines]
+
+
 def test_a_slice_through_a_transpose_reads_its_share_and_a_gather_its_picks():
-    body = [
-        hlo.parse_instruction(line)
-        for line in (
-            "  %p0 = bf16[20,8,16]{2,1,0} parameter(0)",
-            "  %t = bf16[8,20,16]{2,1,0} transpose(%p0), dimensions={1,0,2}",
-            "  %c = f32[8,20,16]{2,1,0} convert(%t)",
-            "  %s = f32[8,1,16]{2,1,0} slice(%c), slice={[0:8], [3:4], [0:16]}",
-            "  %p1 = f32[100,16]{1,0} parameter(1)",
-            "  %i = s32[8,1]{1,0} parameter(2)",
-            "  %g = f32[8,16]{1,0} gather(%p1, %i), offset_dims={1}, "
-            "collapsed_slice_dims={0}, start_index_map={0}, index_vector_dim=1, "
-            "slice_sizes={1,16}",
-            "  %b = f32[8,1,16]{2,1,0} bitcast(%g)",
-            "  ROOT %out = f32[8,1,16]{2,1,0} add(%s, %b)",
-        )
-    ]
+    body = _body(
+        "  %p0 = bf16[20,8,16]{2,1,0} parameter(0)",
+        "  %t = bf16[8,20,16]{2,1,0} transpose(%p0), dimensions={1,0,2}",
+        "  %c = f32[8,20,16]{2,1,0} convert(%t)",
+        "  %s = f32[8,1,16]{2,1,0} slice(%c), slice={[0:8], [3:4], [0:16]}",
+        "  %p1 = f32[100,16]{1,0} parameter(1)",
+        "  %i = s32[8,1]{1,0} parameter(2)",
+        "  %g = f32[8,16]{1,0} gather(%p1, %i), offset_dims={1}, "
+        "collapsed_slice_dims={0}, start_index_map={0}, index_vector_dim=1, "
+        "slice_sizes={1,16}",
+        "  %b = f32[8,1,16]{2,1,0} bitcast(%g)",
+        "  ROOT %out = f32[8,1,16]{2,1,0} add(%s, %b)",
+    )
     share = hlo.utilization(body)
     assert share["p0"] == pytest.approx(1 / 20)
     assert share["p1"] == pytest.approx(8 / 100)
@@ -173,24 +175,21 @@ def test_two_element_wise_users_of_one_slice_read_it_once_and_two_slices_add_up(
     # the backward step of the unrolled recurrence: one step's row of the stacked
     # forward states feeds two element-wise paths (x - m and clip(x)) that end in the
     # same slice; the kernel reads that row once, not twice
-    body = [
-        hlo.parse_instruction(line)
-        for line in (
-            "  %p0 = f32[20,8]{1,0} parameter(0)",
-            "  %m = f32[20,8]{1,0} parameter(1)",
-            "  %d = f32[20,8]{1,0} subtract(%p0, %m)",
-            "  %lo = f32[] constant(0)",
-            "  %hi = f32[] constant(1)",
-            "  %c = f32[20,8]{1,0} clamp(%lo, %p0, %hi)",
-            "  %y = f32[20,8]{1,0} multiply(%d, %c)",
-            "  %a = f32[1,8]{1,0} slice(%y), slice={[8:9], [0:8]}",
-            "  %p2 = f32[20,8]{1,0} parameter(2)",
-            "  %s1 = f32[1,8]{1,0} slice(%p2), slice={[3:4], [0:8]}",
-            "  %s2 = f32[1,8]{1,0} slice(%p2), slice={[5:6], [0:8]}",
-            "  %b = f32[1,8]{1,0} add(%s1, %s2)",
-            "  ROOT %out = f32[1,8]{1,0} add(%a, %b)",
-        )
-    ]
+    body = _body(
+        "  %p0 = f32[20,8]{1,0} parameter(0)",
+        "  %m = f32[20,8]{1,0} parameter(1)",
+        "  %d = f32[20,8]{1,0} subtract(%p0, %m)",
+        "  %lo = f32[] constant(0)",
+        "  %hi = f32[] constant(1)",
+        "  %c = f32[20,8]{1,0} clamp(%lo, %p0, %hi)",
+        "  %y = f32[20,8]{1,0} multiply(%d, %c)",
+        "  %a = f32[1,8]{1,0} slice(%y), slice={[8:9], [0:8]}",
+        "  %p2 = f32[20,8]{1,0} parameter(2)",
+        "  %s1 = f32[1,8]{1,0} slice(%p2), slice={[3:4], [0:8]}",
+        "  %s2 = f32[1,8]{1,0} slice(%p2), slice={[5:6], [0:8]}",
+        "  %b = f32[1,8]{1,0} add(%s1, %s2)",
+        "  ROOT %out = f32[1,8]{1,0} add(%a, %b)",
+    )
     share = hlo.utilization(body)
     assert share["p0"] == pytest.approx(1 / 20)
     assert share["m"] == pytest.approx(1 / 20)
