@@ -1,6 +1,6 @@
 """``mpjax pc train`` and ``mpjax pc eval``.
 
-Configuration precedence (later wins): defaults of :class:`mpjax.pc.train.TrainConfig`
+Configuration precedence (later wins): defaults of :class:`mpjax.pc.step.TrainConfig`
 -> ``--recipe`` -> ``--smoke`` -> ``--config FILE.toml`` (top-level keys are
 ``TrainConfig`` fields; tables ``[model]``, ``[model.encoder]``, ``[constraint]``) ->
 explicit flags.
@@ -74,16 +74,16 @@ def register(subparsers) -> None:
 
 
 def build_config(args: argparse.Namespace):
-    """The :class:`~mpjax.pc.train.TrainConfig` of ``mpjax pc train`` arguments."""
+    """The :class:`~mpjax.pc.step.TrainConfig` of ``mpjax pc train`` arguments."""
     from mpjax import config as config_lib
-    from mpjax.pc import train as train_lib
+    from mpjax.pc import step
 
-    cfg = train_lib.recipe_config(args.recipe)
+    cfg = step.recipe_config(args.recipe)
     if args.smoke:
-        cfg = train_lib.smoke_config(cfg)
+        cfg = step.smoke_config(cfg)
     if args.config:
         cfg = config_lib.from_dict(
-            train_lib.TrainConfig, config_lib.read_toml(args.config), base=cfg
+            step.TrainConfig, config_lib.read_toml(args.config), base=cfg
         )
     flat = {
         "geo_loss": args.geo_loss,
@@ -106,33 +106,10 @@ def build_config(args: argparse.Namespace):
     return cfg
 
 
-def _match_resolution(cfg, data_dir, smoke: bool = False):
-    """Adopt the dataset's frame size (UserError if the encoder cannot mirror it).
-
-    The smoke model uses the ResNet "cifar" stem (no down-sampling) below 32 pixels and
-    the standard stem (/4) from 32 pixels up, so its latent map stays small.
-    """
-    from mpjax.pc import data as data_lib
-
-    traj = data_lib.open_trajectories(data_dir)
-    h, w = traj.resolution
-    require(h == w, f"PC frames must be square, dataset has {h}x{w}")
-    model = cfg.model
-    if model.image_size != h:
-        model = dataclasses.replace(model, image_size=h)
-    if smoke:
-        stem = "cifar" if h < 32 else "imagenet"
-        model = dataclasses.replace(
-            model, encoder=dataclasses.replace(model.encoder, stem=stem)
-        )
-    model.validate()
-    return dataclasses.replace(cfg, model=model)
-
-
 def _train(args) -> int:
-    cfg = build_config(args)
-    cfg = _match_resolution(cfg, args.data, args.smoke)
     from mpjax.pc import train as train_lib
+
+    cfg = train_lib.match_resolution(build_config(args), args.data, args.smoke)
 
     summary = train_lib.train(
         cfg,
@@ -152,19 +129,7 @@ def _train(args) -> int:
 def _eval_config(smoke: bool, ks, max_frames, no_figures: bool):
     from mpjax.pc import evaluate
 
-    cfg = evaluate.EvalConfig()
-    if smoke:
-        cfg = dataclasses.replace(
-            cfg,
-            ks=(2, 4, 6, 8, 10),
-            max_frames=2000,
-            probe_frames=2000,
-            probe_steps=100,
-            probe_channels=16,
-            probe_hidden=64,
-            map_epochs=2,
-            position_epochs=2,
-        )
+    cfg = evaluate.smoke_config() if smoke else evaluate.EvalConfig()
     if ks:
         try:
             values = tuple(int(k) for k in ks.split(",") if k.strip())

@@ -34,8 +34,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mpjax import motion
 from mpjax.errors import require
 from mpjax.pc.losses import GeoTarget, log_prob_from_code
+from mpjax.pi import load_run
+from mpjax.pi import model as pi_model
 
 CONSTRAINTS = ("none", "velocity", "rate-pi", "brain-pi", "oracle")
 PI_CONSTRAINTS = ("rate-pi", "brain-pi")
@@ -163,16 +166,14 @@ def pi_target(
         :class:`GeoTarget` with ``log_prob [T-1, n_p]`` (``p_2..p_T``) and
         ``latent [T-1, n_g]`` (``g_2..g_T``).
     """
-    from mpjax.pi import model as pi_model
-    from mpjax.pi.fused import widen
-
     params = jax.lax.stop_gradient(source.params)
     hparams = jax.lax.stop_gradient(source.hparams)
     displacement = ego_displacements(velocity, time, cfg.velocity_scale)  # [T-1, 2]
     out = pi_model.apply(
         params, hparams, pi_cfg, displacement, jax.lax.stop_gradient(source.start_code)
     )
-    log_prob = jax.nn.log_softmax(widen(out.logits), axis=-1)
+    logits = out.logits.astype(jnp.promote_types(out.logits.dtype, jnp.float32))
+    log_prob = jax.nn.log_softmax(logits, axis=-1)
     if hasattr(hparams, "place_mask"):  # padded place cells carry no mass
         log_prob = jnp.where(hparams.place_mask > 0, log_prob, jnp.log(1e-30))
     return GeoTarget(
@@ -199,8 +200,6 @@ def oracle_target(
     Returns:
         :class:`GeoTarget` with the oracle's ``log_prob [T-1, n_p]`` and zero latents.
     """
-    from mpjax import motion
-
     rel = true_displacements(position, heading, cfg.velocity_scale)
     rel = rel + jnp.asarray(cfg.origin, rel.dtype)[None, :]
     # per position (motion.encode broadcasts [..., 1, 2] against [n_p, 2])
@@ -215,32 +214,16 @@ def load_pi_source(cfg: ConstraintConfig):
     Returns:
         ``(PISource, pi_cfg, place_cfg_or_None)``.
     """
-    from mpjax import motion
-
-    try:
-        from mpjax.pi import load_run
-    except ImportError:  # package __init__ not exporting it (yet)
-        from mpjax.pi.train import load_run
     pi_cfg, hparams, params = load_run(cfg.pi_run)
     centres = jnp.asarray(hparams.centres)
-    if hasattr(pi_cfg, "place_cell_config"):
-        place_cfg = pi_cfg.place_cell_config()
-    else:
-        place_cfg = _place_cfg_for(centres.shape[0])
+    place_cfg = pi_cfg.place_cell_config()
     start = jnp.asarray(cfg.origin, centres.dtype)  # [2]
     start_code = motion.encode(start, centres, place_cfg)  # [n_p]
     return PISource(params, hparams, start_code), pi_cfg, place_cfg
 
 
-def _place_cfg_for(n_place: int):
-    from mpjax import motion
-
-    base = motion.PlaceCellConfig()
-    fields = {f.name for f in dataclasses.fields(base)}
-    for name in ("n_place", "n_cells", "num_cells"):
-        if name in fields:
-            return dataclasses.replace(base, **{name: n_place})
-    return base
+def _place_cfg_for(n_place: int) -> motion.PlaceCellConfig:
+    return dataclasses.replace(motion.PlaceCellConfig(), n_place=n_place)
 
 
 def make_oracle_source(cfg: ConstraintConfig):
@@ -249,8 +232,6 @@ def make_oracle_source(cfg: ConstraintConfig):
     Returns:
         ``(OracleSource, place_cfg)``.
     """
-    from mpjax import motion
-
     place_cfg = _place_cfg_for(cfg.n_place)
     centres = jnp.asarray(motion.place_cell_centres(place_cfg))
     return OracleSource(centres), place_cfg

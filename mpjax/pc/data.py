@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mpjax.errors import require
+from mpjax.sim.dataset import open_dataset
 
 FIELDS = ("frames", "velocity", "position", "heading", "time")
 
@@ -37,8 +38,6 @@ def open_trajectories(path: str | Path):
     shards; ``n_robots``, ``n_steps``, ``resolution``, ``meta`` and
     ``read(robot, start, length)``). Missing or corrupt files are a
     :class:`~mpjax.errors.UserError` naming the file."""
-    from mpjax.sim.dataset import open_dataset
-
     return open_dataset(path)
 
 

@@ -7,8 +7,7 @@ with the frame's true world position. From these:
 * ``H(k)``, ``LCMC(k)`` (``mpjax.metrics.neighborhood_scores``) of latents vs positions;
 * the absolute-position probe (conv-pooling block + two linear layers, as Gornet &
   Thomson) trained on training-trajectory latents, scored on the held-out ones
-  (``mpjax.metrics.probe``; a ridge-regression probe stands in while it is missing,
-  named as such in ``eval.json``);
+  (``mpjax.metrics.probe``);
 * the next-image error (per-frame MSE for ``t >= 2``, eval-mode BatchNorm) and, with a
   geometric constraint, the position head's distance to its target code;
 * figures: ``neighborhood.png`` (H(k), LCMC(k)), ``predictions.png`` (predicted frames
@@ -22,13 +21,24 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from matplotlib.figure import Figure
 
+from mpjax import motion
 from mpjax.errors import require
+from mpjax.io import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from mpjax.metrics import probe as probe_lib
+from mpjax.metrics.neighborhood import neighborhood_scores
 from mpjax.pc import data as data_lib
+from mpjax.pc import losses
+from mpjax.pc import model as model_lib
+from mpjax.pc import step as step_lib
 from mpjax.pc import train as train_lib
 
 DEFAULT_KS = tuple(range(5, 105, 5))
@@ -70,6 +80,21 @@ class EvalConfig:
     position_epochs: int = 20
 
 
+def smoke_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
+    """Few frames, a short probe and two final epochs: seconds on CPU."""
+    return dataclasses.replace(
+        cfg,
+        ks=(2, 4, 6, 8, 10),
+        max_frames=2000,
+        probe_frames=2000,
+        probe_steps=100,
+        probe_channels=16,
+        probe_hidden=64,
+        map_epochs=2,
+        position_epochs=2,
+    )
+
+
 def collect(setup, state, source, traj, windows, batch_size: int, length: int):
     """Eval-mode pass over ``windows``.
 
@@ -79,8 +104,6 @@ def collect(setup, state, source, traj, windows, batch_size: int, length: int):
         target, NaN without a constraint), ``window [n]`` and ``sample`` (a few
         predicted/true frame pairs for the figure), with ``n = windows x (T - 1)``.
     """
-    import jax
-
     forward = _forward_fn(setup)
     loader = data_lib.Loader(traj, windows, length, batch_size, shuffle=False)
     latents, positions, errors, heads, sample = [], [], [], [], None
@@ -107,13 +130,6 @@ def collect(setup, state, source, traj, windows, batch_size: int, length: int):
 def _forward_fn(setup):
     """The jitted eval-mode forward of :func:`collect` (one compile per setup, shared
     by the final state and every snapshot)."""
-    import jax
-    import jax.numpy as jnp
-
-    from mpjax import motion
-    from mpjax.pc import losses
-    from mpjax.pc import model as model_lib
-
     cfg = setup.cfg
     length = cfg.model.seq_len
 
@@ -125,9 +141,9 @@ def _forward_fn(setup):
             params, model_state, frames, cfg.model, False, velocity
         )
         err = jax.vmap(losses.per_frame_image_error)(out.predicted, frames[:, 1:])
-        target = train_lib.geo_targets(setup, source, batch)
+        target = step_lib.geo_targets(setup, source, batch)
         if target is not None:
-            centres = train_lib._centres(setup, source)
+            centres = step_lib.place_centres(setup, source)
             head = jnp.linalg.norm(
                 motion.decode(out.logits, centres)
                 - motion.decode(target.log_prob, centres),
@@ -147,69 +163,32 @@ def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
 
 
-def ridge_probe(train_x, train_y, test_x, test_y, alpha: float = 1.0) -> dict:
-    """Linear ridge-regression position probe (float64 NumPy): stand-in for
-    ``mpjax.metrics.probe``. Returns mean/median error (m) and per-sample errors."""
-    mu, sd = train_x.mean(0), train_x.std(0) + 1e-6
-    a = (train_x - mu) / sd
-    b = (test_x - mu) / sd
-    y_mu = train_y.mean(0)
-    # dual form when features outnumber samples
-    if a.shape[1] > a.shape[0]:
-        gram = a @ a.T + alpha * np.eye(a.shape[0])
-        coef = a.T @ np.linalg.solve(gram, train_y - y_mu)
-    else:
-        gram = a.T @ a + alpha * np.eye(a.shape[1])
-        coef = np.linalg.solve(gram, a.T @ (train_y - y_mu))
-    pred = b @ coef + y_mu
-    err = np.linalg.norm(pred - test_y, axis=-1)
-    return {
-        "kind": "ridge (stand-in)",
-        "mean_error_m": float(err.mean()),
-        "median_error_m": float(np.median(err)),
-        "errors": err,
-        "predicted": pred,
-    }
-
-
 def position_probe(
     train_latent, train_pos, test_latent, test_pos, latent_shape, cfg: EvalConfig
 ) -> dict:
-    """The paper's absolute-position probe (``mpjax.metrics.probe``), or the ridge
-    stand-in when that module is not available."""
-    try:
-        from mpjax.metrics import probe as probe_lib
-    except ImportError:
-        probe_lib = None
-    if probe_lib is not None and hasattr(probe_lib, "evaluate_probe"):
-        import jax
-
-        h, w, c = latent_shape
-        result = probe_lib.evaluate_probe(
-            jax.random.key(cfg.seed),
-            train_latent.reshape(-1, h, w, c),
-            train_pos.astype(np.float32),
-            test_latent.reshape(-1, h, w, c),
-            test_pos.astype(np.float32),
-            steps=cfg.probe_steps,
-            config=probe_lib.ProbeConfig(
-                conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
-            ),
-        )
-        out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
-        for k, v in dict(result).items():
-            out[k] = np.asarray(v) if np.ndim(v) else float(v)
-        if "errors" not in out and "predicted" in out:
-            out["errors"] = np.linalg.norm(out["predicted"] - test_pos, axis=-1)
-        if "mean_error_m" not in out and "errors" in out:
-            out["mean_error_m"] = float(np.mean(out["errors"]))
-        return out
-    return ridge_probe(
-        train_latent.astype(np.float64),
-        train_pos,
-        test_latent.astype(np.float64),
-        test_pos,
+    """The paper's absolute-position probe (``mpjax.metrics.probe``) fitted on
+    ``train_latent [n, D]`` / ``train_pos [n, 2]`` and scored on the test pair;
+    ``latent_shape`` is ``(h, w, C)`` with ``D = h w C``. Errors in metres."""
+    h, w, c = latent_shape
+    result = probe_lib.evaluate_probe(
+        jax.random.key(cfg.seed),
+        train_latent.reshape(-1, h, w, c),
+        train_pos.astype(np.float32),
+        test_latent.reshape(-1, h, w, c),
+        test_pos.astype(np.float32),
+        steps=cfg.probe_steps,
+        config=probe_lib.ProbeConfig(
+            conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
+        ),
     )
+    out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
+    for k, v in dict(result).items():
+        out[k] = np.asarray(v) if np.ndim(v) else float(v)
+    if "errors" not in out and "predicted" in out:
+        out["errors"] = np.linalg.norm(out["predicted"] - test_pos, axis=-1)
+    if "mean_error_m" not in out and "errors" in out:
+        out["mean_error_m"] = float(np.mean(out["errors"]))
+    return out
 
 
 def evaluate(
@@ -226,8 +205,6 @@ def evaluate(
         cfg: evaluation settings.
         progress: print a line per stage.
     """
-    from mpjax.io import atomic_write_json
-
     run_dir = Path(run_dir)
     tcfg, state, record = train_lib.load_run(run_dir)
     data_dir = Path(data_dir) if data_dir is not None else Path(record["data"])
@@ -240,7 +217,7 @@ def evaluate(
     )
     # The model recorded in config.json is already adapted to its source.
     _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
-    setup = train_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    setup = step_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
     val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
     train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
     if val_w.robot.size == 0:
@@ -268,8 +245,6 @@ def evaluate(
     if cfg.figures:
         _figures(run_dir / "figures", summary, val, probe)
     if cfg.save_latents:
-        from mpjax.io import atomic_save_npz
-
         atomic_save_npz(
             run_dir / "latents.npz",
             val_latent=val["latent"],
@@ -330,8 +305,6 @@ class _Context(NamedTuple):
 
 def _state_metrics(state, context: _Context):
     """Map metrics of one parameter state: ``(metrics, val, train, probe)``."""
-    from mpjax.metrics.neighborhood import neighborhood_scores
-
     setup, source, traj, val_w, probe_w, length, cfg, log = context
     tcfg = setup.cfg
     val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
@@ -378,8 +351,6 @@ def _state_metrics(state, context: _Context):
 def _final_epochs(snapshots, context: _Context, run_dir: Path) -> dict:
     """Metrics of every snapshot (``RUN_DIR/epoch_metrics.json``) and their means
     over the final ``map_epochs`` / ``position_epochs`` epochs (paper's reporting)."""
-    from mpjax.io import atomic_write_json
-
     cfg = context.cfg
     rows = []
     for epoch, snap in snapshots:
@@ -407,22 +378,19 @@ def _final_epochs(snapshots, context: _Context, run_dir: Path) -> dict:
 
 
 def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
-    import io as _io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from mpjax.io import atomic_write_bytes
+    """``neighborhood.png``, ``predictions.png``, ``probe.png`` and
+    ``latent_pca.png`` in ``folder``."""
 
     def save(fig, name):
-        buffer = _io.BytesIO()
+        buffer = io.BytesIO()
         fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-        plt.close(fig)
         atomic_write_bytes(folder / name, buffer.getvalue())
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    def subplots(rows, cols, figsize, **kw):
+        fig = Figure(figsize=figsize)
+        return fig, fig.subplots(rows, cols, **kw)
+
+    fig, axes = subplots(1, 2, (9, 3.4))
     axes[0].plot(summary["ks"], summary["H"], marker="o")
     axes[0].set(xlabel="k", ylabel="H(k)", title="trustworthiness/continuity")
     axes[1].plot(summary["ks"], summary["LCMC"], marker="o")
@@ -431,7 +399,7 @@ def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
 
     predicted, truth = val["sample"]
     steps = predicted.shape[0]
-    fig, axes = plt.subplots(2, steps, figsize=(1.3 * steps, 2.8), squeeze=False)
+    fig, axes = subplots(2, steps, (1.3 * steps, 2.8), squeeze=False)
     for t in range(steps):
         axes[0, t].imshow(np.clip(truth[t], 0, 255).astype(np.uint8))
         axes[1, t].imshow(np.clip(predicted[t], 0, 1))
@@ -443,7 +411,7 @@ def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
     save(fig, "predictions.png")
 
     pos = val["position"]
-    fig, ax = plt.subplots(figsize=(4.2, 3.6))
+    fig, ax = subplots(1, 1, (4.2, 3.6))
     sc = ax.scatter(pos[:, 0], pos[:, 1], c=probe["errors"], s=4, cmap="magma")
     fig.colorbar(sc, ax=ax, label="probe error (m)")
     ax.set(
@@ -455,7 +423,7 @@ def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
     lat = lat - lat.mean(0)
     _, _, vt = np.linalg.svd(lat, full_matrices=False)
     pcs = lat @ vt[:2].T
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    fig, axes = subplots(1, 2, (8, 3.6))
     for i, a in enumerate(axes):
         sc = a.scatter(pcs[:, 0], pcs[:, 1], c=pos[: len(pcs), i], s=3, cmap="viridis")
         fig.colorbar(sc, ax=a, label=f"{'xy'[i]} (m)")
