@@ -76,9 +76,11 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
     from mpjax.config import from_dict
     from mpjax.errors import require
     from mpjax.io import atomic_save_npz
+    from mpjax.metrics import landmarks as lm
     from mpjax.pc import online as pc_online
     from mpjax.sim import online
-    from mpjax.sim.dataset import GenerateConfig, read_meta
+    from mpjax.sim.dataset import read_meta
+    from mpjax.sim.generate import GenerateConfig
 
     gen_cfg = from_dict(GenerateConfig, read_meta(data)["config"])
     world = online.quadruped_world(gen_cfg, LANDMARKS)
@@ -86,7 +88,8 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
     for source, run in runs.items():
         embed, model_cfg = pc_online.embedder(run)
         bank = pc_online.memory_bank(run, world.landmark_xy, args.radius)
-        models.append(online.OnlineModel(source, embed, bank))
+        identify = lm.landmark_identifier(bank, len(LANDMARKS))
+        models.append(online.OnlineModel(source, embed, identify))
         seq_lens.add(model_cfg.seq_len)
     require(len(seq_lens) == 1, f"the PC models' windows differ: {sorted(seq_lens)}")
     cfg = online.OnlineConfig(
@@ -95,9 +98,12 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
         seq_len=seq_lens.pop(),
         spawn_radius=args.spawn_radius,
         nav_frames=args.nav_frames,
-        goal_radius=args.goal_radius,
     )
-    records = online.run_trials(world, models, cfg, seed=args.seed, progress=progress)
+    rollouts = online.run_trials(world, models, cfg, seed=args.seed, progress=progress)
+    records = {
+        source: lm.score_trials(rollout, world.landmark_xy, args.goal_radius)
+        for source, rollout in rollouts.items()
+    }
     flat = {
         f"{source}/{field}": np.asarray(value)
         for source, record in records.items()
@@ -108,7 +114,7 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
 
 
 def online_table(records: dict) -> str:
-    from mpjax.sim import online
+    from mpjax.metrics import landmarks as lm
 
     lines = [
         "| model | success (ours) | success (paper, robot) | identification "
@@ -117,7 +123,7 @@ def online_table(records: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for source, record in records.items():
-        s = online.summarize(record)
+        s = lm.summarize_trials(record)
         ok, of = PAPER_ONLINE[source]
         share = (
             "n/a"
@@ -289,9 +295,9 @@ def main(argv=None):
         f"{ocfg.warmup_windows} warm-up + 1 query window of {ocfg.seq_len} frames "
         f"walking towards a waypoint {ocfg.query_min}-{ocfg.query_max} m ahead, "
         f"identification by the last query latent's nearest memory-bank embedding "
-        f"({ocfg.metric}, bank radius {args.radius} m), then {nav_frames} frames "
+        f"(l2, bank radius {args.radius} m), then {nav_frames} frames "
         f"({nav_frames / fps:.0f} s at {fps:g} fps) of navigation to the predicted "
-        f"landmark. Success: ending within {ocfg.goal_radius} m of the landmark "
+        f"landmark. Success: ending within {args.goal_radius} m of the landmark "
         "nearest to the query position. The paper's numbers are from 10 trials "
         "on the physical robot, where all failures chose the second-closest "
         "landmark.\n\n"

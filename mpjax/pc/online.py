@@ -1,5 +1,6 @@
 """A trained PC run deployed on the simulated robot (paper Methods, "Downstream tasks":
-online landmark identification; trials in :mod:`mpjax.sim.online`).
+online landmark identification; trials in :mod:`mpjax.sim.online`, scored by
+:mod:`mpjax.metrics.landmarks`).
 
 * :func:`embedder`: the run's eval-mode latents ``h_2 .. h_T`` of a window of frames,
   flattened ``h w C`` exactly as :func:`mpjax.pc.evaluate.collect` computes them
@@ -93,8 +94,11 @@ def memory_bank(run_dir, landmark_xy, radius: float):
 
 
 def online_model(name: str, run_dir, landmark_xy, radius: float):
-    """A PC run as a :class:`mpjax.sim.online.OnlineModel` (embedder + memory bank)."""
+    """A PC run as a :class:`mpjax.sim.online.OnlineModel` (embedder + memory-bank
+    identifier, :func:`mpjax.metrics.landmarks.landmark_identifier`)."""
+    from mpjax.metrics import landmarks as lm
     from mpjax.sim.online import OnlineModel
 
     embed, _ = embedder(run_dir)
-    return OnlineModel(name, embed, memory_bank(run_dir, landmark_xy, radius))
+    bank = memory_bank(run_dir, landmark_xy, radius)
+    return OnlineModel(name, embed, lm.landmark_identifier(bank, len(landmark_xy)))

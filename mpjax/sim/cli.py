@@ -1,8 +1,9 @@
 """``mpjax data generate`` and ``mpjax data show``.
 
-``generate`` writes a dataset (see :mod:`mpjax.sim.dataset`) and resumes an
-interrupted run; ``show`` draws a contact sheet of frames, an MP4 of the first robot
-(when OpenCV can write one) and the robots' trajectories over the scene's map.
+``generate`` writes a dataset (:mod:`mpjax.sim.generate`; layout in
+:mod:`mpjax.sim.dataset`) and resumes an interrupted run; ``show`` draws a contact
+sheet of frames, an MP4 of the first robot (when OpenCV can write one) and the robots'
+trajectories over the scene's map.
 """
 
 from __future__ import annotations
@@ -90,8 +91,8 @@ def register(subparsers) -> None:
 
 
 def config_from_args(args) -> object:
-    """The :class:`~mpjax.sim.dataset.GenerateConfig` of parsed arguments."""
-    from mpjax.sim.dataset import GenerateConfig, smoke_config, validate_config
+    """The :class:`~mpjax.sim.generate.GenerateConfig` of parsed arguments."""
+    from mpjax.sim.generate import GenerateConfig, smoke_config, validate_config
 
     cfg = GenerateConfig(
         scene=args.scene,
@@ -115,12 +116,12 @@ def config_from_args(args) -> object:
 
 
 def run_generate(args) -> int:
-    from mpjax.sim import dataset
+    from mpjax.sim import dataset, generate
     from mpjax.sim.scenes import scene_params
 
     cfg = config_from_args(args)
-    scene_params(cfg.scene, **dataset.parse_scene_params(cfg.scene_params))  # check
-    root = dataset.generate(cfg, args.out, progress=not args.no_progress)
+    scene_params(cfg.scene, **generate.parse_scene_params(cfg.scene_params))  # check
+    root = generate.generate(cfg, args.out, progress=not args.no_progress)
     ds = dataset.open_dataset(root)
     stats = ds.meta.get("stats", {})
     print(
@@ -129,10 +130,10 @@ def run_generate(args) -> int:
         f"goals reached {stats.get('goals_reached', 0)}, "
         f"re-plans {stats.get('replans', 0)}, fallen {stats.get('fallen', 0)}"
     )
-    t = stats.get("last_session")
+    t = stats.get("last_run")
     if t:
         print(
-            f"this session on {stats.get('device')}: compile {t['compile_s']:.1f} s, "
+            f"this run on {stats.get('device')}: compile {t['compile_s']:.1f} s, "
             f"simulate+render {t['simulate_s']:.1f} s for {t['frames']} frames "
             f"({t['frames_per_s']} frames/s), write {t['write_s']:.1f} s"
         )
@@ -208,14 +209,14 @@ def trajectory_map(ds, path) -> Path:
     import matplotlib.pyplot as plt
 
     from mpjax.io import atomic_write_bytes
-    from mpjax.sim import dataset
+    from mpjax.sim.generate import parse_scene_params
     from mpjax.sim.scenes import build_scene
 
     cfg = ds.meta["config"]
     scene = build_scene(
         cfg["scene"],
         int(cfg["scene_seed"]),
-        **dataset.parse_scene_params(cfg["scene_params"]),
+        **parse_scene_params(cfg["scene_params"]),
     )
     position = ds.array("position")
     fig, ax = plt.subplots(

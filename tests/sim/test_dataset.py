@@ -1,25 +1,26 @@
 """Datasets: atomic shards, memory-mapped reading, windows/batches, corrupt-shard
-errors,
-and a tiny end-to-end ``mpjax data generate --smoke`` with an interrupted, resumed
-run."""
+errors, and a tiny end-to-end ``mpjax data generate --smoke`` with an interrupted,
+resumed run."""
 
 import dataclasses
 import json
 
+import jax
 import numpy as np
 import pytest
 from sim_checks import integrated_steps
 
+from mpjax.cli import main
 from mpjax.errors import UserError
 from mpjax.io import atomic_write_json
 from mpjax.sim import dataset as ds
+from mpjax.sim import generate as gen
+from mpjax.sim.scenes import build_scene
 
 
 def _fake_dataset(root, robots=3, steps=25, chunk=10, res=8, seed=0):
     """A dataset folder written with the real writer, from synthetic arrays."""
-    from mpjax.sim.scenes import build_scene
-
-    cfg = ds.GenerateConfig(robots=robots, steps=steps, chunk=chunk, resolution=res)
+    cfg = gen.GenerateConfig(robots=robots, steps=steps, chunk=chunk, resolution=res)
     rng = np.random.default_rng(seed)
     full = {
         "frames": rng.integers(0, 256, (robots, steps, res, res, 3), dtype=np.uint8),
@@ -31,12 +32,12 @@ def _fake_dataset(root, robots=3, steps=25, chunk=10, res=8, seed=0):
         ).copy(),
     }
     shards = []
-    for k in range(ds.n_shards(cfg)):
+    for k in range(gen.n_shards(cfg)):
         lo, hi = k * chunk, min(steps, (k + 1) * chunk)
         ds.write_shard(root, k, {n: a[:, lo:hi] for n, a in full.items()})
         shards.append({"name": ds.shard_name(k), "start": lo, "stop": hi})
     scene = build_scene("aliased")
-    atomic_write_json(root / "meta.json", ds._meta(cfg, scene, shards))
+    atomic_write_json(root / "meta.json", gen._meta(cfg, scene, shards))
     return full
 
 
@@ -63,8 +64,6 @@ def test_round_trip_windows_and_batches(tmp_path):
     np.testing.assert_array_equal(batches[0]["position"], again[0]["position"])
     other = next(data.iter_batches(8, batch_size=4, length=10))
     assert not np.array_equal(batches[0]["position"], other["position"])
-    import jax
-
     keyed = next(data.iter_batches(jax.random.key(3), batch_size=4, length=10))
     assert keyed["time"].shape == (4, 10)
     # consecutive frames inside each window
@@ -98,15 +97,13 @@ def test_bad_config_is_a_user_error_before_jax(tmp_path):
         ({"resolution": 4}, "resolution"),
         ({"scene": "moon"}, "scene"),
     ):
-        cfg = dataclasses.replace(ds.GenerateConfig(steps=2), **change)
+        cfg = dataclasses.replace(gen.GenerateConfig(steps=2), **change)
         with pytest.raises(UserError, match=word):
-            ds.generate(cfg, tmp_path / "x", progress=False)
+            gen.generate(cfg, tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists()
 
 
 def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
-    from mpjax.cli import main
-
     full = tmp_path / "full"
     status = main(
         [
@@ -121,15 +118,15 @@ def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
         ]
     )
     assert status == 0
-    cfg = ds.smoke_config(ds.GenerateConfig(scene="aliased"))
+    cfg = gen.smoke_config(gen.GenerateConfig(scene="aliased"))
     # interrupted after one shard, then resumed: the same bytes as the full run
     part = tmp_path / "part"
-    ds.generate(cfg, part, progress=False, stop_after=1)
+    gen.generate(cfg, part, progress=False, stop_after=1)
     meta = json.loads((part / "meta.json").read_text())
     assert [s["name"] for s in meta["shards"]] == ["shard_00000"] and not meta[
         "complete"
     ]
-    ds.generate(cfg, part, progress=False)
+    gen.generate(cfg, part, progress=False)
     a, b = ds.open_dataset(full), ds.open_dataset(part)
     assert a.n_steps == cfg.steps and len(a.shards) == 2
     for name in ds.FIELDS:
@@ -137,7 +134,7 @@ def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
     frames = a.array("frames")
     assert frames.shape == (cfg.robots, cfg.steps, 16, 16, 3) and frames.std() > 1.0
     assert not np.array_equal(frames[:, 0], frames[:, -1])  # the robots moved
-    # ego-motion integrates to the recorded displacement (PC helper's convention)
+    # ego-motion integrates to the recorded displacement (the PC constraint's rule)
     pos, vel, hd = a.array("position"), a.array("velocity"), a.array("heading")
     step = integrated_steps(vel, hd, cfg.fps)
     err = np.abs(step - np.diff(pos, axis=1)).max()
@@ -148,7 +145,7 @@ def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
     # a different config in the same folder is refused, nothing is overwritten
     before = (full / "shard_00000" / "frames.npy").read_bytes()
     with pytest.raises(UserError, match="different config"):
-        ds.generate(dataclasses.replace(cfg, seed=1), full, progress=False)
+        gen.generate(dataclasses.replace(cfg, seed=1), full, progress=False)
     assert (full / "shard_00000" / "frames.npy").read_bytes() == before
     # show: contact sheet, trajectories, video
     out = tmp_path / "show"

@@ -118,7 +118,7 @@ def test_aliased_rooms_give_identical_images():
     scene = build_scene("aliased")
     mjcf = world.compose_world(scene.worldbody_xml, assets_xml=scene.assets_xml)
     mj_model, mjx_model = world.load_world(mjcf)
-    from mpjax.sim.dataset import host_init
+    from mpjax.sim.generate import host_init
     from mpjax.sim.quadruped import QuadrupedConfig
 
     # views that see only room A's own part (x in (2, 5)): walls, floor tiles, flag
@@ -136,7 +136,7 @@ def test_aliased_rooms_give_identical_images():
     cfg = camera.CameraConfig(width=24, height=24, fov_y_deg=50.0, depth=False)
     light = scene.light_at(0.0)
     render = jax.jit(jax.vmap(lambda d: camera.render(mjx_model, d, cfg, light)[0]))
-    # camera.py (robot helper's) broadcasts [N, 1] * [3] in its sky term: allow rank
+    # camera.py broadcasts [N, 1] * [3] in its sky term: allow rank
     # promotion for this call only, until that is made explicit there
     with jax.numpy_rank_promotion("allow"):
         rgb = np.asarray(render(jax.tree.map(jnp.asarray, data)), np.float32)

@@ -1,8 +1,9 @@
 """Online landmark trials (Fig. 6d-f) with a kinematic robot on a tiny corridor: an
-oracle model (latent = true position) always identifies and reaches the nearest
-landmark, a constant model fails exactly where its landmark is not the nearest, trials
-are deterministic for a seed, the query window follows the dataset's conventions, and
-bad input is a one-line UserError."""
+oracle model (latent = true position, identified by its nearest landmark) walks to the
+landmark nearest to its query, a constant model walks to its own landmark wherever it
+starts, trials are deterministic for a seed, the query window follows the dataset's
+conventions, and bad input is a one-line UserError. Scoring lives in
+``tests/metrics/test_metrics_online.py``."""
 
 import jax
 import jax.numpy as jnp
@@ -11,8 +12,8 @@ import pytest
 from sim_checks import integrated_steps
 
 from mpjax.errors import UserError
-from mpjax.metrics import landmarks as lm
-from mpjax.sim import navigation, online
+from mpjax.sim import bodies, navigation, online
+from mpjax.sim.generate import GenerateConfig
 from mpjax.sim.scenes.base import Occupancy
 
 NAMES = ("a", "b", "c", "d")
@@ -26,9 +27,9 @@ CFG = online.OnlineConfig(
     query_min=1.0,
     query_max=4.0,
     nav_frames=260,
-    goal_radius=0.8,
 )
-BODY = online.unicycle_body(resolution=8)  # one body: the trial chunk compiles once
+BODY = bodies.unicycle_body(resolution=8)  # one body: the trial chunk compiles once
+REACH = 0.8  # m: the follower stops within goal_tolerance (0.5 m) of its landmark
 
 
 @pytest.fixture(scope="module")
@@ -42,84 +43,78 @@ def world():
     return online.make_world(BODY, occ, pool, host, xy, nav_cfg, fps=10.0)
 
 
-def _oracle_bank(world):
-    """Every walkable cell's position as its own latent."""
-    cells = np.argwhere(world.occupancy.walkable)
-    xy = world.occupancy.cell_center(cells)
-    return lm.build_memory_bank(xy, xy, world.landmark_xy, 1.0)
+def _nearest(world, xy):
+    d = np.linalg.norm(np.asarray(xy)[:, None] - world.landmark_xy[None], axis=-1)
+    return np.argmin(d, axis=1)
 
 
 def _oracle(world):
     return online.OnlineModel(
-        "oracle", lambda w: np.asarray(w["position"][:, 1:]), _oracle_bank(world)
+        "oracle",
+        lambda w: np.asarray(w["position"][:, 1:]),
+        lambda latents: _nearest(world, latents),
     )
 
 
 def _constant(world, k):
     def embed(w):
         n, t = w["position"].shape[:2]
-        return np.broadcast_to(world.landmark_xy[k], (n, t - 1, 2)).copy()
+        return np.zeros((n, t - 1, 3), np.float32)
 
-    return online.OnlineModel(f"constant {NAMES[k]}", embed, _oracle_bank(world))
+    return online.OnlineModel(
+        f"constant {NAMES[k]}", embed, lambda latents: np.full(len(latents), k)
+    )
 
 
 @pytest.fixture(scope="module")
 def trials(world):
     first = online.run_trials(world, [_oracle(world)], CFG, seed=0)["oracle"]
-    k = int(first.true[0])
+    k = int(_nearest(world, first.query_position)[0])
     models = [_oracle(world), _constant(world, k)]
     return k, online.run_trials(world, models, CFG, seed=0)
 
 
-def test_oracle_identifies_and_reaches_the_nearest_landmark(world, trials):
-    _, records = trials
-    r = records["oracle"]
+def test_oracle_walks_to_the_landmark_nearest_to_its_query(world, trials):
+    _, rollouts = trials
+    r = rollouts["oracle"]
     n, q = CFG.trials, 2 * CFG.seq_len
     assert r.path.shape == (n, q + CFG.nav_frames, 2) and r.query_frames == q
-    d = np.linalg.norm(r.query_position[:, None] - world.landmark_xy[None], axis=-1)
-    np.testing.assert_array_equal(r.true, np.argmin(d, axis=1))
-    assert (r.second != r.true).all()
-    assert r.identified.all() and r.success.all(), (r.predicted, r.distance_true)
-    assert (r.distance_true <= CFG.goal_radius).all()
-    assert len(set(r.true.tolist())) >= 2  # the starts spread over landmarks
+    assert r.latents.shape == (n, CFG.seq_len - 1, 2)
+    # the query latent is the last query-walk frame's position
+    np.testing.assert_array_equal(r.query_position, r.path[:, q - 1])
+    np.testing.assert_allclose(r.latents[:, -1], r.query_position, atol=1e-6)
+    truth = _nearest(world, r.query_position)
+    np.testing.assert_array_equal(r.predicted, truth)
+    assert len(set(truth.tolist())) >= 2  # the starts spread over landmarks
+    end = np.linalg.norm(r.path[:, -1] - world.landmark_xy[r.predicted], axis=-1)
+    assert (end <= REACH).all(), end
     # starts are within spawn_radius of a landmark, on the navigable corridor
     s = np.linalg.norm(r.start[:, None, :2] - world.landmark_xy[None], axis=-1)
     assert (s.min(axis=1) <= CFG.spawn_radius + 1e-6).all()
     cells = world.occupancy.to_cell(r.path)
     assert world.occupancy.walkable[cells[..., 0], cells[..., 1]].all()
-    summary = online.summarize(r)
-    assert summary["success_rate"] == 1.0 and summary["failures"] == 0
-    assert summary["identification_accuracy"] == 1.0
-    assert np.isnan(summary["second_closest_share"])
 
 
-def test_constant_model_fails_where_its_landmark_is_not_the_nearest(trials):
-    k, records = trials
-    r = records[f"constant {NAMES[k]}"]
-    oracle = records["oracle"]
+def test_constant_model_walks_to_its_landmark_from_the_same_starts(world, trials):
+    k, rollouts = trials
+    r = rollouts[f"constant {NAMES[k]}"]
+    oracle = rollouts["oracle"]
     assert (r.predicted == k).all()
     # the same trials for every model: same starts and query walks
     np.testing.assert_array_equal(r.start, oracle.start)
     np.testing.assert_array_equal(r.path[:, : r.query_frames], oracle.path[:, :8])
-    np.testing.assert_array_equal(r.success, r.true == k)
-    np.testing.assert_array_equal(r.identified, r.true == k)
-    assert r.success.any() and (~r.success).any()
-    assert r.reached_predicted.all()  # it went to its (wrong) landmark
-    summary = online.summarize(r)
-    fail = ~r.success
-    assert summary["failures"] == int(fail.sum())
-    assert summary["failures_second_closest"] == int((fail & (r.second == k)).sum())
-    assert summary["success_rate"] == pytest.approx(np.mean(r.true == k))
+    end = np.linalg.norm(r.path[:, -1] - world.landmark_xy[k], axis=-1)
+    assert (end <= REACH).all(), end  # it went to its landmark, right or wrong
 
 
 def test_trials_are_deterministic_for_a_seed(world, trials):
-    k, records = trials
+    k, rollouts = trials
     again = online.run_trials(world, [_oracle(world), _constant(world, k)], CFG, 0)
-    for name, r in records.items():
+    for name, r in rollouts.items():
         for a, b in zip(r, again[name], strict=True):
             np.testing.assert_array_equal(a, b)
     other = online.run_trials(world, [_oracle(world)], CFG, seed=1)["oracle"]
-    assert not np.array_equal(other.start, records["oracle"].start)
+    assert not np.array_equal(other.start, rollouts["oracle"].start)
 
 
 def test_query_window_follows_the_dataset_conventions(world):
@@ -153,16 +148,21 @@ def test_bad_input_is_a_one_line_user_error(world):
         ({"trials": 0}, "--trials must be >= 1"),
         ({"trials": -3}, "--trials must be >= 1"),
         ({"nav_frames": 0}, "nav-frames"),
-        ({"metric": "manhattan"}, "metric"),
         ({"landmarks": ("a", "a")}, "repeat"),
+        ({"landmarks": ("a", "b", "c")}, "4 landmarks"),
     ):
         cfg = online.OnlineConfig(**{**CFG.__dict__, **change})
         with pytest.raises(UserError, match=word) as err:
             online.run_trials(world, [_oracle(world)], cfg)
         assert "\n" not in str(err.value)
-    empty = lm.MemoryBank(jnp.zeros((3, 2)), jnp.full((3,), -1, jnp.int32))
-    with pytest.raises(UserError, match="memory bank holds no latent"):
-        online.run_trials(world, [online.OnlineModel("x", None, empty)], CFG)
+    outside = online.OnlineModel(
+        "x", _oracle(world).embed, lambda z: np.full(len(z), 4)
+    )
+    with pytest.raises(UserError, match="landmark indices"):
+        online.run_trials(world, [outside], CFG)
+    flat = online.OnlineModel("x", lambda w: np.zeros((CFG.trials, 2)), None)
+    with pytest.raises(UserError, match=r"\[N, T-1, D\]"):
+        online.run_trials(world, [flat], CFG)
     with pytest.raises(UserError, match="repeat"):
         online.run_trials(world, [_oracle(world), _oracle(world)], CFG)
 
@@ -170,8 +170,6 @@ def test_bad_input_is_a_one_line_user_error(world):
 def test_eden_landmark_plans_lead_to_every_landmark():
     """Host planning on the real scene (no MJX step compiled): every start can walk
     down each landmark's field to within the follower's tolerance of it."""
-    from mpjax.sim.dataset import GenerateConfig
-
     world = online.quadruped_world(GenerateConfig(scene="eden", resolution=16))
     assert world.plan.fields.shape[0] == world.n_pool + len(online.LANDMARKS)
     cfg = online.OnlineConfig(trials=6)

@@ -18,7 +18,7 @@ unless a deck covers it), ``obstacle`` (blocks walking: walls, trunks, rocks, po
 
 Collisions: surfaces (``floor``/``deck``/``ground``) collide with the robot's feet, and
 ``solid`` obstacles (room walls) with its feet and trunk; everything else is visual (MJX
-cost is dominated by contact pairs, issue 4): the planner keeps robots away from it.
+cost is dominated by contact pairs): the planner keeps robots away from it.
 
 Rotations are written as quaternions (``w x y z``) so the MJCF does not depend on the
 world's ``<compiler angle=...>`` setting. Lengths are metres, angles radians.
