@@ -90,9 +90,15 @@ def _train(args: argparse.Namespace) -> int:
     from mpjax.pi.train import train_run, validate_run_config
 
     validate_run_config(run)
+    matched = None
+    if args.match_motion:
+        run, matched = _match_motion(run, args.match_motion)
+        validate_run_config(run)
     _, rows = train_run(
         run, args.out, resume=args.resume, progress=not args.no_progress
     )
+    if matched is not None:
+        _record_match(args.out, matched)
     if rows:
         last = rows[-1]
         print(
@@ -103,8 +109,71 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _match_motion(run, data_dirs):
+    """``run`` with its trajectory matched to the datasets' motion (dt, speed_scale,
+    turn_mean, turn_std) and the record of what was measured."""
+    import dataclasses
+
+    from mpjax.pc.zero_shot import matched_trajectory
+
+    trajectory, record = matched_trajectory(run.trajectory, data_dirs)
+    m = record["measured"]
+    print(
+        f"matched motion of {', '.join(map(str, data_dirs))}: mean speed "
+        f"{m['speed_mean']:.3f} m/s, turn rate median {m['turn_median']:.2f}, robust "
+        f"sd {m['turn_robust_std']:.2f} rad/s, dt {m['dt']:.3f} s -> speed_scale "
+        f"{trajectory.speed_scale:.4f}, turn_std {trajectory.turn_std:.3f}"
+    )
+    return dataclasses.replace(run, trajectory=trajectory), record
+
+
+def _record_match(run_dir, record: dict) -> None:
+    """Add ``motion_match`` (the measured statistics) to ``RUN_DIR/config.json``."""
+    import json
+    from pathlib import Path
+
+    from mpjax.io import atomic_write_json
+
+    path = Path(run_dir) / "config.json"
+    config = json.loads(path.read_text())
+    config["motion_match"] = record
+    atomic_write_json(path, config)
+
+
+def _eval_zero_shot(args: argparse.Namespace) -> int:
+    """``mpjax pi eval RUN_DIR --data DATA``: zero-shot error on a robot dataset."""
+    from pathlib import Path
+
+    from mpjax.io import atomic_write_json
+    from mpjax.pc.zero_shot import ZeroShotSettings, evaluate_dataset
+
+    settings = ZeroShotSettings(
+        steps=args.window_steps,
+        stride=args.stride,
+        max_windows=args.windows,
+        velocity_scale=args.velocity_scale,
+        n_place=args.place_cells,
+        seed=args.seed or 0,
+    )
+    settings.validate()
+    result = evaluate_dataset(args.run_dir, args.data, settings)
+    out = Path(args.run_dir) / f"zero_shot_{Path(args.data).resolve().name}.json"
+    atomic_write_json(out, result)
+    mean, zero = result["mean_cm"], result["zero_mean_cm"]
+    marks = sorted({1, min(9, len(mean)), min(20, len(mean)), len(mean)})
+    cells = ", ".join(f"step {t}: {mean[t - 1]:.1f} ({zero[t - 1]:.1f})" for t in marks)
+    print(
+        f"{result['scene'] or args.data}: zero-shot error cm (constant start) over "
+        f"{result['n_windows']} windows: {cells}  -> {out}"
+    )
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     import dataclasses
+
+    if args.data is not None:
+        return _eval_zero_shot(args)
 
     from mpjax.pi.evaluate import EvalSettings, evaluate_run
 
@@ -195,6 +264,13 @@ def register(subparsers) -> None:
         metavar="SECTION.KEY=VALUE",
         help="any config field, e.g. trajectory.border=0.05 or model.sigma1=0.05",
     )
+    train.add_argument(
+        "--match-motion",
+        nargs="+",
+        metavar="DATASET",
+        help="set trajectory dt, speed_scale, turn_mean and turn_std from the pooled "
+        "motion of these robot datasets (recorded in config.json as motion_match)",
+    )
     train.add_argument("--resume", action="store_true", help="continue RUN_DIR")
     train.add_argument(
         "--smoke",
@@ -219,6 +295,28 @@ def register(subparsers) -> None:
     ev.add_argument("--bins", type=int, help="ratemap bins per side (32)")
     ev.add_argument("--seed", type=int, help="test seed (12345)")
     ev.add_argument("--smoke", action="store_true", help="small evaluation")
+    ev.add_argument(
+        "--data",
+        metavar="DATASET",
+        help="instead: zero-shot error on a robot dataset's velocity windows, fed as "
+        "the PC constraint feeds them (writes RUN_DIR/zero_shot_<DATASET>.json)",
+    )
+    ev.add_argument(
+        "--window-steps", type=int, default=40, help="steps per window (--data; 40)"
+    )
+    ev.add_argument("--windows", type=int, help="at most this many windows (--data)")
+    ev.add_argument(
+        "--stride", type=int, help="frames between windows (--data; steps + 1)"
+    )
+    ev.add_argument(
+        "--velocity-scale",
+        type=float,
+        default=1.0,
+        help="robot metres -> PI units, as the constraint's (--data; 1)",
+    )
+    ev.add_argument(
+        "--place-cells", type=int, help="place cells the run must have (--data)"
+    )
     ev.set_defaults(func=_eval)
 
     try:
