@@ -1,0 +1,482 @@
+"""Grid cells: a published grid-emergence control, then the paper's PI one choice at a time.
+
+Every configuration is one `mpjax pi train` run (resumable) followed by `mpjax pi eval`
+(test error, ratemaps, hexagonal and square gridness). The report tabulates the
+gridness distribution and test error per configuration, draws gridness histograms and
+the most hexagonal ratemaps, and shows ground-truth vs predicted place-cell activity on
+a held-out trajectory (paper Fig. 3a-b) for the paper's brain-inspired PI.
+
+Configurations (one choice changed at a time from the paper's defaults):
+
+* ``control-rate``: the rate RNN of Sorscher et al. (NeurIPS 2019; settings from the
+  defaults of their public code, ganguli-lab/grid-pattern-formation: 2.2 m box,
+  dt 0.02 s, Rayleigh speed scale 0.13*2*pi m/s, turn std 11.52 rad/s, 4096 ReLU units
+  without bias, 512 place cells of sigma 0.12 m with surround variance ratio 2, the
+  difference of softmaxes shifted by its minimum and L1-normalised, CE loss, Adam
+  lr 1e-4, weight decay 1e-4 on W_rec, batch 200, 20 steps, PyTorch's default uniform
+  initialisation, i.e. std 1/sqrt(3 fan_in)). mpjax's differences: a 23 x 23 lattice
+  of 529 centres instead of 512 random ones, and the start code's latent is not
+  passed through the ReLU.
+* ``control-brain``: the same task and place code with the brain-inspired cell.
+* ``paper-brain`` / ``paper-rate``: Supp. Table 4 (3600 cells, 256 hidden, clip code).
+* ``brain-shift`` / ``rate-shift``: the code shifted by its minimum instead of clipped.
+* ``brain-shift-surround2``: shift, and sigma2 = sqrt(2) sigma1 (Sorscher's ratio).
+* ``brain-nowd``: no weight decay on W_rec.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+import os
+import platform
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = "import sys; from mpjax.cli import main; sys.exit(main(sys.argv[1:]))"
+TOP_UNITS = 64
+UNIFORM_STD = 1 / math.sqrt(3)  # PyTorch's default init: U(-1/sqrt(fan_in), ...)
+SORSCHER_TASK = {
+    "model": {
+        "n_place": 529,
+        "sigma1": 0.12,
+        "sigma2": 0.12 * math.sqrt(2),
+        "place_nonnegative": "shift",
+    },
+    "trajectory": {
+        "arena_size": 2.2,
+        "dt": 0.02,
+        "speed_scale": 0.13 * 2 * math.pi,
+        "turn_std": 11.52,
+        "n_steps": 20,
+    },
+}
+RATE = {"variant": "rate", "learning_rate": 1e-4, "weight_decay": 1e-4}
+BRAIN = {"variant": "brain", "learning_rate": 1e-3, "weight_decay": 1e-3}
+
+
+def _merge(*tables: dict) -> dict:
+    out: dict = {}
+    for table in tables:
+        for section, values in table.items():
+            out.setdefault(section, {}).update(values)
+    return out
+
+
+def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
+    """``name -> (what changes, config tables)``; sizes are set by :func:`sized`."""
+    torch_init = {  # PyTorch's default initialisation of Sorscher et al.'s RNN
+        "encoder_scale": UNIFORM_STD,
+        "recurrent_scale": UNIFORM_STD,
+        "decoder_scale": UNIFORM_STD,
+        "input_scale": UNIFORM_STD / math.sqrt(n_control_hidden),
+    }
+    control_model = {"n_hidden": n_control_hidden}
+    paper = {"model": {"n_hidden": 256, "n_place": 3600}}
+    return {
+        "control-rate": (
+            "Sorscher et al. rate RNN and task",
+            _merge(
+                SORSCHER_TASK, {"model": {**control_model, **torch_init}, "train": RATE}
+            ),
+        ),
+        "control-brain": (
+            "Sorscher task, brain-inspired cell (its own init)",
+            _merge(SORSCHER_TASK, {"model": control_model, "train": BRAIN}),
+        ),
+        "paper-brain": (
+            "paper defaults (Supp. Table 4)",
+            _merge(paper, {"train": BRAIN}),
+        ),
+        "paper-rate": ("paper defaults, rate cell", _merge(paper, {"train": RATE})),
+        "brain-shift": (
+            "place code shifted by its minimum, not clipped",
+            _merge(paper, {"train": BRAIN, "model": {"place_nonnegative": "shift"}}),
+        ),
+        "rate-shift": (
+            "rate cell, shifted code",
+            _merge(paper, {"train": RATE, "model": {"place_nonnegative": "shift"}}),
+        ),
+        "brain-shift-surround2": (
+            "shifted code, sigma2 = sqrt(2) sigma1",
+            _merge(
+                paper,
+                {
+                    "train": BRAIN,
+                    "model": {
+                        "place_nonnegative": "shift",
+                        "sigma2": 0.06 * math.sqrt(2),
+                    },
+                },
+            ),
+        ),
+        "brain-nowd": (
+            "no weight decay on W_rec",
+            _merge(paper, {"train": {**BRAIN, "weight_decay": 0.0}}),
+        ),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Size:
+    label: str
+    steps: int
+    control_steps: int
+    control_hidden: int
+    batch: int
+    shrink: bool  # smoke/CPU: fewer hidden units and place cells in the paper configs
+    eval_args: tuple[str, ...]
+
+
+SIZES = {
+    "full": Size("full", 50_000, 100_000, 4096, 200, False, ()),
+    "cpu": Size("CPU reduced size", 4000, 4000, 512, 100, True, ()),
+    "smoke": Size("smoke", 60, 60, 32, 16, True, ("--smoke",)),
+}
+
+
+def sized(tables: dict, size: Size, control: bool) -> dict:
+    tables = json.loads(json.dumps(tables))
+    train = tables.setdefault("train", {})
+    train.update(
+        steps=size.control_steps if control else size.steps,
+        batch_size=size.batch,
+        chunk_steps=min(500, size.steps),
+        checkpoint_every=1,
+    )
+    if size.shrink and not control:
+        tables["model"].update(n_hidden=min(128, tables["model"]["n_hidden"]))
+        tables["model"].update(n_place=900)
+    if size.label == "smoke":
+        tables["model"].update(n_place=144)
+        tables["model"].update(n_hidden=min(32, tables["model"]["n_hidden"]))
+    return tables
+
+
+def _toml(tables: dict) -> str:
+    lines = []
+    for section, values in tables.items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            text = json.dumps(value) if isinstance(value, str) else repr(value)
+            lines.append(f"{key} = {text}")
+    return "\n".join(lines) + "\n"
+
+
+def _mpjax(argv: list[str], seconds: float | None = None) -> int:
+    """Run ``mpjax ARGV`` in a child process; SIGINT it after ``seconds`` (the PI
+    trainer then keeps its last chunk's checkpoint)."""
+    print("+ mpjax " + shlex.join(argv), flush=True)
+    child = subprocess.Popen([sys.executable, "-c", CLI, *argv])
+    try:
+        return child.wait(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        child.send_signal(signal.SIGINT)
+        return child.wait()
+
+
+def run_configuration(
+    work: Path, name: str, tables: dict, eval_args, seconds: float | None
+) -> dict | None:
+    """Train (or resume) for at most ``seconds``, then evaluate the last checkpoint;
+    ``eval.json`` or None."""
+    run_dir = work / name
+    config = work / f"{name}.toml"
+    steps = tables["train"]["steps"]
+    eval_path = run_dir / "eval.json"
+    if eval_path.exists():
+        result = json.loads(eval_path.read_text())
+        if result["step"] >= steps:
+            return result
+    work.mkdir(parents=True, exist_ok=True)
+    config.write_text(_toml(tables))
+    argv = ["pi", "train", "--config", str(config), "--out", str(run_dir)]
+    if (run_dir / "checkpoint.npz").exists():
+        argv.append("--resume")
+    _mpjax(argv + ["--no-progress"], seconds)
+    if not (run_dir / "checkpoint.npz").exists():
+        return None
+    if _mpjax(["pi", "eval", str(run_dir), *eval_args]) != 0:
+        return None
+    result = json.loads(eval_path.read_text())
+    result["target_steps"] = steps
+    _keep_top_ratemaps(run_dir, result, TOP_UNITS)
+    return result
+
+
+def _keep_top_ratemaps(run_dir: Path, result: dict, k: int) -> None:
+    """``ratemaps_top.npz``: the ``k`` most hexagonal units' maps (small enough to keep
+    when the full ``ratemaps.npz`` of thousands of units is not)."""
+    import numpy as np
+
+    maps = np.load(run_dir / "ratemaps.npz")["ratemaps"]
+    hexa = np.nan_to_num(np.asarray(result["gridness_hexagonal"]), nan=-9.0)
+    order = np.argsort(-hexa)[:k]
+    np.savez(run_dir / "ratemaps_top.tmp.npz", ratemaps=maps[order], units=order)
+    os.replace(run_dir / "ratemaps_top.tmp.npz", run_dir / "ratemaps_top.npz")
+
+
+def place_code_figure(run_dir: Path, path: Path, seed: int = 7) -> None:
+    """Fig. 3a-b: true vs predicted place-cell activity along a held-out trajectory."""
+    import jax
+    import jax.numpy as jnp
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from mpjax.motion.place_cells import encode
+    from mpjax.motion.trajectory import sample_trajectories
+    from mpjax.pi import model
+    from mpjax.pi.train import load_run_full
+
+    cfg, hparams, state, run = load_run_full(run_dir)
+    traj_cfg = run.trajectory
+    traj = sample_trajectories(jax.random.key(seed), traj_cfg, 1)
+    centres = jnp.asarray(hparams.centres)
+    pc_cfg = cfg.place_cell_config(traj_cfg.arena_size)
+    truth = encode(traj.position[0], centres, pc_cfg)  # [T+1, n_p]
+    out = model.apply(state.params, hparams, cfg, traj.velocity[0], truth[0])
+    predicted = jax.nn.softmax(out.logits, axis=-1)  # [T, n_p]
+    side = int(round(math.sqrt(cfg.n_place)))
+    steps = np.linspace(0, traj_cfg.n_steps - 1, 5).astype(int)
+    fig, axes = plt.subplots(2, len(steps), figsize=(2.2 * len(steps), 4.6))
+    for col, t in enumerate(steps):
+        for row, (name, code) in enumerate(
+            (("ground truth", truth[t + 1]), ("PI prediction", predicted[t]))
+        ):
+            ax = axes[row, col]
+            ax.imshow(
+                np.asarray(code).reshape(side, side), origin="lower", cmap="viridis"
+            )
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col == 0:
+                ax.set_ylabel(name)
+            if row == 0:
+                ax.set_title(f"step {t + 1}")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _top_ratemaps(run_dir: Path, result: dict, k: int):
+    import numpy as np
+
+    top = np.load(run_dir / "ratemaps_top.npz")
+    hexa = np.nan_to_num(np.asarray(result["gridness_hexagonal"]), nan=-9.0)
+    units = top["units"][:k]
+    return top["ratemaps"][:k], hexa[units]
+
+
+def figures(work: Path, report: Path, results: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = list(results)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    bins = np.linspace(-1.0, 1.5, 26)
+    for name in names:
+        for ax, key in zip(
+            axes, ("gridness_hexagonal", "gridness_square"), strict=True
+        ):
+            values = np.asarray(results[name][key], float)
+            ax.hist(
+                values[np.isfinite(values)],
+                bins=bins,
+                histtype="step",
+                density=True,
+                label=name,
+            )
+    axes[0].set_title("hexagonal gridness")
+    axes[1].set_title("square gridness")
+    for ax in axes:
+        ax.axvline(0.3, color="k", lw=0.6, ls=":")
+        ax.set_xlabel("score")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, report / "gridness_histograms.png")
+    k = 8
+    fig, axes = plt.subplots(
+        len(names), k, figsize=(1.4 * k, 1.5 * len(names)), squeeze=False
+    )
+    for row, name in enumerate(names):
+        maps, scores = _top_ratemaps(work / name, results[name], k)
+        for col in range(k):
+            ax = axes[row, col]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col < len(maps):
+                ax.imshow(maps[col], origin="lower", cmap="jet")
+                ax.set_title(f"{scores[col]:.2f}", fontsize=7)
+        axes[row, 0].set_ylabel(name, fontsize=7)
+    fig.suptitle("most hexagonal units (hexagonal gridness above each map)", fontsize=9)
+    fig.tight_layout()
+    _save(fig, report / "ratemaps.png")
+    made = ["gridness_histograms.png", "ratemaps.png"]
+    if "paper-brain" in results:
+        place_code_figure(work / "paper-brain", report / "place_codes.png")
+        made.append("place_codes.png")
+    return made
+
+
+def _device() -> str:
+    import jax
+
+    device = jax.devices()[0]
+    return f"{device.platform}: {getattr(device, 'device_kind', '')}".strip()
+
+
+def write_report(report: Path, size: Size, configs, results, command: str) -> Path:
+    rows = [
+        "| configuration | change from the paper | steps | test error (cm) | "
+        "hexagonal gridness mean | units > 0.3 hex | square mean | units > 0.3 square |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, result in results.items():
+        rows.append(
+            f"| {name} | {configs[name][0]} | {result['step']} | "
+            f"{result['error_cm']:.2f} | {result['gridness_hexagonal_mean']:.3f} | "
+            f"{100 * result['frac_hexagonal_gt_0_3']:.1f} % | "
+            f"{result['gridness_square_mean']:.3f} | "
+            f"{100 * result['frac_square_gt_0_3']:.1f} % |"
+        )
+    missing = [name for name in configs if name not in results]
+    text = "\n".join(
+        [
+            f"# Grid cells: control and ablations ({size.label})",
+            "",
+            f"- command: `{command}`",
+            f"- device: {_device()}",
+            f"- date: {datetime.date.today().isoformat()}",
+            f"- host: {platform.node() or 'unknown'}",
+            "",
+            "Each row is one training run (one seed) evaluated by `mpjax pi eval` "
+            "(2000 test trajectories; ratemaps of the latent g over 20000 trajectories, "
+            "32 x 32 bins; hexagonal and square gridness of the autocorrelogram).",
+            "",
+            *rows,
+            "",
+            ("Not run at this size: " + ", ".join(missing)) if missing else "",
+            "",
+            "![gridness](gridness_histograms.png)",
+            "",
+            "![ratemaps](ratemaps.png)",
+            "",
+            "![place codes](place_codes.png)" if "paper-brain" in results else "",
+            "",
+        ]
+    )
+    path = report / "report.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--smoke", action="store_true", help="tiny sizes (~1 min on CPU)"
+    )
+    parser.add_argument("--cpu", action="store_true", help="CPU reduced size")
+    parser.add_argument("--work", help="run directories (default runs/grids/SIZE)")
+    parser.add_argument("--report", help="report directory")
+    parser.add_argument("--only", help="comma-separated configuration names")
+    parser.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="seconds for the whole run (training stops, keeping its "
+        "last checkpoint, so that the evaluations fit)",
+    )
+    parser.add_argument(
+        "--eval-reserve",
+        type=float,
+        default=60.0,
+        help="seconds of --time-budget kept for one evaluation",
+    )
+    parser.add_argument(
+        "--train-seconds",
+        type=float,
+        default=None,
+        help="at most this long training per configuration per run",
+    )
+    parser.add_argument(
+        "--unroll",
+        type=int,
+        default=0,
+        help="scan unroll of recurrence and trajectories (GPU: 20)",
+    )
+    args = parser.parse_args(argv)
+    size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
+    configs = configurations(size.control_hidden)
+    names = list(configs)
+    if args.only:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        bad = [n for n in names if n not in configs]
+        if bad:
+            print(
+                f"error: unknown configuration {bad[0]!r} (known: {', '.join(configs)})",
+                file=sys.stderr,
+            )
+            return 2
+    key = size.label.split()[0].lower()
+    work = Path(args.work or ROOT / "runs" / "grids" / key)
+    default_report = ROOT / "runs" / "grids" / f"{key}_report"
+    report = Path(args.report or default_report)
+    report.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    results = {}
+    for name in names:
+        seconds = None
+        if args.time_budget is not None:
+            seconds = args.time_budget - args.eval_reserve - (time.monotonic() - start)
+            if seconds <= 0:
+                print(f"time budget spent: {name} not started", flush=True)
+                break
+        if args.train_seconds is not None:
+            seconds = min(seconds or math.inf, args.train_seconds)
+        tables = sized(configs[name][1], size, name.startswith("control"))
+        if args.unroll:
+            tables["model"]["unroll"] = args.unroll
+            tables["trajectory"]["unroll"] = args.unroll
+        result = run_configuration(work, name, tables, size.eval_args, seconds)
+        if result is not None:
+            results[name] = result
+    for name in configs:  # results of earlier runs count too
+        path = work / name / "eval.json"
+        if name not in results and path.exists():
+            results[name] = json.loads(path.read_text())
+    if not results:
+        print("error: no configuration finished", file=sys.stderr)
+        return 1
+    results = {n: results[n] for n in configs if n in results}
+    figures(work, report, results)
+    command = "python experiments/grids.py " + shlex.join(
+        sys.argv[1:] if argv is None else argv
+    )
+    path = write_report(report, size, configs, results, command.strip())
+    print(f"report -> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
