@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpjax.errors import UserError, require
+from mpjax.io import atomic_write_json
 from mpjax.motion import match
 from mpjax.motion.place_cells import place_cell_centres
 from mpjax.motion.trajectory import TrajectoryConfig
@@ -113,7 +114,7 @@ def constraint_windows(velocity, time, position, heading, cfg: ConstraintConfig)
     target = jax.vmap(true_displacements, in_axes=(0, 0, None))(
         position, heading, scale
     )
-    return displacement, target + origin
+    return displacement, target + origin[None, None, :]
 
 
 def read_run_record(run_dir) -> dict:
@@ -382,3 +383,11 @@ def matched_trajectory(
         },
     }
     return matched, record
+
+
+def record_motion_match(run_dir, record: dict) -> None:
+    """Add ``motion_match`` (:func:`matched_trajectory`'s record) to the PI run's
+    ``config.json``."""
+    config = read_run_record(run_dir)
+    config["motion_match"] = record
+    atomic_write_json(Path(run_dir) / "config.json", config)

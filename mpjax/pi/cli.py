@@ -98,7 +98,9 @@ def _train(args: argparse.Namespace) -> int:
         run, args.out, resume=args.resume, progress=not args.no_progress
     )
     if matched is not None:
-        _record_match(args.out, matched)
+        from mpjax.pc.zero_shot import record_motion_match
+
+        record_motion_match(args.out, matched)
     if rows:
         last = rows[-1]
         print(
@@ -125,19 +127,6 @@ def _match_motion(run, data_dirs):
         f"{trajectory.speed_scale:.4f}, turn_std {trajectory.turn_std:.3f}"
     )
     return dataclasses.replace(run, trajectory=trajectory), record
-
-
-def _record_match(run_dir, record: dict) -> None:
-    """Add ``motion_match`` (the measured statistics) to ``RUN_DIR/config.json``."""
-    import json
-    from pathlib import Path
-
-    from mpjax.io import atomic_write_json
-
-    path = Path(run_dir) / "config.json"
-    config = json.loads(path.read_text())
-    config["motion_match"] = record
-    atomic_write_json(path, config)
 
 
 def _eval_zero_shot(args: argparse.Namespace) -> int:
