@@ -1,0 +1,52 @@
+"""experiments/grids.py: the smoke run writes a report from real runs; bad names exit 2."""
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _grids():
+    spec = importlib.util.spec_from_file_location("grids", ROOT / "experiments/grids.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["grids"] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_control_uses_the_published_task():
+    grids = _grids()
+    tables = grids.configurations(4096)["control-rate"][1]
+    model, traj = tables["model"], tables["trajectory"]
+    assert math.isclose(model["sigma2"] ** 2 / model["sigma1"] ** 2, 2.0)
+    assert model["place_nonnegative"] == "shift"
+    assert traj["arena_size"] == 2.2 and traj["dt"] == 0.02
+    assert tables["train"]["variant"] == "rate"
+    # the brain control keeps the brain cell's own initialisation
+    assert "recurrent_scale" not in grids.configurations(4096)["control-brain"][1]["model"]
+
+
+def test_unknown_configuration_exits_2(tmp_path, capsys):
+    assert _grids().main(["--smoke", "--only", "nope", "--work", str(tmp_path)]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_smoke_report(tmp_path):
+    work, report = tmp_path / "work", tmp_path / "report"
+    grids = _grids()
+    argv = ["--smoke", "--only", "paper-brain", "--work", str(work), "--report", str(report)]
+    assert grids.main(argv) == 0
+    result = json.loads((work / "paper-brain" / "eval.json").read_text())
+    assert result["step"] == 60
+    assert len(result["gridness_hexagonal"]) == 32  # one score per hidden unit
+    text = (report / "report.md").read_text()
+    assert "| paper-brain |" in text
+    for name in ("gridness_histograms.png", "ratemaps.png", "place_codes.png"):
+        assert (report / name).stat().st_size > 0
+    # a second run trains nothing more and gives the same numbers
+    assert grids.main(argv) == 0
+    assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
