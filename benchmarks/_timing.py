@@ -21,6 +21,13 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def compile_timed(jitted, *args):
+    """``(compiled, seconds)``: ``jitted.lower(*args).compile()`` and its wall time."""
+    start = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    return compiled, time.perf_counter() - start
+
+
 def compiled_memory_mib(compiled) -> float | None:
     """Temp + argument bytes (MiB) of a compiled JAX program, from XLA's memory
     analysis; ``None`` where the backend reports none."""
@@ -29,3 +36,13 @@ def compiled_memory_mib(compiled) -> float | None:
         return (stats.temp_size_in_bytes + stats.argument_size_in_bytes) / 2**20
     except Exception:  # noqa: BLE001 - not every backend reports it
         return None
+
+
+def device_line() -> str:
+    """``"NVIDIA H100 80GB HBM3 (gpu), jax 0.11.2, 2026-12-19"``: the first device,
+    the JAX version and today's UTC date."""
+    import jax
+
+    device = jax.devices()[0]
+    date = time.strftime("%Y-%m-%d", time.gmtime())
+    return f"{device.device_kind} ({device.platform}), jax {jax.__version__}, {date}"

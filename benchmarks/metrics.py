@@ -1,13 +1,8 @@
 """Benchmark: T(k), C(k), H(k), LCMC(k) for all k = 5..100 (step 5) vs sklearn.
 
-Full size (the lead runs it on GPU)::
-
     python benchmarks/metrics.py                # n = 10,000, 256-d latents
     python benchmarks/metrics.py --n 20000      # memory check at n = 20,000
-
-CPU smoke run (about a minute)::
-
-    python benchmarks/metrics.py --smoke
+    python benchmarks/metrics.py --smoke        # seconds on CPU
 
 Prints a markdown table: device, compile time apart from steady state (median of
 repeats after ``block_until_ready``; wall and process CPU seconds, the latter telling
@@ -25,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _timing import device_line
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
@@ -82,7 +78,9 @@ def temp_memory_bytes(n, dim, ks, method, block_size):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="benchmarks/metrics.py", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--dim", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=3)
@@ -95,20 +93,24 @@ def main(argv=None) -> int:
         help="how many of the k values sklearn is timed on (each: T and C)",
     )
     parser.add_argument("--no-sklearn", action="store_true")
-    parser.add_argument("--smoke", action="store_true", help="n = 1500, 1 repeat")
+    parser.add_argument("--smoke", action="store_true", help="n = 500, 1 repeat")
     args = parser.parse_args(argv)
     if args.smoke:
-        args.n, args.repeats = 1500, 1
-
-    import jax
+        args.n, args.dim, args.repeats = 500, 32, 1
+    if args.n < 101:
+        parser.error(f"--n must be > 100 (k goes to 100), got {args.n}")
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
 
     from mpjax.metrics.neighborhood import resolve_method
 
     ks = tuple(range(5, 101, 5))
     X, Z = make_data(args.n, args.dim)
-    device = jax.devices()[0]
-    print(f"device: {device.platform} ({device.device_kind}), jax {jax.__version__}")
-    print(f"n = {args.n}, latent dim = {args.dim}, float32, k = 5..100 step 5 (20)\n")
+    print(
+        f"Neighbourhood metrics on {device_line()}: n = {args.n}, latent dim = "
+        f"{args.dim}, float32, k = 5..100 step 5 (20){' (smoke)' if args.smoke else ''}"
+        "\n"
+    )
 
     rows, ours = [], {}
     for method in args.methods.split(","):

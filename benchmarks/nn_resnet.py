@@ -7,16 +7,11 @@ reconstruction MSE, backward and an SGD update. The baseline is the PyTorch refe
 of the same architecture (``mpjax.nn.torch_reference``) loaded with the same weights,
 in the same run on the same device.
 
-Full size (the lead runs it on GPU)::
-
     python benchmarks/nn_resnet.py                       # 160 frames, 64 x 64, float32
     python benchmarks/nn_resnet.py --num-stages 4        # full ResNet-18 trunk
     python benchmarks/nn_resnet.py --dtype bfloat16      # bf16 activations (both sides)
     python benchmarks/nn_resnet.py --torch-compile       # + torch.compile baseline row
-
-CPU smoke run (about a minute)::
-
-    python benchmarks/nn_resnet.py --smoke
+    python benchmarks/nn_resnet.py --smoke               # seconds on CPU
 
 Prints a markdown table: device, dtype, batch, compile time apart from steady state
 (median of ``--repeats`` after ``block_until_ready`` / ``torch.cuda.synchronize``),
@@ -29,14 +24,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
-from _timing import compiled_memory_mib, median_time
+from _timing import compiled_memory_mib, device_line, median_time
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="benchmarks/nn_resnet.py", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run")
     parser.add_argument("--batch", type=int, default=160, help="frames per step")
     parser.add_argument("--size", type=int, default=64, help="image side (pixels)")
@@ -56,11 +57,11 @@ def parse_args(argv=None):
     )
     args = parser.parse_args(argv)
     if args.smoke:
-        args.batch, args.size, args.repeats = 8, 32, 3
-    from mpjax.errors import require
-
-    require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
-    require(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
+        args.batch, args.size, args.repeats = 4, 16, 2
+    if args.batch < 2:
+        parser.error(f"--batch must be >= 2 (BatchNorm), got {args.batch}")
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
     return args
 
 
@@ -190,10 +191,8 @@ def bench_torch(
     }
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     args = parse_args(argv)
-    import jax
-
     from mpjax.nn import resnet
 
     cfg = dataclasses.replace(resnet.ResNetConfig(), num_stages=args.num_stages)
@@ -225,11 +224,10 @@ def main(argv=None):
                 )
                 rows.append((name, result))
     print(
-        f"\nResNet enc+dec train step: {args.batch} frames of "
-        f"{args.size}x{args.size}x3,"
-        f" num_stages={cfg.num_stages}, widths={cfg.widths[: cfg.num_stages]}, "
-        f"dtype={args.dtype}, jax {jax.__version__} on {jax.default_backend()}, "
-        f"median of {args.repeats}\n"
+        f"\nResNet enc+dec train step on {device_line()}: {args.batch} frames of "
+        f"{args.size}x{args.size}x3, num_stages={cfg.num_stages}, "
+        f"widths={cfg.widths[: cfg.num_stages]}, dtype={args.dtype}, median of "
+        f"{args.repeats}{' (smoke)' if args.smoke else ''}\n"
     )
     print(
         "| implementation | device | compile (s) | step (ms) | frames/s | memory (MiB) "
@@ -248,7 +246,8 @@ def main(argv=None):
     # Same weights, same batch: the first-step losses must agree (same architecture).
     losses = ", ".join(f"{name}: {r['first_loss']:.6f}" for name, r in rows)
     print(f"\nfirst-step loss (same weights and batch) - {losses}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

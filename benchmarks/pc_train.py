@@ -11,20 +11,15 @@ weights, plus the same map attention and position head written below) doing the 
 work, in the same run on the same device. Data: random frames/velocities, fixed across
 steps (host->device transfer excluded on both sides).
 
-Full size (the lead runs it on GPU)::
-
     python benchmarks/pc_train.py                    # batch 16 x 10 frames of 64 x 64
     python benchmarks/pc_train.py --dtype bfloat16   # bf16 activations (both sides)
+    python benchmarks/pc_train.py --profile DIR      # + a jax.profiler trace
+    python benchmarks/pc_train.py --smoke            # seconds on CPU
 
-CPU smoke run (about a minute)::
-
-    python benchmarks/pc_train.py --smoke
-
-On CPU the ``--chunk`` row (a ``lax.scan`` of steps) is several times SLOWER per step
-than the single step: XLA:CPU runs convolutions inside a loop body on a slow path
-(jax-ml/jax#12868, open; a 4-conv forward+backward measured here 328 ms/step alone vs
-14.4 s/step inside a 2-step scan, jax 0.10.2). The row is meant for GPUs, where it
-removes the per-step dispatch; ``mpjax pc train`` runs single steps.
+The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
+removes the per-step dispatch; on CPU it is several times slower per step than the
+single step (XLA:CPU runs convolutions inside a loop body on a slow path,
+jax-ml/jax#12868), so ``--smoke`` leaves it out unless ``--chunk`` is given.
 
 Prints a markdown table: device, dtype, batch, compile time apart from the steady state
 (median of ``--repeats`` steps after ``block_until_ready`` / ``cuda.synchronize``),
@@ -41,13 +36,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _timing import compiled_memory_mib, median_time
+from _timing import compiled_memory_mib, device_line, median_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="benchmarks/pc_train.py", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--smoke", action="store_true", help="tiny CPU run")
     p.add_argument("--batch", type=int, default=16, help="windows per step")
     p.add_argument("--seq", type=int, default=10, help="frames per window")
@@ -57,30 +54,27 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-torch", action="store_true", help="skip the baseline")
     p.add_argument(
-        "--profile",
-        type=int,
-        default=0,
-        help="also trace this many JAX steps and print the kernel breakdown",
+        "--profile", metavar="DIR", help="also write a jax.profiler trace of 3 steps"
     )
     p.add_argument(
         "--chunk",
         type=int,
-        default=10,
-        help="also time a lax.scan of this many steps per call (0: off)",
+        default=None,
+        help="also time a lax.scan of this many steps per call (default 10; 0: off)",
     )
     args = p.parse_args(argv)
     if args.smoke:
-        args.batch, args.seq, args.size, args.n_place, args.repeats = 4, 5, 32, 400, 3
-        args.chunk = min(args.chunk, 2)
-    from mpjax.errors import require
-
-    require(args.batch >= 2, f"--batch must be >= 2 (BatchNorm), got {args.batch}")
-    require(args.seq >= 2, f"--seq must be >= 2, got {args.seq}")
-    require(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
-    require(
-        math.isqrt(args.n_place) ** 2 == args.n_place,
-        f"--n-place must be a perfect square, got {args.n_place}",
-    )
+        args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
+    if args.chunk is None:
+        args.chunk = 0 if args.smoke else 10
+    if args.batch < 2:
+        p.error(f"--batch must be >= 2 (BatchNorm), got {args.batch}")
+    if args.seq < 2:
+        p.error(f"--seq must be >= 2, got {args.seq}")
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if math.isqrt(args.n_place) ** 2 != args.n_place:
+        p.error(f"--n-place must be a perfect square, got {args.n_place}")
     return args
 
 
@@ -153,16 +147,9 @@ def bench_jax(args, batch):
     run()
     steady = median_time(run, args.repeats)
     if args.profile:
-        from _profile import profile_steps
-
-        def traced():
-            carry["state"], metrics = compiled(
-                carry["state"], device_batch, source, hparams
-            )
-            return metrics
-
-        summary, _ = profile_steps(traced, args.profile, 1, top=30)
-        print(f"JAX step profile ({args.profile} steps):\n{summary}", flush=True)
+        with jax.profiler.trace(args.profile):
+            for _ in range(3):
+                run()
     chunk = {"compile_s": float("nan"), "step_s": float("nan")}
     if args.chunk > 1:
         chunk_fn = train.make_train_chunk(setup)
@@ -357,8 +344,6 @@ def bench_torch(args, batch, weights, cfg):
 
 def main(argv=None):
     args = parse_args(argv)
-    import jax
-
     batch = make_batch(args)
     jax_res = bench_jax(args, batch)
     torch_res = None
@@ -371,8 +356,8 @@ def main(argv=None):
             torch_res = bench_torch(args, batch, jax_res["weights"], jax_res["cfg"])
     frames = args.batch * args.seq
     print(
-        f"\nPC train step: batch {args.batch} x {args.seq} frames of {args.size}x"
-        f"{args.size}, {args.n_place} place cells, {args.dtype}"
+        f"\nPC train step on {device_line()}: batch {args.batch} x {args.seq} frames "
+        f"of {args.size}x{args.size}, {args.n_place} place cells, {args.dtype}"
         f"{' (smoke)' if args.smoke else ''}\n"
     )
     print(
@@ -396,11 +381,13 @@ def main(argv=None):
     if torch_res is not None:
         row("PyTorch reference", torch_res, None)
     print(
-        f"\nJAX {jax.__version__}; compile = lower+compile (JAX), first-step excess "
-        "(PyTorch eager); steady state = median of "
-        f"{args.repeats} steps."
+        "\ncompile = lower + compile (JAX), first-step excess (PyTorch eager); "
+        f"steady state = median of {args.repeats} steps."
     )
+    if args.profile:
+        print(f"jax.profiler trace of 3 JAX steps: {args.profile}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

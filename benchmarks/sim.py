@@ -2,10 +2,10 @@
 physics and MuJoCo's OpenGL renderer as baselines measured in the same run.
 
     python benchmarks/sim.py                 # full: batch 1..4096 (GPU)
-    python benchmarks/sim.py --smoke         # CPU: batch 1 and 16; MJX compiles
-                                             # dominate (~9 min on 2 shared cores;
-                                             # quickest: --batches 16 --fast-compile)
     python benchmarks/sim.py --scene eden    # one of the paper scenes instead
+    python benchmarks/sim.py --smoke         # CPU check: batch 1, the camera row
+    python benchmarks/sim.py --smoke --rows physics,camera,walk   # every row (minutes:
+                                             # MJX compiles dominate on a CPU)
 
 Rows (all after ``block_until_ready``; compile = first call minus a steady call;
 steady = median of ``--repeats`` timed calls):
@@ -27,6 +27,8 @@ import statistics
 import sys
 import time
 from pathlib import Path
+
+from _timing import device_line
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -113,9 +115,13 @@ def _measure(rows, name, batch, fn, args, repeats, steps=None, frames=None):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="benchmarks/sim.py", description=__doc__.splitlines()[0]
+    )
     parser.add_argument(
-        "--smoke", action="store_true", help="CPU-sized run (batch 1, 16)"
+        "--smoke",
+        action="store_true",
+        help="CPU-sized run (batch 1, 5 control periods, camera row, --fast-compile)",
     )
     parser.add_argument("--batches", type=str, default=None, help="e.g. 1,64,1024")
     parser.add_argument(
@@ -134,8 +140,9 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--rows",
         type=str,
-        default="physics,camera,walk",
-        help="which MJX rows (each is one compile per batch size)",
+        default=None,
+        help="which MJX rows, of physics,camera,walk (each is one compile per batch "
+        "size; default all, --smoke: camera)",
     )
     parser.add_argument(
         "--fast-compile",
@@ -150,14 +157,16 @@ def main(argv=None) -> int:
         batches = (
             [int(b) for b in args.batches.split(",")]
             if args.batches
-            else ([1, 16] if args.smoke else [1, 16, 64, 256, 1024, 4096])
+            else ([1] if args.smoke else [1, 16, 64, 256, 1024, 4096])
         )
         require(all(b >= 1 for b in batches), f"--batches must be >= 1, got {batches}")
-        chunk = args.chunk or (10 if args.smoke else 50)
-        repeats = args.repeats or (3 if args.smoke else 5)
+        chunk = args.chunk or (5 if args.smoke else 50)
+        repeats = args.repeats or (2 if args.smoke else 5)
         require(
             chunk >= args.render_every >= 1, "--chunk must be >= --render-every >= 1"
         )
+        args.rows = args.rows or ("camera" if args.smoke else "physics,camera,walk")
+        args.fast_compile = args.fast_compile or args.smoke
         wanted = set(args.rows.split(","))
         require(
             wanted <= {"physics", "camera", "walk"},
@@ -176,7 +185,7 @@ def main(argv=None) -> int:
     import mujoco
     import numpy as np
 
-    from mpjax.sim import camera, render_gl, world
+    from mpjax.sim import camera, gait, render_gl, world
     from mpjax.sim import quadruped as qd
 
     robot_cfg = qd.QuadrupedConfig()
@@ -200,10 +209,9 @@ def main(argv=None) -> int:
     mj_model, mjx_model = world.load_world(
         world.compose_world(scene_xml, robot_cfg, assets_xml=assets)
     )
-    device = jax.devices()[0]
     print(
-        f"device: {device.platform} {device.device_kind}; jax {jax.__version__}; "
-        f"mujoco {mujoco.__version__}; scene {args.scene or 'bench'} "
+        f"Simulation on {device_line()}; mujoco {mujoco.__version__}; "
+        f"scene {args.scene or 'bench'} "
         f"({mj_model.ngeom} geoms); camera {cam_cfg.width}x{cam_cfg.height}; "
         f"control {1 / robot_cfg.control_dt:.0f} Hz x {robot_cfg.substeps} substeps; "
         f"float32"
@@ -257,7 +265,7 @@ def main(argv=None) -> int:
         else:
             keys = jax.random.split(jax.random.key(batch), batch)
             data = jax.block_until_ready(init_b(keys, jnp.asarray(spawns)))
-        state = jax.vmap(lambda _: qd.controller_init(robot_cfg))(jnp.arange(batch))
+        state = jax.vmap(lambda _: gait.controller_init(robot_cfg))(jnp.arange(batch))
         command = jnp.tile(jnp.asarray([[0.5, 0.3]], jnp.float32), (batch, 1))
         frames = batch * (chunk // args.render_every)
         data2 = data
