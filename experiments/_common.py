@@ -1,11 +1,20 @@
-"""Shared plumbing of the PI experiment scripts (fig3, fig4, figS1, figS2, pi_study).
+"""The experiment harness: one command line, one set of sizes per family and one
+report writer for every figure script, PI (fig3, fig4, figS1, figS2, pi_study) and PC
+(fig2, fig5, fig6, tableS1_S2, with the stages of :mod:`experiments._pc`).
 
-Each experiment is a list of sweep configurations plus a report function. The sweep runs
-as ONE compiled program (:mod:`mpjax.pi.sweep`), chunked, checkpointed and resumable:
-re-running a script with the same ``--out`` continues where it stopped (``--steps``
-may grow). Reports go to ``experiments/reports/<name>/report.md`` with PNG figures;
-``--smoke`` reports go to ``experiments/reports/<name>/smoke/`` and say so in their
-first line.
+Common flags: ``--smoke`` (tiny sizes: a pipeline check), ``--out DIR`` (work
+directory: the sweep or the datasets and runs; default ``runs/<name>``, with
+``--smoke`` ``runs/<name>-smoke``), ``--report DIR``. Every stage is resumable:
+re-running a script with the same ``--out`` continues where it stopped.
+
+Reports: ``--report DIR`` when given; else a smoke run's report goes to
+``runs/<name>-smoke/report/`` (never over the committed reports) and a full or reduced
+run's to ``experiments/reports/<name>/``. Every report opens with the command that made
+it, the device, the date and its size (full, reduced or smoke).
+
+PI scripts describe a list of sweep configurations and a report function; the sweep
+runs as one compiled program (:mod:`mpjax.pi.sweep`), chunked, checkpointed and
+resumable (``--steps`` may grow).
 """
 
 from __future__ import annotations
@@ -15,14 +24,18 @@ import dataclasses
 import datetime
 import math
 import platform
+import shlex
 import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from mpjax.errors import require
+
 REPO = Path(__file__).resolve().parent.parent
 REPORTS = REPO / "experiments" / "reports"
+RUNS = REPO / "runs"
 PAPER_STEPS = 500_000
 VARIANT_LABELS = {
     "rate": "rate-based",
@@ -31,20 +44,51 @@ VARIANT_LABELS = {
     "spike-am": "spike + AM",
     "brain": "brain-inspired",
 }
+SMOKE_NOTE = (
+    "> **Smoke run: tiny sizes, a pipeline check; the numbers are not results.**"
+)
 
 
-def parser(name: str, description: str) -> argparse.ArgumentParser:
-    """Common command line: --smoke, --steps, --seeds, --out, --chunk-steps, "
-    "--report."""
-    from mpjax.pi.choices import add_kernel_arguments  # jax-free
+class _Parser(argparse.ArgumentParser):
+    """Records the command it parsed (``args.command``); a bad flag is one line
+    ``<name>: error: <message>`` and exit status 2."""
 
-    p = argparse.ArgumentParser(prog=f"experiments/{name}.py", description=description)
-    p.add_argument("--smoke", action="store_true", help="tiny CPU run (~1-2 min)")
+    def __init__(self, name: str, **kwargs):
+        super().__init__(prog=f"experiments/{name}.py", **kwargs)
+        self.script = name
+
+    def parse_args(self, args=None, namespace=None):
+        argv = list(sys.argv[1:] if args is None else args)
+        parsed = super().parse_args(argv, namespace)
+        parsed.command = shlex.join(["python", self.prog, *argv])
+        return parsed
+
+    def error(self, message):
+        self.exit(2, f"{self.script}: error: {message}\n")
+
+
+def parser(name: str, description: str, family: str = "pi") -> argparse.ArgumentParser:
+    """The command line of an experiment script: the common flags and the sizes of
+    its ``family`` (``"pi"``: sweep steps, seeds, chunks; ``"pc"``: datasets, epochs,
+    PI pretraining)."""
+    require(family in ("pi", "pc"), f"unknown experiment family {family!r}")
+    p = _Parser(name, description=description)
+    p.add_argument("--smoke", action="store_true", help="tiny CPU run (minutes)")
+    p.add_argument(
+        "--out", default=None, help="work directory (default runs/<name>[-smoke])"
+    )
+    p.add_argument("--report", default=None, help="report directory")
+    if family == "pi":
+        _pi_arguments(p)
+    else:
+        _pc_arguments(p)
+    return p
+
+
+def _pi_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None, help="training steps (500k)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per configuration")
     p.add_argument("--chunk-steps", type=int, default=None, help="steps per chunk")
-    p.add_argument("--out", default=None, help="sweep directory (default runs/<name>)")
-    p.add_argument("--report", default=None, help="report directory")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
         "--config-group",
@@ -58,7 +102,6 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--decoder-dtype", default="float32", choices=("float32", "bfloat16")
     )
-    add_kernel_arguments(p)
     p.add_argument(
         "--time-budget",
         type=float,
@@ -70,15 +113,100 @@ def parser(name: str, description: str) -> argparse.ArgumentParser:
         "--max-chunks",
         type=int,
         default=None,
-        help="stop after this many chunks (resumable; report marks the run partial)",
+        help="stop after this many chunks (resumable; the report says so)",
     )
-    return p
+
+
+def _pc_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--epochs", type=int, default=None, help="PC epochs (paper 200/50)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on PC steps")
+    p.add_argument("--robots", type=int, default=None, help="dataset robots (64)")
+    p.add_argument("--frames", type=int, default=None, help="frames per robot (2000)")
+    p.add_argument("--pi-steps", type=int, default=None, help="PI steps (500000)")
+    p.add_argument("--pi-brain", default=None, help="existing brain-PI run directory")
+    p.add_argument("--pi-rate", default=None, help="existing rate-PI run directory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+
+
+def work_dir(name: str, args) -> Path:
+    """``--out``, else ``runs/<name>`` (``runs/<name>-smoke`` with ``--smoke``)."""
+    if args.out:
+        return Path(args.out)
+    return RUNS / (name + ("-smoke" if args.smoke else ""))
+
+
+def report_dir(name: str, args) -> Path:
+    """``--report``, else ``runs/<name>-smoke/report`` for a smoke run and
+    ``experiments/reports/<name>`` otherwise."""
+    if args.report:
+        return Path(args.report)
+    if args.smoke:
+        return RUNS / f"{name}-smoke" / "report"
+    return REPORTS / name
+
+
+def provenance(name: str, args, size: str, details: list[tuple[str, str]]) -> dict:
+    """The ``meta`` of a report: command, device, date, ``size`` (``"full"``,
+    ``"reduced"`` or ``"smoke"``) and the family's ``details`` rows."""
+    import jax
+
+    command = getattr(args, "command", None) or shlex.join(
+        ["python", f"experiments/{name}.py", *sys.argv[1:]]
+    )
+    return {
+        "name": name,
+        "command": command,
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "device": f"{jax.devices()[0].device_kind} x{len(jax.devices())} "
+        f"({jax.default_backend()})",
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "size": size,
+        "smoke": size == "smoke",
+        "details": list(details),
+    }
+
+
+def header(title: str, meta: dict) -> str:
+    """Report header: a smoke-run note, the title and a table of what was run
+    (command, device, date, size and the family's details)."""
+    size, details, note = meta["size"], list(meta.get("details", ())), None
+    if "steps_planned" in meta:  # a PI sweep
+        size, rows, note = _pi_details(meta)
+        details = rows + details
+    lines = [SMOKE_NOTE, ""] if size == "smoke" else []
+    lines += [
+        f"# {title}",
+        "",
+        "| | |",
+        "| --- | --- |",
+        f"| command | `{meta['command']}` |",
+        f"| device | {meta['device']} |",
+        f"| date | {meta['date']} |",
+        f"| size | {size} |",
+    ]
+    lines += [f"| {k} | {v} |" for k, v in details]
+    lines += [f"| jax / python | {meta['jax']} / {meta['python']} |", ""]
+    if note:
+        lines += [note, ""]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(directory: Path, text: str) -> Path:
+    """``directory/report.md`` (atomically)."""
+    from mpjax.io import atomic_write_text
+
+    return atomic_write_text(Path(directory) / "report.md", text)
+
+
+# --------------------------------------------------------------------------------------
+# PI sweeps
+# --------------------------------------------------------------------------------------
 
 
 def sizes(smoke: bool, steps: int | None, seeds: int | None, chunk: int | None):
-    """``(steps, seeds, chunk_steps, settings overrides)`` for full or smoke runs."""
-    from mpjax.errors import require
-
+    """``(steps, seeds, chunk_steps, settings overrides)`` of a PI sweep."""
     for flag, value in (
         ("--steps", steps),
         ("--seeds", seeds),
@@ -110,6 +238,111 @@ def smoke_size(config: dict) -> dict:
     c["n_hidden"] = SMOKE_HIDDEN.get(c["n_hidden"], c["n_hidden"])
     c["n_place"] = SMOKE_PLACE.get(c["n_place"], c["n_place"])
     return c
+
+
+def _speed_settings(args) -> dict:
+    """``--unroll`` / ``--decoder-dtype`` as sweep settings (only if not the
+    default)."""
+    out, model = {}, {}
+    if getattr(args, "unroll", 1) != 1:
+        model["unroll"] = args.unroll
+        out["trajectory"] = {"unroll": args.unroll}
+    if getattr(args, "decoder_dtype", "float32") != "float32":
+        model["decoder_dtype"] = args.decoder_dtype
+    if model:
+        out["model"] = model
+    return out
+
+
+def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list, dict]:
+    """Run (or resume) the sweep of an experiment; returns (SweepResult, results, meta).
+
+    The sweep directory is :func:`work_dir`; an existing sweep there is resumed.
+    """
+    from mpjax.pi import sweep
+    from mpjax.pi.sweep_spec import build_spec
+
+    steps, seeds, chunk, settings = sizes(
+        args.smoke, args.steps, args.seeds, args.chunk_steps
+    )
+    configs = [smoke_size(c) for c in configs] if args.smoke else configs
+    expanded = []
+    for c in configs:
+        for seed in range(seeds):
+            expanded.append({**c, "seed": seed})
+    seen, unique = set(), []
+    for c in expanded:
+        key = repr(sorted(c.items()))
+        if key not in seen:
+            seen.add(key)
+            unique.append(c)
+    eval_steps = sorted({s for s in eval_steps if s <= steps and s % chunk == 0})
+    spec = build_spec(
+        {
+            "settings": {
+                "steps": steps,
+                "chunk_steps": chunk,
+                "eval_steps": eval_steps,
+                # full: every 50 chunks (the stacked state of ~100 configs at
+                # 256/3600 is ~2 GB; writing it often would cost GPU time)
+                "checkpoint_every": 1 if args.smoke else 50,
+                **_speed_settings(args),
+                **settings,
+            },
+            "configs": unique,
+        }
+    )
+    out = work_dir(name, args)
+    resume = (out / "sweep.json").exists()
+    result = sweep.run_sweep(
+        spec,
+        out,
+        resume=resume,
+        n_devices=args.devices,
+        stop_after_chunks=args.max_chunks,
+        time_budget_s=args.time_budget,
+        config_group=args.config_group,
+        evaluate_on_stop=not getattr(args, "train_only", False),
+    )
+    meta = pi_meta(name, args, result.steps, steps, seeds, len(unique))
+    meta.update(sweep_dir=str(out), resumed=resume)
+    return result, split_results(result), meta
+
+
+def pi_meta(
+    name: str, args, steps_run: int, steps_planned: int, seeds: int, n_configs
+) -> dict:
+    """Report ``meta`` of a PI sweep: :func:`provenance` plus ``steps_run``,
+    ``steps_planned``, ``seeds`` and ``n_configs`` (an int or a description), which
+    :func:`header` reads when it writes the report."""
+    meta = provenance(name, args, "smoke" if args.smoke else "full", [])
+    meta.update(
+        steps_run=steps_run,
+        steps_planned=steps_planned,
+        seeds=seeds,
+        n_configs=n_configs,
+    )
+    return meta
+
+
+def _pi_details(meta: dict) -> tuple[str, list[tuple[str, str]], str | None]:
+    """``(size, detail rows, note)`` of a PI sweep's ``meta``."""
+    run, planned, n = meta["steps_run"], meta["steps_planned"], meta["n_configs"]
+    size = meta["size"]
+    if size != "smoke" and (run < PAPER_STEPS or meta["seeds"] < 3):
+        size = "reduced"
+    rows = [
+        ("steps run", f"{run:,} of {planned:,} planned (paper: {PAPER_STEPS:,})"),
+        ("seeds per configuration", str(meta["seeds"])),
+        ("configurations", f"{n} (one compiled sweep)" if isinstance(n, int) else n),
+    ]
+    note = None
+    if size != "smoke" and run < planned:
+        note = (
+            f"Stopped at {run:,} of {planned:,} planned steps; the same command "
+            "continues the sweep."
+        )
+    return size, rows, note
 
 
 class ConfigResult(NamedTuple):
@@ -161,8 +394,8 @@ def split_results(result) -> list[ConfigResult]:
 
 
 def select(results: list[ConfigResult], **values) -> list[ConfigResult]:
-    """Configurations whose axis values match ``values`` (None matches a missing "
-    "key)."""
+    """Configurations whose axis values match ``values`` (None matches a missing
+    key)."""
     return [r for r in results if all(r.config.get(k) == v for k, v in values.items())]
 
 
@@ -200,171 +433,14 @@ def reduction(ours: float, baseline: float) -> float:
     return 100.0 * (1.0 - ours / baseline)
 
 
-def _speed_settings(args) -> dict:
-    """``--unroll``/``--decoder-dtype``/``--recurrence``/``--loss-kernel``/
-    ``--loss-fence``/``--time-major``/``--loss-reduction`` as sweep settings (only if
-    not the default)."""
-    out = {}
-    model = {}
-    if getattr(args, "unroll", 1) != 1:
-        model["unroll"] = args.unroll
-        out["trajectory"] = {"unroll": args.unroll}
-    if getattr(args, "decoder_dtype", "float32") != "float32":
-        model["decoder_dtype"] = args.decoder_dtype
-    if getattr(args, "recurrence", "auto") != "auto":
-        model["recurrence"] = args.recurrence
-    if not getattr(args, "loss_fence", True):
-        model["loss_fence"] = False
-    if getattr(args, "time_major", False):
-        model["time_major"] = True
-    if getattr(args, "loss_reduction", "auto") != "auto":
-        model["loss_reduction"] = args.loss_reduction
-    if getattr(args, "loss_kernel", "xla") != "xla":
-        model["loss_kernel"] = args.loss_kernel
-    if model:
-        out["model"] = model
-    return out
-
-
-def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list, dict]:
-    """Run (or resume) the sweep of an experiment; returns (SweepResult, results, meta).
-
-    The sweep directory is ``--out`` (default ``runs/<name>`` or ``runs/<name>-smoke``);
-    an existing sweep there is resumed.
-    """
-    from mpjax.pi import sweep
-    from mpjax.pi.sweep_spec import build_spec
-
-    steps, seeds, chunk, settings = sizes(
-        args.smoke, args.steps, args.seeds, args.chunk_steps
-    )
-    configs = [smoke_size(c) for c in configs] if args.smoke else configs
-    expanded = []
-    for c in configs:
-        for seed in range(seeds):
-            expanded.append({**c, "seed": seed})
-    seen, unique = set(), []
-    for c in expanded:
-        key = repr(sorted(c.items()))
-        if key not in seen:
-            seen.add(key)
-            unique.append(c)
-    eval_steps = sorted({s for s in eval_steps if s <= steps and s % chunk == 0})
-    spec = build_spec(
-        {
-            "settings": {
-                "steps": steps,
-                "chunk_steps": chunk,
-                "eval_steps": eval_steps,
-                # full: every 50 chunks (the stacked state of ~100 configs at
-                # 256/3600 is ~2 GB; writing it often would cost GPU time)
-                "checkpoint_every": 1 if args.smoke else 50,
-                **_speed_settings(args),
-                **settings,
-            },
-            "configs": unique,
-        }
-    )
-    out = (
-        Path(args.out)
-        if args.out
-        else REPO / "runs" / (name + ("-smoke" if args.smoke else ""))
-    )
-    resume = (out / "sweep.json").exists()
-    started = datetime.datetime.now(datetime.UTC)
-    result = sweep.run_sweep(
-        spec,
-        out,
-        resume=resume,
-        n_devices=args.devices,
-        stop_after_chunks=args.max_chunks,
-        time_budget_s=args.time_budget,
-        config_group=args.config_group,
-        evaluate_on_stop=not getattr(args, "train_only", False),
-    )
-    import jax
-
-    meta = {
-        "name": name,
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
-        if sys.argv
-        else name,
-        "date": started.strftime("%Y-%m-%d %H:%M UTC"),
-        "device": f"{jax.devices()[0].device_kind} x{len(jax.devices())} "
-        f"({jax.default_backend()})",
-        "jax": jax.__version__,
-        "python": platform.python_version(),
-        "steps_run": result.steps,
-        "steps_planned": steps,
-        "seeds": seeds,
-        "n_configs": len(unique),
-        "smoke": bool(args.smoke),
-        "sweep_dir": str(out),
-        "resumed": resume,
-    }
-    return result, split_results(result), meta
-
-
-def report_dir(name: str, args) -> Path:
-    if args.report:
-        return Path(args.report)
-    return REPORTS / name / ("smoke" if args.smoke else "")
-
-
-def header(title: str, meta: dict) -> str:
-    """Report header with the provenance the brief asks for (device, command, date, "
-    "steps)."""
-    lines = []
-    if meta["smoke"]:
-        lines.append(
-            "> **SMOKE RUN (CPU, tiny sizes, few steps) — a pipeline check, NOT a "
-            "result.** "
-            "Sizes are scaled down (hidden 256/128 -> 16/8, place cells 400..3600 -> "
-            "9..36)."
-        )
-        lines.append("")
-    n_configs = meta["n_configs"]
-    if isinstance(n_configs, int):
-        n_configs = f"{n_configs} (one compiled sweep)"
-    partial = (
-        meta["steps_run"] < meta["steps_planned"] or meta["steps_planned"] < PAPER_STEPS
-    )
-    lines += [
-        f"# {title}",
-        "",
-        "| | |",
-        "| --- | --- |",
-        f"| device | {meta['device']} |",
-        f"| command | `{meta['command']}` |",
-        f"| date | {meta['date']} |",
-        f"| steps actually run | {meta['steps_run']:,} of {meta['steps_planned']:,} "
-        "planned "
-        f"(paper: {PAPER_STEPS:,}) |",
-        f"| resumed an earlier sweep | {'yes' if meta.get('resumed') else 'no'} |",
-        f"| seeds per configuration | {meta['seeds']} |",
-        f"| configurations | {n_configs} |",
-        f"| jax / python | {meta['jax']} / {meta['python']} |",
-        "",
-    ]
-    if partial and not meta["smoke"]:
-        lines += [
-            f"**Partial run:** {meta['steps_run']:,} of the paper's {PAPER_STEPS:,} "
-            "steps. "
-            "Re-run the same command to continue (the sweep resumes).",
-            "",
-        ]
-    return "\n".join(lines)
-
-
-def write_report(directory: Path, text: str) -> Path:
-    from mpjax.io import atomic_write_text
-
-    return atomic_write_text(directory / "report.md", text)
+# --------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------
 
 
 def save_figure(fig, path: Path) -> str:
-    """Save a matplotlib figure atomically as PNG; returns the file name for "
-    "markdown."""
+    """Save a matplotlib figure atomically as PNG; returns the file name for
+    markdown."""
     import io as _io
 
     from mpjax.io import atomic_write_bytes
@@ -469,7 +545,7 @@ def reconstruct(r: ConfigResult, n_trajectories: int = 1):
 
 
 def main(name: str, doc: str, configs, report, argv=None, eval_steps=None) -> int:
-    """The command line of an experiment script: parse, run (or resume) its sweep,
+    """The command line of a PI experiment script: parse, run (or resume) its sweep,
     write its report and print the report's text above the figures.
 
     Args:

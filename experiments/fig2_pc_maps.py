@@ -20,7 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mpjax.pc import experiment as X  # noqa: E402
+from experiments import _common as C  # noqa: E402
+from experiments import _pc as P  # noqa: E402
+from mpjax.pc import summary as S  # noqa: E402
 
 NAME = "fig2_pc_maps"
 SCENES = ("aliased", "dynamic_indoor", "forest_cave_river")
@@ -28,7 +30,7 @@ PAPER_POSITION = {"aliased": -14.1, "dynamic_indoor": -5.1, "forest_cave_river":
 
 
 def main(argv=None):
-    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
     p.add_argument(
         "--scenes",
         default=None,
@@ -37,14 +39,14 @@ def main(argv=None):
     args = p.parse_args(argv)
     default = "aliased" if args.smoke else ",".join(SCENES)
     scenes = tuple(s for s in (args.scenes or default).split(",") if s)
-    sz = X.sizes(args)
-    work, report = X.dirs(NAME, args)
+    sz = P.sizes(args)
+    work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
-    pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
+    pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
     panels, body = [], []
     for scene in scenes:
-        data = X.ensure_dataset(scene, work, sz, args.seed, progress)
-        base = X.run_pc(
+        data = P.ensure_dataset(scene, work, sz, args.seed, progress)
+        base = P.run_pc(
             data,
             work / scene / "pc",
             sz=sz,
@@ -52,7 +54,7 @@ def main(argv=None):
             seed=args.seed,
             progress=progress,
         )
-        brain = X.run_pc(
+        brain = P.run_pc(
             data,
             work / scene / "pc_brain",
             constraint="brain-pi",
@@ -62,12 +64,12 @@ def main(argv=None):
             seed=args.seed,
             progress=progress,
         )
-        rows = [(X.LABELS["none"], base), (X.LABELS["brain-pi"], brain)]
+        rows = [(S.LABELS["none"], base), (S.LABELS["brain-pi"], brain)]
         panels.append((scene, rows))
         paper = PAPER_POSITION.get(scene)
         body += [
             f"## {scene}\n",
-            X.results_table(rows, base),
+            S.results_table(rows, base),
             "",
             f"Paper (position error change with the constraint): {paper:+.1f}%."
             if paper is not None
@@ -75,8 +77,8 @@ def main(argv=None):
             "",
         ]
     report.mkdir(parents=True, exist_ok=True)
-    X.curves_figure(report / "neighborhood.png", panels)
-    X.bar_figure(
+    S.curves_figure(report / "neighborhood.png", panels)
+    S.bar_figure(
         report / "errors.png",
         [(f"{scene}\n{label}", s) for scene, rows in panels for label, s in rows],
         [
@@ -86,18 +88,17 @@ def main(argv=None):
     )
     intro = (
         f"PC vs PC + brain-inspired PI (KL, lambda 0.2) in {len(scenes)} scene(s); "
-        f"{sz.robots} robots x {sz.steps} frames at {sz.resolution} px per scene, "
+        f"{sz.robots} robots x {sz.frames} frames at {sz.resolution} px per scene, "
         f"{sz.epochs} epochs{f' (max {sz.max_steps} steps)' if sz.max_steps else ''}"
         f", PI pretrained {sz.pi_steps} steps. Metrics on held-out robots.\n\n"
-        "![H(k), LCMC(k)](neighborhood.png)\n\n![errors](errors.png)\n"
+        "![H(k), LCMC(k)](neighborhood.png)\n\n![errors](errors.png)\n\n"
     )
-    path = X.write_report(
-        report,
-        "Figure 2: cognitive maps with and without the "
-        "brain-inspired self-motion constraint",
-        intro + "\n".join(body),
-        args.smoke,
+    title = (
+        "Figure 2: cognitive maps with and without the brain-inspired self-motion "
+        "constraint"
     )
+    meta = P.meta(NAME, args, sz)
+    path = C.write_report(report, C.header(title, meta) + intro + "\n".join(body))
     print(f"report: {path}")
 
 

@@ -17,34 +17,36 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mpjax.pc import experiment as X  # noqa: E402
+from experiments import _common as C  # noqa: E402
+from experiments import _pc as P  # noqa: E402
+from mpjax.pc import summary as S  # noqa: E402
 
 NAME = "fig5_constraints"
 SOURCES = ("none", "velocity", "rate-pi", "brain-pi", "oracle")
 
 
 def main(argv=None):
-    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
     p.add_argument("--scene", default="aliased")
     p.add_argument("--sources", default=",".join(SOURCES))
     args = p.parse_args(argv)
     sources = tuple(s for s in args.sources.split(",") if s)
-    sz = X.sizes(args)
-    work, report = X.dirs(NAME, args)
+    sz = P.sizes(args)
+    work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
-    data = X.ensure_dataset(args.scene, work, sz, args.seed, progress)
+    data = P.ensure_dataset(args.scene, work, sz, args.seed, progress)
     pis = {}
     if "rate-pi" in sources:
-        pis["rate-pi"] = X.ensure_pi(
+        pis["rate-pi"] = P.ensure_pi(
             "rate", work, sz, args.smoke, progress, args.pi_rate
         )
     if "brain-pi" in sources:
-        pis["brain-pi"] = X.ensure_pi(
+        pis["brain-pi"] = P.ensure_pi(
             "brain", work, sz, args.smoke, progress, args.pi_brain
         )
     rows = []
     for source in sources:
-        summary = X.run_pc(
+        summary = P.run_pc(
             data,
             work / source,
             constraint=source,
@@ -54,10 +56,10 @@ def main(argv=None):
             seed=args.seed,
             progress=progress,
         )
-        rows.append((X.LABELS[source], summary))
+        rows.append((S.LABELS[source], summary))
     report.mkdir(parents=True, exist_ok=True)
-    X.curves_figure(report / "neighborhood.png", [(args.scene, rows)])
-    X.bar_figure(
+    S.curves_figure(report / "neighborhood.png", [(args.scene, rows)])
+    S.bar_figure(
         report / "metrics.png",
         rows,
         [
@@ -69,14 +71,16 @@ def main(argv=None):
     )
     baseline = rows[0][1] if sources[0] == "none" else None
     body = (
-        f"Scene {args.scene}: {sz.robots} robots x {sz.steps} frames at "
+        f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "
         f"{sz.resolution} px; {sz.epochs} epochs per model; PIs pretrained "
         f"{sz.pi_steps} steps. Changes relative to plain PC.\n\n"
-        + X.results_table(rows, baseline)
+        + S.results_table(rows, baseline)
         + "\n\n![H(k), LCMC(k)](neighborhood.png)\n\n![metrics](metrics.png)\n"
     )
-    path = X.write_report(
-        report, "Figure 5: self-motion sources as structural priors", body, args.smoke
+    meta = P.meta(NAME, args, sz)
+    path = C.write_report(
+        report,
+        C.header("Figure 5: self-motion sources as structural priors", meta) + body,
     )
     print(f"report: {path}")
 

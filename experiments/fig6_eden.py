@@ -32,7 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from mpjax.pc import experiment as X  # noqa: E402
+from experiments import _common as C  # noqa: E402
+from experiments import _pc as P  # noqa: E402
+from mpjax.pc import summary as S  # noqa: E402
 
 NAME = "fig6_eden"
 LANDMARKS = ("bridge", "pond", "gravel", "vegetation")
@@ -131,7 +133,7 @@ def online_table(records: dict) -> str:
             else f"{s['failures_second_closest']} ({s['second_closest_share']:.0%})"
         )
         lines.append(
-            f"| {X.LABELS[source]} | {s['successes']}/{s['trials']} "
+            f"| {S.LABELS[source]} | {s['successes']}/{s['trials']} "
             f"({s['success_rate']:.0%}) | {ok}/{of} ({ok / of:.0%}) | "
             f"{s['identification_accuracy']:.0%} | {s['navigation_rate']:.0%} | "
             f"{s['failures']} | {share} |"
@@ -188,7 +190,7 @@ def rollout_figure(path: Path, scene, records: dict, n_show: int = 6) -> None:
             )
         wins = int(np.sum(r.success))
         ax.set(
-            title=f"{X.LABELS[source]}: {wins}/{len(r.success)} successful",
+            title=f"{S.LABELS[source]}: {wins}/{len(r.success)} successful",
             xlabel="x (m)",
             ylabel="y (m)",
         )
@@ -199,7 +201,7 @@ def rollout_figure(path: Path, scene, records: dict, n_show: int = 6) -> None:
 
 
 def main(argv=None):
-    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
     p.add_argument(
         "--radius",
         type=float,
@@ -240,18 +242,18 @@ def main(argv=None):
     require(args.nav_frames >= 1, f"--nav-frames must be >= 1, got {args.nav_frames}")
     from mpjax.sim import scenes
 
-    sz = X.sizes(args, real=True)
-    work, report = X.dirs(NAME, args)
+    sz = P.sizes(args, real=True)
+    work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
-    data = X.ensure_dataset("eden", work, sz, args.seed, progress)
-    pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
+    data = P.ensure_dataset("eden", work, sz, args.seed, progress)
+    pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
     scene = scenes.build_scene("eden")
     marks = np.asarray([scene.landmarks[n] for n in LANDMARKS], np.float64)
     rows, ident, runs = [], [], {}
     for source in ("none", "brain-pi"):
         run = work / ("pc" if source == "none" else "pc_brain")
         runs[source] = run
-        summary = X.run_pc(
+        summary = P.run_pc(
             data,
             run,
             constraint=source,
@@ -263,13 +265,13 @@ def main(argv=None):
             progress=progress,
             save_latents=True,
         )
-        rows.append((X.LABELS[source], summary))
-        ident.append((X.LABELS[source], landmark_scores(run, marks, args.radius)))
+        rows.append((S.LABELS[source], summary))
+        ident.append((S.LABELS[source], landmark_scores(run, marks, args.radius)))
     records, ocfg, fps = online_trials(args, data, runs, work, progress)
     first = next(iter(records.values()))
     nav_frames = first.path.shape[1] - first.query_frames
     report.mkdir(parents=True, exist_ok=True)
-    X.curves_figure(report / "neighborhood.png", [("eden", rows)])
+    S.curves_figure(report / "neighborhood.png", [("eden", rows)])
     rollout_figure(report / "online_rollouts.png", scene, records)
     lines = [
         "| model | success rate | queries | confusion (rows: true) |",
@@ -281,11 +283,11 @@ def main(argv=None):
             f"{r['confusion']} |"
         )
     body = (
-        f"Scene eden: {sz.robots} robots x {sz.steps} frames at {sz.resolution} px; "
+        f"Scene eden: {sz.robots} robots x {sz.frames} frames at {sz.resolution} px; "
         f"real-world recipe, {sz.epochs} epochs; brain PI pretrained {sz.pi_steps} "
         f"steps. Landmarks {', '.join(LANDMARKS)}, radius {args.radius} m.\n\n"
         "## Offline metrics (Fig. 6b-c)\n\n"
-        + X.results_table(rows, rows[0][1])
+        + S.results_table(rows, rows[0][1])
         + "\n\n![H(k), LCMC(k)](neighborhood.png)\n"
         + "\n\n## Landmark identification, offline (held-out frames)\n\n"
         + "\n".join(lines)
@@ -306,12 +308,9 @@ def main(argv=None):
         "query walk, thin: navigation; green: success, red: failure; o start, "
         "x end):\n\n![online rollouts](online_rollouts.png)\n"
     )
-    path = X.write_report(
-        report,
-        "Figure 6: EDEN offline evaluation and online landmark navigation",
-        body,
-        args.smoke,
-    )
+    title = "Figure 6: EDEN offline evaluation and online landmark navigation"
+    meta = P.meta(NAME, args, sz, real=True)
+    path = C.write_report(report, C.header(title, meta) + body)
     print(f"report: {path}")
 
 

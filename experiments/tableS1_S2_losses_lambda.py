@@ -5,9 +5,9 @@ aliased scene, against plain PC.
 
 Paper (Tables S1-S2): next-image error PC 0.0661 vs 0.0373 / 0.0373 / 0.0385 (MSE /
 MSE+grid / KL) and 0.0376 / 0.0385 / 0.0385 (lambda 0.1 / 0.2 / 0.3); absolute-position
-error PC 0.0497 vs 0.0512 / 0.0429 / 0.0427 and 0.0453 / 0.0427 / 0.0480. The paper
-averages next-image errors over the final 10 epochs and position errors over the final
-20; we evaluate the final checkpoint (documented difference).
+error PC 0.0497 vs 0.0512 / 0.0429 / 0.0427 and 0.0453 / 0.0427 / 0.0480. Next-image
+errors are averaged over the final 10 epochs and position errors over the final 20, as
+in the paper (scaled down for shorter runs, :mod:`mpjax.pc.fit`).
 
     python experiments/tableS1_S2_losses_lambda.py            # full (GPU)
     python experiments/tableS1_S2_losses_lambda.py --smoke    # CPU pipeline check
@@ -20,7 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mpjax.pc import experiment as X  # noqa: E402
+from experiments import _common as C  # noqa: E402
+from experiments import _pc as P  # noqa: E402
+from mpjax.pc import summary as S  # noqa: E402
 
 NAME = "tableS1_S2_losses_lambda"
 PAPER_S1 = {
@@ -34,17 +36,17 @@ GEO_LABELS = {"mse": "place, MSE", "mse-grid": "place and grid, MSE", "kl": "pla
 
 
 def main(argv=None):
-    p = X.parser(NAME, __doc__.split("\n\n")[0])
+    p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
     p.add_argument("--scene", default="aliased")
     args = p.parse_args(argv)
-    sz = X.sizes(args)
-    work, report = X.dirs(NAME, args)
+    sz = P.sizes(args)
+    work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
-    data = X.ensure_dataset(args.scene, work, sz, args.seed, progress)
-    pi = X.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
+    data = P.ensure_dataset(args.scene, work, sz, args.seed, progress)
+    pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
 
     def run(name, **kw):
-        return X.run_pc(
+        return P.run_pc(
             data,
             work / name,
             sz=sz,
@@ -101,7 +103,7 @@ def main(argv=None):
         return "\n".join(lines)
 
     report.mkdir(parents=True, exist_ok=True)
-    X.curves_figure(
+    S.curves_figure(
         report / "figS3_S4.png",
         [
             ("loss formulation (Fig. S3)", [(r[0], r[1]) for r in s1]),
@@ -109,9 +111,10 @@ def main(argv=None):
         ],
     )
     body = (
-        f"Scene {args.scene}: {sz.robots} robots x {sz.steps} frames at "
+        f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "
         f"{sz.resolution} px; {sz.epochs} epochs per model; brain PI pretrained "
-        f"{sz.pi_steps} steps. Final-checkpoint metrics on held-out robots; paper "
+        f"{sz.pi_steps} steps. Metrics on held-out robots, averaged over the final "
+        "epochs (the final checkpoint for runs under 20 epochs); paper "
         "values in parentheses (their position errors are in Minecraft-world units "
         "and not directly comparable in scale).\n\n"
         "## Table S1: geometric-loss formulation (lambda 0.2)\n\n"
@@ -120,12 +123,9 @@ def main(argv=None):
         + table(s2)
         + "\n\n![H(k), LCMC(k)](figS3_S4.png)\n"
     )
-    path = X.write_report(
-        report,
-        "Supplementary Tables 1-2: loss formulations and constraint strength",
-        body,
-        args.smoke,
-    )
+    title = "Supplementary Tables 1-2: loss formulations and constraint strength"
+    meta = P.meta(NAME, args, sz)
+    path = C.write_report(report, C.header(title, meta) + body)
     print(f"report: {path}")
 
 

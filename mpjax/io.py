@@ -14,6 +14,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mpjax.errors import UserError
@@ -75,8 +77,6 @@ def load_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def _path_name(path) -> str:
-    import jax
-
     parts = []
     for entry in path:
         if isinstance(entry, jax.tree_util.DictKey):
@@ -92,8 +92,6 @@ def _path_name(path) -> str:
 
 def flatten_tree(tree: Any) -> dict[str, np.ndarray]:
     """Pytree -> ``{"a/b/c": array}`` by tree path (typed PRNG keys -> key data)."""
-    import jax
-
     flat = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(
@@ -106,9 +104,6 @@ def flatten_tree(tree: Any) -> dict[str, np.ndarray]:
 
 def unflatten_tree(flat: dict[str, np.ndarray], template: Any, source: str = "") -> Any:
     """Inverse of :func:`flatten_tree` against ``template``; errors name the leaf."""
-    import jax
-    import jax.numpy as jnp
-
     leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     leaves = []
     for path, like in leaves_with_path:

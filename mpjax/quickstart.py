@@ -26,7 +26,6 @@ Re-running continues from the checkpoints already there.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -38,22 +37,8 @@ SIZES = {
 VARIANTS = ("brain", "rate")
 # the map stage: dataset robots x frames at a resolution; PC epochs capped at max_steps
 MAP_SIZES = {
-    "full": dict(
-        robots=4,
-        steps=120,
-        resolution=16,
-        pi_steps=0,
-        epochs=4,
-        max_steps=80,
-    ),
-    "smoke": dict(
-        robots=3,
-        steps=40,
-        resolution=16,
-        pi_steps=0,
-        epochs=2,
-        max_steps=12,
-    ),
+    "full": dict(robots=4, frames=120, resolution=16, epochs=4, max_steps=80),
+    "smoke": dict(robots=3, frames=40, resolution=16, epochs=2, max_steps=12),
 }
 
 
@@ -165,20 +150,39 @@ def map_stage(out: Path, smoke: bool = False, progress: bool = True) -> dict:
 
     Uses stage 1's brain PI (``out/pi/brain``) as the frozen self-motion prior and the
     tiny PC model of ``mpjax pc train --smoke``. Returns ``{"none": eval, "brain-pi":
-    eval}`` (each the run's ``eval.json``).
+    eval, "table": markdown}`` (each eval the run's reported ``eval.json``).
     """
-    from mpjax.pc import experiment as X
+    from mpjax.pc import fit, summary
+    from mpjax.sim import generate
+    from mpjax.sim.dataset import read_meta
 
-    sz = X.Sizes(**MAP_SIZES["smoke" if smoke else "full"])
+    size = MAP_SIZES["smoke" if smoke else "full"]
     root = out / "map"
-    data = X.ensure_dataset("aliased", root, sz, seed=0, progress=progress)
-    common = dict(sz=sz, smoke=True, seed=0, progress=progress)
-    base = X.run_pc(data, root / "pc", **common)
-    pi = out / "pi" / "brain"
-    brain = X.run_pc(data, root / "pc_brain", constraint="brain-pi", pi=pi, **common)
-    rows = [(X.LABELS["none"], base), (X.LABELS["brain-pi"], brain)]
-    X.curves_figure(out / "map_comparison.png", [("aliased (tiny)", rows)])
-    return {"none": base, "brain-pi": brain, "table": X.results_table(rows, base)}
+    data = root / "data_aliased"
+    if not ((data / "meta.json").is_file() and read_meta(data).get("complete")):
+        config = generate.GenerateConfig(
+            scene="aliased",
+            robots=size["robots"],
+            steps=size["frames"],
+            resolution=size["resolution"],
+            chunk=min(100, max(10, size["frames"] // 2)),
+        )
+        generate.generate(config, data, progress=progress)
+    results = {}
+    for constraint, name in (("none", "pc"), ("brain-pi", "pc_brain")):
+        cfg = fit.train_config(
+            data,
+            smoke=True,
+            constraint=constraint,
+            pi=out / "pi" / "brain" if constraint == "brain-pi" else None,
+            epochs=size["epochs"],
+            max_steps=size["max_steps"],
+        )
+        ecfg = fit.eval_config(cfg, smoke=True)
+        results[constraint] = fit.fit(cfg, data, root / name, ecfg, progress=progress)
+    rows = [(summary.LABELS[k], v) for k, v in results.items()]
+    summary.curves_figure(out / "map_comparison.png", [("aliased (tiny)", rows)])
+    return {**results, "table": summary.results_table(rows, results["none"])}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -224,4 +228,4 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-__all__ = ["register", "pi_stage", "format_table", "dataclasses"]
+__all__ = ["register", "pi_stage", "map_stage", "format_table"]

@@ -1,6 +1,7 @@
 """An experiment script's --smoke run end to end: sweep, evaluation, report, figures;
-bad sizes rejected with one line."""
+bad sizes rejected with one line; smoke reports never land in experiments/reports."""
 
+import argparse
 import importlib
 import subprocess
 import sys
@@ -9,6 +10,45 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def _harness():
+    sys.path.insert(0, str(ROOT))
+    try:
+        return importlib.import_module("experiments._common")
+    finally:
+        sys.path.remove(str(ROOT))
+
+
+def test_smoke_reports_go_under_runs():
+    C = _harness()
+    smoke = argparse.Namespace(smoke=True, report=None, out=None)
+    full = argparse.Namespace(smoke=False, report=None, out=None)
+    assert (
+        C.report_dir("fig2_pc_maps", smoke) == C.RUNS / "fig2_pc_maps-smoke" / "report"
+    )
+    assert C.work_dir("fig2_pc_maps", smoke) == C.RUNS / "fig2_pc_maps-smoke"
+    assert C.report_dir("fig2_pc_maps", full) == C.REPORTS / "fig2_pc_maps"
+    given = argparse.Namespace(smoke=True, report="/tmp/r", out="/tmp/w")
+    assert C.report_dir("x", given) == Path("/tmp/r")
+    assert C.work_dir("x", given) == Path("/tmp/w")
+
+
+def test_one_parser_records_the_command_and_rejects_bad_flags(capsys):
+    C = _harness()
+    p = C.parser("fig5_constraints", "PC sources", "pc")
+    args = p.parse_args(["--smoke", "--frames", "20"])
+    assert args.command == "python experiments/fig5_constraints.py --smoke --frames 20"
+    with pytest.raises(SystemExit) as exit_info:
+        p.parse_args(["--no-such-flag"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fig5_constraints: error: ") and "\n" not in err
+    meta = C.provenance("fig5_constraints", args, "smoke", [("seed", "0")])
+    head = C.header("Figure 5", meta)
+    assert head.startswith(C.SMOKE_NOTE)
+    for field in ("command", "device", "date", "size", "seed"):
+        assert f"| {field} |" in head
 
 
 def test_figS1_smoke_writes_report(tmp_path, capsys):
@@ -22,6 +62,7 @@ def test_figS1_smoke_writes_report(tmp_path, capsys):
     assert script.main(args) == 0
     report = (report_dir / "report.md").read_text()
     assert "smoke" in report.lower()
+    assert "`python experiments/figS1_convergence.py --smoke --out" in report
     pngs = sorted(p.name for p in report_dir.glob("*.png"))
     assert pngs, "the report has figures"
     for name in pngs:  # every figure the report embeds exists
@@ -38,6 +79,7 @@ def test_figS1_smoke_writes_report(tmp_path, capsys):
             "--seeds must be >= 1, got 0",
         ),
         ("fig5_constraints", ["--epochs", "0"], "--epochs must be >= 1, got 0"),
+        ("fig2_pc_maps", ["--frames", "5"], "--frames must be >= 12, got 5"),
     ],
 )
 def test_scripts_reject_bad_sizes_with_one_line(tmp_path, script, argv, words):

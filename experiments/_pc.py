@@ -1,0 +1,217 @@
+"""The PC stages of the experiment harness: datasets, PI pretraining and PC models,
+each resumable and reused when complete, by direct library calls
+(:mod:`mpjax.sim.generate`, :mod:`mpjax.pi.train`, :mod:`mpjax.pc.fit`).
+
+Sizes: full runs use the paper's recipe (SGD 0.1 Nesterov, OneCycle, batch 16, 10-frame
+windows, 200 epochs; EDEN: Adam 1e-3, 50 epochs) on datasets of ``--robots`` x
+``--frames`` frames at 64 x 64 and PIs pretrained for ``--pi-steps`` (paper: 500k)
+with 256 units and 3600 place cells. ``--smoke`` shrinks everything to finish in
+minutes on CPU (tiny datasets and models; the report says its numbers are not results).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from experiments import _common as C
+from mpjax.errors import require
+
+PAPER_PI_STEPS = 500_000
+#: ``pi train --smoke`` sizes: 32 hidden units, 144 place cells, batch 32.
+SMOKE_PI = dict(n_hidden=32, n_place=144, batch_size=32, chunk_steps=50)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """Dataset, PI and PC sizes of a PC experiment."""
+
+    robots: int
+    frames: int
+    resolution: int
+    pi_steps: int
+    epochs: int
+    max_steps: int
+
+
+def paper_sizes(real: bool = False) -> Sizes:
+    """The paper's sizes (``real``: the EDEN recipe's 50 epochs)."""
+    return Sizes(
+        robots=64,
+        frames=2000,
+        resolution=64,
+        pi_steps=PAPER_PI_STEPS,
+        epochs=50 if real else 200,
+        max_steps=0,
+    )
+
+
+def sizes(args, real: bool = False) -> Sizes:
+    """The sizes of parsed ``args`` (paper sizes, or tiny ones with ``--smoke``)."""
+    if args.smoke:
+        base = Sizes(
+            robots=3, frames=40, resolution=16, pi_steps=200, epochs=2, max_steps=12
+        )
+    else:
+        base = paper_sizes(real)
+    changes = {
+        k: getattr(args, k)
+        for k in ("robots", "frames", "pi_steps", "epochs", "max_steps")
+        if getattr(args, k, None) is not None
+    }
+    out = dataclasses.replace(base, **changes)
+    require(out.robots >= 1, f"--robots must be >= 1, got {out.robots}")
+    require(out.frames >= 12, f"--frames must be >= 12, got {out.frames}")
+    require(out.epochs >= 1, f"--epochs must be >= 1, got {out.epochs}")
+    require(out.max_steps >= 0, f"--max-steps must be >= 0, got {out.max_steps}")
+    require(out.pi_steps >= 1, f"--pi-steps must be >= 1, got {out.pi_steps}")
+    return out
+
+
+def meta(name: str, args, sz: Sizes, real: bool = False) -> dict:
+    """Report ``meta`` (:func:`experiments._common.provenance`) of a PC experiment."""
+    paper = paper_sizes(real)
+    size = "smoke" if args.smoke else "full"
+    if not args.smoke and (
+        sz.robots < paper.robots
+        or sz.frames < paper.frames
+        or sz.pi_steps < paper.pi_steps
+        or sz.epochs < paper.epochs
+        or sz.max_steps > 0
+    ):
+        size = "reduced"
+    steps = f" (at most {sz.max_steps} steps)" if sz.max_steps else ""
+    return C.provenance(
+        name,
+        args,
+        size,
+        [
+            (
+                "dataset per scene",
+                f"{sz.robots} robots x {sz.frames} frames at {sz.resolution} px "
+                f"(paper: {paper.robots} x {paper.frames} at {paper.resolution})",
+            ),
+            ("PC training", f"{sz.epochs} epochs{steps} (paper: {paper.epochs})"),
+            ("PI pretraining", f"{sz.pi_steps:,} steps (paper: {paper.pi_steps:,})"),
+            ("seed", str(args.seed)),
+        ],
+    )
+
+
+def _complete_dataset(path: Path) -> bool:
+    try:
+        return bool(json.loads((path / "meta.json").read_text()).get("complete"))
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def ensure_dataset(
+    scene: str,
+    root: Path,
+    sz: Sizes,
+    seed: int,
+    progress: bool,
+    robots: int | None = None,
+) -> Path:
+    """The dataset of ``scene`` in ``root/data_<scene>`` (generated, resumed or
+    reused when complete)."""
+    from mpjax.sim import generate
+
+    path = root / f"data_{scene}"
+    if _complete_dataset(path):
+        return path
+    cfg = generate.GenerateConfig(
+        scene=scene,
+        robots=robots or sz.robots,
+        steps=sz.frames,
+        resolution=sz.resolution,
+        seed=seed,
+        chunk=min(100, max(10, sz.frames // 2)),
+    )
+    return generate.generate(cfg, path, progress=progress)
+
+
+def pi_run_config(variant: str, sz: Sizes, smoke: bool):
+    """The :class:`mpjax.pi.train.RunConfig` of a frozen PI: the paper's sizes, or
+    :data:`SMOKE_PI` with ``smoke``, trained for ``sz.pi_steps``."""
+    from mpjax.pi.model import PIConfig
+    from mpjax.pi.train import RunConfig, TrainSettings
+
+    if not smoke:
+        return RunConfig(train=TrainSettings(variant=variant, steps=sz.pi_steps))
+    return RunConfig(
+        train=TrainSettings(
+            variant=variant,
+            steps=sz.pi_steps,
+            batch_size=SMOKE_PI["batch_size"],
+            chunk_steps=SMOKE_PI["chunk_steps"],
+            checkpoint_every=1,
+        ),
+        model=PIConfig(n_hidden=SMOKE_PI["n_hidden"], n_place=SMOKE_PI["n_place"]),
+    )
+
+
+def ensure_pi(
+    variant: str,
+    root: Path,
+    sz: Sizes,
+    smoke: bool,
+    progress: bool,
+    existing: str | None = None,
+) -> Path:
+    """A pretrained PI (``rate`` / ``brain``): ``existing``, or ``root/pi_<variant>``
+    trained (or resumed) to ``sz.pi_steps``."""
+    from mpjax.pi.train import read_metrics, train_run
+
+    if existing:
+        return Path(existing)
+    path = root / f"pi_{variant}"
+    checkpoint = (path / "checkpoint.npz").is_file()
+    rows = read_metrics(path / "metrics.csv") if checkpoint else []
+    if rows and rows[-1]["step"] >= sz.pi_steps:
+        return path
+    log = print if progress else (lambda *a, **k: None)
+    train_run(
+        pi_run_config(variant, sz, smoke),
+        path,
+        resume=checkpoint,
+        progress=progress,
+        log=log,
+    )
+    return path
+
+
+def run_pc(
+    data: Path,
+    out: Path,
+    *,
+    constraint: str = "none",
+    pi: Path | None = None,
+    geo_loss: str = "kl",
+    lambda_geo: float = 0.2,
+    sz: Sizes,
+    smoke: bool,
+    recipe: str = "simulation",
+    seed: int = 0,
+    progress: bool = True,
+    save_latents: bool = False,
+) -> dict:
+    """Train (or resume) and evaluate one PC model; returns its ``eval.json`` with the
+    reported metrics averaged over the final epochs (:mod:`mpjax.pc.fit`)."""
+    from mpjax.pc import fit
+
+    cfg = fit.train_config(
+        data,
+        recipe=recipe,
+        smoke=smoke,
+        constraint=constraint,
+        pi=pi,
+        geo_loss=geo_loss,
+        lambda_geo=lambda_geo,
+        epochs=sz.epochs,
+        max_steps=sz.max_steps or None,
+        seed=seed,
+    )
+    ecfg = fit.eval_config(cfg, smoke, save_latents)
+    return fit.fit(cfg, data, out, ecfg, progress=progress)
