@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -132,6 +133,7 @@ def matched_trajectory_config(
     )
 
 
+@partial(jax.jit, static_argnames=("cfg", "n_trajectories"))
 def pretraining_kinematics(
     key: jax.Array, cfg: TrajectoryConfig, n_trajectories: int = 2000
 ) -> StepKinematics:

@@ -336,6 +336,17 @@ def evaluate_dataset(run_dir, data_dir, settings: ZeroShotSettings) -> dict:
     return out
 
 
+@jax.jit
+def _stream_kinematics(velocity, time, scale):
+    """Kinematics of the constraint's displacements of whole robot streams
+    ``velocity [R, S, 3]``, ``time [R, S]``, and the step durations ``[R, S-1]``."""
+    displacement = jax.vmap(ego_displacements, in_axes=(0, 0, None))(
+        velocity, time, scale
+    )
+    dt = time[:, 1:] - time[:, :-1]
+    return match.step_kinematics(displacement, dt), dt
+
+
 def dataset_kinematics(
     data_dirs, velocity_scale: float = 1.0
 ) -> tuple[match.StepKinematics, np.ndarray]:
@@ -345,14 +356,9 @@ def dataset_kinematics(
     speeds, turns, valid, dts = [], [], [], []
     for path in data_dirs:
         motion, _ = read_motion(path)
-        velocity = jnp.asarray(motion["velocity"])
-        time = jnp.asarray(motion["time"])
+        velocity, time = motion["velocity"], motion["time"]
         require(velocity.shape[1] >= 3, f"dataset {path} has fewer than 3 frames")
-        displacement = jax.vmap(ego_displacements, in_axes=(0, 0, None))(
-            velocity, time, velocity_scale
-        )
-        dt = time[:, 1:] - time[:, :-1]
-        kin = match.step_kinematics(displacement, dt)
+        kin, dt = _stream_kinematics(velocity, time, velocity_scale)
         speeds.append(np.asarray(kin.speed).ravel())
         turns.append(np.asarray(kin.turn_rate).ravel())
         valid.append(np.asarray(kin.turn_valid).ravel())
