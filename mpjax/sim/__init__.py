@@ -1,5 +1,7 @@
 """Simulation: MJX quadruped, world assembly, ray-cast camera, scenes and datasets.
 
-Robot, world and camera (``quadruped``, ``world``, ``camera``, ``render_gl``) import
-JAX and MuJoCo lazily where they can, so ``import mpjax.sim`` stays cheap.
+The package imports no submodule: ``import mpjax.sim.dataset`` (the shard reader) needs
+NumPy and JAX only, while the simulator modules import MuJoCo and MJX (through
+:mod:`mpjax.sim._mjx`, which keeps MJX's notice about its optional Warp backend off
+stdout).
 """

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mpjax.sim import camera, world
+from mpjax.sim import camera, gait, world
 from mpjax.sim import generate as gen
 from mpjax.sim import quadruped as qd
 
@@ -66,7 +66,7 @@ def quadruped_body(gen_cfg: gen.GenerateConfig, parts) -> Body:
         n = len(spawns)
         ctrl = jax.tree.map(
             lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))),
-            qd.controller_init(robot_cfg),
+            gait.controller_init(robot_cfg),
         )
         return data, ctrl
 

@@ -37,10 +37,13 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mpjax.errors import require
 from mpjax.sim import quadruped as qd
+from mpjax.sim._mjx import mjx
 from mpjax.sim.world import _mjx_rank_promotion
 
 TEXTURE_PREFIXES = ("tiles_", "brick_", "bark_", "water_", "grass_", "gravel_")
@@ -130,8 +133,6 @@ def make_light(
     direction, colour=(1.0, 1.0, 1.0), intensity=0.75, ambient=0.35
 ) -> Light:
     """A :class:`Light` of float32 arrays (consistent dtypes avoid re-compiles)."""
-    import jax.numpy as jnp
-
     return Light(
         direction=jnp.asarray(direction, jnp.float32),
         colour=jnp.asarray(colour, jnp.float32),
@@ -142,8 +143,6 @@ def make_light(
 
 def default_light() -> Light:
     """A high, slightly warm sun with a moderate ambient term."""
-    import jax.numpy as jnp
-
     return Light(
         direction=jnp.asarray([0.4, 0.25, -1.0], jnp.float32),
         colour=jnp.asarray([1.0, 0.97, 0.92], jnp.float32),
@@ -214,8 +213,6 @@ def ray_directions(cfg: CameraConfig) -> np.ndarray:
 
 def _map_rays(fn, xs, ray_batch: int):
     """vmap ``fn`` over rays or ``lax.map`` in blocks of ``ray_batch`` (less memory)."""
-    import jax
-
     if ray_batch and ray_batch < xs.shape[0]:
         return jax.lax.map(fn, xs, batch_size=ray_batch)
     return jax.vmap(fn)(xs)
@@ -223,8 +220,6 @@ def _map_rays(fn, xs, ray_batch: int):
 
 def _cast(mjx_model, data, origin, dirs, groups, ray_batch: int = 0):
     """mjx.ray for each direction [N, 3] -> (dist [N] (inf = miss), geom [N])."""
-    import jax.numpy as jnp
-    from mujoco import mjx
 
     def one(vec):
         with _mjx_rank_promotion():
@@ -245,8 +240,6 @@ def segmentation(mjx_model, data, cfg: CameraConfig | None = None):
     """Id of the geom seen at each pixel (-1 = sky), int32 [H, W]; glass is skipped."""
     cfg = CameraConfig() if cfg is None else cfg
     validate_camera_config(cfg)
-    import jax.numpy as jnp
-
     origin, rot = camera_pose(mjx_model, data, cfg)
     dirs_cam = jnp.asarray(ray_directions(cfg)).reshape(-1, 3)
     dirs = dirs_cam @ rot.T  # [N, 3]
@@ -257,8 +250,6 @@ def segmentation(mjx_model, data, cfg: CameraConfig | None = None):
 
 def _local_normals(types, size, local):
     """Analytic outward normals in the geom frame. types [N] int, size/local [N, 3]."""
-    import jax.numpy as jnp
-
     eps = 1e-9
     plane = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], local.dtype), local.shape)
     sphere = local
@@ -281,8 +272,6 @@ def _local_normals(types, size, local):
 
 def _screen_normals(points):
     """Normals from neighbouring hit points, points [H, W, 3] -> [H, W, 3]."""
-    import jax.numpy as jnp
-
     du = jnp.concatenate(
         [points[:, 1:] - points[:, :-1], points[:, -1:] - points[:, -2:-1]], 1
     )
@@ -296,8 +285,6 @@ def _screen_normals(points):
 
 def _hash(cell):
     """Deterministic pseudo-random value in [0, 1) per integer cell [..., D]."""
-    import jax.numpy as jnp
-
     weights = jnp.asarray([12.9898, 78.233, 37.719][: cell.shape[-1]], cell.dtype)
     weights = weights.reshape((1,) * (cell.ndim - 1) + (-1,))
     s = jnp.sin(jnp.sum(jnp.mod(cell, 1024.0) * weights, axis=-1)) * 43758.5453
@@ -306,8 +293,6 @@ def _hash(cell):
 
 def _value_noise_2d(p):
     """Smooth value noise in [0, 1] of 2-D points [..., 2]."""
-    import jax.numpy as jnp
-
     cell = jnp.floor(p)
     f = p - cell
     f = f * f * (3.0 - 2.0 * f)
@@ -320,8 +305,6 @@ def _value_noise_2d(p):
 
 def _value_noise_3d(p):
     """Smooth value noise in [0, 1] of 3-D points [..., 3]."""
-    import jax.numpy as jnp
-
     cell = jnp.floor(p)
     f = p - cell
     f = f * f * (3.0 - 2.0 * f)
@@ -341,8 +324,6 @@ def _value_noise_3d(p):
 
 def _texture(kind, world, local, time, present):
     """Brightness factor [N] and colour shift [N, 3] for texture kinds [N]."""
-    import jax.numpy as jnp
-
     n = world.shape[0]
     factor = jnp.ones((n,), world.dtype)
     shift = jnp.zeros((n, 3), world.dtype)
@@ -395,8 +376,6 @@ def _texture(kind, world, local, time, present):
 def to_uint8(rgb):
     """``[..., 3]`` colours in ``[0, 1]`` as 0-255 ``uint8`` (rounded; already
     ``uint8`` input is returned as it is)."""
-    import jax.numpy as jnp
-
     if rgb.dtype == jnp.uint8:
         return rgb
     return jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
@@ -420,8 +399,6 @@ def render(
     """
     cfg = CameraConfig() if cfg is None else cfg
     validate_camera_config(cfg)
-    import jax.numpy as jnp
-
     if light is None:
         light = default_light()
     types_np = np.asarray(mjx_model.geom_type)
@@ -475,8 +452,6 @@ def render(
         start = points + 2e-3 * normal
 
         def shadow_one(p):
-            from mujoco import mjx
-
             with _mjx_rank_promotion():
                 return mjx.ray(mjx_model, data, p, to_sun, geomgroup=_opaque_groups())
 

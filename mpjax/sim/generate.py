@@ -27,7 +27,7 @@ from tqdm import tqdm
 from mpjax.config import to_dict
 from mpjax.errors import UserError, require
 from mpjax.io import atomic_write_json, load_checkpoint
-from mpjax.sim import camera, navigation, world
+from mpjax.sim import camera, gait, navigation, planning, world
 from mpjax.sim import quadruped as qd
 from mpjax.sim._mjx import mjx
 from mpjax.sim.dataset import (
@@ -159,7 +159,7 @@ def build_world(cfg: GenerateConfig):
         scene.worldbody_xml, robot_cfg, assets_xml=scene.assets_xml
     )
     mj_model, mjx_model = world.load_world(mjcf)
-    plan, host = navigation.make_plan(scene.occupancy, cfg.nav, seed=cfg.seed)
+    plan, host = planning.make_plan(scene.occupancy, cfg.nav, seed=cfg.seed)
     cam_cfg = camera.CameraConfig(
         width=cfg.resolution, height=cfg.resolution, depth=False
     )
@@ -258,7 +258,7 @@ def init_carry(cfg: GenerateConfig, parts) -> SimCarry:
     """The simulation state at time 0 (spawns, controller, first goals)."""
 
     scene, host = parts["scene"], parts["host"]
-    spawns = navigation.sample_spawns(
+    spawns = planning.sample_spawns(
         host, scene.occupancy, cfg.robots, seed=cfg.seed, region=scene.spawn_region
     )
     key = jax.random.key(cfg.seed)
@@ -269,7 +269,7 @@ def init_carry(cfg: GenerateConfig, parts) -> SimCarry:
     data = set_mocap(data, scene, jnp.zeros((), jnp.float32))
     ctrl = jax.tree.map(
         lambda x: jnp.broadcast_to(x, (cfg.robots, *jnp.shape(x))),
-        qd.controller_init(robot_cfg),
+        gait.controller_init(robot_cfg),
     )
     plan = jax.tree.map(jnp.asarray, parts["plan"])
     nav = jax.vmap(navigation.nav_init, in_axes=(0, None))(

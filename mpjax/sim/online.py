@@ -25,7 +25,7 @@ Here one trial is, for ONE robot (trials are vmapped on the device):
    query latent; ``model.identify`` names the landmark it belongs to (e.g. the
    memory-bank search of :func:`mpjax.metrics.landmarks.landmark_identifier`).
 4. **Navigation**: the robot homes on the predicted landmark with the same follower
-   over a distance field to it (host planning as :func:`mpjax.sim.navigation.make_plan`,
+   over a distance field to it (host planning as :func:`mpjax.sim.planning.make_plan`,
    one field per landmark appended to the goal pool), stops within
    ``nav.goal_tolerance`` of it, and runs for ``nav_frames`` frames.
 
@@ -50,7 +50,7 @@ import numpy as np
 
 from mpjax.errors import require
 from mpjax.sim import generate as gen
-from mpjax.sim import navigation
+from mpjax.sim import navigation, planning
 from mpjax.sim.bodies import Body, quadruped_body
 from mpjax.sim.navigation import NavConfig, NavPlan
 
@@ -129,8 +129,8 @@ class TrialWorld(NamedTuple):
 
     Attributes:
         body: the robot (:class:`Body`).
-        occupancy: :class:`~mpjax.sim.scenes.base.Occupancy` of the scene.
-        host: :class:`~mpjax.sim.navigation.HostPlan` of the goal pool.
+        occupancy: :class:`~mpjax.sim.scenes.occupancy.Occupancy` of the scene.
+        host: :class:`~mpjax.sim.planning.HostPlan` of the goal pool.
         plan: NumPy :class:`~mpjax.sim.navigation.NavPlan` with ``K + L`` goals: the
             dataset's ``K`` pool waypoints, then the ``L`` landmarks.
         n_pool: ``K``.
@@ -166,7 +166,7 @@ def make_world(
 
     Args:
         body: the robot. occupancy: the scene's walkable grid.
-        pool, host: :func:`mpjax.sim.navigation.make_plan` of the scene.
+        pool, host: :func:`mpjax.sim.planning.make_plan` of the scene.
         landmark_xy: ``[L, 2]`` landmark positions (m); each field leads to the
             navigable cell nearest to its landmark.
         nav: the follower's settings. fps: frames per second.
@@ -183,7 +183,7 @@ def make_world(
     )
     cells = snap_to_free(host, occupancy, landmark_xy)
     res = float(occupancy.resolution)
-    fields = navigation.distance_fields(host.cost, res, cells)
+    fields = planning.distance_fields(host.cost, res, cells)
     plan = NavPlan(
         fields=np.concatenate([np.asarray(pool.fields), fields]).astype(np.float32),
         goal_xy=np.concatenate(
@@ -253,7 +253,7 @@ def sample_starts(world: TrialWorld, cfg: OnlineConfig, seed: int) -> Starts:
         else:  # none in range: the one closest to the middle of the range
             goal = int(np.argmin(np.abs(dist - 0.5 * (cfg.query_min + cfg.query_max))))
         xy = occ.cell_center(np.asarray([iy, ix]))
-        path = navigation.descend(pool[goal], (iy, ix), max_steps=ahead)
+        path = planning.descend(pool[goal], (iy, ix), max_steps=ahead)
         target = occ.cell_center(path[-1])
         delta = target - xy
         yaw = math.atan2(delta[1], delta[0]) if np.any(delta) else 0.0
@@ -332,6 +332,7 @@ def make_chunk(body: Body, nav: NavConfig, n_frames: int):
     """``chunk(carry [N], plan, goal int32 [N]) -> (carry, Frame [N, n_frames, ...])``:
     ``n_frames`` frames of N trials homing on their goals (jitted, trials vmapped;
     compiled once per trial count, shared by the query walk and the navigation)."""
+
     def one(carry, plan, goal):
         return jax.lax.scan(
             functools.partial(frame_step, body, plan, nav, goal),

@@ -1,4 +1,5 @@
-"""A primitive-geom quadruped, its trot controller, ego-motion sensors and ground truth.
+"""A primitive-geom quadruped: configuration, MJCF, leg kinematics, ego-motion sensors
+and ground truth (its trot controller is :mod:`mpjax.sim.gait`).
 
 The robot is a box trunk with four legs (front-left ``FL``, front-right ``FR``,
 rear-left ``RL``, rear-right ``RR``), each with three hinge joints: hip abduction
@@ -17,13 +18,6 @@ Layout guaranteed by :func:`mpjax.sim.world.compose_world` (the robot comes firs
 * ``sensordata[0:3]`` velocimeter (body-frame linear velocity, m/s),
   ``[3:6]`` gyro (body-frame angular velocity, rad/s), ``[6:10]`` framequat of the
   trunk (world orientation, w-x-y-z).
-
-Gait controller (:func:`controller_step`): a trot (diagonal legs in phase) whose foot
-trajectories are computed in the body frame and turned into joint targets by
-analytic inverse kinematics. The stance sweep of each foot is set from the
-commanded forward speed and yaw rate (plus proportional feedback on the measured
-velocities, and lateral-drift damping), and the foot heights are corrected from the
-trunk roll and pitch so that the trunk stays level on ramps.
 """
 
 from __future__ import annotations
@@ -31,7 +25,11 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from mpjax.errors import require
 
 LEGS = ("FL", "FR", "RL", "RR")
 # sign of each leg's hip position along body x and y
@@ -160,8 +158,6 @@ class QuadrupedConfig:
 
 def validate_config(cfg: QuadrupedConfig) -> None:
     """Raise :class:`~mpjax.errors.UserError` naming the first bad field of ``cfg``."""
-    from mpjax.errors import require
-
     positive = (
         "trunk_mass thigh_length shank_length leg_radius foot_radius hip_mass "
         "thigh_mass shank_mass kp gait_frequency timestep max_torque stand_height"
@@ -215,11 +211,11 @@ def _f(values) -> str:
 
 def nominal_joint_angles(cfg: QuadrupedConfig) -> np.ndarray:
     """Joint angles of the nominal standing pose, shape [12] (rad), float64."""
-    feet = _nominal_feet_hip_frame(cfg)
+    feet = nominal_feet_hip_frame(cfg)
     return np.asarray(_leg_ik_numpy(feet, cfg)).reshape(NU)
 
 
-def _nominal_feet_hip_frame(cfg: QuadrupedConfig) -> np.ndarray:
+def nominal_feet_hip_frame(cfg: QuadrupedConfig) -> np.ndarray:
     """Nominal foot positions relative to each hip, shape [4, 3]."""
     sy = np.array([s[1] for s in LEG_SIGNS])
     return np.stack(
@@ -350,23 +346,21 @@ def leg_ik(feet, cfg: QuadrupedConfig, xp=None):
         Joint angles, shape [4, 3] (abduction, hip, knee) in rad. Unreachable targets
         are pulled onto the reachable shell.
     """
-    if xp is None:
-        import jax.numpy as xp
-    jnp = xp
+    xp = jnp if xp is None else xp
 
     l1, l2 = cfg.thigh_length, cfg.shank_length
     px, py, pz = feet[:, 0], feet[:, 1], feet[:, 2]
     # abduction about x: foot = Rx(a) (px, 0, -r)
-    r_yz = jnp.sqrt(py * py + pz * pz)
-    abduct = jnp.arctan2(py, -pz)
-    dist = jnp.sqrt(px * px + r_yz * r_yz)
-    dist = jnp.clip(dist, 0.3 * (l1 + l2), 0.995 * (l1 + l2))
+    r_yz = xp.sqrt(py * py + pz * pz)
+    abduct = xp.arctan2(py, -pz)
+    dist = xp.sqrt(px * px + r_yz * r_yz)
+    dist = xp.clip(dist, 0.3 * (l1 + l2), 0.995 * (l1 + l2))
     cos_knee = (dist * dist - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    knee = -jnp.arccos(jnp.clip(cos_knee, -1.0, 1.0))  # knee bends backwards
+    knee = -xp.arccos(xp.clip(cos_knee, -1.0, 1.0))  # knee bends backwards
     # sagittal: px = -l1 sin(q1) - l2 sin(q1 + q2), pz' = -l1 cos(q1) - l2 cos(q1 + q2)
-    alpha = jnp.arctan2(-px, r_yz)
-    hip = alpha - jnp.arctan2(l2 * jnp.sin(knee), l1 + l2 * jnp.cos(knee))
-    return jnp.stack([abduct, hip, knee], axis=-1)
+    alpha = xp.arctan2(-px, r_yz)
+    hip = alpha - xp.arctan2(l2 * xp.sin(knee), l1 + l2 * xp.cos(knee))
+    return xp.stack([abduct, hip, knee], axis=-1)
 
 
 def leg_fk(angles, cfg: QuadrupedConfig):
@@ -379,163 +373,11 @@ def leg_fk(angles, cfg: QuadrupedConfig):
     Returns:
         Foot-centre positions relative to each hip, body frame, shape [4, 3] (m).
     """
-    import jax.numpy as jnp
-
     l1, l2 = cfg.thigh_length, cfg.shank_length
     abduct, hip, knee = angles[:, 0], angles[:, 1], angles[:, 2]
     x = -l1 * jnp.sin(hip) - l2 * jnp.sin(hip + knee)
     z_leg = -l1 * jnp.cos(hip) - l2 * jnp.cos(hip + knee)
     return jnp.stack([x, -z_leg * jnp.sin(abduct), z_leg * jnp.cos(abduct)], axis=-1)
-
-
-# -------------------------------------------------------------------- controller
-
-
-class GaitState(NamedTuple):
-    """Controller state of one robot.
-
-    Attributes:
-        phase: gait phase in cycles, in [0, 1), shape [].
-        forward_speed: low-pass filtered measured forward speed (m/s), shape [].
-        yaw_rate: low-pass filtered measured yaw rate (rad/s), shape [].
-        heading_error: integral of (commanded - measured) yaw rate (rad), shape [].
-        elapsed: time since the controller started (s), shape []; the stride is
-            ramped in over ``startup_time``.
-    """
-
-    phase: object
-    forward_speed: object
-    yaw_rate: object
-    heading_error: object
-    elapsed: object
-
-
-def controller_init(cfg: QuadrupedConfig) -> GaitState:
-    """Initial controller state (phase 0, at rest)."""
-    import jax.numpy as jnp
-
-    del cfg
-    zero = jnp.zeros((), jnp.float32)
-    return GaitState(
-        phase=zero, forward_speed=zero, yaw_rate=zero, heading_error=zero, elapsed=zero
-    )
-
-
-def quat_to_roll_pitch_yaw(quat):
-    """Roll, pitch, yaw (rad) of a w-x-y-z quaternion, shape [4] -> 3 scalars."""
-    import jax.numpy as jnp
-
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    roll = jnp.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def clip_command(command, cfg: QuadrupedConfig):
-    """Clip a command [2] (forward m/s, yaw rad/s) to the robot's limits."""
-    import jax.numpy as jnp
-
-    forward = jnp.clip(command[0], -0.5 * cfg.max_forward_speed, cfg.max_forward_speed)
-    yaw = jnp.clip(command[1], -cfg.max_yaw_rate, cfg.max_yaw_rate)
-    return jnp.stack([forward, yaw])
-
-
-def controller_step(ctrl_state: GaitState, command, data, cfg: QuadrupedConfig):
-    """One control period of the trot controller for ONE robot.
-
-    Args:
-        ctrl_state: :class:`GaitState`.
-        command: shape [2]: forward speed (m/s, body frame) and yaw rate (rad/s).
-        data: ``mjx.Data`` (or anything with ``sensordata``) after the last physics
-            step.
-        cfg: robot configuration.
-
-    Returns:
-        ``(ctrl_state, ctrl)`` with ``ctrl`` the 12 joint targets (rad), shape [12].
-    """
-    import jax.numpy as jnp
-
-    dt = cfg.control_dt
-    command = clip_command(jnp.asarray(command, jnp.float32), cfg)
-    sensors = data.sensordata
-    velocity = sensors[SENSOR_VELOCIMETER]
-    gyro = sensors[SENSOR_GYRO]
-    roll, pitch, _ = quat_to_roll_pitch_yaw(sensors[SENSOR_FRAMEQUAT])
-
-    # low-pass filtered measurements (time constant ~ one gait cycle)
-    smooth = jnp.clip(dt * cfg.gait_frequency * 2.0, 0.0, 1.0)
-    forward_speed = ctrl_state.forward_speed + smooth * (
-        velocity[0] - ctrl_state.forward_speed
-    )
-    yaw_rate = ctrl_state.yaw_rate + smooth * (gyro[2] - ctrl_state.yaw_rate)
-
-    stance_time = cfg.duty / cfg.gait_frequency
-    forward = cfg.stride_scale * command[0] + cfg.velocity_gain * (
-        command[0] - forward_speed
-    )
-    heading_error = jnp.clip(
-        ctrl_state.heading_error + dt * (command[1] - gyro[2]),
-        -cfg.max_heading_error,
-        cfg.max_heading_error,
-    )
-    turn = (
-        command[1]
-        + cfg.yaw_gain * (command[1] - yaw_rate)
-        + cfg.heading_gain * heading_error
-    )
-    lateral = -cfg.lateral_gain * velocity[1]
-
-    signs = jnp.asarray(LEG_SIGNS, jnp.float32)  # [4, 2]
-    hips = signs * jnp.asarray([[cfg.hip_x, cfg.hip_y]], jnp.float32)  # [4, 2]
-    nominal = jnp.asarray(_nominal_feet_hip_frame(cfg), jnp.float32)  # [4, 3]
-    feet_xy = hips + nominal[:, :2]  # [4, 2] relative to trunk centre
-    # stance sweep per foot: body displacement over one stance phase
-    sweep_x = (forward - turn * feet_xy[:, 1]) * stance_time  # [4]
-    sweep_y = (lateral + turn * feet_xy[:, 0]) * stance_time  # [4]
-    sweep = jnp.stack([sweep_x, sweep_y], axis=-1)  # [4, 2]
-    sweep_len = jnp.sqrt(jnp.sum(sweep * sweep, axis=-1, keepdims=True) + 1e-12)
-    elapsed = ctrl_state.elapsed + dt
-    ramp = jnp.clip(elapsed / cfg.startup_time, 0.0, 1.0)
-    sweep = sweep * (ramp * jnp.minimum(1.0, cfg.max_stride / sweep_len))
-
-    phase = jnp.mod(ctrl_state.phase + dt * cfg.gait_frequency, 1.0)
-    leg_phase = jnp.mod(phase + jnp.asarray(LEG_PHASE_OFFSETS, jnp.float32), 1.0)  # [4]
-    in_stance = leg_phase < cfg.duty
-    stance_u = leg_phase / cfg.duty
-    swing_u = jnp.clip((leg_phase - cfg.duty) / (1.0 - cfg.duty), 0.0, 1.0)
-    # stance: foot moves from +sweep/2 to -sweep/2; swing: back, smoothly, lifted
-    along = jnp.where(
-        in_stance, 0.5 - stance_u, -0.5 + 0.5 * (1.0 - jnp.cos(jnp.pi * swing_u))
-    )
-    lift = jnp.where(
-        in_stance, 0.0, ramp * cfg.swing_height * jnp.sin(jnp.pi * swing_u)
-    )
-
-    # level the trunk: shorten the legs on the high side
-    # (P on roll/pitch, D on the gyro's roll/pitch rates)
-    tilt = signs[:, 1] * cfg.hip_y * roll - signs[:, 0] * cfg.hip_x * pitch
-    tilt_rate = signs[:, 1] * cfg.hip_y * gyro[0] - signs[:, 0] * cfg.hip_x * gyro[1]
-    height = jnp.clip(
-        cfg.attitude_gain * tilt + cfg.attitude_rate_gain * tilt_rate,
-        -cfg.max_height_correction,
-        cfg.max_height_correction,
-    )
-    # keep the support centred under the centre of mass on slopes
-    shift_x = cfg.stand_height * jnp.tan(jnp.clip(pitch, -0.5, 0.5)) * cfg.slope_shift
-    offset = jnp.stack(
-        [along * sweep[:, 0] + shift_x, along * sweep[:, 1], lift + height], axis=-1
-    )
-    feet = nominal + offset  # [4, 3]
-    ctrl = leg_ik(feet, cfg).reshape(NU)
-    new_state = GaitState(
-        phase=phase.astype(jnp.float32),
-        forward_speed=forward_speed.astype(jnp.float32),
-        yaw_rate=yaw_rate.astype(jnp.float32),
-        heading_error=heading_error.astype(jnp.float32),
-        elapsed=jnp.minimum(elapsed, 1e6).astype(jnp.float32),
-    )
-    return new_state, ctrl.astype(jnp.float32)
 
 
 # ------------------------------------------------------------ ego-motion, truth
@@ -555,8 +397,6 @@ class EgoNoise(NamedTuple):
 
 def no_noise() -> EgoNoise:
     """Noise-free :class:`EgoNoise`."""
-    import jax.numpy as jnp
-
     return EgoNoise(std=jnp.zeros(3, jnp.float32), bias=jnp.zeros(3, jnp.float32))
 
 
@@ -576,9 +416,6 @@ def ego_motion(data, cfg: QuadrupedConfig, key=None, noise: EgoNoise | None = No
     Returns:
         velocity, shape [3]: forward (m/s), lateral (m/s), yaw rate (rad/s).
     """
-    import jax
-    import jax.numpy as jnp
-
     del cfg
     sensors = data.sensordata
     velocity = jnp.stack(
@@ -605,8 +442,6 @@ def planar_pose(data):
     Returns:
         ``(position [2] (m, world x-y), heading [] (rad, yaw of the body x axis))``.
     """
-    import jax.numpy as jnp
-
     quat = data.qpos[3:7]
     w, x, y, z = quat[0], quat[1], quat[2], quat[3]
     heading = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

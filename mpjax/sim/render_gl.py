@@ -11,11 +11,15 @@ GL and absent from the ray camera).
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
+import cv2
+import mujoco
 import numpy as np
 
 from mpjax.errors import require
+from mpjax.io import atomic_write_bytes
 from mpjax.sim import camera as ray_camera
 from mpjax.sim import quadruped as qd
 
@@ -42,6 +46,8 @@ def use_backend(backend: str | None = None) -> str:
     os.environ.setdefault("MUJOCO_GL", backend)
     if backend in ("egl", "osmesa"):
         os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    # the GL context modules load OpenGL libraries (EGL, OSMesa, GLFW): imported only
+    # for the backend asked for, after MUJOCO_GL / PYOPENGL_PLATFORM are set
     from mujoco.rendering.classic import gl_context
 
     if backend == "egl":
@@ -58,8 +64,6 @@ def use_backend(backend: str | None = None) -> str:
 def gl_unavailable_reason(backend: str | None = None) -> str | None:
     """None if an offscreen GL context can be created, else the reason (one line)."""
     try:
-        import mujoco
-
         use_backend(backend)
         model = mujoco.MjModel.from_xml_string(
             '<mujoco><worldbody><geom type="sphere" size="1"/></worldbody></mujoco>'
@@ -73,8 +77,6 @@ def gl_unavailable_reason(backend: str | None = None) -> str | None:
 
 
 def _scene_option(show_robot: bool, show_glass: bool):
-    import mujoco
-
     option = mujoco.MjvOption()
     for g in range(len(option.geomgroup)):
         option.geomgroup[g] = 1
@@ -94,8 +96,6 @@ class GLCamera:
     """
 
     def __init__(self, mj_model, width: int = 320, height: int = 240, backend=None):
-        import mujoco
-
         use_backend(backend)
         require(
             width <= mj_model.vis.global_.offwidth
@@ -123,8 +123,6 @@ class GLCamera:
             mj_data, camera=camera, scene_option=_scene_option(show_robot, show_glass)
         )
         scene = self.renderer.scene
-        import mujoco
-
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
@@ -144,8 +142,6 @@ class GLCamera:
             RGB uint8 [H, W, 3], or with ``segmentation`` the geom id per pixel
             (int32 [H, W], -1 where no geom).
         """
-        import mujoco
-
         cam_cfg = ray_camera.CameraConfig() if cam_cfg is None else cam_cfg
         cam_id = mujoco.mj_name2id(
             self.model, mujoco.mjtObj.mjOBJ_CAMERA, cam_cfg.camera
@@ -168,8 +164,6 @@ class GLCamera:
 
 def overview_camera(mj_model, distance: float | None = None, elevation: float = -55.0):
     """A free ``MjvCamera`` looking at the model's centre from ``elevation`` deg."""
-    import mujoco
-
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.lookat[:] = mj_model.stat.center
@@ -181,8 +175,6 @@ def overview_camera(mj_model, distance: float | None = None, elevation: float = 
 
 def tracking_camera(body_id: int = 1, distance: float = 1.5, azimuth: float = 135.0):
     """A ``MjvCamera`` following a body (the robot trunk is body 1)."""
-    import mujoco
-
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
     cam.trackbodyid = body_id
@@ -194,9 +186,6 @@ def tracking_camera(body_id: int = 1, distance: float = 1.5, azimuth: float = 13
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     """Write an RGB uint8 image [H, W, 3] as PNG, atomically."""
-    import cv2
-
-    from mpjax.io import atomic_write_bytes
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
     require(ok, f"render_gl: could not encode {path}")
@@ -205,9 +194,6 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
 
 def save_video(path: str | os.PathLike, frames, fps: float = 25.0) -> Path:
     """Write RGB uint8 frames [T, H, W, 3] as an MP4 (mp4v), atomically."""
-    import tempfile
-
-    import cv2
 
     frames = np.asarray(frames)
     require(

@@ -29,7 +29,7 @@ Typical use for B robots::
     mjcf = compose_world(scene_xml, robot_cfg, spawn=(0.0, 0.0, 0.0))
     mj_model, mjx_model = load_world(mjcf)
     data = jax.vmap(init, in_axes=(None, 0, 0))(mjx_model, keys, spawns)   # [B, 3]
-    ctrl_state = jax.vmap(lambda _: controller_init(robot_cfg))(jnp.arange(B))
+    ctrl_state = jax.vmap(lambda _: gait.controller_init(robot_cfg))(jnp.arange(B))
     step_b = jax.jit(jax.vmap(functools.partial(step, cfg=robot_cfg),
                               in_axes=(None, 0, 0, 0)))
     data, ctrl_state = step_b(mjx_model, data, commands, ctrl_state)  # one 50 Hz tick
@@ -41,10 +41,15 @@ import functools
 import re
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from mpjax.errors import UserError, require
+from mpjax.sim import gait
 from mpjax.sim import quadruped as qd
+from mpjax.sim._mjx import mjx
 
 TERRAIN_GROUP = 2
 DEFAULT_ROBOT = qd.QuadrupedConfig()
@@ -70,8 +75,6 @@ def _mjx_rank_promotion():
     """MJX itself relies on implicit rank promotion (e.g. ``smooth.com_pos``); allow it
     while tracing MJX calls so that our callers may run with
     ``jax_numpy_rank_promotion="raise"`` (our own code stays strict)."""
-    import jax
-
     return jax.numpy_rank_promotion("allow")
 
 
@@ -245,7 +248,6 @@ def check_layout(mj_model) -> None:
 
     Also rejects cylinder and height-field geoms, which the ray camera cannot see.
     """
-    import mujoco
 
     def name(obj, i):
         return mujoco.mj_id2name(mj_model, obj, i) or ""
@@ -294,9 +296,6 @@ def load_world(mjcf: str, *, impl: str = "jax"):
     Raises:
         UserError: the MJCF does not compile or breaks the robot layout.
     """
-    import mujoco
-    from mujoco import mjx
-
     try:
         mj_model = mujoco.MjModel.from_xml_string(mjcf)
     except ValueError as err:
@@ -311,9 +310,6 @@ def ground_height(mjx_model, data, xy, start_height: float = 50.0):
     Returns 0 where no terrain lies below. ``data`` must have geom poses (after
     kinematics).
     """
-    import jax.numpy as jnp
-    from mujoco import mjx
-
     groups = [0] * 6
     groups[TERRAIN_GROUP] = 1
     origin = jnp.stack([xy[0], xy[1], jnp.asarray(start_height, xy.dtype)])
@@ -346,10 +342,6 @@ def init(
     Returns:
         ``mjx.Data`` after a forward pass (sensors and geom poses valid).
     """
-    import jax
-    import jax.numpy as jnp
-    from mujoco import mjx
-
     spawn = jnp.asarray(spawn, jnp.float32)
     with _mjx_rank_promotion():
         data = mjx.make_data(mjx_model)
@@ -377,8 +369,6 @@ def init(
 
 
 def _physics_substep(mjx_model, data, _):
-    from mujoco import mjx
-
     with _mjx_rank_promotion():
         return mjx.step(mjx_model, data), None
 
@@ -390,15 +380,13 @@ def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = DEFAULT
         mjx_model: from :func:`load_world` (shared by all robots).
         data: ``mjx.Data`` of one robot.
         command: shape [2]: forward speed (m/s), yaw rate (rad/s).
-        ctrl_state: :class:`~mpjax.sim.quadruped.GaitState`.
+        ctrl_state: :class:`~mpjax.sim.gait.GaitState`.
         cfg: robot configuration (static; bind it with ``functools.partial``).
 
     Returns:
         ``(data, ctrl_state)`` one control period (``cfg.control_dt`` s) later.
     """
-    import jax
-
-    ctrl_state, ctrl = qd.controller_step(ctrl_state, command, data, cfg)
+    ctrl_state, ctrl = gait.controller_step(ctrl_state, command, data, cfg)
     data = data.replace(ctrl=data.ctrl.at[0 : qd.NU].set(ctrl))
     data, _ = jax.lax.scan(
         functools.partial(_physics_substep, mjx_model), data, None, length=cfg.substeps
@@ -411,8 +399,6 @@ def make_batched_step(cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
 
     Call it as ``(mjx_model, data [B], command [B, 2], state [B])``.
     """
-    import jax
-
     return jax.jit(jax.vmap(functools.partial(step, cfg=cfg), in_axes=(None, 0, 0, 0)))
 
 
@@ -464,8 +450,6 @@ def rollout(
     Returns:
         ``((data, ctrl_state), trace)`` with ``trace`` a :class:`Trace` of [T, ...].
     """
-    import jax
-
     body = functools.partial(rollout_step, mjx_model=mjx_model, cfg=cfg)
     return jax.lax.scan(body, (data, ctrl_state), commands)
 
@@ -489,9 +473,6 @@ def init_host(
     Returns:
         ``(mjx_data, mj_data)``: the MJX copy and the MuJoCo data it came from.
     """
-    import mujoco
-    from mujoco import mjx
-
     x, y, yaw = (float(v) for v in spawn)
     data = mujoco.MjData(mj_model)
     mujoco.mj_kinematics(mj_model, data)
@@ -522,9 +503,6 @@ def init_host(
 
 def stack_data(datas):
     """Stack per-robot pytrees (``mjx.Data``, controller states) along a new axis 0."""
-    import jax
-    import jax.numpy as jnp
-
     return jax.tree.map(lambda *xs: jnp.stack(xs), *datas)
 
 

@@ -11,7 +11,8 @@ import pytest
 
 from mpjax.errors import UserError
 from mpjax.sim import navigation as nav
-from mpjax.sim.scenes.base import Occupancy
+from mpjax.sim import planning
+from mpjax.sim.scenes.occupancy import Occupancy
 
 
 def _two_rooms(res=0.1):
@@ -26,35 +27,35 @@ def _two_rooms(res=0.1):
 def test_astar_goes_around_the_wall_and_matches_the_distance_field():
     occ = _two_rooms()
     cfg = nav.NavConfig(robot_radius=0.2, n_goals=4)
-    free = nav.inflate(occ.walkable, cfg.robot_radius / occ.resolution)
-    cost = nav.cost_map(occ.walkable, free, cfg)
+    free = planning.inflate(occ.walkable, cfg.robot_radius / occ.resolution)
+    cost = planning.cost_map(occ.walkable, free, cfg)
     start, goal = (5, 10), (5, 70)  # bottom left -> bottom right
-    path, length = nav.astar(cost, start, goal, occ.resolution)
+    path, length = planning.astar(cost, start, goal, occ.resolution)
     assert path is not None and tuple(path[0]) == start and tuple(path[-1]) == goal
     assert free[path[:, 0], path[:, 1]].all()  # never through the wall or its margin
     assert path[:, 0].max() >= 30  # it had to go up to the door
     # lower bound: straight lines via the door's lowest point (x = 4, y = 3)
     via_door = 2 * math.hypot(3.0, 2.5)
     assert via_door - 1e-6 <= length <= 1.1 * via_door
-    field = nav.distance_fields(cost, occ.resolution, np.asarray([goal]))[0]
+    field = planning.distance_fields(cost, occ.resolution, np.asarray([goal]))[0]
     assert field[start] == pytest.approx(length, rel=1e-5)
-    down = nav.descend(field, start)
+    down = planning.descend(field, start)
     assert tuple(down[-1]) == goal
     # a wall-blocked A* (obstacles impassable) finds the same cost in free space
-    path2, length2 = nav.astar(cost, start, goal, occ.resolution, max_cost=1.0)
+    path2, length2 = planning.astar(cost, start, goal, occ.resolution, max_cost=1.0)
     assert length2 == pytest.approx(length, rel=1e-6)
     # no door -> unreachable when obstacles are impassable
     closed = occ.walkable.copy()
     closed[:, 39:41] = False
-    free_c = nav.inflate(closed, 2.0)
-    cost_c = nav.cost_map(closed, free_c, cfg)
-    assert nav.astar(cost_c, start, goal, occ.resolution, max_cost=1.0)[0] is None
+    free_c = planning.inflate(closed, 2.0)
+    cost_c = planning.cost_map(closed, free_c, cfg)
+    assert planning.astar(cost_c, start, goal, occ.resolution, max_cost=1.0)[0] is None
 
 
 def test_plan_goals_are_reachable_and_spread():
     occ = _two_rooms()
     cfg = nav.NavConfig(robot_radius=0.25, n_goals=12, goal_spacing=1.0)
-    plan, host = nav.make_plan(occ, cfg, seed=0)
+    plan, host = planning.make_plan(occ, cfg, seed=0)
     assert plan.fields.shape == (12, 40, 80) and np.isfinite(plan.fields).all()
     assert host.component[host.goal_cells[:, 0], host.goal_cells[:, 1]].all()
     d = np.hypot(*(plan.goal_xy[:, None] - plan.goal_xy[None]).transpose(2, 0, 1))
@@ -64,15 +65,15 @@ def test_plan_goals_are_reachable_and_spread():
     costs = plan.fields[:, comp[:, 0], comp[:, 1]]
     assert costs.max() < cfg.margin_cost * 20.0
     with pytest.raises(UserError, match="robot_radius"):
-        nav.make_plan(occ, dataclasses.replace(cfg, robot_radius=-1.0))
+        planning.make_plan(occ, dataclasses.replace(cfg, robot_radius=-1.0))
     with pytest.raises(UserError, match="too small"):
-        nav.make_plan(occ, dataclasses.replace(cfg, robot_radius=3.0))
+        planning.make_plan(occ, dataclasses.replace(cfg, robot_radius=3.0))
 
 
 def _unicycle_rollout(occ, cfg, n_robots, n_steps, dt, seed):
-    plan_np, host = nav.make_plan(occ, cfg, seed=seed)
+    plan_np, host = planning.make_plan(occ, cfg, seed=seed)
     plan = jax.tree.map(jnp.asarray, plan_np)
-    spawn = nav.sample_spawns(host, occ, n_robots, seed=seed + 1)
+    spawn = planning.sample_spawns(host, occ, n_robots, seed=seed + 1)
     step_nav = jax.vmap(nav.nav_step, in_axes=(0, 0, 0, 0, None, None, None))
 
     def step(carry, key):
@@ -111,7 +112,7 @@ def test_follower_reaches_waypoints_without_entering_walls():
 def test_stuck_robot_is_replanned_not_teleported():
     occ = _two_rooms()
     cfg = nav.NavConfig(robot_radius=0.3, n_goals=4, stuck_time=2.0)
-    plan_np, host = nav.make_plan(occ, cfg, seed=0)
+    plan_np, host = planning.make_plan(occ, cfg, seed=0)
     plan = jax.tree.map(jnp.asarray, plan_np)
     state = nav.nav_init(jax.random.key(0), plan)
     position = jnp.asarray(plan_np.goal_xy[(int(state.goal) + 1) % 4])

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from mpjax.errors import UserError
+from mpjax.sim import gait, world
 from mpjax.sim import quadruped as qd
-from mpjax.sim import world
 
 CFG = qd.QuadrupedConfig()
 SECONDS = 5.0
@@ -34,7 +34,7 @@ def walked():
     )
     rng = np.random.default_rng(0)
     data = world.stack_data([world.init_host(mj_model, s, CFG, rng)[0] for s in SPAWNS])
-    states = world.stack_data([qd.controller_init(CFG) for _ in SPAWNS])
+    states = world.stack_data([gait.controller_init(CFG) for _ in SPAWNS])
     steps = int(round(SECONDS / CFG.control_dt))
     commands = jnp.broadcast_to(jnp.asarray(COMMANDS)[:, None], (len(SPAWNS), steps, 2))
     # CPU compile time dominates this module; XLA's cheapest backend optimisation level
@@ -126,11 +126,11 @@ def test_controller_climbs_ramp_and_crosses_bridge():
     )
     _, data = world.init_host(mj_model, (0.0, 0.0, 0.0), CFG, np.random.default_rng(1))
     control = jax.jit(
-        lambda s, sd: qd.controller_step(
+        lambda s, sd: gait.controller_step(
             s, jnp.asarray([0.5, 0.0]), SimpleNamespace(sensordata=sd), CFG
         )
     )
-    state = qd.controller_init(CFG)
+    state = gait.controller_init(CFG)
     heights, ups = [], []
     for _ in range(int(12.0 / CFG.control_dt)):
         state, ctrl = control(state, jnp.asarray(data.sensordata, jnp.float32))

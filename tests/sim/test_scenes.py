@@ -5,21 +5,23 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 from mpjax.errors import UserError
+from mpjax.sim import camera, planning, world
+from mpjax.sim.generate import host_init
+from mpjax.sim.quadruped import QuadrupedConfig
 from mpjax.sim.scenes import SCENES, build_scene
 from mpjax.sim.scenes import aliased as aliased_mod
-from mpjax.sim.scenes.base import box, footprint, ramp
+from mpjax.sim.scenes.dynamic_indoor import _track_length, track_point
+from mpjax.sim.scenes.geoms import box, ramp
+from mpjax.sim.scenes.occupancy import footprint
 
 
 @pytest.mark.parametrize("name", sorted(SCENES))
 def test_scene_compiles_and_is_consistent(name):
-    import mujoco
-
-    from mpjax.sim import world
-
     scene = build_scene(name)
     mjcf = world.compose_world(scene.worldbody_xml, assets_xml=scene.assets_xml)
     mj_model = mujoco.MjModel.from_xml_string(mjcf)
@@ -71,8 +73,6 @@ def test_footprint_matches_geometry():
 
 
 def test_forest_bridge_is_the_only_crossing():
-    from mpjax.sim import navigation as nav
-
     scene = build_scene("forest_cave_river")
     walk = scene.occupancy.walkable
     river_row = scene.occupancy.to_cell([[0.0, scene.params.river_y]])[0, 0]
@@ -82,7 +82,9 @@ def test_forest_bridge_is_the_only_crossing():
     )[:, 0]
     assert len(xs) > 0 and np.all(np.abs(xs - scene.params.bridge_x) < 1.0)
     # the two banks are one free component (through the bridge, after inflation)
-    comp = nav.largest_component(nav.inflate(walk, 0.35 / scene.occupancy.resolution))
+    comp = planning.largest_component(
+        planning.inflate(walk, 0.35 / scene.occupancy.resolution)
+    )
     south = scene.occupancy.to_cell([[5.0, 5.0]])[0]
     north = scene.occupancy.to_cell([[5.0, 25.0]])[0]
     assert comp[tuple(south)] or comp[tuple(north)]
@@ -101,26 +103,18 @@ def test_light_and_mocap_are_jittable_and_change_with_time():
     speed = float(jnp.linalg.norm(pos1 - pos0)) / 2.0
     assert 0.5 * scene.params.cart_speed < speed <= scene.params.cart_speed + 1e-4
     # the cart's track is outside the region robots navigate in (the rails fence it)
-    from mpjax.sim import navigation as nav
-    from mpjax.sim.scenes.dynamic_indoor import _track_length, track_point
-
     s = np.linspace(0, _track_length(scene.params), 200)
     x, y, _ = track_point(scene.params, s)
     cells = scene.occupancy.to_cell(np.stack([x, y], -1))
-    free = nav.inflate(scene.occupancy.walkable, 0.35 / scene.occupancy.resolution)
-    region = nav.largest_component(free)
+    free = planning.inflate(scene.occupancy.walkable, 0.35 / scene.occupancy.resolution)
+    region = planning.largest_component(free)
     assert not region[cells[:, 0], cells[:, 1]].any()
 
 
 def test_aliased_rooms_give_identical_images():
-    from mpjax.sim import camera, world
-
     scene = build_scene("aliased")
     mjcf = world.compose_world(scene.worldbody_xml, assets_xml=scene.assets_xml)
     mj_model, mjx_model = world.load_world(mjcf)
-    from mpjax.sim.generate import host_init
-    from mpjax.sim.quadruped import QuadrupedConfig
-
     # views that see only room A's own part (x in (2, 5)): walls, floor tiles, flag
     # poles
     poses_a = [(3.5, 1.6, -np.pi / 2), (3.5, 3.0, np.pi / 2)]

@@ -12,9 +12,9 @@ import pytest
 from sim_checks import integrated_steps
 
 from mpjax.errors import UserError
-from mpjax.sim import bodies, navigation, online
+from mpjax.sim import bodies, navigation, online, planning
 from mpjax.sim.generate import GenerateConfig
-from mpjax.sim.scenes.base import Occupancy
+from mpjax.sim.scenes.occupancy import Occupancy
 
 NAMES = ("a", "b", "c", "d")
 MARKS = {"a": (2.0, 1.0), "b": (5.0, 1.0), "c": (8.0, 1.0), "d": (11.0, 1.0)}
@@ -38,7 +38,7 @@ def world():
     walk[2:18, 2:128] = True  # a 1.6 m x 12.6 m corridor
     occ = Occupancy(walk, 0.1, (0.0, 0.0))
     nav_cfg = navigation.NavConfig(n_goals=8, goal_spacing=1.0)
-    pool, host = navigation.make_plan(occ, nav_cfg, seed=0)
+    pool, host = planning.make_plan(occ, nav_cfg, seed=0)
     xy = online.landmark_positions(MARKS, NAMES)
     return online.make_world(BODY, occ, pool, host, xy, nav_cfg, fps=10.0)
 
@@ -179,7 +179,7 @@ def test_eden_landmark_plans_lead_to_every_landmark():
         field = world.plan.fields[world.n_pool + k]
         for x, y, _ in starts.pose:
             cell = world.occupancy.to_cell(np.asarray([x, y]))
-            path = navigation.descend(field, tuple(cell))
+            path = planning.descend(field, tuple(cell))
             end = world.occupancy.cell_center(path[-1])
             assert np.linalg.norm(end - xy) < world.nav.goal_tolerance
             assert world.host.component[path[:, 0], path[:, 1]].mean() > 0.9

@@ -18,7 +18,9 @@ import functools
 from mpjax.config import from_dict
 from mpjax.errors import UserError
 from mpjax.sim.scenes import aliased, dynamic_indoor, eden, forest_cave_river
-from mpjax.sim.scenes.base import Geom, MocapBody, Occupancy, Scene
+from mpjax.sim.scenes.base import Scene
+from mpjax.sim.scenes.geoms import Geom, MocapBody
+from mpjax.sim.scenes.occupancy import Occupancy
 
 #: name -> (params dataclass, builder)
 SCENES = {

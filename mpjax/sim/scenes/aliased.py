@@ -28,15 +28,8 @@ import dataclasses
 import numpy as np
 
 from mpjax.errors import require
-from mpjax.sim.scenes.base import (
-    Scene,
-    box,
-    capsule,
-    constant_light,
-    finish,
-    plane,
-    wall,
-)
+from mpjax.sim.scenes.base import Scene, constant_light, finish
+from mpjax.sim.scenes.geoms import box, capsule, plane, wall
 
 FLAG_COLOURS = {
     "red": (0.85, 0.1, 0.1, 1.0),

@@ -17,16 +17,15 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax.numpy as jnp
 import numpy as np
 
-from mpjax.sim.scenes.base import (
+from mpjax.sim.scenes.base import Scene, finish, make_light
+from mpjax.sim.scenes.geoms import (
     GLASS_GROUP,
     MocapBody,
-    Scene,
     box,
     ellipsoid,
-    finish,
-    make_light,
     plane,
     sphere,
     wall,
@@ -95,10 +94,8 @@ def track_point(params: DynamicIndoorParams, s):
     Returns:
         ``(x, y, heading)`` with the same shape as ``s`` (metres, radians).
     """
-    if isinstance(s, (int, float, np.ndarray, np.generic)):
-        jnp = np  # host-side geometry: plain NumPy
-    else:
-        import jax.numpy as jnp
+    # host-side geometry in plain NumPy, traced times in jax.numpy
+    xp = np if isinstance(s, (int, float, np.ndarray, np.generic)) else jnp
 
     (cx, cy), (a, b), r = _track_geometry(params)
     arc = 0.5 * math.pi * r
@@ -106,10 +103,10 @@ def track_point(params: DynamicIndoorParams, s):
     # NW arc, west straight, SW arc, south straight, SE arc, east straight (lower half)
     lengths = [b, arc, 2 * a, arc, 2 * b, arc, 2 * a, arc, b]
     total = sum(lengths)
-    s = jnp.mod(jnp.asarray(s, jnp.float32), jnp.float32(total))
-    x = jnp.zeros_like(s)
-    y = jnp.zeros_like(s)
-    heading = jnp.zeros_like(s)
+    s = xp.mod(xp.asarray(s, xp.float32), xp.float32(total))
+    x = xp.zeros_like(s)
+    y = xp.zeros_like(s)
+    heading = xp.zeros_like(s)
     start = 0.0
     R = a + r, b + r  # offsets of the straights from the centre
     for k, seg in enumerate(lengths):
@@ -117,13 +114,13 @@ def track_point(params: DynamicIndoorParams, s):
         inside = (s >= start) & (s < start + seg) if k < 8 else s >= start
         if k in (0, 8):  # east straight going north
             y0 = 0.0 if k == 0 else -b
-            px, py, ph = R[0] + 0 * u, y0 + u, jnp.full_like(u, 0.5 * math.pi)
+            px, py, ph = R[0] + 0 * u, y0 + u, xp.full_like(u, 0.5 * math.pi)
         elif k == 2:  # north straight going west
-            px, py, ph = a - u, R[1] + 0 * u, jnp.full_like(u, math.pi)
+            px, py, ph = a - u, R[1] + 0 * u, xp.full_like(u, math.pi)
         elif k == 4:  # west straight going south
-            px, py, ph = -R[0] + 0 * u, b - u, jnp.full_like(u, -0.5 * math.pi)
+            px, py, ph = -R[0] + 0 * u, b - u, xp.full_like(u, -0.5 * math.pi)
         elif k == 6:  # south straight going east
-            px, py, ph = -a + u, -R[1] + 0 * u, jnp.zeros_like(u)
+            px, py, ph = -a + u, -R[1] + 0 * u, xp.zeros_like(u)
         else:  # arcs: centres at (+-a, +-b), angle increasing counter-clockwise
             centre = {
                 1: (a, b, 0.0),
@@ -133,11 +130,11 @@ def track_point(params: DynamicIndoorParams, s):
             }
             ax, ay, q = centre[k]
             ang = q * math.pi + u / r
-            px, py = ax + r * jnp.cos(ang), ay + r * jnp.sin(ang)
+            px, py = ax + r * xp.cos(ang), ay + r * xp.sin(ang)
             ph = ang + 0.5 * math.pi
-        x = jnp.where(inside, px, x)
-        y = jnp.where(inside, py, y)
-        heading = jnp.where(inside, ph, heading)
+        x = xp.where(inside, px, x)
+        y = xp.where(inside, py, y)
+        heading = xp.where(inside, ph, heading)
         start += seg
     return cx + x, cy + y, heading
 
@@ -145,8 +142,6 @@ def track_point(params: DynamicIndoorParams, s):
 def light_cycle(params: DynamicIndoorParams, seed: int):
     """``light_at(t)``: the time-of-day and weather light of the hall (jittable in
     t)."""
-    import jax.numpy as jnp
-
     rng = np.random.default_rng(seed + 7919)
     phase = float(rng.uniform(0.3, 0.4))  # start in the morning (sunrise: 0.25)
     periods = params.cloud_period * rng.uniform(0.5, 1.8, size=3)
@@ -194,8 +189,6 @@ def light_cycle(params: DynamicIndoorParams, seed: int):
 
 def build(params: DynamicIndoorParams, seed: int = 0) -> Scene:
     """Build the dynamic indoor scene (see module docstring)."""
-    import jax.numpy as jnp
-
     L, Wd, H = params.length, params.width, params.height
     rng = np.random.default_rng(seed)
     geoms = [plane("tiles_floor", (L / 2, Wd / 2, 0.0), (L / 2 + 1, Wd / 2 + 1))]

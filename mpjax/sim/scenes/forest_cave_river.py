@@ -17,16 +17,8 @@ import math
 
 import numpy as np
 
-from mpjax.sim.scenes.base import (
-    Scene,
-    box,
-    capsule,
-    constant_light,
-    ellipsoid,
-    finish,
-    plane,
-    ramp,
-)
+from mpjax.sim.scenes.base import Scene, constant_light, finish
+from mpjax.sim.scenes.geoms import box, capsule, ellipsoid, plane, ramp
 
 
 @dataclasses.dataclass(frozen=True)
