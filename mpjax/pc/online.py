@@ -14,9 +14,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mpjax.errors import require
+from mpjax.io import load_npz
+from mpjax.metrics import landmarks as lm
+from mpjax.pc import model as model_lib
+from mpjax.pc import train as train_lib
+from mpjax.sim.online import OnlineModel
 
 
 def embedder(run_dir):
@@ -27,12 +34,6 @@ def embedder(run_dir):
     ``i`` is ``h_{i+2}``, which predicts frame ``i + 1`` (0-based) and is paired with
     that frame's position.
     """
-    import jax
-    import jax.numpy as jnp
-
-    from mpjax.pc import model as model_lib
-    from mpjax.pc import train as train_lib
-
     tcfg, state, _ = train_lib.load_run(run_dir)
     cfg = tcfg.model
     params = jax.tree.map(jnp.asarray, state.params)
@@ -71,9 +72,6 @@ def memory_bank(run_dir, landmark_xy, radius: float):
         landmark_xy: ``[L, 2]`` landmark positions (m).
         radius: metres.
     """
-    from mpjax.io import load_npz
-    from mpjax.metrics import landmarks as lm
-
     path = Path(run_dir) / "latents.npz"
     require(
         path.is_file(),
@@ -96,9 +94,6 @@ def memory_bank(run_dir, landmark_xy, radius: float):
 def online_model(name: str, run_dir, landmark_xy, radius: float):
     """A PC run as a :class:`mpjax.sim.online.OnlineModel` (embedder + memory-bank
     identifier, :func:`mpjax.metrics.landmarks.landmark_identifier`)."""
-    from mpjax.metrics import landmarks as lm
-    from mpjax.sim.online import OnlineModel
-
     embed, _ = embedder(run_dir)
     bank = memory_bank(run_dir, landmark_xy, radius)
     return OnlineModel(name, embed, lm.landmark_identifier(bank, len(landmark_xy)))
