@@ -79,9 +79,8 @@ def main(argv=None) -> int:
         default="one",
         choices=PROGRAM_GROUPINGS,
         help="how the configurations are split into compiled sweeps, each padded to "
-        "its largest (hidden, cells): one (default: all in one), shape (one per "
-        "shape: ~2x fewer padded FLOPs for this study, 8 compiles), cells, hidden, "
-        "two (the 3600-cell configurations, then all the others); with "
+        "its largest (hidden, cells): one (default: all in one) or shape (one per "
+        "shape: ~2x fewer padded FLOPs for this study, 8 compiles); with "
         "--time-budget the largest program gets a share by its work (configs x "
         "hidden x cells) and no other trains further than it got, so the figures "
         "compare configurations at one step count",
@@ -111,7 +110,7 @@ def main(argv=None) -> int:
         import time
 
         groups = program_groups(configs, args.group)
-        suffix = "-buckets" if args.group == "shape" else f"-{args.group}"
+        suffix = "-buckets"
         base_out = (
             Path(args.out)
             if args.out

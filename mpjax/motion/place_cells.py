@@ -165,19 +165,11 @@ def code_normalisers(
     centres: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
-    reduction: str = "separate",
 ) -> CodeNormalisers:
     """The row reductions of :func:`encode` (``[..., 1]`` each), nothing ``[..., n_p]``
     kept: with :func:`code_from_normalisers` a fused kernel can rebuild the code
-    elementwise wherever it is needed instead of reading it from memory.
-
-    ``reduction = "lattice"`` ("clip" only; the layout of :func:`lattice_normalisers`)
-    takes the nearest distance and both sums in closed form, leaving one reduction
-    (the total); "window" (the same layout) also sums the total over the window
-    of :func:`window_code` only; "separate" and "online" (which needs a
-    log-sum-exp to share its pass with) reduce over the cells."""
-    require_reduction(reduction)
-    return _normalisers_and_dot(position, centres, cfg, mask, None, reduction)[0]
+    elementwise wherever it is needed instead of reading it from memory."""
+    return _normalisers_and_dot(position, centres, cfg, mask, None)[0]
 
 
 def code_normalisers_and_dot(
@@ -186,64 +178,16 @@ def code_normalisers_and_dot(
     values: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
-    reduction: str = "separate",
-) -> tuple[CodeNormalisers, jax.Array, jax.Array | None]:
-    """:func:`code_normalisers`, ``sum_i y_i values_i`` (``y`` the code) and, with
-    the "online" or "lattice" reduction, ``logsumexp_i values_i`` (``[..., 1]``
-    each), from as few passes over the cells as the dependencies allow.
+) -> tuple[CodeNormalisers, jax.Array]:
+    """:func:`code_normalisers` and ``sum_i y_i values_i`` (``y`` the code, ``[...,
+    1]``) for ``values [..., n_p]``.
 
     The dot product needs the code's L1 total, the last of the normalisers; written as
     ``sum_i max(u_i, 0) values_i / total`` it is a sibling of that last reduction, so
     no pass over ``[..., n_p]`` is added for it. Masked cells contribute 0 whatever
     ``values`` holds there (``-inf`` included).
-
-    ``reduction`` (static):
-
-    * ``"separate"``: a reduction per normaliser (nearest, sums, total and dot);
-      the third result is ``None`` (the caller computes its own log-sum-exp).
-    * ``"online"`` (the "clip" convention only; "shift" needs one more pass and
-      falls back to "separate"): the nearest distance, both Gaussian sums and the
-      log-sum-exp of ``values`` come from ONE variadic reduction whose combiner
-      rescales running sums to the running minimum / maximum (the online-softmax
-      recurrence), then one more pass gives the total and the dot: two passes over
-      the cells.
-    * ``"lattice"`` ("clip" only, else "separate"): the nearest distance and both
-      Gaussian sums in closed form from the lattice's two axes
-      (:func:`lattice_normalisers`: the Gaussians of an ``m x m`` lattice factor
-      into x and y parts, so each sum is a product of two sums over ``m`` cells),
-      then ONE pass gives the log-sum-exp (online), the total and the dot. Only for
-      centres laid out as :func:`place_cell_centres` makes them, the real cells
-      first (the sweeps' padding keeps that).
-    * ``"window"`` ("clip" only, else "separate"; the layout of "lattice"): the
-      code is exactly zero outside a ``(2 W + 1)^2`` window of cells around each
-      position (:func:`window_code`), so the total and the dot are sums over that
-      window (225 of the paper's 3600 cells), and the one pass over all cells is
-      the log-sum-exp's alone (an online variadic reduction).
-    * ``"window-two-pass"``: "window" with the log-sum-exp as two plain
-      reductions, the maximum and then the sum of ``exp(values - maximum)``: one
-      more read of ``values``, no variadic combiner.
-
-    Same values up to rounding.
-
-    Args:
-        position: ``[..., 2]``; centres ``[n_p, 2]``; values ``[..., n_p]``.
     """
-    require_reduction(reduction)
-    return _normalisers_and_dot(position, centres, cfg, mask, values, reduction)
-
-
-REDUCTIONS = ("separate", "online", "lattice", "window", "window-two-pass")
-WINDOW_REDUCTIONS = ("window", "window-two-pass")  # the code on each window of cells
-
-
-def require_reduction(reduction: str) -> None:
-    """A :class:`~mpjax.errors.UserError` naming an unknown ``reduction``."""
-    if reduction not in REDUCTIONS:
-        from mpjax.errors import UserError
-
-        raise UserError(
-            f"reduction must be one of {', '.join(REDUCTIONS)}, got {reduction!r}"
-        )
+    return _normalisers_and_dot(position, centres, cfg, mask, values)
 
 
 def _lattice_axes(centres, mask):
@@ -440,24 +384,17 @@ def window_code(
 
 
 def window_dot_and_lse(
-    window: WindowCode,
-    values: jax.Array,
-    mask: jax.Array | None = None,
-    two_pass: bool = False,
+    window: WindowCode, values: jax.Array, mask: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
     """``(sum_i y_i values_i, logsumexp_i values_i)`` (``[..., 1]`` each) for
     ``values [..., n_p]``: the dot from the window's cells (cells outside it and
     padded cells, ``-inf`` included, add nothing), the log-sum-exp over the real
-    cells (``mask``) in one online pass, or (``two_pass``, static) as a maximum
-    then a sum of ``exp(values - maximum)``."""
+    cells (``mask``) in one online pass."""
     picked = jnp.take_along_axis(values, window.index, axis=-1, mode="clip")
     terms = jnp.where(window.valid, window.code * picked, 0.0)
     real = jnp.ones(values.shape[-1], bool) if mask is None else jnp.asarray(mask) > 0
     mask_b = _lead(real, values.ndim)
     dot = jnp.sum(terms, axis=-1, keepdims=True)
-    if two_pass:
-        wide = values.astype(jnp.promote_types(values.dtype, jnp.float32))
-        return dot, logsumexp_cells(jnp.where(mask_b, wide, -jnp.inf))
     top, sumexp = _lse_and_sums(values, mask_b, ())
     return dot, top + jnp.log(sumexp)
 
@@ -508,108 +445,33 @@ def _lse_and_sums(values, mask_b, sums):
     return tuple(x[..., None] for x in out)
 
 
-def _online_sums(d2, mask_b, values, cfg):
-    """One variadic reduction over the cells: ``(nearest, excite_sum, inhibit_sum,
-    values_max, values_sumexp)``, each ``[..., 1]``.
-
-    Each cell enters as ``(d2, 1, 1, value, 1)`` (masked: ``(inf, 0, 0, -inf, 0)``);
-    two partial results combine by rescaling each one's sums from its own minimum
-    distance (maximum value) to the joint one. One side is always at the joint
-    extreme (factor 1), so each combine needs one ``exp`` per rescaled quantity, of
-    the gap ``|x_a - x_b|`` (the same float as ``x - joint``: the same values as
-    rescaling both sides). Equal sides give gap 0, which keeps ``inf - inf`` out of
-    the arithmetic when both are empty.
-    """
-    inv_excite, inv_inhibit = 1 / (2 * cfg.sigma1**2), 1 / (2 * cfg.sigma2**2)
-    power = _width_power(cfg)
-
-    def combine(a, b):
-        (n_a, e_a, i_a, m_a, s_a), (n_b, e_b, i_b, m_b, s_b) = a, b
-        fi_a, fi_b = _rescale(n_a, n_b, inv_inhibit)
-        if power:
-            fe_a, fe_b = (jax.lax.integer_pow(f, power) for f in (fi_a, fi_b))
-        else:
-            fe_a, fe_b = _rescale(n_a, n_b, inv_excite)
-        # the largest value is the lowest negated one
-        fs_a, fs_b = _rescale(-m_a, -m_b, 1.0)
-        return (
-            jnp.minimum(n_a, n_b),
-            e_a * fe_a + e_b * fe_b,
-            i_a * fi_a + i_b * fi_b,
-            jnp.maximum(m_a, m_b),
-            s_a * fs_a + s_b * fs_b,
-        )
-
-    real = jnp.broadcast_to(mask_b, d2.shape).astype(d2.dtype)
-    operands = (
-        jnp.where(mask_b, d2, jnp.inf),
-        real,
-        real,
-        jnp.where(mask_b, values.astype(d2.dtype), -jnp.inf),
-        real,
-    )
-    init = (jnp.inf, 0.0, 0.0, -jnp.inf, 0.0)
-    init = tuple(jnp.asarray(v, d2.dtype) for v in init)
-    sums = jax.lax.reduce(operands, init, combine, (d2.ndim - 1,))
-    return tuple(x[..., None] for x in sums)
-
-
-def _normalisers_and_dot(position, centres, cfg, mask, values, reduction="separate"):
-    if cfg.nonnegative != "clip" or (reduction == "online" and values is None):
-        reduction = "separate"  # the fewer-pass forms need the clipped code (and
-        # "online" a log-sum-exp to share its reduction with)
-    if reduction in WINDOW_REDUCTIONS:  # the code lives on a window: the lse alone
-        window = window_code(position, centres, cfg, mask)  # passes over the cells
-        if values is None:
-            return window.norms, None, None
-        two_pass = reduction == "window-two-pass"
-        return window.norms, *window_dot_and_lse(window, values, mask, two_pass)
+def _normalisers_and_dot(position, centres, cfg, mask, values):
+    """A reduction per normaliser (nearest, sums, lowest, total) and the dot."""
     mask_b = _code_mask(mask, centres, position.ndim)
     d2 = _squared_distances(position, centres)
-    lse = None
-    if reduction == "lattice":
-        nearest, excite_sum, inhibit_sum = lattice_normalisers(
-            position, centres, cfg, mask
-        )
-    elif reduction == "online":
-        nearest, excite_sum, inhibit_sum, top, sumexp = _online_sums(
-            d2, mask_b, values, cfg
-        )
-        lse = top + jnp.log(sumexp)
-    else:
-        nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
+    nearest = jnp.min(jnp.where(mask_b, d2, jnp.inf), axis=-1, keepdims=True)
     excite, inhibit = _gaussians(d2, nearest, cfg)
-    if reduction == "separate":
-        excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
-        inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
+    excite_sum = jnp.sum(jnp.where(mask_b, excite, 0.0), axis=-1, keepdims=True)
+    inhibit_sum = jnp.sum(jnp.where(mask_b, inhibit, 0.0), axis=-1, keepdims=True)
     excite, u = _difference(excite, inhibit, mask_b, excite_sum, inhibit_sum)
     if cfg.nonnegative == "shift":
         lowest = jnp.min(jnp.where(mask_b, u, jnp.inf), axis=-1, keepdims=True)
     else:
         lowest = jnp.zeros_like(nearest)
     positive = _nonnegative(u, lowest, mask_b, cfg)
-    if reduction == "lattice" and values is not None:  # all in ONE pass over the cells
-        top, sumexp, total, dot_code, dot_excite = _lse_and_sums(
-            values, mask_b, (positive, positive * values, excite * values)
-        )
-        lse = top + jnp.log(sumexp)
-    else:
-        total = jnp.sum(positive, axis=-1, keepdims=True)
+    total = jnp.sum(positive, axis=-1, keepdims=True)
     norms = CodeNormalisers(nearest, excite_sum, inhibit_sum, lowest, total)
     if values is None:
-        return norms, None, None
-    if reduction != "lattice":
+        return norms, None
 
-        def weighted(code):
-            return jnp.sum(
-                jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True
-            )
+    def weighted(code):
+        return jnp.sum(jnp.where(mask_b, code * values, 0.0), axis=-1, keepdims=True)
 
-        dot_code, dot_excite = weighted(positive), weighted(excite)
+    dot_code, dot_excite = weighted(positive), weighted(excite)
     safe_total = jnp.where(total > 0, total, 1.0)
     # the zero-total fallback of code_from_normalisers: the excitatory code
     dot = jnp.where(total > 0, dot_code / safe_total, dot_excite)
-    return norms, dot, lse
+    return norms, dot
 
 
 def _nonnegative(u, lowest, mask_b, cfg):
@@ -664,7 +526,6 @@ def encode(
     centres: jax.Array,
     cfg: PlaceCellConfig = PlaceCellConfig(),
     mask: jax.Array | None = None,
-    reduction: str = "separate",
 ) -> jax.Array:
     """Place-cell code of positions.
 
@@ -674,16 +535,11 @@ def encode(
         cfg: place-cell config (widths, non-negativity rule).
         mask: optional ``[n_p]`` 0/1 mask; masked-out cells get exactly zero activity
             and do not enter the normalisations (padding for sweeps).
-        reduction: "separate" (default), "online" (as "separate" here: it needs a
-            log-sum-exp to share its pass with), "lattice" (normalisers in closed
-            form for centres laid out as :func:`place_cell_centres` makes them, real
-            cells first) or "window" (the same, the total over each position's
-            window of cells); see :func:`code_normalisers`.
 
     Returns:
         ``[..., n_p]`` non-negative code summing to one over the cells.
     """
-    norms = code_normalisers(position, centres, cfg, mask, reduction)
+    norms = code_normalisers(position, centres, cfg, mask)
     return code_from_normalisers(position, centres, norms, cfg, mask)
 
 

@@ -15,7 +15,10 @@ keeps the same mathematics and changes only where the work happens:
     threshold, ``alpha`` and ``tau_s`` gradients accumulate elementwise in the carry,
     summed once after it. The forward stacks only ``(V, s, g)``; the backward rebuilds
     the drives ``I_t`` with one batched matmul, for the ``tau_s`` gradient, which
-    (with ``alpha``'s) it skips when asked (``leak_grads=False``). With the notation of
+    (with ``alpha``'s) it computes only when the leak factors are differentiated
+    (not in the training step, which differentiates the params only). Each step's
+    results (forward and backward) sit behind an optimization barrier
+    (:func:`_fence`). With the notation of
     :mod:`mpjax.pi.cells` (mask ``m``, ``x = V_{t+1} - thr``, surrogate ``h(x)``,
     amplitude ``a(V)``), going backward from the output cotangents ``G_bar, S_bar,
     V_bar``:
@@ -39,7 +42,7 @@ keeps the same mathematics and changes only where the work happens:
     (:func:`mpjax.motion.place_cells.code_normalisers`), never stored; its backward is
     one elementwise pass ``dz = (exp(z - lse) - y) / N``. With the "window" reduction
     the targets live on each position's window of cells
-    (:func:`mpjax.motion.place_cells.window_code`): the forward's only pass over the
+    (:func:`mpjax.pi.loss.window_code`): the forward's only pass over the
     cells is the log-sum-exp, its dot a gather of the window's logits, and the
     backward writes ``exp(z - lse) / N`` everywhere, then the window's ``(exp(z -
     lse) - y) / N`` over it (a scatter: the same values, each rounded once). Targets
@@ -55,9 +58,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
 from mpjax.motion.place_cells import (
-    WINDOW_REDUCTIONS,
     PlaceCellConfig,
     code_from_normalisers,
     code_normalisers_and_dot,
@@ -69,44 +72,41 @@ from mpjax.pi.cells import CellParams, PIState, cell_update
 from mpjax.pi.surrogate import surrogate_grad
 
 
-def _fence(values, barrier: bool):
-    """``values`` unchanged; with ``barrier`` behind ``lax.optimization_barrier``:
-    XLA sees new values it can neither fuse across nor merge with equal expressions
-    of the same inputs. Used so that an unrolled scan materialises one step's results
-    instead of recomputing the elementwise chain of earlier steps inside later
-    steps' kernels, and so that the loss backward rebuilds its code itself. (XLA:GPU
-    removes barriers after fusion; XLA:CPU before it, where they change nothing.)"""
-    return jax.lax.optimization_barrier(values) if barrier else values
+def _fence(values):
+    """``values`` behind ``lax.optimization_barrier``: XLA sees new values it can
+    neither fuse across nor merge with equal expressions of the same inputs. Used so
+    that an unrolled scan materialises one step's results instead of recomputing the
+    elementwise chain of earlier steps inside later steps' kernels, and so that the
+    loss backward rebuilds its code itself. (XLA:GPU removes barriers after fusion;
+    XLA:CPU before it, where they change nothing.)"""
+    return jax.lax.optimization_barrier(values)
 
 
-def _forward(cell: CellParams, drive_in, latent0, surrogate, unroll, barrier=False):
+def _forward(cell: CellParams, drive_in, latent0, surrogate, unroll):
     """Forward scan: ``(membrane, spikes, latent)`` each ``[T, ..., n_h]``.
 
     The full drive ``I_t`` is not stacked: with the cell update as its only consumer,
     XLA can fuse the matmul's epilogue (its split-K sum and ``+ W_in v_t``) into the
     cell-update kernel. The backward pass rebuilds ``I_t`` with one batched matmul
-    where it needs them.
-    ``barrier``: each step's state and outputs behind :func:`_fence`.
+    where it needs them. Each step's state and outputs are behind :func:`_fence`.
     """
     state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
 
     def step(state, drive_in_t):
         drive = drive_in_t + state.latent @ cell.w_rec
-        return _fence(cell_update(state, drive, cell, surrogate), barrier)
+        return _fence(cell_update(state, drive, cell, surrogate))
 
     _, outs = jax.lax.scan(step, state0, drive_in, unroll=unroll)
     return outs
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
 def recurrence(
     cell: CellParams,
     drive_in: jax.Array,
     latent0: jax.Array,
     surrogate: str,
     unroll: int,
-    barrier: bool = False,
-    leak_grads: bool = True,
 ):
     """Run the core over a batch: the same values as scanning :func:`cell_step`.
 
@@ -119,29 +119,35 @@ def recurrence(
         latent0: ``[..., n_h]`` the start latent ``g_1``.
         surrogate: surrogate shape (static).
         unroll: scan unroll (static).
-        barrier: each step's results (forward and backward) behind an
-            optimization barrier (static; same values, see :func:`_fence`).
-        leak_grads: compute the gradients of ``tau_s`` and ``alpha`` (static).
-            ``False`` returns zeros for them and the backward skips their work: the
-            rebuilt drives ``I_t``, two of the seven per-step stacks and two of the
-            backward scan's five carries. For callers whose leak factors are
-            hyperparameters (the PI model's); XLA drops that work as dead code too
-            (on GPU as well, through the barriers: ``benchmarks/gpu_hlo.py``).
 
     Returns:
         ``(membrane, spikes, latent)``, each ``[T, ..., n_h]`` (steps 2..T+1).
     """
-    return _forward(cell, drive_in, latent0, surrogate, unroll, barrier)
+    return _forward(cell, drive_in, latent0, surrogate, unroll)
 
 
-def _recurrence_fwd(
-    cell, drive_in, latent0, surrogate, unroll, barrier=False, leak_grads=True
-):
-    membrane, spikes, latent = _forward(
-        cell, drive_in, latent0, surrogate, unroll, barrier
+def _recurrence_fwd(cell, drive_in, latent0, surrogate, unroll):
+    # symbolic zeros: each input arrives with whether it is differentiated; the
+    # leak factors' gradients are computed only when one of them is (marked by an
+    # empty residual, ``None`` otherwise)
+    leak = () if (cell.tau_s.perturbed or cell.alpha.perturbed) else None
+    cell, drive_in, latent0 = jax.tree_util.tree_map(
+        lambda x: x.value, (cell, drive_in, latent0), is_leaf=_is_primal
     )
+    membrane, spikes, latent = _forward(cell, drive_in, latent0, surrogate, unroll)
     residuals = (cell, drive_in, latent0, membrane, spikes, latent)
-    return (membrane, spikes, latent), residuals
+    return (membrane, spikes, latent), (residuals, leak)
+
+
+def _is_primal(x):
+    return isinstance(x, CustomVJPPrimal)
+
+
+def _instantiate(cotangent):
+    """A cotangent as an array (a symbolic zero becomes zeros)."""
+    if isinstance(cotangent, SymbolicZero):
+        return jnp.zeros(cotangent.aval.shape, cotangent.aval.dtype)
+    return cotangent
 
 
 def backward_terms(residuals, cotangents, surrogate, leak_grads=True):
@@ -221,8 +227,11 @@ def cell_cotangent(cell, latent_prev, drive_bar, threshold_bar, tau_bar, alpha_b
     )
 
 
-def _recurrence_bwd(surrogate, unroll, barrier, leak_grads, residuals, cotangents):
+def _recurrence_bwd(surrogate, unroll, saved, cotangents):
+    residuals, leak = saved
+    leak_grads = leak is not None
     cell, latent0 = residuals[0], residuals[2]
+    cotangents = tuple(_instantiate(c) for c in cotangents)
     latent_prev, per_step = backward_terms(residuals, cotangents, surrogate, leak_grads)
     w_rec_t = cell.w_rec.T
 
@@ -245,7 +254,7 @@ def _recurrence_bwd(surrogate, unroll, barrier, leak_grads, residuals, cotangent
             tau_acc, alpha_acc = leak_acc
             dtau, dalpha = leak_terms
             new_carry += (tau_acc + v_bar * dtau, alpha_acc + g_bar * dalpha)
-        return _fence((new_carry, i_bar), barrier)
+        return _fence((new_carry, i_bar))
 
     zeros = jnp.zeros_like(latent0)
     n_carry = 5 if leak_grads else 3
@@ -257,7 +266,7 @@ def _recurrence_bwd(surrogate, unroll, barrier, leak_grads, residuals, cotangent
     return cell_bar, drive_bar, latent0_bar
 
 
-recurrence.defvjp(_recurrence_fwd, _recurrence_bwd)
+recurrence.defvjp(_recurrence_fwd, _recurrence_bwd, symbolic_zeros=True)
 
 
 def _lead(x, ndim):
@@ -270,7 +279,7 @@ def widen(logits: jax.Array) -> jax.Array:
     return logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5, 6))
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
 def place_cross_entropy(
     logits: jax.Array,
     position: jax.Array,
@@ -278,7 +287,6 @@ def place_cross_entropy(
     place_mask: jax.Array,
     cfg: PlaceCellConfig,
     reduction: str = "separate",
-    fence: bool = False,
 ) -> jax.Array:
     """Mean cross-entropy of ``logits`` to the place code of ``position``.
 
@@ -292,23 +300,17 @@ def place_cross_entropy(
         centres: ``[n_p, 2]``.
         place_mask: ``[n_p]`` 0/1.
         cfg: place-cell config (static).
-        reduction: how the forward reduces over the cells (static): "separate",
-            "online" (one online variadic reduction plus one pass), "lattice"
-            (normalisers in closed form from the lattice's axes, then one pass) or
-            "window" (the code on each position's window of cells, one pass for
-            the log-sum-exp; a scatter over the window in the backward), as
-            :func:`~mpjax.motion.place_cells.code_normalisers_and_dot` does them.
-        fence: the backward rebuilds the code from its inputs behind
-            ``lax.optimization_barrier`` (static; same values): XLA then cannot
-            merge the backward's Gaussians with the forward's and store the shared
-            ``[..., n_p]`` array, but recomputes them inside each kernel.
+        reduction: (static) "separate" (a reduction per normaliser; the backward
+            rebuilds the code from its inputs behind an optimization barrier, so XLA
+            recomputes the Gaussians in each kernel instead of storing them) or
+            "window" (the clipped code on each position's window of cells: one pass
+            for the log-sum-exp, a scatter over the window in the backward; the
+            "shift" code runs "separate").
 
     Returns:
         ``[]`` the mean over the leading axes.
     """
-    return _cross_entropy_fwd(
-        logits, position, centres, place_mask, cfg, reduction, fence
-    )[0]
+    return _cross_entropy_fwd(logits, position, centres, place_mask, cfg, reduction)[0]
 
 
 def _masked_wide(logits, place_mask):
@@ -319,21 +321,15 @@ def _masked_wide(logits, place_mask):
     return mask, jnp.where(mask, widen(logits), -jnp.inf)
 
 
-def _cross_entropy_fwd(
-    logits, position, centres, place_mask, cfg, reduction="separate", fence=False
-):
+def _cross_entropy_fwd(logits, position, centres, place_mask, cfg, reduction):
     _, wide = _masked_wide(logits, place_mask)
     if _windowed(cfg, reduction):
         window = window_code(position, centres, cfg, place_mask)
-        two_pass = reduction == "window-two-pass"
-        dot, lse = window_dot_and_lse(window, wide, place_mask, two_pass)
+        dot, lse = window_dot_and_lse(window, wide, place_mask)
         loss = jnp.mean(lse - dot)
         return loss, (logits, lse, position, centres, place_mask, window)
-    norms, dot, lse = code_normalisers_and_dot(
-        position, centres, wide, cfg, place_mask, reduction
-    )
-    if lse is None:
-        lse = logsumexp_cells(wide)
+    norms, dot = code_normalisers_and_dot(position, centres, wide, cfg, place_mask)
+    lse = logsumexp_cells(wide)
     loss = jnp.mean(lse - dot)
     return loss, (logits, lse, position, centres, place_mask, norms)
 
@@ -341,7 +337,7 @@ def _cross_entropy_fwd(
 def _windowed(cfg: PlaceCellConfig, reduction: str) -> bool:
     """Whether the loss runs on the code's window (the "window" reduction of the
     clipped code; "shift" has no window and reduces as "separate")."""
-    return reduction in WINDOW_REDUCTIONS and cfg.nonnegative == "clip"
+    return reduction == "window" and cfg.nonnegative == "clip"
 
 
 def _window_logits_bar(logits, wide, mask, lse, window, scale):
@@ -362,7 +358,7 @@ def _window_logits_bar(logits, wide, mask, lse, window, scale):
     return rows.reshape(logits.shape)
 
 
-def _cross_entropy_bwd(cfg, reduction, fence, residuals, loss_bar):
+def _cross_entropy_bwd(cfg, reduction, residuals, loss_bar):
     # the code's normalisers, or (the "window" reduction) its window of cells
     logits, lse, position, centres, place_mask, norms = residuals
     scale = loss_bar / (logits.size // logits.shape[-1])
@@ -373,7 +369,7 @@ def _cross_entropy_bwd(cfg, reduction, fence, residuals, loss_bar):
         return _no_target_cotangents(logits_bar, position, centres, place_mask)
     # fenced: the code's inputs are new values to XLA, so no common subexpression
     # with the forward's pass over the cells (the barrier itself is an identity)
-    position, norms = _fence((position, norms), fence)
+    position, norms = _fence((position, norms))
     targets = code_from_normalisers(position, centres, norms, cfg, place_mask)
     mask, wide = _masked_wide(logits, place_mask)
     logits_bar = scale * (jnp.exp(wide - lse) - targets)

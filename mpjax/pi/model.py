@@ -23,13 +23,13 @@ import jax.numpy as jnp
 
 from mpjax.errors import UserError, require
 from mpjax.motion.place_cells import (
-    WINDOW_REDUCTIONS,
     PlaceCellConfig,
     place_cell_centres,
+    validate_place_cell_config,
 )
-from mpjax.pi import fused, recurrence_kernel
+from mpjax.pi import fused
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
-from mpjax.pi.choices import GRADIENTS, LOSS_KERNELS, LOSS_REDUCTIONS, RECURRENCES
+from mpjax.pi.choices import GRADIENTS, LOSS_REDUCTIONS
 from mpjax.pi.surrogate import SURROGATES
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
@@ -47,101 +47,20 @@ class PIConfig:
         sigma2: inhibitory width, metres (0.12).
         place_nonnegative: "shift" or "clip" (see :mod:`mpjax.motion.place_cells`).
         decode_k: cells averaged when decoding positions (3).
-        surrogate: surrogate-gradient shape, one of ``fast_sigmoid``, ``triangle``,
-            ``arctan`` (OUR choice: fast sigmoid / SuperSpike, Zenke & Ganguli 2018).
-        unroll: ``lax.scan`` unroll of the recurrence (1 = rolled, T = fully unrolled).
+        surrogate: surrogate-gradient shape: ``fast_sigmoid`` (OUR choice, Zenke &
+            Ganguli 2018), ``triangle`` or ``arctan``.
+        unroll: ``lax.scan`` unroll of the recurrence (1 = rolled).
         encoder_scale: std of E's weights times sqrt(n_p) (OUR choice).
         input_scale: std of W_in's weights (OUR choice; inputs are ~0.02 m per step).
         recurrent_scale: std of W_rec times sqrt(n_h) (OUR choice).
         decoder_scale: std of D's weights times sqrt(n_h).
-        decoder_dtype: "float32" or "bfloat16". With bfloat16 the decoder matmul
-            takes bf16 operands (f32 accumulation) and the ``[..., n_p]`` logits are
-            stored in bf16, halving the memory traffic of the largest arrays of a
-            step (logits and their gradient); the cross-entropy itself is computed
-            in float32 from them.
-        gradient: "fused" (default) differentiates the recurrence and the training
-            cross-entropy with the hand-written VJPs of :mod:`mpjax.pi.fused` (same
-            values, far fewer GPU kernels); "autodiff" lets JAX differentiate the
-            plain scan (the reference the fused path is tested against).
-        loss_reduction: how the fused cross-entropy reduces over the place cells:
-            "separate" (a reduction per normaliser and for the log-sum-exp, fused as
-            XLA decides), "online" (one variadic online-softmax-style reduction plus
-            one pass; fewer passes over the ``[B, T, n_p]`` logits, same values up to
-            rounding), "lattice" (the normalisers in closed form from the
-            lattice's two axes, the Gaussians of an ``m x m`` lattice being
-            products of an x and a y factor, then ONE pass for the log-sum-exp,
-            total and dot; needs the centres of ``place_cell_centres``, which
-            training and sweeps use), "window" (the same layout; the clipped code
-            is exactly zero outside a window of ``(2 W + 1)^2`` cells around each
-            position, 225 of the paper's 3600, so the one pass over the cells is
-            the log-sum-exp's alone, the target dot a gather and the backward a
-            dense ``softmax / N`` plus a scatter over the window; the window is
-            sized for lattices over the 1.2 m arena of ``place_cell_config()``, see
-            :func:`for_arena`; a position it cannot cover makes the loss NaN, never
-            silently wrong), "window-two-pass" (the same, the log-sum-exp as a
-            maximum then a sum of exp instead of one online variadic reduction)
-            or "auto" (default: on a GPU "window" for the "clip"
-            code, the fastest measured on an H100 both in a single paper-size step,
-            0.458 ms against 0.496 for "online", and in a vmapped sweep, 5,152
-            against 4,704 config-steps/s for "lattice" at 64 configurations, GPU
-            run 12 of benchmarks/RESULTS.md, and "lattice" over an arena smaller
-            than 1.2 m; "separate" elsewhere, where XLA:CPU runs the variadic
-            reduction 2.4x slower). Only with ``gradient = "fused"`` and the
-            "clip" code.
-        recurrence: how the fused path runs the T recurrent steps: "scan" (a
-            ``lax.scan``, XLA kernels per step), "scan-barrier" (the same scan with
-            each step's results behind an optimization barrier, so that an unrolled
-            scan does not recompute earlier steps' elementwise chains inside later
-            steps' kernels, as the H100 profile shows XLA doing), "pallas" (one
-            persistent Pallas kernel each way, :mod:`mpjax.pi.recurrence_kernel`;
-            off a GPU it runs in Pallas' slow interpreter) or "auto" (default: the
-            path measured fastest, "scan-barrier" on a GPU, where it made the
-            paper-size step 0.527 ms against the plain scan's 0.560 ms on an H100,
-            GPU run 10 of benchmarks/RESULTS.md, and "scan" elsewhere, where XLA
-            removes the barriers before fusion anyway; the Pallas recurrence made
-            the step 1.05 ms against the scan's 0.61 ms, its 200 trajectories
-            filling only 13 programs of 16 rows). Only with ``gradient = "fused"``
-            (autodiff runs the plain scan); same values up to matmul rounding.
-        loss_kernel: "xla" (default: the decoder matmul, then the fused
-            cross-entropy over the stored ``[B, T, n_p]`` logits) or "pallas" (the
-            decoder and the cross-entropy as Pallas kernels that keep the logits in
-            registers block by block, :mod:`mpjax.pi.decoder_kernel`; training
-            loss and gradients only, metrics still decode with XLA; measured
-            slower on an H100 at paper sizes: 1.42 vs 0.61 ms per step). Only with
-            ``gradient = "fused"``.
-        loss_fence: the fused cross-entropy's backward rebuilds the place code
-            from inputs behind an optimization barrier, so that XLA cannot share
-            the forward's ``[B, T, n_p]`` Gaussians with it: in the H100 profile of
-            GPU run 10 XLA stored them (57.6 MB of float32 written, then read by
-            the forward's second pass and by the backward) instead of recomputing
-            them in each kernel. Same values (the barrier is an identity). On by
-            default: it made the paper-size bf16 step 0.496 vs 0.526 ms on an H100
-            (GPU run 11); XLA:CPU removes the barrier before fusion, so it changes
-            nothing there.
-        time_major: the fused training loss decodes the recurrence's states in the
-            time-major ``[T, B, n_h]`` layout its scan makes them (logits ``[T, B,
-            n_p]``; the loss is a mean over all rows, so only the summation order
-            changes), instead of moving them to :func:`apply`'s ``[B, T, ...]``
-            first: no transposes of the stacked states forward or of their
-            gradient backward (GPU run 12's sweep profile: 13.3 us per config-step
-            of transposes). Same values up to summation order (float64 tests).
-            Off by default until a GPU times it: on 2 CPU cores a paper-size loss
-            and gradient take the same within noise (medians of 15: 296 and 312
-            ms against 302 and 316 batch-major). Only with ``gradient = "fused"``
-            and ``loss_kernel = "xla"``; metrics and :func:`apply` stay
-            batch-major.
-        leak_grads: whether the fused scan's backward computes the gradients of the
-            leak factors ``tau_s`` and ``alpha`` (hyperparameters). ``None``
-            (default): yes for ``jax.grad`` of the model (exact with respect to
-            :class:`PIHparams`), no in the training step, which differentiates the
-            params only: its backward then skips their work (the rebuilt drives,
-            two per-step stacks and two carries of its scan) and returns zeros for
-            them. XLA drops that dead work itself, barriers or not (a deviceless
-            XLA:GPU compile of the 64-config sweep for an H100 gives the same
-            program either way, ``benchmarks/gpu_hlo.py``); skipping it at the
-            source keeps the jaxpr free of it.
-            ``True``/``False`` force either everywhere. Only the fused scan reads it
-            (the Pallas recurrence always computes them).
+        decoder_dtype: "float32" or "bfloat16" (bf16 decoder operands and logits,
+            f32 accumulation and loss arithmetic).
+        gradient: "fused" (hand-written VJPs of :mod:`mpjax.pi.fused`) or
+            "autodiff" (JAX differentiates the plain scan: the reference).
+        loss_reduction: the fused cross-entropy over the cells: "separate", "window"
+            (the clipped code on each position's window of cells) or "auto" ("window"
+            on a GPU, else "separate"; resolved by :func:`resolve`).
     """
 
     n_hidden: int = 256
@@ -160,11 +79,6 @@ class PIConfig:
     decoder_dtype: str = "float32"
     gradient: str = "fused"
     loss_reduction: str = "auto"
-    recurrence: str = "auto"
-    loss_kernel: str = "xla"
-    loss_fence: bool = True
-    time_major: bool = False
-    leak_grads: bool | None = None
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -266,8 +180,6 @@ def validate_config(cfg: PIConfig) -> None:
             isinstance(value, int) and not isinstance(value, bool) and value > 0,
             f"{name} must be a positive integer, got {value!r}",
         )
-    from mpjax.motion.place_cells import validate_place_cell_config
-
     validate_place_cell_config(cfg.place_cell_config())
     require(
         cfg.surrogate in SURROGATES,
@@ -285,31 +197,6 @@ def validate_config(cfg: PIConfig) -> None:
         cfg.loss_reduction in LOSS_REDUCTIONS,
         f"loss_reduction must be one of {', '.join(LOSS_REDUCTIONS)}, "
         f"got {cfg.loss_reduction!r}",
-    )
-    require(
-        cfg.recurrence in RECURRENCES,
-        f"recurrence must be one of {', '.join(RECURRENCES)}, got {cfg.recurrence!r}",
-    )
-    require(
-        cfg.loss_kernel in LOSS_KERNELS,
-        f"loss_kernel must be one of {', '.join(LOSS_KERNELS)}, "
-        f"got {cfg.loss_kernel!r}",
-    )
-    for name in ("loss_fence", "time_major"):
-        value = getattr(cfg, name)
-        require(isinstance(value, bool), f"{name} must be true or false, got {value!r}")
-    require(
-        cfg.leak_grads is None or isinstance(cfg.leak_grads, bool),
-        f"leak_grads must be true, false or None (auto), got {cfg.leak_grads!r}",
-    )
-    require(
-        cfg.loss_kernel == "xla" or cfg.gradient == "fused",
-        f"loss_kernel 'pallas' needs gradient 'fused', got gradient {cfg.gradient!r}",
-    )
-    require(
-        cfg.recurrence in ("scan", "auto") or cfg.gradient == "fused",
-        f"recurrence {cfg.recurrence!r} needs gradient 'fused' (it is the fused "
-        f"path's hand-written VJP), got gradient {cfg.gradient!r}",
     )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(
@@ -482,54 +369,34 @@ def core_inputs(params, hparams, velocity, latent0):
     return cell, jnp.moveaxis(drive_in, -2, 0)  # time-major for the scan
 
 
-def loss_reduction(cfg: PIConfig) -> str:
-    """The fused cross-entropy's reduction over the cells: ``cfg.loss_reduction``,
-    with ``"auto"`` resolved ("window" on a GPU backend, else "separate"; the
-    "shift" code reduces as "separate" whatever is named). Runs over an arena
-    smaller than the code's pass through :func:`for_arena` first."""
-    if cfg.loss_reduction == "auto":
-        return "window" if jax.default_backend() == "gpu" else "separate"
-    return cfg.loss_reduction
+def resolve(cfg: PIConfig, backend: str, arena_size: float = 1.2) -> PIConfig:
+    """``cfg`` with ``loss_reduction = "auto"`` made concrete for ``backend`` ("gpu",
+    "cpu", ...) and trajectories over an arena of side ``arena_size`` m: "window" on
+    a GPU (measured fastest there), "separate" elsewhere. Called on the host when a
+    program is built, never in traced code.
 
-
-def for_arena(cfg: PIConfig, arena_size: float) -> PIConfig:
-    """``cfg`` for trajectories (and a lattice of centres) over an arena of side
-    ``arena_size`` m. The window loss's static window is sized for lattices over
-    ``cfg.place_cell_config()``'s 1.2 m arena; a smaller arena makes the lattice
-    finer than that, so there "auto" runs "lattice" (one dense pass, any lattice)
-    instead of "window", and a named "window" (or "window-two-pass") is an error
-    naming both sizes. Otherwise ``cfg`` unchanged.
+    The window is sized for lattices over ``cfg.place_cell_config()``'s 1.2 m arena;
+    a smaller arena makes the lattice finer, so there "auto" runs "separate" and a
+    named "window" is an error naming both sizes.
 
     Raises:
-        UserError: a window reduction named with a smaller arena.
+        UserError: a "window" reduction named with a smaller arena.
     """
     code_arena = cfg.place_cell_config().arena_size
-    if arena_size >= code_arena or loss_reduction(cfg) not in WINDOW_REDUCTIONS:
-        return cfg
+    finer = arena_size < code_arena
+    if cfg.loss_reduction == "auto":
+        fast = backend == "gpu" and not finer
+        return dataclasses.replace(cfg, loss_reduction="window" if fast else "separate")
     require(
-        cfg.loss_reduction == "auto",
-        f"loss_reduction {cfg.loss_reduction!r} is sized for place-cell lattices "
-        f"over a {code_arena} m arena, but the trajectories' arena_size is "
-        f"{arena_size} m (a finer lattice): use loss_reduction 'lattice' or 'auto'",
+        not (finer and cfg.loss_reduction == "window"),
+        f"loss_reduction 'window' is sized for place-cell lattices over a "
+        f"{code_arena} m arena, but the trajectories' arena_size is {arena_size} m "
+        f"(a finer lattice): use loss_reduction 'separate' or 'auto'",
     )
-    return dataclasses.replace(cfg, loss_reduction="lattice")
+    return cfg
 
 
-def uses_barrier(cfg: PIConfig) -> bool:
-    """Whether the fused scan puts each step behind an optimization barrier
-    (``"auto"``: on a GPU backend, where it measured faster)."""
-    if cfg.recurrence == "auto":
-        return jax.default_backend() == "gpu"
-    return cfg.recurrence == "scan-barrier"
-
-
-def uses_pallas(cfg: PIConfig) -> bool:
-    """Whether the fused path runs the recurrence as Pallas kernels: only when named
-    (``"auto"`` picks the scan, measured faster on an H100, see :class:`PIConfig`)."""
-    return cfg.recurrence == "pallas"
-
-
-def run_core(params, hparams, cfg: PIConfig, velocity, latent0, time_major=False):
+def run_core(params, hparams, cfg: PIConfig, velocity, latent0):
     """Run the recurrent core from ``g_1`` over ``velocity [..., T, n_v]``.
 
     Leading batch axes are allowed (``latent0 [..., n_h]``); the training step passes
@@ -537,22 +404,11 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0, time_major=False
     matmul.
 
     Returns:
-        ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1
-        (``time_major``: ``[T, ..., n_h]``, as the scan stacks them).
+        ``(membrane, spikes, latent)``, each ``[..., T, n_h]``, for steps 2..T+1.
     """
     cell, drive_in = core_inputs(params, hparams, velocity, latent0)
-    if cfg.gradient == "fused" and uses_pallas(cfg):
-        outs = recurrence_kernel.recurrence(cell, drive_in, latent0, cfg.surrogate)
-    elif cfg.gradient == "fused":
-        outs = fused.recurrence(
-            cell,
-            drive_in,
-            latent0,
-            cfg.surrogate,
-            cfg.unroll,
-            uses_barrier(cfg),
-            cfg.leak_grads is not False,
-        )
+    if cfg.gradient == "fused":
+        outs = fused.recurrence(cell, drive_in, latent0, cfg.surrogate, cfg.unroll)
     else:
         state0 = PIState(membrane=jnp.zeros_like(latent0), latent=latent0)
 
@@ -560,8 +416,6 @@ def run_core(params, hparams, cfg: PIConfig, velocity, latent0, time_major=False
             return cell_step(state, drive_t, cell, cfg.surrogate)
 
         _, outs = jax.lax.scan(step, state0, drive_in, unroll=cfg.unroll)
-    if time_major:
-        return tuple(outs)
     membrane, spikes, latent = (jnp.moveaxis(x, 0, -2) for x in outs)
     return membrane, spikes, latent
 

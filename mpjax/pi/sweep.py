@@ -277,8 +277,10 @@ def plan_sweep(
     n_place = max(c["n_place"] for c in spec.configs)
     from mpjax.pi import model
 
+    mesh = make_mesh(n_devices)
+    platform = mesh.devices.flat[0].platform
     cfg = _pi_cfg(n_hidden, n_place, spec.settings.model)
-    cfg = model.for_arena(cfg, traj_cfg.arena_size)
+    cfg = model.resolve(cfg, platform, traj_cfg.arena_size)
     own_cfgs, own_hparams, padded = [], [], []
     for c in spec.configs:
         own_cfg, hp = config_hparams(c, spec, traj_cfg)
@@ -286,7 +288,6 @@ def plan_sweep(
         own_cfgs.append(own_cfg)
         own_hparams.append(hp)
         padded.append(pad_hparams(hp, n_hidden, n_place))
-    mesh = make_mesh(n_devices)
     n_dev = mesh.devices.size
     n_configs = len(padded)
     unit = n_dev

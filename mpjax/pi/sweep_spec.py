@@ -381,34 +381,23 @@ def load_spec(
 
 
 # How a list of configurations is split into sweep programs (each padded to its
-# largest shape), from fewest padded FLOPs to fewest programs
-PROGRAM_GROUPINGS = ("shape", "cells", "hidden", "two", "one")
+# largest shape): one per distinct shape, or all in one
+PROGRAM_GROUPINGS = ("shape", "one")
 
 
 def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[dict]]:
     """``configs`` split into sweep programs, keyed by the ``(n_hidden, n_place)`` each
     pads to (sizes missing from a config are :data:`DEFAULT_BASE`'s), in ``configs``'
-    order within each:
-
-    * ``"shape"``: one program per distinct shape (no padding);
-    * ``"cells"``: one per place-cell count, hidden sizes padded to their largest;
-    * ``"hidden"``: one per hidden size, cell counts padded to their largest;
-    * ``"two"``: the largest cell count in one program and every other in a second,
-      each padded to its largest hidden size and cell count (for a study whose
-      small shapes' programs run far from their FLOP and memory floors, as GPU run
-      12 measured the PI study's: whether fewer, larger ones run faster is what
-      ``benchmarks/pi_sweep.py --study two`` measures);
-    * ``"one"``: everything in one program.
+    order within each: ``"shape"``, one program per distinct shape (no padding);
+    ``"one"``, everything in one program.
 
     Raises:
         UserError: an unknown ``by``.
     """
-    from mpjax.errors import UserError
-
-    if by not in PROGRAM_GROUPINGS:
-        raise UserError(
-            f"grouping must be one of {', '.join(PROGRAM_GROUPINGS)}, got {by!r}"
-        )
+    require(
+        by in PROGRAM_GROUPINGS,
+        f"grouping must be one of {', '.join(PROGRAM_GROUPINGS)}, got {by!r}",
+    )
 
     def shape(c):
         return (
@@ -417,21 +406,11 @@ def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[d
         )
 
     shapes = [shape(c) for c in configs]
-    top_hidden = max((h for h, _ in shapes), default=0)
-    top_cells = max((p for _, p in shapes), default=0)
-    smaller = [(h, p) for h, p in shapes if p < top_cells]
-    second = (
-        max((h for h, _ in smaller), default=0),
-        max((p for _, p in smaller), default=0),
+    top = (
+        max((h for h, _ in shapes), default=0),
+        max((p for _, p in shapes), default=0),
     )
     groups: dict[tuple[int, int], list[dict]] = {}
-    for c, (h, p) in zip(configs, shapes, strict=True):
-        key = {
-            "shape": (h, p),
-            "cells": (top_hidden, p),
-            "hidden": (h, top_cells),
-            "two": (top_hidden, top_cells) if p == top_cells else second,
-            "one": (top_hidden, top_cells),
-        }[by]
-        groups.setdefault(key, []).append(c)
+    for c, key in zip(configs, shapes, strict=True):
+        groups.setdefault(key if by == "shape" else top, []).append(c)
     return groups

@@ -29,16 +29,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpjax import optim
-from mpjax.config import to_dict
+from mpjax.config import from_dict, to_dict
 from mpjax.errors import UserError, require
-from mpjax.motion.place_cells import WINDOW_REDUCTIONS, decode, encode
+from mpjax.motion.place_cells import decode, encode
 from mpjax.motion.trajectory import (
     Trajectory,
     TrajectoryConfig,
     sample_trajectories,
     validate_trajectory_config,
 )
-from mpjax.pi import decoder_kernel, fused, model
+from mpjax.pi import fused, model
+from mpjax.pi.choices import LOSS_REDUCTIONS
 from mpjax.pi.model import PIConfig, PIHparams
 
 
@@ -70,17 +71,9 @@ def init_train_state(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> Train
 
 
 def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax.Array:
-    """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0;
-    normalisers in closed form with ``loss_reduction = "lattice"`` or "window"; the
-    code is materialised here, so the window's gain is moot and "window" runs as
-    "lattice", which holds for a lattice over any arena)."""
-    reduction = model.loss_reduction(cfg)
+    """Place codes ``[..., n_p]`` of positions ``[..., 2]`` (padded cells exactly 0)."""
     return encode(
-        position,
-        hparams.centres,
-        cfg.place_cell_config(),
-        hparams.place_mask,
-        "lattice" if reduction in WINDOW_REDUCTIONS else reduction,
+        position, hparams.centres, cfg.place_cell_config(), hparams.place_mask
     )
 
 
@@ -122,38 +115,22 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
     ``logits [B, T, n_p]``) for one batch.
 
     With ``cfg.gradient == "fused"`` the targets of steps 2..T+1 are never stored: the
-    cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`), on the
-    time-major states with ``cfg.time_major``.
+    cross-entropy rebuilds them inside its kernels (:mod:`mpjax.pi.fused`); its
+    ``cfg.loss_reduction`` must be resolved (:func:`mpjax.pi.model.resolve`).
     """
     start_code = batch_targets(hparams, cfg, traj.position[:, 0])  # [B, n_p]
     fast = cfg.gradient == "fused"
     position = traj.position[:, 1:]
-    if fast and cfg.loss_kernel == "xla" and cfg.time_major:
-        spikes, logits, ce = _time_major_loss(
-            params, hparams, cfg, traj.velocity, position, start_code
-        )
+    outputs = model.apply(
+        params, hparams, cfg, traj.velocity, start_code, mask_logits=not fast
+    )
+    spikes, logits = outputs.spikes, outputs.logits
+    if fast:  # the fused loss masks padded cells inside its own kernels
+        ce = fused_cross_entropy(logits, position, hparams, cfg)
+        logits = model.mask_padded_cells(logits, hparams)  # metrics only
     else:
-        outputs = model.apply(
-            params, hparams, cfg, traj.velocity, start_code, mask_logits=not fast
-        )
-        spikes, logits = outputs.spikes, outputs.logits
-        if fast and cfg.loss_kernel == "pallas":  # logits never stored (metrics: XLA)
-            ce = decoder_kernel.cross_entropy(
-                outputs.latent[:, 1:],
-                params["decoder"]["w"],
-                position,
-                hparams.centres,
-                hparams.place_mask,
-                cfg.place_cell_config(),
-                cfg.decoder_dtype,
-            )
-            logits = model.mask_padded_cells(logits, hparams)  # metrics only
-        elif fast:  # the fused loss masks padded cells inside its own kernels
-            ce = fused_cross_entropy(logits, position, hparams, cfg)
-            logits = model.mask_padded_cells(logits, hparams)  # metrics only
-        else:
-            targets = batch_targets(hparams, cfg, position)
-            ce = cross_entropy(logits, targets, hparams.place_mask)
+        targets = batch_targets(hparams, cfg, position)
+        ce = cross_entropy(logits, targets, hparams.place_mask)
     l2 = recurrent_l2(params, hparams)
     loss = ce + hparams.weight_decay * l2
     n_real = jnp.maximum(jnp.sum(hparams.hidden_mask), 1.0)
@@ -165,37 +142,25 @@ def loss_fn(params, hparams: PIHparams, cfg: PIConfig, traj: Trajectory):
 
 def fused_cross_entropy(logits, position, hparams: PIHparams, cfg: PIConfig):
     """:func:`mpjax.pi.fused.place_cross_entropy` of ``logits [..., n_p]`` against
-    the codes of ``position [..., 2]`` (the same leading axes, any order), as the
-    fused training loss calls it."""
+    the codes of ``position [..., 2]`` (the same leading axes), as the fused
+    training loss calls it.
+
+    Raises:
+        ValueError: ``cfg.loss_reduction`` is still "auto" (not resolved on the host).
+    """
+    if cfg.loss_reduction == "auto":
+        raise ValueError(
+            "PIConfig.loss_reduction 'auto' reached traced code: resolve the config "
+            "with mpjax.pi.model.resolve(cfg, backend) when the program is built"
+        )
     return fused.place_cross_entropy(
         logits,
         position,
         hparams.centres,
         hparams.place_mask,
         cfg.place_cell_config(),
-        model.loss_reduction(cfg),
-        cfg.loss_fence,
+        cfg.loss_reduction,
     )
-
-
-def _time_major_loss(params, hparams, cfg, velocity, position, start_code):
-    """The fused loss on the recurrence's states as its scan stacks them (``[T, B,
-    n_h]``, ``PIConfig.time_major``): no transposes of the states or, backward, of
-    their gradient. ``velocity [B, T, n_v]``, ``position [B, T, 2]`` (steps
-    2..T+1), ``start_code [B, n_p]``.
-
-    Returns:
-        ``(spikes [T, B, n_h], logits [B, T, n_p], ce)``; the logits (padded cells
-        -inf) are for the metrics only, which a training step does not compute.
-    """
-    latent0 = model.initial_latent(params, hparams, start_code)
-    _, spikes, latent = model.run_core(
-        params, hparams, cfg, velocity, latent0, time_major=True
-    )
-    logits = model.decode_logits(params, hparams, cfg, latent, mask=False)
-    ce = fused_cross_entropy(logits, jnp.moveaxis(position, -2, 0), hparams, cfg)
-    logits = jnp.moveaxis(model.mask_padded_cells(logits, hparams), 0, -2)
-    return spikes, logits, ce
 
 
 def kl_and_error(aux, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> dict:
@@ -212,11 +177,7 @@ def kl_and_error(aux, hparams: PIHparams, cfg: PIConfig, traj: Trajectory) -> di
 def update_on_batch(state: TrainState, hparams: PIHparams, cfg: PIConfig, traj):
     """One Adam step on the given batch: ``(new_state, loss, aux)`` (``aux`` as
     :func:`loss_fn`'s). Shared by :func:`train_chunk` and the sweeps, which sample
-    batches once for all configurations that share a seed. Only the params are
-    differentiated, so the fused scan skips the leak factors' gradients unless
-    ``cfg.leak_grads`` is True."""
-    if cfg.leak_grads is None:
-        cfg = dataclasses.replace(cfg, leak_grads=False)
+    batches once for all configurations that share a seed."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         state.params, hparams, cfg, traj
     )
@@ -296,15 +257,13 @@ def train_chunk(
     Step ``s`` (global count) trains on the batch sampled from ``fold_in(key, s)``
     (drawn in blocks, :func:`scan_steps`). After the scan, the full metrics are
     computed once (forward only) for the updated parameters on the chunk's last
-    training batch, so the top-k decoding is not paid every step. The loss reduction
-    is the one for ``traj_cfg``'s arena (:func:`mpjax.pi.model.for_arena`).
+    training batch, so the top-k decoding is not paid every step. ``cfg`` is
+    resolved (:func:`mpjax.pi.model.resolve`) for ``traj_cfg``'s arena.
 
     Returns:
         ``(state, metrics)``: :func:`batch_metrics` after the chunk, plus ``loss_mean``
         (mean training loss over the chunk's steps).
     """
-
-    cfg = model.for_arena(cfg, traj_cfg.arena_size)
 
     def sample(step):
         return sample_trajectories(jax.random.fold_in(key, step), traj_cfg, batch_size)
@@ -327,8 +286,10 @@ def make_train_chunk(
     ...``.
 
     Cached per (configs, batch size, chunk length), so runs in one process share the
-    compiled program.
+    compiled program. ``cfg`` is resolved here, on the host, for the default backend
+    and ``traj_cfg``'s arena.
     """
+    cfg = model.resolve(cfg, jax.default_backend(), traj_cfg.arena_size)
     return jax.jit(
         partial(
             train_chunk,
@@ -403,7 +364,7 @@ def validate_run_config(run: RunConfig) -> None:
     require(t.seed >= 0, f"seed must be >= 0, got {t.seed}")
     model.validate_config(run.model)
     validate_trajectory_config(run.trajectory)
-    model.for_arena(run.model, run.trajectory.arena_size)  # its error, if any
+    model.resolve(run.model, "gpu", run.trajectory.arena_size)  # its error, if any
     model.validate_hparam_values(
         {k: v for k, v in t.hparam_overrides().items() if v is not None}
     )
@@ -435,13 +396,29 @@ def config_record(run: RunConfig, hparams: PIHparams) -> dict:
     }
 
 
+# PIConfig fields of older records that name implementation choices no longer
+# offered (all gave the same values): read as the default path
+RETIRED_MODEL_KEYS = ("recurrence", "loss_kernel", "loss_fence", "time_major")
+RETIRED_MODEL_KEYS += ("leak_grads",)
+
+
+def model_record(part):
+    """A ``config.json`` ``model`` part without retired keys; a loss reduction that
+    is no longer offered reads as "auto"; anything not a dict unchanged."""
+    if not isinstance(part, dict):
+        return part
+    part = {k: v for k, v in part.items() if k not in RETIRED_MODEL_KEYS}
+    if part.get("loss_reduction", "auto") not in LOSS_REDUCTIONS:
+        part["loss_reduction"] = "auto"
+    return part
+
+
 def _with_defaults(cls, part):
     """A ``config.json`` part as :func:`config_record` writes it today: settings
-    added since it was written (e.g. ``PIConfig.time_major``) at their defaults, so
-    a run made by an older mpjax still resumes; ``part`` itself if it does not
-    parse."""
-    from mpjax.config import from_dict
-
+    added since it was written at their defaults and retired ones dropped, so a run
+    made by an older mpjax still resumes; ``part`` itself if it does not parse."""
+    if cls is PIConfig:
+        part = model_record(part)
     try:
         return to_dict(from_dict(cls, part))
     except (UserError, TypeError, AttributeError):
@@ -450,12 +427,10 @@ def _with_defaults(cls, part):
 
 def run_config_from_record(record: dict) -> RunConfig:
     """Inverse of :func:`config_record` (configs only)."""
-    from mpjax.config import from_dict
-
     try:
         return RunConfig(
             train=from_dict(TrainSettings, record["train"]),
-            model=from_dict(PIConfig, record["model"]),
+            model=from_dict(PIConfig, model_record(record["model"])),
             trajectory=from_dict(TrajectoryConfig, record["trajectory"]),
         )
     except (KeyError, TypeError) as err:

@@ -58,35 +58,3 @@ def test_buckets_share_the_budget_by_work_and_cap_steps(
     assert calls[0]["steps"] == 400
     assert len(calls) == 8 and all(c["steps"] == 120 for c in calls[1:])
     assert all(c["budget"] <= 100 for c in calls[1:])
-
-
-def test_group_two_runs_the_largest_cell_count_then_all_others(
-    pi_study, monkeypatch, tmp_path
-):
-    """``--group two``: the 3600-cell configurations (both hidden sizes) in one
-    program, every other configuration in a second; each program keeps its
-    configurations' own shapes (padded inside the sweep)."""
-    from experiments import _common as C
-
-    configs = pi_study.union_configs()
-    calls = []
-
-    def recorded_run(name, group, sub, eval_steps=()):
-        shapes = {(c["n_hidden"], c["n_place"]) for c in group}
-        calls.append((shapes, len(group), sub.out))
-        return None, [], dict(n_configs=len(group), steps_run=sub.steps)
-
-    monkeypatch.setattr(C, "run", recorded_run)
-    monkeypatch.setattr(pi_study, "union_configs", lambda: configs)
-    monkeypatch.setattr(pi_study, "EXPERIMENTS", ())  # no reports from no results
-    args = ["--smoke", "--group", "two", "--steps", "400", "--out", str(tmp_path)]
-    assert pi_study.main(args) == 0
-    assert len(calls) == 2
-    (first, n_first, first_out), (second, n_second, second_out) = calls
-    assert {p for _, p in first} == {3600} and {h for h, _ in first} == {128, 256}
-    assert {p for _, p in second} == {400, 900, 1600}
-    assert (
-        Path(first_out).name == "h256_p3600" and Path(second_out).name == "h256_p1600"
-    )
-    assert n_first == sum(1 for c in configs if c["n_place"] == 3600)
-    assert n_first + n_second == len(configs)

@@ -19,7 +19,7 @@ from mpjax.motion import (
 )
 
 CFG = PlaceCellConfig(n_place=400)
-encode = jax.jit(encode, static_argnums=(2, 4))  # one compile per shape, not per op
+encode = jax.jit(encode, static_argnums=2)  # one compile per shape, not per op
 decode = jax.jit(decode, static_argnums=2)
 
 
@@ -146,21 +146,21 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
 
 
-@pytest.mark.parametrize(
-    "reduction", ["separate", "online", "lattice", "window", "window-two-pass"]
-)
+@pytest.mark.parametrize("reduction", ["separate", "window"])
 @pytest.mark.parametrize(
     "n_place, nonnegative", [(400, "clip"), (400, "shift"), (4, "clip")]
 )
 def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, reduction):
-    """``code_normalisers_and_dot`` (the fused loss's one-pass ``sum_i y_i z_i``)
-    equals the dot with the stored code: padded cells holding -inf included, and the
-    coarse lattice's zero-total fallback (4 cells) too; with the "online" (one
-    variadic reduction) and "lattice" (closed-form normalisers) reductions also the
-    normalisers and the log-sum-exp."""
+    """The fused loss's ``sum_i y_i z_i`` without a stored code (a reduction per
+    normaliser, or the window of cells of the clipped code) equals the dot with the
+    stored code: padded cells holding -inf included, and the coarse lattice's
+    zero-total fallback (4 cells) too; also the normalisers and (window) the
+    log-sum-exp."""
+    if reduction == "window" and nonnegative == "shift":
+        pytest.skip("the shifted code has no window")
     cfg = PlaceCellConfig(n_place=n_place, nonnegative=nonnegative)
     centres = place_cell_centres(cfg)
-    pad = jnp.concatenate([centres, jnp.full((12, 2), 0.1)], axis=0)
+    pad = jnp.concatenate([centres, jnp.full((12, 2), 1e3)], axis=0)
     mask = jnp.concatenate([jnp.ones(n_place), jnp.zeros(12)])
     rng = np.random.default_rng(3)
     position = jnp.asarray(rng.uniform(-0.6, 0.6, (3, 5, 2)), jnp.float32)
@@ -168,59 +168,32 @@ def test_code_dot_equals_the_stored_code_dot(n_place, nonnegative, reduction):
         position = position.at[0, :4].set(centres)
     values = jnp.asarray(rng.normal(size=(3, 5, n_place + 12)), jnp.float32)
     values = values.at[..., n_place:].set(-jnp.inf)
-    norms, dot, lse = jax.jit(
-        place_cells.code_normalisers_and_dot, static_argnums=(3, 5)
-    )(position, pad, values, cfg, mask, reduction)
+    if reduction == "window":
+
+        def window_dot(position, pad, values, cfg, mask):
+            window = place_cells.window_code(position, pad, cfg, mask)
+            return window.norms, *place_cells.window_dot_and_lse(window, values, mask)
+
+        norms, dot, lse = jax.jit(window_dot, static_argnums=3)(
+            position, pad, values, cfg, mask
+        )
+        want = jax.nn.logsumexp(values[..., :n_place], axis=-1, keepdims=True)
+        np.testing.assert_allclose(lse, want, rtol=1e-6)
+    else:
+        norms, dot = jax.jit(place_cells.code_normalisers_and_dot, static_argnums=3)(
+            position, pad, values, cfg, mask
+        )
     code = encode(position, pad, cfg, mask)
     expect = jnp.sum(code[..., :n_place] * values[..., :n_place], -1, keepdims=True)
     assert dot.shape == (3, 5, 1)
     np.testing.assert_allclose(dot, expect, rtol=2e-5, atol=1e-6)
     reference = place_cells.code_normalisers(position, pad, cfg, mask)
-    # the lattice's sums are products of per-axis sums, rounded differently; the
+    # the window's sums are products of per-axis sums, rounded differently; the
     # total (of the clipped difference of two softmaxes, O(1) terms) then differs by
     # float32 rounding of those terms where it is a small cancellation (4 cells)
-    atol = 2e-6 if reduction in ("lattice", "window", "window-two-pass") else 1e-12
+    atol = 2e-6 if reduction == "window" else 1e-12
     for got, want in zip(norms, reference, strict=True):
         np.testing.assert_allclose(got, want, rtol=2e-6, atol=atol)
-    if reduction != "separate" and nonnegative == "clip":
-        want = jax.nn.logsumexp(values[..., :n_place], axis=-1, keepdims=True)
-        np.testing.assert_allclose(lse, want, rtol=1e-6)
-    else:  # "shift" has no one-pass form; the caller computes its own log-sum-exp
-        assert lse is None
-
-
-def test_online_sums_match_float64_with_empty_and_far_cells():
-    """The online combiner against float64 NumPy: a far padded lattice, rows whose
-    real cells are all very far (the running minimum moves a lot), and no NaN from
-    ``inf - inf`` when a partial result is empty."""
-    with jax.enable_x64(True):
-        cfg = PlaceCellConfig(n_place=400)
-        centres = np.asarray(place_cell_centres(cfg), np.float64)
-        pad = np.concatenate([centres, np.full((50, 2), 40.0)])
-        mask = np.concatenate([np.ones(400), np.zeros(50)])
-        rng = np.random.default_rng(5)
-        position = rng.uniform(-0.6, 0.6, (7, 2))
-        position[0] = (3.0, -2.5)  # outside the arena: every Gaussian is tiny
-        values = rng.normal(size=(7, 450)) * 30
-        mask_b = mask[None] > 0
-        d2 = ((position[:, None] - pad[None]) ** 2).sum(-1)
-        got = place_cells._online_sums(
-            jnp.asarray(d2), jnp.asarray(mask_b), jnp.asarray(values), cfg
-        )
-        nearest = np.where(mask_b, d2, np.inf).min(-1, keepdims=True)
-        shifted = np.where(mask_b, d2 - nearest, np.inf)
-        want = (
-            nearest,
-            np.exp(-shifted / (2 * cfg.sigma1**2)).sum(-1, keepdims=True),
-            np.exp(-shifted / (2 * cfg.sigma2**2)).sum(-1, keepdims=True),
-            np.where(mask_b, values, -np.inf).max(-1, keepdims=True),
-        )
-        for g, w in zip(got[:4], want, strict=True):
-            np.testing.assert_allclose(np.asarray(g), w, rtol=1e-12)
-        top = want[3]
-        sumexp = np.where(mask_b, np.exp(values - top), 0).sum(-1, keepdims=True)
-        np.testing.assert_allclose(np.asarray(got[4]), sumexp, rtol=1e-12)
-        assert all(np.all(np.isfinite(np.asarray(g))) for g in got)
 
 
 def _padded_lattices(n_places, n_cells=3600):
@@ -259,14 +232,6 @@ def test_lattice_normalisers_equal_the_reductions_float64():
             )  # no mask: the whole array is the lattice
             for got, want in zip(dense, reduced, strict=True):
                 np.testing.assert_allclose(got, want[2], rtol=1e-12)
-            # the code itself (the training targets with loss_reduction "lattice")
-            codes = jax.vmap(
-                lambda c, m, cfg=cfg: (
-                    encode(position, c, cfg, m, "lattice"),
-                    encode(position, c, cfg, m),
-                )
-            )(centres, masks)
-            np.testing.assert_allclose(*codes, rtol=1e-10, atol=1e-14)
 
 
 def test_the_code_is_zero_outside_its_window_float64():

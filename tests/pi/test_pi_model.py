@@ -188,50 +188,26 @@ def test_shapes_and_variant_defaults():
     with pytest.raises(UserError, match="alpha"):
         model.hparams_for_variant("brain", CFG, alpha=1.5)
     for bad, match in [
-        (
-            {"recurrence": "cuda"},
-            "recurrence must be one of scan, scan-barrier, pallas, auto",
-        ),
-        ({"recurrence": "pallas", "gradient": "autodiff"}, "needs gradient 'fused'"),
-        ({"loss_reduction": "fast"}, "loss_reduction must be one of"),
-        ({"leak_grads": 0}, "leak_grads must be true, false or None"),
+        ({"gradient": "pallas"}, "gradient must be one of fused, autodiff"),
+        ({"loss_reduction": "online"}, "loss_reduction must be one of"),
     ]:
         with pytest.raises(UserError, match=match):
             model.validate_config(dataclasses.replace(CFG, **bad))
 
 
-def test_loss_reduction_choices_are_the_place_code_reductions():
-    """PIConfig's loss reductions (jax-free ``choices``, what the parsers offer) are
-    the place code's own reductions plus "auto": the two lists cannot drift apart."""
-    from mpjax.motion import place_cells
-    from mpjax.pi import choices
-
-    assert set(choices.LOSS_REDUCTIONS) == {*place_cells.REDUCTIONS, "auto"}
-    for name in place_cells.REDUCTIONS:  # each is accepted by the config
-        model.validate_config(model.PIConfig(loss_reduction=name))
-
-
-def test_auto_settings_resolve_by_backend_and_arena(monkeypatch):
-    """ "auto" picks what measured fastest where it runs: on a GPU the window loss
-    (single runs and sweeps alike) and the barrier scan, the lattice loss over an
-    arena finer than the window was sized for; elsewhere the separate loss and the
-    plain scan. A named setting is kept, and a named window over a smaller arena is
-    a clear error."""
+def test_auto_resolves_on_the_host_by_backend_and_arena():
+    """ "auto" is made concrete once, on the host: the window loss on a GPU, the
+    separate one elsewhere and over an arena finer than the window was sized for. A
+    named setting is kept, and a named window over a smaller arena is a clear
+    error."""
     cfg = model.PIConfig()
-    assert cfg.loss_fence  # on by default (an identity; faster on an H100)
-    cpu = jax.default_backend() != "gpu"
-    if cpu:
-        assert model.loss_reduction(cfg) == "separate"
-        assert model.for_arena(cfg, 0.8) == cfg
-        assert not model.uses_barrier(cfg)
-    monkeypatch.setattr(model.jax, "default_backend", lambda: "gpu")
-    assert model.loss_reduction(cfg) == "window"
-    assert model.for_arena(cfg, 1.2) == cfg
-    assert model.for_arena(cfg, 2.0) == cfg  # a coarser lattice: the window covers
-    assert model.loss_reduction(model.for_arena(cfg, 1.0)) == "lattice"
-    assert model.uses_barrier(cfg)
+    assert model.resolve(cfg, "cpu").loss_reduction == "separate"
+    assert model.resolve(cfg, "gpu").loss_reduction == "window"
+    assert model.resolve(cfg, "gpu", 2.0).loss_reduction == "window"  # coarser
+    assert model.resolve(cfg, "gpu", 1.0).loss_reduction == "separate"
     named = dataclasses.replace(cfg, loss_reduction="separate")
-    assert model.for_arena(named, 1.0) == named
+    assert model.resolve(named, "gpu") == named
     window = dataclasses.replace(cfg, loss_reduction="window")
+    assert model.resolve(window, "cpu") == window
     with pytest.raises(UserError, match="arena_size is 1.0 m"):
-        model.for_arena(window, 1.0)
+        model.resolve(window, "gpu", 1.0)

@@ -69,11 +69,13 @@ def test_resume_equals_uninterrupted_run_and_eval(tmp_path, capsys):
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     assert main(["pi", "train", "--steps=100", f"--out={straight}", *CLI_SIZES]) == 0
     assert main(["pi", "train", "--steps=50", f"--out={resumed}", *CLI_SIZES]) == 0
-    # as an older mpjax wrote it: without the model settings added since
+    # as an older mpjax wrote it: with implementation choices retired since
     config_path = resumed / "config.json"
     record = json.loads(config_path.read_text())
-    for added in ("time_major", "loss_fence"):
-        del record["model"][added]
+    record["model"].update(
+        recurrence="auto", loss_kernel="xla", loss_fence=True, time_major=False
+    )
+    record["model"].update(leak_grads=None, loss_reduction="lattice")
     config_path.write_text(json.dumps(record))
     assert (
         main(["pi", "train", "--steps=100", "--resume", f"--out={resumed}", *CLI_SIZES])
@@ -131,7 +133,7 @@ def _fails(capsys, argv, *words):
         (["--surrogate=sigmoidal"], ["sigmoidal"]),
         (  # the window loss's static window is sized for the 1.2 m arena
             ["--set=model.loss_reduction=window", "--set=trajectory.arena_size=0.9"],
-            ["window", "arena_size is 0.9 m", "lattice"],
+            ["window", "arena_size is 0.9 m", "separate"],
         ),
     ],
 )
@@ -182,7 +184,7 @@ def test_block_sampling_equals_sampling_every_step():
     """scan_steps draws several steps' batches in one vmapped call; the states and
     losses equal drawing each step's batch alone (blocks of 3 over 7 steps: two full
     blocks and a tail)."""
-    small = PIConfig(n_hidden=8, n_place=16)
+    small = PIConfig(n_hidden=8, n_place=16, loss_reduction="separate")
     hp = model.hparams_for_variant("brain", small)
     state0 = train.init_train_state(jax.random.key(0), small, hp)
     key = jax.random.key(5)

@@ -39,6 +39,7 @@ def _spec(configs, steps=30, chunk=10, **settings):
 def _reference_run(plan, index, n_chunks, dtype):
     """The same configuration trained UNPADDED with mpjax.pi.train's own chunk."""
     cfg, hp = plan.own_cfgs[index], plan.own_hparams[index]
+    cfg = model.resolve(cfg, jax.default_backend(), plan.traj_cfg.arena_size)
     init_key, data_key = train.run_keys(plan.spec.configs[index]["seed"])
     state = sweep._cast_floats(train.init_train_state(init_key, cfg, hp), dtype)
     chunk = jax.jit(
@@ -284,7 +285,7 @@ def test_a_stop_without_evaluation_only_checkpoints(sweeps):
 def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
     """The window loss's static window is sized for lattices over the code's 1.2 m
     arena: a sweep over a smaller one is refused before anything compiles, naming
-    the arena ("auto" runs the lattice loss there instead, tests/pi/test_pi_model)."""
+    the arena ("auto" runs the separate loss there instead, tests/pi/test_pi_model)."""
     from mpjax.errors import UserError
 
     spec = _spec(

@@ -92,7 +92,7 @@ def test_program_groups_pad_each_program_to_its_largest_shape():
         for h in (128, 256)
         for p in (400, 900, 3600)
     ] + [{"variant": "spike"}]  # the defaults: 256 / 3600
-    expected_programs = {"shape": 6, "cells": 3, "hidden": 2, "two": 2, "one": 1}
+    expected_programs = {"shape": 6, "one": 1}
     for by in PROGRAM_GROUPINGS:
         groups = program_groups(configs, by)
         assert len(groups) == expected_programs[by], by
@@ -101,8 +101,5 @@ def test_program_groups_pad_each_program_to_its_largest_shape():
         for (hidden, cells), group in groups.items():
             assert hidden == max(c.get("n_hidden", 256) for c in group), by
             assert cells == max(c.get("n_place", 3600) for c in group), by
-    two = program_groups(configs, "two")
-    assert {c.get("n_place", 3600) for c in two[256, 3600]} == {3600}
-    assert {c["n_place"] for c in two[256, 900]} == {400, 900}
     with pytest.raises(UserError, match="'pairs'"):
         program_groups(configs, "pairs")
