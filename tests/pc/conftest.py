@@ -25,7 +25,7 @@ def write_dataset(
     size: int = 16,
     seed: int = 0,
 ) -> Path:
-    """Write a synthetic dataset with the data helper's shard writer and meta record."""
+    """A synthetic dataset written with mpjax.sim.dataset's shard writer."""
     from mpjax.sim import dataset
 
     velocity, position, heading, time = synthetic_trajectories(robots, steps, seed)
