@@ -39,7 +39,7 @@ keeps the same mathematics and changes only where the work happens:
 :func:`place_cross_entropy`
     ``mean(logsumexp(z) - sum_i y_i z_i)`` with the place-code targets ``y`` rebuilt
     elementwise from the positions and four per-row normalisers
-    (:func:`mpjax.motion.place_cells.code_normalisers`), never stored; its backward is
+    (:func:`mpjax.pi.loss.code_normalisers_and_dot`), never stored; its backward is
     one elementwise pass ``dz = (exp(z - lse) - y) / N``. With the "window" reduction
     the targets live on each position's window of cells
     (:func:`mpjax.pi.loss.window_code`): the forward's only pass over the
@@ -60,15 +60,15 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
-from mpjax.motion.place_cells import (
-    PlaceCellConfig,
-    code_from_normalisers,
+from mpjax.motion.place_cells import PlaceCellConfig, code_from_normalisers
+from mpjax.pi.cells import CellParams, PIState, cell_update
+from mpjax.pi.loss import (
     code_normalisers_and_dot,
     logsumexp_cells,
+    widen,
     window_code,
     window_dot_and_lse,
 )
-from mpjax.pi.cells import CellParams, PIState, cell_update
 from mpjax.pi.surrogate import surrogate_grad
 
 
@@ -273,12 +273,6 @@ def _lead(x, ndim):
     return x.reshape((1,) * (ndim - x.ndim) + x.shape)
 
 
-def widen(logits: jax.Array) -> jax.Array:
-    """bf16 logits (``decoder_dtype = "bfloat16"``) as float32 for the loss
-    arithmetic; float32/float64 unchanged."""
-    return logits.astype(jnp.promote_types(logits.dtype, jnp.float32))
-
-
 @functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
 def place_cross_entropy(
     logits: jax.Array,
@@ -291,7 +285,7 @@ def place_cross_entropy(
     """Mean cross-entropy of ``logits`` to the place code of ``position``.
 
     Equals ``cross_entropy(logits, encode(position, centres, cfg, place_mask))`` of
-    :mod:`mpjax.pi.train` without storing the ``[..., n_p]`` targets.
+    :mod:`mpjax.pi.loss` without storing the ``[..., n_p]`` targets.
 
     Args:
         logits: ``[..., n_p]``; padded cells (``place_mask`` 0) are masked here,

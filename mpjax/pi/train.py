@@ -40,6 +40,7 @@ from mpjax.motion.trajectory import (
 )
 from mpjax.pi import fused, model
 from mpjax.pi.choices import LOSS_REDUCTIONS
+from mpjax.pi.loss import cross_entropy, recurrent_l2, target_entropy
 from mpjax.pi.model import PIConfig, PIHparams
 
 
@@ -75,32 +76,6 @@ def batch_targets(hparams: PIHparams, cfg: PIConfig, position: jax.Array) -> jax
     return encode(
         position, hparams.centres, cfg.place_cell_config(), hparams.place_mask
     )
-
-
-def recurrent_l2(params: dict, hparams: PIHparams) -> jax.Array:
-    """``||W_rec||_2^2`` over real units (the squared Frobenius norm)."""
-    mask = hparams.hidden_mask[:, None] * hparams.hidden_mask[None, :]
-    return jnp.sum(jnp.square(params["recurrent"]["w_rec"]) * mask)
-
-
-def _lead(x, ndim):
-    return x.reshape((1,) * (ndim - x.ndim) + x.shape)
-
-
-def cross_entropy(logits, targets, place_mask):
-    """Mean over leading axes of ``-sum_i y_i log softmax(logits)_i`` (padded cells
-    0)."""
-    log_probs = jax.nn.log_softmax(fused.widen(logits), axis=-1)
-    terms = jnp.where(_lead(place_mask, logits.ndim) > 0, targets * log_probs, 0.0)
-    return -jnp.mean(jnp.sum(terms, axis=-1))
-
-
-def target_entropy(targets, place_mask):
-    """Mean entropy ``-sum y log y`` of the target codes (0 log 0 = 0)."""
-    safe = jnp.where(targets > 0, targets, 1.0)
-    mask = _lead(place_mask, targets.ndim) > 0
-    terms = jnp.where(mask & (targets > 0), targets * jnp.log(safe), 0.0)
-    return -jnp.mean(jnp.sum(terms, axis=-1))
 
 
 def decoded_error_cm(logits, position, hparams: PIHparams, cfg: PIConfig):

@@ -15,6 +15,7 @@ import pytest
 from mpjax.motion import TrajectoryConfig, sample_trajectories
 from mpjax.motion.place_cells import PlaceCellConfig, encode, place_cell_centres
 from mpjax.pi import fused, model, train
+from mpjax.pi.loss import cross_entropy
 from mpjax.pi.model import VARIANTS, PIConfig
 
 FUSED = PIConfig(n_hidden=16, n_place=25, gradient="fused", loss_reduction="separate")
@@ -201,7 +202,7 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative, reduction
         logits = jnp.where(mask > 0, logits, -jnp.inf)
 
         def reference(z):
-            return train.cross_entropy(z, encode(position, centres, cfg, mask), mask)
+            return cross_entropy(z, encode(position, centres, cfg, mask), mask)
 
         def fast(z):
             return fused.place_cross_entropy(z, position, centres, mask, cfg, reduction)
