@@ -22,7 +22,19 @@ axis has length ``T - 1``: index ``i`` holds the prediction of frame ``i + 2`` m
     decoder's hidden layer ``a_t`` (256-d) with the frozen PI's latent state
     ``g_t`` (``n_g = 256``).
 
-* ``L_total = L_img + lambda * L_geo``.
+* ``L_total = L_img + lambda * L_geo``, each term averaged over the batch.
+
+Reductions (the paper writes sums over time and names the per-step losses without
+their reduction). ``L_img`` sums over time the per-frame MSE, a MEAN over pixels and
+channels, so that the image term does not grow with the resolution (a 64 x 64 frame and
+a 16 x 16 one give comparable values), as ``torch.nn.functional.mse_loss`` reduces.
+The place term of ``L_geo`` SUMS over the place cells (``geo_reduction="sum"``,
+default): the KL is then the KL of the two distributions (what ``kl_div`` with
+``reduction="batchmean"`` gives). ``geo_reduction="mean"`` divides the place term by
+``n_p`` (``kl_div`` / ``mse_loss`` with ``reduction="mean"`` over the cells); with
+3600 cells this weakens the constraint 3600x at the same ``lambda``, so a reader can
+check that a conclusion does not hinge on the balance. The grid-alignment term is a
+mean over the latent units in both.
 
 Targets are treated as constants (``stop_gradient``): only the PC parameters learn.
 """
@@ -36,6 +48,7 @@ import jax.numpy as jnp
 
 GEO_LOSSES = ("kl", "mse", "mse-grid")
 KL_DIRECTIONS = ("paper", "forward")
+GEO_REDUCTIONS = ("sum", "mean")
 
 # Floor for target probabilities that may be exactly zero (the oracle's clipped
 # centre-surround code); only used where a log of the target is needed.
@@ -120,6 +133,16 @@ def grid_alignment_loss(hidden: jax.Array, pi_latent: jax.Array) -> jax.Array:
     return jnp.sum(jnp.mean(jnp.square(hidden - target), axis=-1))
 
 
+def place_scale(reduction: str, n_place: int) -> float:
+    """Factor of the place term of ``L_geo`` for ``reduction`` (``GEO_REDUCTIONS``):
+    1 for the sum over the ``n_place`` cells, ``1 / n_place`` for their mean."""
+    if reduction == "sum":
+        return 1.0
+    if reduction == "mean":
+        return 1.0 / n_place
+    raise ValueError(f"unknown geo reduction {reduction!r}")
+
+
 def geo_loss(
     kind: str,
     logits: jax.Array,
@@ -127,6 +150,7 @@ def geo_loss(
     target: GeoTarget,
     grid_weight: jax.Array | float = 1.0,
     kl_direction: str = "paper",
+    place_scale: jax.Array | float = 1.0,
 ) -> jax.Array:
     """``L_geo`` of formulation ``kind`` (one of ``GEO_LOSSES``) for one sequence.
 
@@ -137,13 +161,14 @@ def geo_loss(
         target: the self-motion source's :class:`GeoTarget`.
         grid_weight: ``[]`` weight of the grid-alignment term (``mse-grid`` only).
         kl_direction: see :func:`kl_loss`.
+        place_scale: factor of the place term (:func:`place_scale`).
     """
     if kind == "kl":
-        return kl_loss(logits, target.log_prob, kl_direction)
+        return place_scale * kl_loss(logits, target.log_prob, kl_direction)
     if kind == "mse":
-        return place_mse_loss(logits, target.log_prob)
+        return place_scale * place_mse_loss(logits, target.log_prob)
     if kind == "mse-grid":
-        return place_mse_loss(logits, target.log_prob) + grid_weight * (
+        return place_scale * place_mse_loss(logits, target.log_prob) + grid_weight * (
             grid_alignment_loss(hidden, target.latent)
         )
     raise ValueError(f"unknown geo loss {kind!r}")

@@ -52,6 +52,8 @@ class TrainConfig:
         constraint: the self-motion source.
         geo_loss: ``"kl"`` (primary), ``"mse"`` or ``"mse-grid"``.
         kl_direction: ``"paper"`` (``KL(p_hat || p)``) or ``"forward"``.
+        geo_reduction: the place term of ``L_geo`` over the cells: ``"sum"`` (the
+            KL itself) or ``"mean"`` (divided by ``n_p``); see :mod:`mpjax.pc.losses`.
         lambda_geo: default ``lambda`` (a sweepable hparam; see :class:`PCHparams`).
         grid_weight: weight of the grid-alignment term of ``mse-grid``.
         recipe: ``"simulation"`` or ``"real"`` (sets the optimizer defaults via
@@ -82,6 +84,7 @@ class TrainConfig:
     constraint: constraint_lib.ConstraintConfig = constraint_lib.ConstraintConfig()
     geo_loss: str = "kl"
     kl_direction: str = "paper"
+    geo_reduction: str = "sum"
     lambda_geo: float = 0.2
     grid_weight: float = 1.0
     recipe: str = "simulation"
@@ -116,6 +119,11 @@ class TrainConfig:
             self.kl_direction in losses.KL_DIRECTIONS,
             f"kl_direction must be one of {losses.KL_DIRECTIONS}, "
             f"got {self.kl_direction!r}",
+        )
+        require(
+            self.geo_reduction in losses.GEO_REDUCTIONS,
+            f"geo_reduction must be one of {losses.GEO_REDUCTIONS}, "
+            f"got {self.geo_reduction!r}",
         )
         require(self.lambda_geo >= 0, f"lambda must be >= 0, got {self.lambda_geo}")
         require(
@@ -332,9 +340,10 @@ def batch_losses(
     total = jnp.mean(l_img)
     target = geo_targets(setup, source, batch)
     if target is not None:
+        scale = losses.place_scale(cfg.geo_reduction, cfg.model.n_place)
         l_geo = jax.vmap(
             lambda lg, hd, tg: losses.geo_loss(
-                cfg.geo_loss, lg, hd, tg, hparams.grid_weight, cfg.kl_direction
+                cfg.geo_loss, lg, hd, tg, hparams.grid_weight, cfg.kl_direction, scale
             )
         )(out.logits, out.hidden, target)
         total = total + hparams.lambda_geo * jnp.mean(l_geo)
