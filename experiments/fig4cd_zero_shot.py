@@ -105,7 +105,7 @@ def ensure_dataset(scene: str, path: Path, sz: Sizes, seed: int, progress: bool)
 
     meta = path / "meta.json"
     if meta.is_file() and json.loads(meta.read_text()).get("complete"):
-        return path
+        return path, False
     cfg = sim_generate.GenerateConfig(
         scene=scene,
         robots=sz.robots,
@@ -115,11 +115,12 @@ def ensure_dataset(scene: str, path: Path, sz: Sizes, seed: int, progress: bool)
         chunk=min(200, sz.frames),
     )
     sim_generate.generate(cfg, path, progress=progress)
-    return path
+    return path, True
 
 
 def ensure_pi(path: Path, variant: str, sz: Sizes, trajectory, args, record=None):
-    """A PI pretrained for ``sz.pi_steps`` (trained or resumed when short)."""
+    """``(run_dir, trained)``: a PI pretrained for ``sz.pi_steps`` (trained or resumed
+    when short)."""
     from mpjax.pc.zero_shot import record_motion_match
     from mpjax.pi.model import PIConfig
     from mpjax.pi.train import RunConfig, TrainSettings, read_metrics, train_run
@@ -127,7 +128,7 @@ def ensure_pi(path: Path, variant: str, sz: Sizes, trajectory, args, record=None
     steps = args.pi_steps or sz.pi_steps
     rows = read_metrics(path / "metrics.csv")
     if (path / "checkpoint.npz").is_file() and rows and rows[-1]["step"] >= steps:
-        return path
+        return path, False
     run = RunConfig(
         train=TrainSettings(
             variant=variant,
@@ -144,7 +145,7 @@ def ensure_pi(path: Path, variant: str, sz: Sizes, trajectory, args, record=None
     train_run(run, path, resume=resume, progress=not args.no_progress)
     if record is not None:
         record_motion_match(path, record)
-    return path
+    return path, True
 
 
 def curves_figure(plt, results, scenes, pis, steps):
@@ -238,6 +239,16 @@ def motion_figure(plt, robot, pretraining):
     return fig
 
 
+def turning_first(windows: dict, n: int, horizon: int) -> dict:
+    """``windows`` with the ``n`` that turn most over their first ``horizon`` steps
+    moved to the front (they are the ones drawn), the rest in order."""
+    dt = np.diff(windows["time"][:, : horizon + 1], axis=1)
+    turn = np.abs(np.sum(windows["velocity"][:, :horizon, 2] * dt, axis=1))
+    front = np.argsort(-turn, kind="stable")[:n]
+    order = np.concatenate([front, np.setdiff1d(np.arange(turn.size), front)])
+    return {k: v[order] for k, v in windows.items()}
+
+
 def _cell(r, t) -> str:
     i = t - 1
     return f"{r['mean_cm'][i]:.1f} [{r['low_cm'][i]:.1f}, {r['high_cm'][i]:.1f}]"
@@ -315,16 +326,30 @@ def main(argv=None) -> int:
     )
     started = datetime.datetime.now(datetime.UTC)
     progress = not args.no_progress
+    made = {"datasets generated": 0, "datasets reused": 0}
+    made.update({"PIs trained": 0, "PIs reused": 0})
     for scene in scenes:
         if scene not in data:
-            data[scene] = ensure_dataset(
+            data[scene], new = ensure_dataset(
                 scene, work / f"data_{scene}", sz, args.seed, progress
             )
+            made["datasets generated" if new else "datasets reused"] += 1
+        else:
+            made["datasets reused"] += 1
+
+    def pi(given_dir, *train_args):
+        if given_dir is not None:
+            made["PIs reused"] += 1
+            return given_dir
+        path, new = ensure_pi(*train_args)
+        made["PIs trained" if new else "PIs reused"] += 1
+        return path
+
     paper = TrajectoryConfig()
     pis: dict[str, Path] = {}
     for v in variants:
-        pis[f"{v} (paper walk)"] = given.get(v) or ensure_pi(
-            work / f"pi_{v}", v, sz, paper, args
+        pis[f"{v} (paper walk)"] = pi(
+            given.get(v), work / f"pi_{v}", v, sz, paper, args
         )
     matched_cfg, record = None, None
     if not args.no_match:
@@ -332,8 +357,14 @@ def main(argv=None) -> int:
             paper, [data[s] for s in scenes], args.velocity_scale
         )
         for v in variants:
-            pis[f"{v} (matched walk)"] = given_matched.get(v) or ensure_pi(
-                work / f"pi_{v}_matched", v, sz, matched_cfg, args, record
+            pis[f"{v} (matched walk)"] = pi(
+                given_matched.get(v),
+                work / f"pi_{v}_matched",
+                v,
+                sz,
+                matched_cfg,
+                args,
+                record,
             )
     results: dict[str, dict] = {}
     summaries: dict[str, dict] = {}
@@ -350,7 +381,11 @@ def main(argv=None) -> int:
                 settings.max_windows,
                 settings.seed,
             )
-            windows = Z.gather_windows(motion, index, settings.steps)
+            windows = turning_first(
+                Z.gather_windows(motion, index, settings.steps),
+                settings.n_plot,
+                min(20, settings.steps),
+            )
             result = Z.evaluate(source, pi_cfg, windows, settings)
             results.setdefault(scene, {})[name] = result
             summary = Z.summary(result, run.trajectory.arena_size, args.velocity_scale)
@@ -387,6 +422,7 @@ def main(argv=None) -> int:
         record,
         arena,
         (robot_kin, pre_kin),
+        made,
     )
     print(text.split("## Figures")[0])
     return 0
@@ -407,6 +443,7 @@ def write_report(
     record,
     arena,
     kinematics,
+    made,
 ) -> str:
     import jax
     import matplotlib
@@ -450,7 +487,9 @@ def write_report(
         f"| command | `{command}` |",
         f"| device | {device} |",
         f"| date | {started.strftime('%Y-%m-%d %H:%M UTC')} |",
-        f"| wall time | {elapsed / 60:.1f} min (datasets and PIs made here included) |",
+        f"| wall time | {elapsed / 60:.1f} min ("
+        + ", ".join(f"{k} {n}" for k, n in made.items())
+        + ") |",
         f"| jax / python | {jax.__version__} / {platform.python_version()} |",
         f"| PIs | hidden {sz.hidden}, {sz.place} place cells, "
         f"{args.pi_steps or sz.pi_steps:,} pretraining steps (batch {sz.batch}) where "
@@ -511,6 +550,16 @@ def write_report(
         )
         lines.append("")
 
+    outside = np.mean([summaries[s][names[0]]["outside_arena"] for s in scenes], 0)
+    beyond = np.flatnonzero(outside > 0.5)
+    if beyond.size:
+        lines += [
+            f"From step {beyond[0] + 1} on, more than half of the windows (scenes "
+            "averaged) have left the PI's arena: past that, the error grows with the "
+            "distance outside it whatever the PI (a smaller --velocity-scale keeps "
+            "the robot inside for longer).",
+            "",
+        ]
     # which PI the PC study should use
     lines += ["## Paper walk vs matched walk", ""]
     verdict = {}
@@ -520,7 +569,7 @@ def write_report(
             continue
         ea = np.mean([window_mean(results[s][a], PC_WINDOW_STEPS) for s in scenes])
         eb = np.mean([window_mean(results[s][b], PC_WINDOW_STEPS) for s in scenes])
-        t_idx = min(20, steps) - 1
+        t_idx = min(PC_WINDOW_STEPS, steps) - 1
         wins = sum(
             results[s][b]["high_cm"][t_idx] < results[s][a]["low_cm"][t_idx]
             for s in scenes
@@ -531,6 +580,18 @@ def write_report(
         )
         choice = "matched-walk" if eb < ea else "paper-walk"
         verdict[v] = choice
+        zero = np.mean(
+            [np.mean(results[s][a]["zero_mean_cm"][:PC_WINDOW_STEPS]) for s in scenes]
+        )
+        if min(ea, eb) >= zero:
+            verdict[v] = "neither"
+            lines.append(
+                f"- {LABELS.get(v, v)}: {ea:.1f} cm (paper walk) and {eb:.1f} cm "
+                f"(matched walk) over steps 1-{PC_WINDOW_STEPS}, no better than the "
+                f"constant start ({zero:.1f} cm): neither is a usable prior at this "
+                "size (not trained far enough)."
+            )
+            continue
         lines.append(
             f"- {LABELS.get(v, v)}: mean error over steps 1-{PC_WINDOW_STEPS} "
             f"(scenes averaged) {ea:.1f} cm with the paper walk, {eb:.1f} cm with the "
