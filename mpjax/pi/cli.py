@@ -91,7 +91,7 @@ def _train(args: argparse.Namespace) -> int:
 
     validate_run_config(run)
     matched = None
-    if args.match_motion:
+    if getattr(args, "match_motion", None):
         run, matched = _match_motion(run, args.match_motion)
         validate_run_config(run)
     _, rows = train_run(
@@ -161,7 +161,7 @@ def _eval_zero_shot(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     import dataclasses
 
-    if args.data is not None:
+    if getattr(args, "data", None) is not None:
         return _eval_zero_shot(args)
 
     from mpjax.pi.evaluate import EvalSettings, evaluate_run
