@@ -1,0 +1,307 @@
+"""The paper's PC study: every predictive-coding model of Figs. 2, 5, 6, S3-S4 and Supp.
+Tables S1-S2, from shared data, many models per compiled program.
+
+The union of the figures' models (scene x constraint source x geo loss x lambda x
+seed, deduplicated: 15 models per seed) lives in one work directory. Each scene's
+dataset is generated once (``data_<scene>/``); the brain and rate PIs are pretrained
+once (``pi_brain/``, ``pi_rate/``) or taken from ``--pi-dir`` / ``--pi-brain`` /
+``--pi-rate``. The models of one scene and input stream train as one program
+(:mod:`mpjax.pc.group`: sources, formulations, lambdas and seeds as data), group by
+group, to ``--time-budget`` seconds; every chunk is checkpointed atomically and a
+re-run of the same command resumes exactly. Finished models are ordinary PC run
+directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done; the
+report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
+their ratio, last epoch) and each figure's results table.
+
+    python experiments/pc_study.py                      # full (GPU)
+    python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
+    python experiments/pc_study.py --smoke              # the whole union, tiny, CPU
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import _common as C  # noqa: E402
+from experiments import _pc as P  # noqa: E402
+from mpjax.errors import require  # noqa: E402
+
+NAME = "pc_study"
+
+
+def _parser():
+    p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
+    p.add_argument(
+        "--models",
+        default=None,
+        help="comma-separated scene/source[/loss/lambda] models instead of the "
+        "paper's union (e.g. aliased/none,aliased/brain-pi/kl/0.2)",
+    )
+    p.add_argument("--seeds", type=int, default=1, help="seeds per model (1)")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="seconds for this call (training, then evaluation); re-run to resume",
+    )
+    p.add_argument(
+        "--pi-dir",
+        default=None,
+        help="a folder holding pi_brain/ and pi_rate/ PI run directories (e.g. "
+        "another study's work directory)",
+    )
+    p.add_argument(
+        "--geo-reduction",
+        default="sum",
+        choices=("sum", "mean"),
+        help="the place term of L_geo over the cells (sum: the KL itself)",
+    )
+    p.add_argument("--chunk-steps", type=int, default=50, help="steps per call (50)")
+    p.add_argument("--devices", type=int, default=None, help="devices to shard over")
+    p.add_argument(
+        "--train-only",
+        action="store_true",
+        help="train and checkpoint only; a later call without it evaluates",
+    )
+    return p
+
+
+def study_specs(args):
+    """The validated, deduplicated models of ``args``."""
+    from mpjax.pc import study
+
+    require(args.seeds >= 1, f"--seeds must be >= 1, got {args.seeds}")
+    seeds = [args.seed + i for i in range(args.seeds)]
+    if args.models is None:
+        return study.paper_union(seeds)
+    entries = [t for t in args.models.split(",") if t.strip()]
+    require(entries, "--models lists no model")
+    return study.dedupe(study.parse_model(t, s) for s in seeds for t in entries)
+
+
+def existing_pis(args, variants) -> dict[str, Path]:
+    """The PI run directories given on the command line, checked."""
+    out = {}
+    for v in variants:
+        given = getattr(args, f"pi_{v}")
+        if given is None and args.pi_dir is not None:
+            given = str(Path(args.pi_dir) / f"pi_{v}")
+        if given is not None:
+            path = Path(given)
+            require(
+                (path / "config.json").is_file()
+                and (path / "checkpoint.npz").is_file(),
+                f"no {v} PI run in {path} (needs config.json and checkpoint.npz)",
+            )
+            out[v] = path
+    return out
+
+
+def pi_shape(pis: dict[str, Path]) -> tuple[int, int] | None:
+    """``(place cells, hidden units)`` shared by the PIs (UserError if they differ)."""
+    from mpjax.pi import load_run
+
+    shapes = {v: load_run(p)[0] for v, p in pis.items()}
+    if not shapes:
+        return None
+    values = {(c.n_place, c.n_hidden) for c in shapes.values()}
+    require(
+        len(values) == 1,
+        "the PIs differ in size ("
+        + ", ".join(f"{v}: {c.n_place} place cells" for v, c in shapes.items())
+        + "); the models' position head takes one place-cell count",
+    )
+    return values.pop()
+
+
+def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
+    """``{group key: [Member]}`` with every model's training config."""
+    from mpjax.pc import fit, study
+    from mpjax.pc.group_train import Member
+
+    out = {}
+    for key, models in study.groups(specs).items():
+        members = []
+        for m in models:
+            size = sz_real if m.recipe == "real" else sz
+            variant = m.source.split("-")[0] if m.source.endswith("-pi") else None
+            cfg = fit.train_config(
+                data[m.scene],
+                recipe=m.recipe,
+                smoke=args.smoke,
+                constraint=m.source,
+                pi=pis.get(variant),
+                geo_loss=m.geo_loss or "kl",
+                lambda_geo=m.lambda_geo or 0.2,
+                epochs=size.epochs,
+                max_steps=size.max_steps or None,
+                seed=m.seed,
+            )
+            model = cfg.model
+            if shape is not None:  # one position head for every model of the study
+                model = dataclasses.replace(
+                    model, n_place=shape[0], pos_hidden=shape[1]
+                )
+            cfg = dataclasses.replace(
+                cfg, model=model, geo_reduction=args.geo_reduction
+            )
+            members.append(Member(m.name, cfg))
+        out[key] = members
+    return out
+
+
+def last_balance(run: Path) -> dict | None:
+    """The last epoch's loss balance of a run's ``metrics.csv``."""
+    path = run / "metrics.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return rows[-1] if rows else None
+
+
+def progress_line(work: Path, groups: dict, started: float, budget) -> str:
+    """``models x epochs done`` over the study, and the time left of this call."""
+    from mpjax.pc.group_train import group_status
+
+    done = total = 0
+    for key, members in groups.items():
+        status = group_status(work / "groups" / key)
+        epochs = status["epochs"] or members[0].cfg.epochs
+        done += len(members) * min(status["epochs_done"], epochs)
+        total += len(members) * epochs
+    left = (
+        ""
+        if budget is None
+        else f", {max(0.0, budget - (time.time() - started)):.0f} s left"
+    )
+    return f"pc study: models x epochs done {done:.0f}/{total}{left}"
+
+
+def report(args, specs, groups, work, evals, sz) -> Path:
+    """The study's report: status, loss balance and each figure's results."""
+    from mpjax.pc import study
+    from mpjax.pc import summary as S
+    from mpjax.pc.group_train import group_status
+
+    lines = ["## Groups (one compiled program each)\n"]
+    lines += ["| group | models | steps done | finished |", "|---|---|---|---|"]
+    for key, members in groups.items():
+        st = group_status(work / "groups" / key)
+        lines.append(
+            f"| {key} | {len(members)} | {st['step']}/{st['total_steps'] or '?'} | "
+            f"{'yes' if st['done'] else 'no'} |"
+        )
+    lines += [
+        "",
+        "## Loss balance (last epoch, training batches)\n",
+        "L_img: the batch mean of the summed per-frame MSE; lambda L_geo: the weighted "
+        f"constraint (place term reduced by {args.geo_reduction} over the cells).\n",
+        "| model | L_img | lambda L_geo | ratio |",
+        "|---|---|---|---|",
+    ]
+    for m in specs:
+        row = last_balance(work / "runs" / m.name)
+        if row is None:
+            lines.append(f"| {m.name} | - | - | - |")
+            continue
+        img, geo = float(row["train_img_term"]), float(row["train_geo_term"])
+        lines.append(
+            f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} |"
+        )
+    if evals:
+        for fig, models in study.figure_models(args.seed).items():
+            rows = [(m.name, evals[m.name]) for m in models if m.name in evals]
+            if rows:
+                lines += ["", f"## {fig}\n", S.results_table(rows, rows[0][1])]
+    else:
+        lines += ["", "Evaluation: not yet (training unfinished or --train-only)."]
+    meta = P.meta(NAME, args, sz)
+    title = "PC study: every predictive-coding model of the paper"
+    return C.write_report(
+        C.report_dir(NAME, args), C.header(title, meta) + "\n".join(lines) + "\n"
+    )
+
+
+def main(argv=None) -> int:
+    from mpjax.pc import fit
+    from mpjax.pc import study as study_lib
+    from mpjax.pc.group_train import group_status, train_group
+
+    args = _parser().parse_args(argv)
+    started = time.time()
+    budget = args.time_budget
+    require(budget is None or budget >= 0, f"--time-budget must be >= 0, got {budget}")
+    require(
+        args.chunk_steps >= 1, f"--chunk-steps must be >= 1, got {args.chunk_steps}"
+    )
+    specs = study_specs(args)  # every check before anything is written
+    sz, sz_real = P.sizes(args), P.sizes(args, real=True)
+    variants = study_lib.pi_variants(specs)
+    given = existing_pis(args, variants)
+    pi_shape(given)
+    deadline = None if budget is None else started + budget
+    work = C.work_dir(NAME, args)
+    progress = not args.no_progress
+    log = print if progress else (lambda *a, **k: None)
+
+    data = {
+        s: P.ensure_dataset(s, work, sz, args.seed, progress)
+        for s in study_lib.scenes(specs)
+    }
+    pis = {
+        v: P.ensure_pi(v, work, sz, args.smoke, progress, given.get(v))
+        for v in variants
+    }
+    shape = pi_shape(pis)
+    groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
+    scene_of = {m.name: m.scene for m in specs}
+    trained = False  # the call's first chunk runs whatever the budget
+    for key, members in groups.items():
+        if trained and deadline is not None and time.time() >= deadline:
+            break
+        scene = scene_of[members[0].name]
+        before = group_status(work / "groups" / key)
+        summary = train_group(
+            members,
+            data[scene],
+            work / "groups" / key,
+            work / "runs",
+            deadline=deadline,
+            chunk_steps=args.chunk_steps,
+            n_devices=args.devices,
+            log=log,
+        )
+        trained = trained or summary["step"] > before["step"]
+        print(progress_line(work, groups, started, budget))
+    finished = all(group_status(work / "groups" / k)["done"] for k in groups)
+    evals = {}
+    if finished and not args.train_only:
+        for members in groups.values():
+            for m in members:
+                if deadline is not None and time.time() >= deadline:
+                    break
+                ecfg = fit.eval_config(m.cfg, args.smoke, scene_of[m.name] == "eden")
+                data_dir = data[scene_of[m.name]]
+                evals[m.name] = fit.fit(
+                    m.cfg, data_dir, work / "runs" / m.name, ecfg, progress=progress
+                )
+    path = report(args, specs, groups, work, evals, sz)
+    print(progress_line(work, groups, started, budget))
+    state = "done" if finished and len(evals) == len(specs) else "resumable"
+    print(
+        f"pc study ({state}): {len(specs)} models, {len(groups)} groups; report {path}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    from mpjax.errors import run_script
+
+    sys.exit(run_script(main, NAME))

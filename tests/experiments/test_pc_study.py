@@ -1,0 +1,143 @@
+"""experiments/pc_study.py: the paper's union deduplicated, bad input as one line and
+exit 2 with nothing written, and a study stopped by its time budget and re-run ending
+with the parameters of an uninterrupted run."""
+
+import csv
+import importlib
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpjax.errors import run_script
+from mpjax.io import load_npz
+from mpjax.pc import study
+
+ROOT = Path(__file__).resolve().parents[2]
+MODELS = "aliased/none,aliased/oracle/mse/0.5"
+
+
+def _script():
+    sys.path.insert(0, str(ROOT))
+    try:
+        return importlib.import_module("experiments.pc_study")
+    finally:
+        sys.path.remove(str(ROOT))
+
+
+def _write_dataset(path: Path, robots: int, steps: int) -> Path:
+    """The PC tests' synthetic dataset (16 px) in the generator's layout."""
+    sys.path.insert(0, str(ROOT / "tests" / "pc"))
+    try:
+        spec = importlib.util.spec_from_file_location(
+            "pc_conftest", ROOT / "tests" / "pc" / "conftest.py"
+        )
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module.write_dataset(path, robots=robots, steps=steps, shards=2)
+    finally:
+        sys.path.remove(str(ROOT / "tests" / "pc"))
+
+
+def _run(argv) -> int:
+    script = _script()
+    return run_script(lambda: script.main(argv), "pc_study")
+
+
+def test_paper_union_is_deduplicated():
+    union = study.paper_union()
+    names = [m.name for m in union]
+    assert len(names) == len(set(names)) == 15
+    per_figure = study.figure_models()
+    assert set(union) == {m for ms in per_figure.values() for m in ms}
+    groups = study.groups(union)
+    assert [len(g) for g in groups.values()] == [8, 2, 2, 2, 1]
+    assert groups["aliased-velocity"][0].source == "velocity"
+    # a source without L_geo carries no loss or lambda
+    assert study.model("aliased", "velocity", "mse", 3.0) == study.ModelSpec(
+        "aliased", "velocity"
+    )
+    assert len(study.paper_union((0, 1))) == 30
+
+
+@pytest.mark.parametrize(
+    "models, message",
+    [
+        ("moon/none", "unknown scene 'moon'"),
+        ("aliased/gps", "unknown source 'gps'"),
+        ("aliased/brain-pi/huber/0.2", "unknown geo loss 'huber'"),
+        ("aliased/brain-pi/kl/0", "lambda must be in (0, 10], got 0"),
+        ("aliased/brain-pi/kl/10.5", "lambda must be in (0, 10], got 10.5"),
+        ("aliased/oracle/mse-grid/0.2", "needs a PI latent"),
+        ("aliased/brain-pi/kl", "not scene/source[/loss/lambda]"),
+    ],
+)
+def test_bad_spec_is_one_line_and_writes_nothing(tmp_path, capsys, models, message):
+    out = tmp_path / "study"
+    assert _run(["--smoke", "--out", str(out), "--models", models]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pc_study: error: ") and "\n" not in err, err
+    assert message in err
+    assert not out.exists()
+
+
+def test_missing_pi_run_is_one_line(tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["--smoke", "--out", str(out), "--models", "aliased/brain-pi/kl/0.2"]
+    assert _run([*argv, "--pi-dir", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no brain PI run in" in err and "\n" not in err
+    assert not out.exists()
+
+
+def _checkpoints(work: Path) -> dict:
+    out = {}
+    for run in sorted((work / "runs").iterdir()):
+        out[run.name] = load_npz(run / "checkpoint.npz")
+        with (run / "metrics.csv").open() as f:
+            rows = [
+                {k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)
+            ]
+        out[run.name + "/metrics"] = rows
+    return out
+
+
+def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys):
+    common = ["--smoke", "--frames", "80", "--models", MODELS, "--no-progress"]
+    common += ["--train-only", "--report", str(tmp_path / "report")]
+    works = {}
+    for name in ("straight", "resumed"):
+        work = tmp_path / name
+        _write_dataset(work / "data_aliased", robots=3, steps=80)
+        works[name] = work
+    assert _run([*common, "--out", str(works["straight"])]) == 0
+    calls = 0
+    group = works["resumed"] / "groups" / "aliased" / "group.json"
+    while calls < 10:  # a zero budget: one chunk per call
+        assert (
+            _run([*common, "--out", str(works["resumed"]), "--time-budget", "0"]) == 0
+        )
+        calls += 1
+        if '"done": true' in group.read_text():
+            break
+    assert calls >= 2, "the study was not interrupted"
+    text = capsys.readouterr().out
+    assert "models x epochs done" in text
+    straight, resumed = _checkpoints(works["straight"]), _checkpoints(works["resumed"])
+    assert straight.keys() == resumed.keys() and len(straight) == 4
+    for key, value in straight.items():
+        if key.endswith("/metrics"):
+            assert value == resumed[key]
+            assert {"train_img_term", "train_geo_term", "geo_img_ratio"} <= set(
+                value[0]
+            )
+            continue
+        for leaf, array in value.items():
+            np.testing.assert_array_equal(array, resumed[key][leaf], err_msg=leaf)
+    # a re-run of a finished study trains nothing more
+    before = (works["resumed"] / "groups" / "aliased" / "state.npz").stat().st_mtime
+    assert _run([*common, "--out", str(works["resumed"])]) == 0
+    after = (works["resumed"] / "groups" / "aliased" / "state.npz").stat().st_mtime
+    assert before == after
