@@ -526,7 +526,8 @@ def reconstruct(r: ConfigResult, n_trajectories: int = 1):
     import jax
 
     from mpjax import motion
-    from mpjax.pi import model, sweep, train
+    from mpjax.pi import model, sweep
+    from mpjax.pi.step import batch_targets
 
     result, index = r.sweep, r.index
     plan = result.plan
@@ -536,7 +537,7 @@ def reconstruct(r: ConfigResult, n_trajectories: int = 1):
         dataclasses.replace(plan.spec.settings, eval_trajectories=n_trajectories),
         plan.traj_cfg,
     )
-    start = train.batch_targets(hparams, cfg, trajs.position[:, 0])
+    start = batch_targets(hparams, cfg, trajs.position[:, 0])
     out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
         state.params, hparams, cfg, trajs.velocity, start
     )

@@ -3,13 +3,15 @@ pretraining.
 
 ``load_run(run_dir) -> (cfg, hparams, params)`` loads a trained run (e.g. as the frozen
 PI of the predictive-coding model); see :mod:`mpjax.pi.train` for the run-directory
-layout.
+layout, :mod:`mpjax.pi.step` for the pure training step.
 """
 
 
 def load_run(run_dir):
     """Load ``RUN_DIR/config.json`` + ``checkpoint.npz`` -> ``(PIConfig, PIHparams,
     params)``."""
+    # imported here so that the jax-free modules of the package (choices, sweep_spec)
+    # stay importable before JAX is configured
     from mpjax.pi.train import load_run as _load_run
 
     return _load_run(run_dir)

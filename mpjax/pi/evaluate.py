@@ -8,7 +8,7 @@
   bins, accumulated over many fresh trajectories (jitted, fixed-shape ``segment_sum``).
 * Gridness: hexagonal (60/120 vs 30/90/150 degrees) and square (90 vs 45/135) scores
   from :mod:`mpjax.metrics.gridness` (standard autocorrelogram + ring mask + rotation
-  method), when that module is available.
+  method).
 * Figures: ratemap mosaic sorted by hexagonal gridness, true vs decoded trajectories,
   training curves.
 """
@@ -24,12 +24,17 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from matplotlib.figure import Figure
 
 from mpjax.errors import require
-from mpjax.motion.place_cells import decode
+from mpjax.io import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from mpjax.metrics import gridness
+from mpjax.motion.place_cells import decode, decoding_floor
 from mpjax.motion.trajectory import TrajectoryConfig, sample_trajectories
 from mpjax.pi import model
 from mpjax.pi.model import PIConfig, PIHparams
+from mpjax.pi.step import batch_targets
+from mpjax.pi.train import load_run_full, read_metrics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +67,6 @@ class EvalSettings:
 
 
 def _predict(params, hparams, cfg: PIConfig, traj):
-    from mpjax.pi.train import batch_targets
-
     start = batch_targets(hparams, cfg, traj.position[:, 0])
     return jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
         params, hparams, cfg, traj.velocity, start
@@ -132,20 +135,13 @@ def gridness_scores(ratemaps: np.ndarray):
     """``(hexagonal [n], square [n])`` scores via
     :func:`mpjax.metrics.gridness.grid_scores`.
 
-    ``ratemaps`` is ``[n, bins, bins]`` with NaN for unvisited bins. Returns ``None`` if
-    the metrics module is absent.
+    ``ratemaps`` is ``[n, bins, bins]`` with NaN for unvisited bins.
     """
-    try:
-        from mpjax.metrics import gridness
-    except ImportError:
-        return None
     hexa, square = gridness.grid_scores(jnp.asarray(ratemaps, jnp.float32))
     return np.asarray(hexa, np.float64), np.asarray(square, np.float64)
 
 
 def _save_figure(fig, path: Path) -> None:
-    from mpjax.io import atomic_write_bytes
-
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
     atomic_write_bytes(path, buffer.getvalue())
@@ -155,17 +151,11 @@ def plot_ratemaps(
     ratemaps, order, scores, path: Path, n_units: int, title: str
 ) -> None:
     """Mosaic of the ratemaps of ``order[:n_units]`` with their scores."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     units = list(order[:n_units])
     cols = int(math.ceil(math.sqrt(len(units))))
     rows = int(math.ceil(len(units) / cols))
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(1.3 * cols, 1.4 * rows), squeeze=False
-    )
+    fig = Figure(figsize=(1.3 * cols, 1.4 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
     for ax, unit in zip(axes.ravel(), units, strict=False):
@@ -179,18 +169,13 @@ def plot_ratemaps(
         ax.set_title(label, fontsize=6)
     fig.suptitle(title, fontsize=9)
     _save_figure(fig, path)
-    plt.close(fig)
 
 
 def plot_trajectories(true_pos, decoded, arena_size: float, path: Path) -> None:
     """True (black) vs decoded (red) trajectories, start marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     n = true_pos.shape[0]
-    fig, axes = plt.subplots(1, n, figsize=(3 * n, 3), squeeze=False)
+    fig = Figure(figsize=(3 * n, 3))
+    axes = fig.subplots(1, n, squeeze=False)
     half = arena_size / 2
     for i, ax in enumerate(axes[0]):
         ax.plot(true_pos[i, :, 0], true_pos[i, :, 1], "k.-", lw=1, ms=3, label="true")
@@ -203,18 +188,13 @@ def plot_trajectories(true_pos, decoded, arena_size: float, path: Path) -> None:
         ax.set_yticks([])
     axes[0, 0].legend(fontsize=7, loc="upper left")
     _save_figure(fig, path)
-    plt.close(fig)
 
 
 def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
     """Loss, KL and decoded error (cm) vs training step from metrics rows."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     steps = [r["step"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3))
+    fig = Figure(figsize=(11, 3))
+    axes = fig.subplots(1, 3)
     for ax, key, label in zip(
         axes,
         ("loss_mean", "kl", "error_cm"),
@@ -229,7 +209,6 @@ def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     _save_figure(fig, path)
-    plt.close(fig)
 
 
 def evaluate_params(
@@ -248,8 +227,6 @@ def evaluate_params(
         A JSON-ready dict: ``error_cm``, ``error_cm_per_step``, ``decoding_floor_cm``,
         gridness summaries (if available) and the settings.
     """
-    from mpjax.motion.place_cells import decoding_floor
-
     settings.validate()
     key = jax.random.key(settings.seed)
     k_err, k_map, k_floor = jax.random.split(key, 3)
@@ -279,24 +256,18 @@ def evaluate_params(
     ratemaps, counts = compute_ratemaps(k_map, params, hparams, cfg, traj_cfg, settings)
     real_units = np.flatnonzero(np.asarray(hparams.hidden_mask) > 0)
     ratemaps = ratemaps[real_units]
-    scores = gridness_scores(ratemaps)
-    if scores is not None:
-        hexa, square = scores
-        result.update(
-            gridness_hexagonal_mean=float(np.nanmean(hexa)),
-            gridness_hexagonal_max=float(np.nanmax(hexa)),
-            gridness_square_mean=float(np.nanmean(square)),
-            gridness_square_max=float(np.nanmax(square)),
-            frac_hexagonal_gt_0_3=float(np.mean(hexa > 0.3)),
-            frac_square_gt_0_3=float(np.mean(square > 0.3)),
-            gridness_hexagonal=hexa.tolist(),
-            gridness_square=square.tolist(),
-        )
-        order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
-    else:
-        result["gridness"] = "unavailable (mpjax.metrics.gridness not installed)"
-        hexa = None
-        order = np.argsort(-np.nanvar(ratemaps.reshape(len(ratemaps), -1), axis=-1))
+    hexa, square = gridness_scores(ratemaps)
+    result.update(
+        gridness_hexagonal_mean=float(np.nanmean(hexa)),
+        gridness_hexagonal_max=float(np.nanmax(hexa)),
+        gridness_square_mean=float(np.nanmean(square)),
+        gridness_square_max=float(np.nanmax(square)),
+        frac_hexagonal_gt_0_3=float(np.mean(hexa > 0.3)),
+        frac_square_gt_0_3=float(np.mean(square > 0.3)),
+        gridness_hexagonal=hexa.tolist(),
+        gridness_square=square.tolist(),
+    )
+    order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
     result["settings"] = dataclasses.asdict(settings)
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -318,17 +289,12 @@ def evaluate_params(
         )
         if rows:
             plot_training(rows, out_dir / "training.png", title)
-        from mpjax.io import atomic_save_npz
-
         atomic_save_npz(out_dir / "ratemaps.npz", ratemaps=ratemaps, counts=counts)
     return result
 
 
 def evaluate_run(run_dir: str | Path, settings: EvalSettings = EvalSettings()) -> dict:
     """Evaluate ``RUN_DIR`` and write ``eval.json`` and the figures there."""
-    from mpjax.io import atomic_write_json
-    from mpjax.pi.train import load_run_full, read_metrics
-
     settings.validate()
     run_dir = Path(run_dir)
     cfg, hparams, state, run = load_run_full(run_dir)

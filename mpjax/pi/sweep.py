@@ -324,7 +324,7 @@ class SweepCarry(NamedTuple):
     """Per-configuration training carry (stacked over configurations in a sweep).
 
     Attributes:
-        state: padded ``mpjax.pi.train.TrainState``.
+        state: padded ``mpjax.pi.step.TrainState``.
         key: ``[]`` the run's data key; step ``s`` samples with ``fold_in(key, s)``
             exactly as ``mpjax pi train`` does, so a sweep configuration reproduces the
             single run of the same seed.
@@ -348,11 +348,11 @@ def init_config_carry(seed: int, own_cfg, own_hparams, cfg, hparams, dtype=None)
     """
     import jax
 
-    from mpjax.pi import train
+    from mpjax.pi import step, train
 
     init_key, data_key = train.run_keys(seed)
-    state = _cast_floats(train.init_train_state(init_key, own_cfg, own_hparams), dtype)
-    like = jax.eval_shape(lambda: train.init_train_state(init_key, cfg, hparams))
+    state = _cast_floats(step.init_train_state(init_key, own_cfg, own_hparams), dtype)
+    like = jax.eval_shape(lambda: step.init_train_state(init_key, cfg, hparams))
     return SweepCarry(state=pad_tree(state, like), key=data_key)
 
 
@@ -361,14 +361,14 @@ def sweep_chunk(
 ):
     """``n_steps`` training steps of ONE configuration (vmap over configurations).
 
-    Uses ``mpjax.pi.train.train_chunk`` (scans of ``update_on_batch``).
+    Uses ``mpjax.pi.step.train_chunk`` (scans of ``update_on_batch``).
 
     Returns:
         ``(carry, metrics)``: metrics of the chunk's last step plus ``loss_mean``.
     """
-    from mpjax.pi import train
+    from mpjax.pi import step
 
-    state, metrics = train.train_chunk(
+    state, metrics = step.train_chunk(
         carry.state, carry.key, hparams, cfg, traj_cfg, batch_size, n_steps
     )
     return SweepCarry(state=state, key=carry.key), metrics
@@ -391,14 +391,14 @@ def shared_sweep_chunk(
     ``g``; ``group_of[c]`` is the group of configuration ``c``) and gathered per
     configuration; the update itself is vmapped over configurations (each builds its
     own place-code targets inside its fused cross-entropy, see ``mpjax.pi.fused``).
-    Results equal :func:`sweep_chunk` (tests compare with ``train.train_chunk``).
+    Results equal :func:`sweep_chunk` (tests compare with ``step.train_chunk``).
     Every configuration of a sweep advances in lockstep, so they share the step count.
     """
     import jax
     import jax.numpy as jnp
 
     from mpjax.motion import sample_trajectories
-    from mpjax.pi import train
+    from mpjax.pi import step
 
     of = jnp.asarray(group_of, jnp.int32)
     rep = jnp.asarray(group_rep, jnp.int32)
@@ -412,15 +412,15 @@ def shared_sweep_chunk(
 
     def body(state, group_traj):
         traj = jax.tree_util.tree_map(lambda x: x[of], group_traj)
-        update = jax.vmap(train.update_on_batch, in_axes=(0, 0, None, 0))
+        update = jax.vmap(step.update_on_batch, in_axes=(0, 0, None, 0))
         state, loss, _ = update(state, hparams, cfg, traj)
         return state, loss
 
-    state, losses = train.scan_steps(
+    state, losses = step.scan_steps(
         body, carry.state, sample, n_steps, lambda st: st.step[0]
     )
     last = jax.tree_util.tree_map(lambda x: x[of], sample(state.step[0] - 1))
-    metrics = jax.vmap(train.batch_metrics, in_axes=(0, 0, None, 0))(
+    metrics = jax.vmap(step.batch_metrics, in_axes=(0, 0, None, 0))(
         state.params, hparams, cfg, last
     )
     metrics["loss_mean"] = jnp.mean(losses, axis=0)
@@ -584,7 +584,7 @@ def evaluate_config(
     import jax.numpy as jnp
 
     from mpjax import motion
-    from mpjax.pi import model, train
+    from mpjax.pi import model, step
 
     n, steps = velocity.shape[0], velocity.shape[1]
     n_batches = -(-n // batch)
@@ -596,7 +596,7 @@ def evaluate_config(
 
     def one_batch(inputs):
         v, p = inputs
-        start = train.batch_targets(hparams, cfg, p[:, 0])
+        start = step.batch_targets(hparams, cfg, p[:, 0])
         out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
             params, hparams, cfg, v, start
         )
@@ -1004,12 +1004,12 @@ def config_state(result: SweepResult, index: int):
     """Unpadded ``TrainState`` of configuration ``index`` (a slice of the carry)."""
     import jax
 
-    from mpjax.pi import train
+    from mpjax.pi import step
 
     plan = result.plan
     state = jax.tree_util.tree_map(lambda x: x[index], result.carry.state)
     like = jax.eval_shape(
-        lambda: train.init_train_state(
+        lambda: step.init_train_state(
             jax.random.key(0), plan.own_cfgs[index], plan.own_hparams[index]
         )
     )

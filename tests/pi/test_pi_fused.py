@@ -14,7 +14,7 @@ import pytest
 
 from mpjax.motion import TrajectoryConfig, sample_trajectories
 from mpjax.motion.place_cells import PlaceCellConfig, encode, place_cell_centres
-from mpjax.pi import fused, model, train
+from mpjax.pi import fused, model, step
 from mpjax.pi.loss import cross_entropy
 from mpjax.pi.model import VARIANTS, PIConfig
 
@@ -87,7 +87,7 @@ def test_fused_loss_and_gradients_equal_autodiff():
         params = _stack([p for _, p, _ in setups])
 
         def loss(params, hp, cfg):
-            return train.loss_fn(params, hp, cfg, traj)[0]
+            return step.loss_fn(params, hp, cfg, traj)[0]
 
         def grads(cfg):
             value_and_grad = jax.value_and_grad(loss, argnums=(0, 1))
@@ -129,7 +129,7 @@ def test_all_outputs_get_the_right_cotangents(variant):
     vmapped per example: both equal autodiff."""
     with jax.enable_x64(True):
         hp, params, traj = _setup(variant)
-        start = train.batch_targets(hp, FUSED, traj.position[:, 0])
+        start = step.batch_targets(hp, FUSED, traj.position[:, 0])
         weights = [
             jax.random.normal(jax.random.key(10 + i), shape, jnp.float64)
             for i, shape in enumerate([(B, T, 16), (B, T, 16), (B, T + 1, 16)])
@@ -160,7 +160,7 @@ def test_leak_gradients_only_when_the_leak_factors_are_differentiated():
     and the params' gradients are the same either way."""
     with jax.enable_x64(True):
         hp, params, traj = _setup("brain", padded=True)
-        start = train.batch_targets(hp, FUSED, traj.position[:, 0])
+        start = step.batch_targets(hp, FUSED, traj.position[:, 0])
         cfg = dataclasses.replace(FUSED, unroll=3)
         weights = jax.random.normal(jax.random.key(5), (B, T + 1, 16), jnp.float64)
 
@@ -175,9 +175,9 @@ def test_leak_gradients_only_when_the_leak_factors_are_differentiated():
         # forward (membrane, latent), then the backward's carries
         assert _scan_carries(lambda p: jax.grad(loss)(p, hp), params) == [2, 3]
         assert _scan_carries(jax.grad(loss, argnums=(0, 1)), params, hp) == [2, 5]
-        state = train.init_train_state(jax.random.key(6), cfg, hp)
+        state = step.init_train_state(jax.random.key(6), cfg, hp)
         carries = _scan_carries(
-            lambda s: train.update_on_batch(s, hp, cfg, traj)[1], state
+            lambda s: step.update_on_batch(s, hp, cfg, traj)[1], state
         )
         assert carries == [2, 3]
 
@@ -231,8 +231,8 @@ def test_fused_training_step_lowers_loss_like_autodiff():
     losses = {}
     for cfg in (FUSED, AUTODIFF):
         hp = model.hparams_for_variant("brain", cfg)
-        state = train.init_train_state(jax.random.key(0), cfg, hp)
-        chunk = train.make_train_chunk(cfg, traj_cfg, 16, 30)
+        state = step.init_train_state(jax.random.key(0), cfg, hp)
+        chunk = step.make_train_chunk(cfg, traj_cfg, 16, 30)
         state, metrics = chunk(state, jax.random.key(1), hp)
         losses[cfg.gradient] = float(metrics["loss"])
     np.testing.assert_allclose(losses["fused"], losses["autodiff"], rtol=2e-3)
@@ -250,7 +250,7 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
             cfg = dataclasses.replace(FUSED, decoder_dtype=dtype, gradient=gradient)
             hp = model.hparams_for_variant("brain", cfg)
             params = model.init(jax.random.key(3), cfg, hp)
-            (loss, aux), grads = jax.value_and_grad(train.loss_fn, has_aux=True)(
+            (loss, aux), grads = jax.value_and_grad(step.loss_fn, has_aux=True)(
                 params, hp, cfg, traj
             )
             results[dtype, gradient] = (float(loss), aux["logits"].dtype, grads)
@@ -276,9 +276,9 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
     for dtype in ("float32", "bfloat16"):
         cfg = dataclasses.replace(FUSED, decoder_dtype=dtype)
         hp = model.hparams_for_variant("brain", cfg)
-        state = train.init_train_state(jax.random.key(0), cfg, hp)
-        first = train.batch_metrics(state.params, hp, cfg, traj)["loss"]
-        chunk = train.make_train_chunk(cfg, TrajectoryConfig(n_steps=T), 16, 30)
+        state = step.init_train_state(jax.random.key(0), cfg, hp)
+        first = step.batch_metrics(state.params, hp, cfg, traj)["loss"]
+        chunk = step.make_train_chunk(cfg, TrajectoryConfig(n_steps=T), 16, 30)
         state, metrics = chunk(state, jax.random.key(1), hp)
         losses[dtype] = (float(first), float(metrics["loss"]))
     assert losses["bfloat16"][1] < losses["bfloat16"][0]
@@ -290,7 +290,7 @@ def _scan_dot_counts(cfg):
     hp = model.hparams_for_variant("brain", cfg)
     params = model.init(jax.random.key(0), cfg, hp)
     traj = sample_trajectories(jax.random.key(1), TrajectoryConfig(n_steps=T), B)
-    jaxpr = jax.make_jaxpr(jax.grad(lambda p: train.loss_fn(p, hp, cfg, traj)[0]))(
+    jaxpr = jax.make_jaxpr(jax.grad(lambda p: step.loss_fn(p, hp, cfg, traj)[0]))(
         params
     )
     return sorted(

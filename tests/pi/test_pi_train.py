@@ -12,7 +12,7 @@ import pytest
 from mpjax.cli import main
 from mpjax.io import load_npz
 from mpjax.motion import TrajectoryConfig, decode, sample_trajectories
-from mpjax.pi import load_run, model, train
+from mpjax.pi import load_run, model, step, train
 from mpjax.pi.model import VARIANTS, PIConfig
 
 CFG = PIConfig(n_hidden=32, n_place=64)
@@ -33,7 +33,7 @@ CLI_SIZES = [
 @partial(jax.jit, static_argnums=(3,))
 def _test_error_cm(key, params, hparams, n):
     traj = sample_trajectories(key, TRAJ, n)
-    start = train.batch_targets(hparams, CFG, traj.position[:, 0])
+    start = step.batch_targets(hparams, CFG, traj.position[:, 0])
     outputs = model.apply(params, hparams, CFG, traj.velocity, start)
     decoded = decode(outputs.logits, hparams.centres, CFG.decode_k)
     return 100 * jnp.mean(jnp.linalg.norm(decoded - traj.position[:, 1:], axis=-1))
@@ -43,11 +43,11 @@ def test_every_variant_lowers_its_decoded_error():
     # the paper's per-variant defaults, except one shared, larger learning rate so that
     # 250 steps suffice on CPU (the paper's rate lr 1e-4 needs ~100x more steps).
     # The variants are data: one compiled chunk serves all five.
-    chunk = train.make_train_chunk(CFG, TRAJ, BATCH, CHUNK)
+    chunk = step.make_train_chunk(CFG, TRAJ, BATCH, CHUNK)
     results = {}
     for i, name in enumerate(VARIANTS):
         hparams = model.hparams_for_variant(name, CFG, learning_rate=3e-3)
-        state = train.init_train_state(jax.random.key(i), CFG, hparams)
+        state = step.init_train_state(jax.random.key(i), CFG, hparams)
         before = float(_test_error_cm(jax.random.key(99), state.params, hparams, 256))
         data_key = jax.random.key(100 + i)
         for _ in range(5):
@@ -186,19 +186,19 @@ def test_block_sampling_equals_sampling_every_step():
     blocks and a tail)."""
     small = PIConfig(n_hidden=8, n_place=16, loss_reduction="separate")
     hp = model.hparams_for_variant("brain", small)
-    state0 = train.init_train_state(jax.random.key(0), small, hp)
+    state0 = step.init_train_state(jax.random.key(0), small, hp)
     key = jax.random.key(5)
 
     def sample(step):
         return sample_trajectories(jax.random.fold_in(key, step), TRAJ, 8)
 
     def update(state, traj):
-        state, loss, _ = train.update_on_batch(state, hp, small, traj)
+        state, loss, _ = step.update_on_batch(state, hp, small, traj)
         return state, loss
 
     def run(block):
         return jax.jit(
-            lambda s: train.scan_steps(update, s, sample, 7, lambda st: st.step, block)
+            lambda s: step.scan_steps(update, s, sample, 7, lambda st: st.step, block)
         )(state0)
 
     (state_b, losses_b), (state_1, losses_1) = run(3), run(1)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mpjax.pi import model, sweep, train
+from mpjax.pi import model, step, sweep, train
 from mpjax.pi.sweep_spec import build_spec
 
 SMALL = {"n_hidden": 4, "n_place": 9}
@@ -41,9 +41,9 @@ def _reference_run(plan, index, n_chunks, dtype):
     cfg, hp = plan.own_cfgs[index], plan.own_hparams[index]
     cfg = model.resolve(cfg, jax.default_backend(), plan.traj_cfg.arena_size)
     init_key, data_key = train.run_keys(plan.spec.configs[index]["seed"])
-    state = sweep._cast_floats(train.init_train_state(init_key, cfg, hp), dtype)
+    state = sweep._cast_floats(step.init_train_state(init_key, cfg, hp), dtype)
     chunk = jax.jit(
-        train.train_chunk,
+        step.train_chunk,
         static_argnames=("cfg", "traj_cfg", "batch_size", "n_steps"),
     )
     losses = []
