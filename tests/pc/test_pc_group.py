@@ -250,3 +250,38 @@ def test_model_hparams_encode_the_choices():
     assert float(hp.place_scale) == pytest.approx(1 / 64)
     plain = group.model_hparams(tiny_train_config(lambda_geo=0.4))
     assert float(plain.lambda_geo) == 0.0 and float(plain.pi) == 0.0
+
+
+def test_plan_rejects_mismatched_pi_and_dataset(tiny_dataset, monkeypatch):
+    from mpjax.errors import UserError
+    from mpjax.pc import group_train
+
+    source, pi_cfg = _pi(10, "brain")  # 64 place cells
+
+    def fake_load(ccfg):
+        return source, pi_cfg, pi_cfg.place_cell_config()
+
+    monkeypatch.setattr(constraint, "load_pi_source", fake_load)
+    brain = constraint.ConstraintConfig(kind="brain-pi", pi_run="pi_brain")
+    narrow = tiny_train_config(constraint=brain)
+    narrow = dataclasses.replace(
+        narrow, model=dataclasses.replace(narrow.model, n_place=49)
+    )
+    with pytest.raises(UserError, match="has 64 place cells but model b's position"):
+        group_train.plan_group([group_train.Member("b", narrow)], tiny_dataset)
+    wide = tiny_train_config()
+    wide = dataclasses.replace(
+        wide, model=dataclasses.replace(wide.model, image_size=32)
+    )
+    with pytest.raises(UserError, match="16x16 frames but model p takes 32x32"):
+        group_train.plan_group([group_train.Member("p", wide)], tiny_dataset)
+    plain = group_train.Member("p", tiny_train_config())
+    faster = group_train.Member("q", tiny_train_config(batch_size=2))
+    with pytest.raises(UserError, match="static setting batch_size"):
+        group_train.plan_group([plain, faster], tiny_dataset)
+    plan = group_train.plan_group(
+        [plain, group_train.Member("b", tiny_train_config(constraint=brain))],
+        tiny_dataset,
+    )
+    assert plan.gsetup.has_pi and not plan.gsetup.has_oracle
+    assert plan.total_steps % plan.chunk == 0 and plan.per_epoch % plan.chunk == 0
