@@ -1,4 +1,4 @@
-"""``mpjax pi train | eval`` (and ``sweep``, from :mod:`mpjax.pi.sweep` when present).
+"""``mpjax pi train | eval | sweep`` (``sweep``'s parser: :mod:`mpjax.pi.sweep_cli`).
 
 Option precedence: defaults < ``--smoke`` sizes < ``--config`` TOML (tables ``[train]``,
 ``[model]``, ``[trajectory]``) < ``--set section.key=value`` < named options.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from mpjax.errors import UserError, require
+from mpjax.pi.sweep_cli import register_sweep
 
 # named option -> (section, field)
 TRAIN_OPTIONS = {
@@ -202,7 +203,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``mpjax pi`` with ``train``, ``eval`` (and ``sweep`` if available)."""
+    """Add ``mpjax pi`` with ``train``, ``eval`` and ``sweep``."""
     pi = subparsers.add_parser("pi", help="path-integration pretraining and evaluation")
     pi_sub = pi.add_subparsers(dest="pi_command", metavar="PI_COMMAND")
     pi_sub.required = True
@@ -308,12 +309,7 @@ def register(subparsers) -> None:
     )
     ev.set_defaults(func=_eval)
 
-    try:
-        from mpjax.pi import sweep
-    except ImportError:
-        sweep = None
-    if sweep is not None and hasattr(sweep, "register_sweep"):
-        sweep.register_sweep(pi_sub)
+    register_sweep(pi_sub)
 
 
 __all__ = ["register", "build_run_config", "UserError"]

@@ -43,7 +43,7 @@ from mpjax.config import from_dict, read_toml, to_dict
 from mpjax.errors import UserError, require
 
 # Axis name -> python type. Variant names are checked against the model when the plan is
-# built (mpjax.pi.sweep), because the model owns the list.
+# built (mpjax.pi.sweep.plan), because the model owns the list.
 AXES: dict[str, type] = {
     "variant": str,
     "seed": int,
@@ -414,3 +414,33 @@ def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[d
     for c, key in zip(configs, shapes, strict=True):
         groups.setdefault(key if by == "shape" else top, []).append(c)
     return groups
+
+
+# Paper sizes -> CPU smoke sizes (keeps the ordering of the paper's grid).
+SMOKE_HIDDEN = {256: 16, 128: 8}
+SMOKE_PLACE = {400: 9, 900: 16, 1600: 25, 3600: 36}
+
+
+def smoke_spec(spec: SweepSpec) -> SweepSpec:
+    """Shrink a spec to CPU-smoke sizes (hidden/cell axes are capped, not dropped):
+    40 steps in chunks of 20, batch 16, 32 evaluation trajectories."""
+    settings = dataclasses.replace(
+        spec.settings,
+        steps=40,
+        chunk_steps=20,
+        batch_size=16,
+        eval_trajectories=32,
+        ratemap_bins=12,
+        eval_steps=(20,),
+    )
+    configs = []
+    seen = set()
+    for c in spec.configs:
+        c = dict(c)
+        c["n_hidden"] = SMOKE_HIDDEN.get(c["n_hidden"], min(c["n_hidden"], 16))
+        c["n_place"] = SMOKE_PLACE.get(c["n_place"], min(c["n_place"], 36))
+        key = repr(sorted(c.items()))
+        if key not in seen:
+            seen.add(key)
+            configs.append(c)
+    return SweepSpec(settings=settings, configs=tuple(configs))

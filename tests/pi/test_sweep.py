@@ -41,7 +41,7 @@ def _reference_run(plan, index, n_chunks, dtype):
     cfg, hp = plan.own_cfgs[index], plan.own_hparams[index]
     cfg = model.resolve(cfg, jax.default_backend(), plan.traj_cfg.arena_size)
     init_key, data_key = train.run_keys(plan.spec.configs[index]["seed"])
-    state = sweep._cast_floats(step.init_train_state(init_key, cfg, hp), dtype)
+    state = sweep.cast_floats(step.init_train_state(init_key, cfg, hp), dtype)
     chunk = jax.jit(
         step.train_chunk,
         static_argnames=("cfg", "traj_cfg", "batch_size", "n_steps"),
