@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mpjax.errors import UserError, require
+
 
 @dataclasses.dataclass(frozen=True)
 class PlaceCellConfig:
@@ -48,8 +50,6 @@ class PlaceCellConfig:
 
 def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
     """Raise :class:`~mpjax.errors.UserError` for impossible settings (host-side)."""
-    from mpjax.errors import require
-
     require(
         isinstance(cfg.n_place, int) and cfg.n_place > 0,
         f"n_place (place cells) must be a positive integer, got {cfg.n_place}",
@@ -83,8 +83,6 @@ def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
     """
     side = math.isqrt(cfg.n_place)
     if side * side != cfg.n_place:
-        from mpjax.errors import UserError
-
         raise UserError(
             f"n_place (place cells) must be a perfect square, got {cfg.n_place}"
         )

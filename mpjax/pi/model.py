@@ -237,9 +237,8 @@ def hparams_for_variant(
         cfg: static config (sizes for the masks and centres).
         arena_size: arena side (metres) tiled by the place-cell lattice.
         **overrides: replacements for scalar fields (``alpha=0.9``,
-        ``learning_rate=...``)
-            or for ``hidden_mask``/``place_mask``/``centres``; ``None`` values are
-            ignored.
+            ``learning_rate=...``) or for ``hidden_mask``/``place_mask``/``centres``;
+            ``None`` values are ignored.
 
     Returns:
         :class:`PIHparams`.
