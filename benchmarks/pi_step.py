@@ -5,7 +5,7 @@
     python benchmarks/pi_step.py --profile /tmp/pi_trace   # + a jax.profiler trace
     python benchmarks/pi_step.py --smoke          # seconds on CPU
 
-Each JAX row jits a chunk of ``--chunk`` training steps of ``mpjax.pi.train``
+Each JAX row jits a chunk of ``--chunk`` training steps of ``mpjax.pi.step``
 (trajectory sampling on device, place code, forward, backward, Adam; state donated).
 Compile time is lower + compile, measured apart; steady state is the median of
 ``--repeats`` chunks after ``block_until_ready``. The PyTorch reference (the rate
@@ -40,12 +40,12 @@ def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, profile_dir=None):
     trace two chunks there with ``jax.profiler``."""
     import jax
 
-    from mpjax.pi import model, train
+    from mpjax.pi import model, step
 
     hparams = model.hparams_for_variant(variant, cfg)
-    state = train.init_train_state(jax.random.key(0), cfg, hparams)
+    state = step.init_train_state(jax.random.key(0), cfg, hparams)
     key = jax.random.key(1)
-    jitted = train.make_train_chunk(cfg, traj_cfg, batch, chunk)
+    jitted = step.make_train_chunk(cfg, traj_cfg, batch, chunk)
     compiled, compile_s = compile_timed(jitted, state, key, hparams)
     carry = {"state": state}
 

@@ -8,7 +8,7 @@
 For each sweep size, on ONE device: the ``mpjax.pi.sweep`` program (one call per chunk
 for all configurations; trajectories and place-code targets drawn once per (seed,
 place-cell count) group, 8 configurations per seed as in the study), and as the
-baseline of the same run ``mpjax.pi.train.make_train_chunk`` for each configuration one
+baseline of the same run ``mpjax.pi.step.make_train_chunk`` for each configuration one
 after another. Compile time apart from steady state (median of ``--repeats`` chunks
 after ``block_until_ready``); configuration-steps/s; the analytic matmul FLOP/s as a
 fraction of a large float32 matmul measured in the same run. ``--study`` times the PI
@@ -159,15 +159,15 @@ def bench_vmapped(spec, args) -> dict:
 def bench_sequential(spec, args) -> dict:
     import jax
 
-    from mpjax.pi import sweep, train
+    from mpjax.pi import step, sweep, train
 
     plan = sweep.plan_sweep(spec, n_devices=1)
-    chunk = train.make_train_chunk(plan.cfg, plan.traj_cfg, args.batch, args.chunk)
+    chunk = step.make_train_chunk(plan.cfg, plan.traj_cfg, args.batch, args.chunk)
     states, keys = [], []
     for i, config in enumerate(plan.spec.configs):
         init_key, data_key = train.run_keys(config["seed"])
         states.append(
-            train.init_train_state(init_key, plan.own_cfgs[i], plan.own_hparams[i])
+            step.init_train_state(init_key, plan.own_cfgs[i], plan.own_hparams[i])
         )
         keys.append(data_key)
     compiled, compile_s = compile_timed(chunk, states[0], keys[0], plan.own_hparams[0])
