@@ -14,7 +14,15 @@ steps (host->device transfer excluded on both sides).
     python benchmarks/pc_train.py                    # batch 16 x 10 frames of 64 x 64
     python benchmarks/pc_train.py --dtype bfloat16   # bf16 activations (both sides)
     python benchmarks/pc_train.py --profile DIR      # + a jax.profiler trace
+    python benchmarks/pc_train.py --models 8         # + groups of 1, 2 and 8 models
     python benchmarks/pc_train.py --smoke            # seconds on CPU
+
+``--models N`` also times ``mpjax.pc.group``'s program (one ``jit(vmap)`` of
+``--chunk`` steps per model, batches gathered on the device) for groups of 1, 2 and
+``N`` models (the PC study's groups have 8, 2, 2, 2 and 1), in model-steps/s, and
+projects the whole PC study at paper sizes (64 robots x 2000 frames per scene, 200
+epochs; EDEN 50) from those rates: each group at the rate of the largest measured size
+not above it, one group after another.
 
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
 removes the per-step dispatch; on CPU it is several times slower per step than the
@@ -62,9 +70,17 @@ def parse_args(argv=None):
         default=None,
         help="also time a lax.scan of this many steps per call (default 10; 0: off)",
     )
+    p.add_argument(
+        "--models",
+        type=int,
+        default=0,
+        help="also time groups of 1, 2 and N models in one program (0: off)",
+    )
     args = p.parse_args(argv)
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
+    if args.models < 0:
+        p.error(f"--models must be >= 0, got {args.models}")
     if args.chunk is None:
         args.chunk = 0 if args.smoke else 10
     if args.batch < 2:
@@ -192,6 +208,105 @@ def bench_jax(args, batch):
             "device": str(jax.devices()[0].device_kind),
         },
     }
+
+
+def group_sizes(n_models: int) -> list[int]:
+    """The group sizes ``--models N`` times: 1, 2 and N."""
+    return sorted({1, min(2, n_models), n_models})
+
+
+def bench_group(args, n_models: int, chunk: int):
+    """model-steps/s of ``n_models`` oracle-KL models (lambdas 0.1, 0.2, ..., seeds
+    0..) trained as one :mod:`mpjax.pc.group` program, ``chunk`` steps per call."""
+    import jax
+
+    from mpjax.pc import group, train
+
+    cfg = train_config(args)
+    cfg, source, _, place_cfg = train.prepare_source(cfg)
+    gsetup = group.GroupSetup(
+        train.Setup(cfg, 10_000, None, place_cfg), has_oracle=True
+    )
+    mesh = group.make_mesh()
+    n_total = group.padded_count(n_models, mesh)
+    init = train.make_init(cfg.model, cfg.optimizer)
+    configs = [
+        dataclasses.replace(cfg, seed=i, lambda_geo=0.1 * (i + 1))
+        for i in range(n_models)
+    ]
+    states = group.stack_trees(
+        [
+            jax.device_get(
+                init(jax.random.key(c.seed, impl="rbg"), train.hparams_from_config(c))
+            )
+            for c in configs
+        ],
+        n_total,
+    )
+    hparams = group.stack_trees([group.model_hparams(c) for c in configs], n_total)
+    sources = group.GroupSource(None, group.stack_trees([source] * n_models, n_total))
+    robots, frames_per_robot = 4, 8 * args.seq
+    rng = np.random.default_rng(1)
+    episode = make_batch(
+        argparse.Namespace(batch=robots, seq=frames_per_robot, size=args.size)
+    )
+    data = group.WindowData(*(episode[k] for k in group.WindowData._fields))
+    shape = (n_total, chunk, args.batch)
+    robot = rng.integers(0, robots, shape).astype(np.int32)
+    start = rng.integers(0, frames_per_robot - args.seq + 1, shape).astype(np.int32)
+    shard = group.model_sharding(mesh)
+    inputs = [
+        jax.device_put(states, shard),
+        jax.device_put(robot, shard),
+        jax.device_put(start, shard),
+        jax.device_put(data, group.replicated(mesh)),
+        jax.device_put(sources, shard),
+        jax.device_put(hparams, shard),
+    ]
+    program = group.make_group_chunk(gsetup, mesh)
+    begin = time.perf_counter()
+    compiled = program.lower(*inputs).compile()
+    compile_s = time.perf_counter() - begin
+    carry = {"states": inputs[0]}
+
+    def run():
+        carry["states"], metrics = compiled(carry["states"], *inputs[1:])
+        jax.block_until_ready(metrics["loss"])
+
+    run()
+    call_s = median_time(run, max(1, args.repeats // 2))
+    return {
+        "models": n_models,
+        "compile_s": compile_s,
+        "model_steps_per_s": n_models * chunk / call_s,
+        "memory_mib": compiled_memory_mib(compiled),
+        "device": str(jax.devices()[0].device_kind),
+    }
+
+
+def paper_study_steps() -> list[tuple[int, int]]:
+    """``(models, steps per model)`` of each group of the PC study at paper sizes:
+    64 robots x 2000 frames, 10 % held-out robots, windows of 10, batch 16, 200
+    epochs (EDEN: 50)."""
+    from mpjax.pc import study
+
+    train_robots = 64 - math.ceil(0.1 * 64)
+    per_epoch = train_robots * (2000 // 10) // 16
+    out = []
+    for models in study.groups(study.paper_union()).values():
+        epochs = 50 if models[0].recipe == "real" else 200
+        out.append((len(models), per_epoch * epochs))
+    return out
+
+
+def projected_hours(rates: dict[int, float]) -> float:
+    """The PC study's training hours at the measured ``{group size: model-steps/s}``
+    (a group at the rate of the largest measured size not above it)."""
+    seconds = 0.0
+    for models, steps in paper_study_steps():
+        size = max(s for s in rates if s <= models)
+        seconds += models * steps / rates[size]
+    return seconds / 3600
 
 
 def bench_torch(args, batch, weights, cfg):
@@ -386,6 +501,30 @@ def main(argv=None):
     )
     if args.profile:
         print(f"jax.profiler trace of 3 JAX steps: {args.profile}")
+    if args.models:
+        chunk = max(args.chunk, 2)
+        groups = [bench_group(args, n, chunk) for n in group_sizes(args.models)]
+        one = groups[0]["model_steps_per_s"]
+        print(
+            f"\nPC models in one program (mpjax.pc.group), {chunk} steps per call, "
+            "oracle KL constraint, same batch shape\n"
+        )
+        print("| models | device | compile s | model-steps/s | vs 1 model | MiB |")
+        print("|---|---|---|---|---|---|")
+        for g in groups:
+            mem = "n/a" if g["memory_mib"] is None else f"{g['memory_mib']:.0f}"
+            print(
+                f"| {g['models']} | {g['device']} | {g['compile_s']:.1f} | "
+                f"{g['model_steps_per_s']:.1f} | {g['model_steps_per_s'] / one:.2f}x | "
+                f"{mem} |"
+            )
+        rates = {g["models"]: g["model_steps_per_s"] for g in groups}
+        plan = ", ".join(f"{m} x {s:,}" for m, s in paper_study_steps())
+        print(
+            f"\nprojected PC study training at paper sizes (groups of models x steps: "
+            f"{plan}): {projected_hours(rates):.2f} h at these rates"
+            f"{' (smoke sizes: not the paper model)' if args.smoke else ''}"
+        )
     return 0
 
 

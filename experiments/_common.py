@@ -127,10 +127,33 @@ def _pc_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pi-rate", default=None, help="existing rate-PI run directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--from",
+        dest="from_study",
+        default=None,
+        metavar="STUDY_DIR",
+        help="report from an experiments/pc_study.py work directory (its evaluated "
+        "models, datasets and PIs), training nothing; give the study's size flags",
+    )
 
 
 def work_dir(name: str, args) -> Path:
-    """``--out``, else ``runs/<name>`` (``runs/<name>-smoke`` with ``--smoke``)."""
+    """``--out``, else ``runs/<name>`` (``runs/<name>-smoke`` with ``--smoke``); with
+    ``--from STUDY_DIR``, the study's links in this script's layout
+    (``STUDY_DIR/<name>/``, written by ``experiments/pc_study.py``)."""
+    study = getattr(args, "from_study", None)
+    if study:
+        require(
+            (Path(study) / "study.json").is_file(),
+            f"--from {study}: not a PC study directory (no study.json)",
+        )
+        folder = Path(study) / name
+        require(
+            folder.is_dir(),
+            f"--from {study}: the study has no evaluated models of {name} yet "
+            "(finish experiments/pc_study.py first)",
+        )
+        return folder
     if args.out:
         return Path(args.out)
     return RUNS / (name + ("-smoke" if args.smoke else ""))

@@ -11,7 +11,10 @@ group, to ``--time-budget`` seconds; every chunk is checkpointed atomically and 
 re-run of the same command resumes exactly. Finished models are ordinary PC run
 directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done; the
 report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
-their ratio, last epoch) and each figure's results table.
+their ratio, last epoch) and each figure's results table. ``WORK/<figure>/`` then holds
+each figure script's layout as links into the study, so that
+``python experiments/fig5_constraints.py --from WORK`` (with the study's size flags)
+writes its report training nothing.
 
     python experiments/pc_study.py                      # full (GPU)
     python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
@@ -156,6 +159,44 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
     return out
 
 
+#: where each figure script keeps a model's run in its work directory
+FIGURE_RUNS = {
+    "fig2_pc_maps": lambda m: f"{m.scene}/{'pc' if m.source == 'none' else 'pc_brain'}",
+    "fig5_constraints": lambda m: m.source,
+    "tableS1_S2_losses_lambda": lambda m: (
+        "pc" if m.source == "none" else f"brain_{m.geo_loss}_{m.lambda_geo:g}"
+    ),
+    "fig6_eden": lambda m: "pc" if m.source == "none" else "pc_brain",
+}
+
+
+def _link(link: Path, target: Path) -> None:
+    """``link`` -> ``target`` (relative), replacing an older link."""
+    import os
+
+    link.parent.mkdir(parents=True, exist_ok=True)
+    if link.is_symlink():
+        link.unlink()
+    link.symlink_to(os.path.relpath(target.resolve(), link.parent.resolve()))
+
+
+def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed: int):
+    """``WORK/<figure>/``: each figure script's work-directory layout, as links to the
+    study's datasets, PIs and evaluated runs, so that ``--from WORK`` reports from
+    them (``experiments/_common.py``)."""
+    from mpjax.pc import study
+
+    for fig, models in study.figure_models(seed).items():
+        root = work / fig
+        for m in models:
+            if m.name in evaluated:
+                _link(root / FIGURE_RUNS[fig](m), work / "runs" / m.name)
+        for scene, path in data.items():
+            _link(root / f"data_{scene}", path)
+        for variant, path in pis.items():
+            _link(root / f"pi_{variant}", path)
+
+
 def last_balance(run: Path) -> dict | None:
     """The last epoch's loss balance of a run's ``metrics.csv``."""
     path = run / "metrics.csv"
@@ -230,6 +271,7 @@ def report(args, specs, groups, work, evals, sz) -> Path:
 
 
 def main(argv=None) -> int:
+    from mpjax.io import atomic_write_json
     from mpjax.pc import fit
     from mpjax.pc import study as study_lib
     from mpjax.pc.group_train import group_status, train_group
@@ -241,6 +283,7 @@ def main(argv=None) -> int:
     require(
         args.chunk_steps >= 1, f"--chunk-steps must be >= 1, got {args.chunk_steps}"
     )
+    require(args.from_study is None, "--from is for the figure scripts")
     specs = study_specs(args)  # every check before anything is written
     sz, sz_real = P.sizes(args), P.sizes(args, real=True)
     variants = study_lib.pi_variants(specs)
@@ -260,6 +303,15 @@ def main(argv=None) -> int:
         for v in variants
     }
     shape = pi_shape(pis)
+    atomic_write_json(
+        work / "study.json",
+        {
+            "models": [m._asdict() | {"name": m.name} for m in specs],
+            "smoke": args.smoke,
+            "seed": args.seed,
+            "geo_reduction": args.geo_reduction,
+        },
+    )
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
     scene_of = {m.name: m.scene for m in specs}
     trained = False  # the call's first chunk runs whatever the budget
@@ -292,6 +344,8 @@ def main(argv=None) -> int:
                 evals[m.name] = fit.fit(
                     m.cfg, data_dir, work / "runs" / m.name, ecfg, progress=progress
                 )
+    if evals:
+        write_figure_dirs(work, specs, evals, data, pis, args.seed)
     path = report(args, specs, groups, work, evals, sz)
     print(progress_line(work, groups, started, budget))
     state = "done" if finished and len(evals) == len(specs) else "resumable"

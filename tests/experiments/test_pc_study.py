@@ -1,6 +1,7 @@
 """experiments/pc_study.py: the paper's union deduplicated, bad input as one line and
-exit 2 with nothing written, and a study stopped by its time budget and re-run ending
-with the parameters of an uninterrupted run."""
+exit 2 with nothing written, a study stopped by its time budget and re-run ending with
+the parameters of an uninterrupted run, and a figure script reporting from the study
+(``--from``) without training."""
 
 import csv
 import importlib
@@ -16,7 +17,7 @@ from mpjax.io import load_npz
 from mpjax.pc import study
 
 ROOT = Path(__file__).resolve().parents[2]
-MODELS = "aliased/none,aliased/oracle/mse/0.5"
+MODELS = "aliased/none,aliased/oracle/kl/0.2"  # two of Fig. 5's models
 
 
 def _script():
@@ -141,3 +142,36 @@ def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys):
     assert _run([*common, "--out", str(works["resumed"])]) == 0
     after = (works["resumed"] / "groups" / "aliased" / "state.npz").stat().st_mtime
     assert before == after
+
+
+def _figure(name: str):
+    sys.path.insert(0, str(ROOT))
+    try:
+        return importlib.import_module(f"experiments.{name}")
+    finally:
+        sys.path.remove(str(ROOT))
+
+
+def test_figure_reports_from_the_study_training_nothing(tmp_path, capsys):
+    work = tmp_path / "study"
+    _write_dataset(work / "data_aliased", robots=3, steps=80)
+    argv = ["--smoke", "--frames", "80", "--models", MODELS, "--no-progress"]
+    argv += ["--out", str(work), "--report", str(tmp_path / "study_report")]
+    assert _run(argv) == 0
+    assert (work / "fig5_constraints" / "oracle").resolve() == (
+        work / "runs" / "aliased-oracle-kl-0.2-s0"
+    ).resolve()
+    before = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
+    fig5 = _figure("fig5_constraints")
+    report = tmp_path / "fig5"
+    flags = ["--smoke", "--frames", "80", "--from", str(work), "--no-progress"]
+    flags += ["--sources", "none,oracle", "--report", str(report)]
+    assert run_script(lambda: fig5.main(flags), "fig5_constraints") == 0
+    assert (report / "report.md").is_file()
+    after = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
+    assert after == before  # nothing trained, evaluated or written in the study
+    capsys.readouterr()
+    not_a_study = ["--smoke", "--from", str(tmp_path / "study_report")]
+    assert run_script(lambda: fig5.main(not_a_study), "fig5_constraints") == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a PC study directory" in err and "\n" not in err
