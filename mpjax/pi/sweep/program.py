@@ -155,18 +155,18 @@ def batch_groups(plan: SweepPlan) -> tuple[tuple, tuple]:
     return tuple(group_of), tuple(group_rep)
 
 
-def make_train_program(plan: SweepPlan, n_steps: int | None = None, share=True):
+def make_train_program(plan: SweepPlan, n_steps: int | None = None):
     """The compiled sweep chunk ``(carry[C], hparams[C]) -> (carry[C], metrics[C])``.
 
-    With ``share`` (default; not when the plan runs configurations in groups or no
-    two configurations share a batch): :func:`shared_sweep_chunk`, which samples
-    trajectories once per seed; otherwise ``jit(vmap(sweep_chunk))``. Cached per
+    :func:`shared_sweep_chunk`, which samples trajectories once per seed; when the
+    plan runs configurations in groups or no two configurations share a batch,
+    ``jit(vmap(sweep_chunk))``. Cached per
     (config, sizes, mesh, layout), so every chunk and every sweep of the same shapes
     in a process reuses one compilation (``TRACE_COUNTS["train"]`` counts traces).
     """
     settings = plan.spec.settings
     n_steps = settings.chunk_steps if n_steps is None else n_steps
-    layout = batch_groups(plan) if share and plan.group is None else None
+    layout = batch_groups(plan) if plan.group is None else None
     if layout is not None and len(layout[1]) == plan.n_total:
         layout = None  # nothing to share: every configuration has its own batch
     return _train_program(
