@@ -258,9 +258,15 @@ def report(args, specs, groups, work, evals, sz) -> Path:
         )
     if evals:
         for fig, models in study.figure_models(args.seed).items():
-            rows = [(m.name, evals[m.name]) for m in models if m.name in evals]
-            if rows:
-                lines += ["", f"## {fig}\n", S.results_table(rows, rows[0][1])]
+            for scene in study.scenes(models):  # changes relative to the scene's first
+                rows = [
+                    (m.name, evals[m.name])
+                    for m in models
+                    if m.name in evals and m.scene == scene
+                ]
+                if rows:
+                    table = S.results_table(rows, rows[0][1])
+                    lines += ["", f"## {fig}: {scene}\n", table]
     else:
         lines += ["", "Evaluation: not yet (training unfinished or --train-only)."]
     meta = P.meta(NAME, args, sz)
