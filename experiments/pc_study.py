@@ -8,7 +8,8 @@ once (``pi_brain/``, ``pi_rate/``) or taken from ``--pi-dir`` / ``--pi-brain`` /
 ``--pi-rate``. The models of one scene and input stream train as one program
 (:mod:`mpjax.pc.group`: sources, formulations, lambdas and seeds as data), group by
 group, to ``--time-budget`` seconds; every chunk is checkpointed atomically and a
-re-run of the same command resumes exactly. Finished models are ordinary PC run
+re-run of the same command resumes exactly (the compiled programs come back from JAX's
+compilation cache in ``WORK/jax_cache/``). Finished models are ordinary PC run
 directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done; the
 report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
 their ratio, last epoch) and each figure's results table. ``WORK/<figure>/`` then holds
@@ -298,6 +299,11 @@ def main(argv=None) -> int:
     deadline = None if budget is None else started + budget
     work = C.work_dir(NAME, args)
     progress = not args.no_progress
+    import jax
+
+    # the compiled group programs outlive the call: a re-run loads them from disk
+    jax.config.update("jax_compilation_cache_dir", str(work / "jax_cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     log = print if progress else (lambda *a, **k: None)
 
     data = {
