@@ -21,6 +21,7 @@ Configurations (one choice changed at a time from the paper's defaults):
 * ``paper-brain`` / ``paper-rate``: Supp. Table 4 (3600 cells, 256 hidden, clip code).
 * ``brain-shift`` / ``rate-shift``: the code shifted by its minimum instead of clipped.
 * ``brain-shift-surround2``: shift, and sigma2 = sqrt(2) sigma1 (Sorscher's ratio).
+* ``brain-shift-lowwd``: shift, and Sorscher et al.'s weight decay 1e-4 instead of 1e-3.
 * ``brain-nowd``: no weight decay on W_rec.
 """
 
@@ -32,7 +33,6 @@ import datetime
 import json
 import math
 import os
-import platform
 import shlex
 import signal
 import subprocess
@@ -59,6 +59,15 @@ SORSCHER_TASK = {
         "n_steps": 20,
     },
 }
+# (baseline, changed) pairs that differ in one choice, for the report
+COMPARISONS = (
+    ("paper-brain", "brain-shift"),
+    ("paper-rate", "rate-shift"),
+    ("brain-shift", "brain-shift-surround2"),
+    ("brain-shift", "brain-shift-lowwd"),
+    ("paper-brain", "brain-nowd"),
+    ("control-rate", "control-brain"),
+)
 RATE = {"variant": "rate", "learning_rate": 1e-4, "weight_decay": 1e-4}
 BRAIN = {"variant": "brain", "learning_rate": 1e-3, "weight_decay": 1e-3}
 
@@ -118,6 +127,16 @@ def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
                 },
             ),
         ),
+        "brain-shift-lowwd": (
+            "shifted code, weight decay 1e-4 (Sorscher et al.'s)",
+            _merge(
+                paper,
+                {
+                    "train": {**BRAIN, "weight_decay": 1e-4},
+                    "model": {"place_nonnegative": "shift"},
+                },
+            ),
+        ),
         "brain-nowd": (
             "no weight decay on W_rec",
             _merge(paper, {"train": {**BRAIN, "weight_decay": 0.0}}),
@@ -159,6 +178,16 @@ def sized(tables: dict, size: Size, control: bool) -> dict:
         tables["model"].update(n_place=144)
         tables["model"].update(n_hidden=min(32, tables["model"]["n_hidden"]))
     return tables
+
+
+def size_line(size: Size) -> str:
+    paper = "256 hidden / 3600 cells" if not size.shrink else "128 hidden / 900 cells"
+    if size.label == "smoke":
+        paper = "32 hidden / 144 cells"
+    return (
+        f"paper configurations {paper}, {size.steps} steps; controls "
+        f"{size.control_hidden} hidden, {size.control_steps} steps; batch {size.batch}"
+    )
 
 
 def _toml(tables: dict) -> str:
@@ -359,6 +388,22 @@ def write_report(report: Path, size: Size, configs, results, command: str) -> Pa
             f"{100 * result['frac_square_gt_0_3']:.1f} % |"
         )
     missing = [name for name in configs if name not in results]
+    compared = [
+        "| change | from -> to | test error (cm) | hexagonal mean | units > 0.3 hex |",
+        "|---|---|---|---|---|",
+    ]
+    for base, other in COMPARISONS:
+        if base in results and other in results:
+            a, b = results[base], results[other]
+            compared.append(
+                f"| {configs[other][0]} | {base} -> {other} | "
+                f"{a['error_cm']:.2f} -> {b['error_cm']:.2f} | "
+                f"{a['gridness_hexagonal_mean']:.3f} -> "
+                f"{b['gridness_hexagonal_mean']:.3f} | "
+                f"{100 * a['frac_hexagonal_gt_0_3']:.1f} -> "
+                f"{100 * b['frac_hexagonal_gt_0_3']:.1f} % |"
+            )
+    settings = next(iter(results.values()))["settings"]
     text = "\n".join(
         [
             f"# Grid cells: control and ablations ({size.label})",
@@ -366,13 +411,19 @@ def write_report(report: Path, size: Size, configs, results, command: str) -> Pa
             f"- command: `{command}`",
             f"- device: {_device()}",
             f"- date: {datetime.date.today().isoformat()}",
-            f"- host: {platform.node() or 'unknown'}",
+            f"- sizes: {size_line(size)}",
             "",
             "Each row is one training run (one seed) evaluated by `mpjax pi eval` "
-            "(2000 test trajectories; ratemaps of the latent g over 20000 trajectories, "
-            "32 x 32 bins; hexagonal and square gridness of the autocorrelogram).",
+            f"({settings['n_trajectories']} test trajectories; ratemaps of the latent g "
+            f"over {settings['ratemap_trajectories']} trajectories, "
+            f"{settings['bins']} x {settings['bins']} bins; hexagonal and square "
+            "gridness of the ratemap's autocorrelogram). Steps are those actually run.",
             "",
             *rows,
+            "",
+            "## One choice at a time",
+            "",
+            *compared,
             "",
             ("Not run at this size: " + ", ".join(missing)) if missing else "",
             "",
@@ -425,8 +476,19 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="scan unroll of recurrence and trajectories (GPU: 20)",
     )
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="training steps of the non-control configurations (default: the size's)",
+    )
     args = parser.parse_args(argv)
     size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
+    if args.steps is not None:
+        if args.steps < 1:
+            print(f"error: --steps must be >= 1, got {args.steps}", file=sys.stderr)
+            return 2
+        size = dataclasses.replace(size, steps=args.steps)
     configs = configurations(size.control_hidden)
     names = list(configs)
     if args.only:
