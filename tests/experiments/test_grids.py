@@ -11,7 +11,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _grids():
-    spec = importlib.util.spec_from_file_location("grids", ROOT / "experiments/grids.py")
+    spec = importlib.util.spec_from_file_location(
+        "grids", ROOT / "experiments/grids.py"
+    )
     module = importlib.util.module_from_spec(spec)
     sys.modules["grids"] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
@@ -27,7 +29,9 @@ def test_control_uses_the_published_task():
     assert traj["arena_size"] == 2.2 and traj["dt"] == 0.02
     assert tables["train"]["variant"] == "rate"
     # the brain control keeps the brain cell's own initialisation
-    assert "recurrent_scale" not in grids.configurations(4096)["control-brain"][1]["model"]
+    assert (
+        "recurrent_scale" not in grids.configurations(4096)["control-brain"][1]["model"]
+    )
 
 
 def test_unknown_configuration_exits_2(tmp_path, capsys):
@@ -38,7 +42,15 @@ def test_unknown_configuration_exits_2(tmp_path, capsys):
 def test_smoke_report(tmp_path):
     work, report = tmp_path / "work", tmp_path / "report"
     grids = _grids()
-    argv = ["--smoke", "--only", "paper-brain", "--work", str(work), "--report", str(report)]
+    argv = [
+        "--smoke",
+        "--only",
+        "paper-brain",
+        "--work",
+        str(work),
+        "--report",
+        str(report),
+    ]
     assert grids.main(argv) == 0
     result = json.loads((work / "paper-brain" / "eval.json").read_text())
     assert result["step"] == 60

@@ -284,7 +284,7 @@ def test_a_stop_without_evaluation_only_checkpoints(sweeps):
 
 def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
     """The window loss's static window is sized for lattices over the code's 1.2 m
-    arena: a sweep over a smaller one is refused before anything compiles, naming
+    arena: a sweep over a smaller one is rejected before anything compiles, naming
     the arena ("auto" runs the separate loss there instead, tests/pi/test_pi_model)."""
     from mpjax.errors import UserError
 

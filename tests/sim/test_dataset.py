@@ -142,7 +142,7 @@ def test_generate_smoke_end_to_end_with_resume(tmp_path, capsys):
     np.testing.assert_allclose(
         a.array("time")[0], np.arange(cfg.steps) / cfg.fps, atol=1e-6
     )
-    # a different config in the same folder is refused, nothing is overwritten
+    # a different config in the same folder is rejected, nothing is overwritten
     before = (full / "shard_00000" / "frames.npy").read_bytes()
     with pytest.raises(UserError, match="different config"):
         gen.generate(dataclasses.replace(cfg, seed=1), full, progress=False)
