@@ -32,7 +32,7 @@ from jax import lax
 from mpjax import optim
 from mpjax.errors import require
 from mpjax.metrics.gridness import ratemaps
-from mpjax.nn import layers
+from mpjax.nn import conv, dense, pool
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,15 +92,15 @@ def probe_init(key, latent_shape: tuple[int, ...], cfg: ProbeConfig) -> dict:
     params = {}
     if len(latent_shape) == 3:
         h, w, c = latent_shape
-        params["conv"] = layers.conv2d_init(
+        params["conv"] = conv.conv2d_init(
             key_conv, c, cfg.conv_channels, cfg.kernel_size
         )
         features = _pooled_size(h, cfg.pool) * _pooled_size(w, cfg.pool)
         features *= cfg.conv_channels
     else:
         features = latent_shape[0]
-    params["hidden"] = layers.dense_init(key_hidden, features, cfg.hidden)
-    params["out"] = layers.dense_init(key_out, cfg.hidden, 2)
+    params["hidden"] = dense.dense_init(key_hidden, features, cfg.hidden)
+    params["out"] = dense.dense_init(key_out, cfg.hidden, 2)
     return params
 
 
@@ -115,12 +115,12 @@ def probe_apply(params: dict, latents, cfg: ProbeConfig):
     x = latents
     if "conv" in params:
         pad = cfg.kernel_size // 2
-        x = jax.nn.relu(layers.conv2d(params["conv"], x, padding=pad))
+        x = jax.nn.relu(conv.conv2d(params["conv"], x, padding=pad))
         window = (min(cfg.pool, x.shape[1]), min(cfg.pool, x.shape[2]))
-        x = layers.max_pool(x, window)
+        x = pool.max_pool(x, window)
         x = x.reshape(x.shape[0], -1)
-    x = jax.nn.relu(layers.dense(params["hidden"], x))
-    return layers.dense(params["out"], x)
+    x = jax.nn.relu(dense.dense(params["hidden"], x))
+    return dense.dense(params["out"], x)
 
 
 def _train_step(cfg, opt, latents, targets, carry, key):

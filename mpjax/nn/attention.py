@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpjax.errors import require
-from mpjax.nn import layers
+from mpjax.nn import dense, initializers, norm
 
 POS_ENCODINGS = ("none", "sinusoidal", "learned")
 
@@ -33,16 +33,18 @@ POS_ENCODINGS = ("none", "sinusoidal", "learned")
 
 
 def mha_spec(dim: int, num_heads: int, bias: bool = True, dtype=jnp.float32) -> dict:
-    """:func:`mha_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`mha_init` with deferred ``initializers.Init`` leaves."""
     require(
         dim > 0 and num_heads > 0 and dim % num_heads == 0,
         f"attention dim {dim} must be a positive multiple of num_heads {num_heads}",
     )
     # torch: xavier_uniform_ on in_proj_weight [3D, D] -> fan_in D, fan_out 3D.
     xavier = math.sqrt(6.0 / (dim + 3 * dim))
-    in_proj = {"w": layers.Init((dim, 3 * dim), "uniform", xavier, dtype)}
+    in_proj = {"w": initializers.Init((dim, 3 * dim), "uniform", xavier, dtype)}
     out_proj = {
-        "w": layers.Init((dim, dim), "uniform", layers.torch_default_bound(dim), dtype)
+        "w": initializers.Init(
+            (dim, dim), "uniform", initializers.torch_default_bound(dim), dtype
+        )
     }
     if bias:
         in_proj["b"] = jnp.zeros((3 * dim,), dtype)
@@ -60,7 +62,7 @@ def mha_init(
         ``{"in_proj": {"w": [D, 3D], "b": [3D]}, "out_proj": {"w": [D, D], "b": [D]}}``
         (columns of ``in_proj`` are ``[q | k | v]``).
     """
-    return layers.materialize(key, mha_spec(dim, num_heads, bias, dtype))
+    return initializers.materialize(key, mha_spec(dim, num_heads, bias, dtype))
 
 
 def causal_mask(length: int) -> jax.Array:
@@ -94,7 +96,7 @@ def mha(
     length, dim = x.shape
     require(dim % num_heads == 0, f"dim {dim} not divisible by num_heads {num_heads}")
     head_dim = dim // num_heads
-    qkv = layers.dense(params["in_proj"], x)  # [T, 3D]
+    qkv = dense.dense(params["in_proj"], x)  # [T, 3D]
     q, k, v = jnp.split(qkv, 3, axis=-1)  # [T, D] each
     q = q.reshape(length, num_heads, head_dim)  # [T, h, d]
     k = k.reshape(length, num_heads, head_dim)
@@ -124,7 +126,7 @@ def mha(
     else:
         weights = jax.nn.softmax(scores, axis=-1)
     out = jnp.einsum("hts,shd->thd", weights.astype(v.dtype), v)  # [T, h, d]
-    out = layers.dense(params["out_proj"], out.reshape(length, dim))
+    out = dense.dense(params["out_proj"], out.reshape(length, dim))
     return (out, weights) if return_weights else out
 
 
@@ -196,54 +198,54 @@ class TransformerConfig:
 
 
 def block_spec(cfg: TransformerConfig) -> dict:
-    """:func:`block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`block_init` with deferred ``initializers.Init`` leaves."""
     params = {
-        "ln1": layers.layer_norm_init(cfg.dim),
+        "ln1": norm.layer_norm_init(cfg.dim),
         "attn": mha_spec(cfg.dim, cfg.num_heads),
     }
     if cfg.mlp_hidden > 0:
-        params["ln2"] = layers.layer_norm_init(cfg.dim)
-        params["fc1"] = layers.dense_spec(cfg.dim, cfg.mlp_hidden)
-        params["fc2"] = layers.dense_spec(cfg.mlp_hidden, cfg.dim)
+        params["ln2"] = norm.layer_norm_init(cfg.dim)
+        params["fc1"] = dense.dense_spec(cfg.dim, cfg.mlp_hidden)
+        params["fc2"] = dense.dense_spec(cfg.mlp_hidden, cfg.dim)
     return params
 
 
 def block_init(key: jax.Array, cfg: TransformerConfig) -> dict:
     """One pre-LN block: ``x + MHA(LN(x))`` then ``x + MLP(LN(x))`` (GELU MLP)."""
-    return layers.materialize(key, block_spec(cfg))
+    return initializers.materialize(key, block_spec(cfg))
 
 
 def block_apply(
     params: dict, x: jax.Array, cfg: TransformerConfig, mask: jax.Array | None = None
 ) -> jax.Array:
     """Applies one block to ``x: [T, D]`` -> ``[T, D]``."""
-    h = layers.layer_norm(params["ln1"], x, cfg.ln_eps)
+    h = norm.layer_norm(params["ln1"], x, cfg.ln_eps)
     x = x + mha(params["attn"], h, cfg.num_heads, causal=cfg.causal, mask=mask)
     if cfg.mlp_hidden > 0:
-        h = layers.layer_norm(params["ln2"], x, cfg.ln_eps)
-        h = jax.nn.gelu(layers.dense(params["fc1"], h), approximate=False)
-        x = x + layers.dense(params["fc2"], h)
+        h = norm.layer_norm(params["ln2"], x, cfg.ln_eps)
+        h = jax.nn.gelu(dense.dense(params["fc1"], h), approximate=False)
+        x = x + dense.dense(params["fc2"], h)
     return x
 
 
 def transformer_init(key: jax.Array, cfg: TransformerConfig) -> dict:
     """Initialises the transformer (one flat draw per distribution, see
-    :func:`mpjax.nn.layers.materialize`).
+    :func:`mpjax.nn.initializers.materialize`).
 
     Returns:
         ``{"blocks": {"0": block, ...}, "ln_f" (if final_norm), "pos" [max_len, D]
         (if learned, ``N(0, 0.02^2)``)}``.
     """
-    return layers.materialize(key, transformer_spec(cfg))
+    return initializers.materialize(key, transformer_spec(cfg))
 
 
 def transformer_spec(cfg: TransformerConfig) -> dict:
-    """:func:`transformer_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`transformer_init` with deferred ``initializers.Init`` leaves."""
     params = {"blocks": {str(i): block_spec(cfg) for i in range(cfg.num_layers)}}
     if cfg.final_norm:
-        params["ln_f"] = layers.layer_norm_init(cfg.dim)
+        params["ln_f"] = norm.layer_norm_init(cfg.dim)
     if cfg.pos_encoding == "learned":
-        params["pos"] = layers.Init((cfg.max_len, cfg.dim), "normal", 0.02)
+        params["pos"] = initializers.Init((cfg.max_len, cfg.dim), "normal", 0.02)
     return params
 
 
@@ -274,5 +276,5 @@ def transformer_apply(
     for i in range(cfg.num_layers):
         x = block_apply(params["blocks"][str(i)], x, cfg, mask)
     if cfg.final_norm:
-        x = layers.layer_norm(params["ln_f"], x, cfg.ln_eps)
+        x = norm.layer_norm(params["ln_f"], x, cfg.ln_eps)
     return x

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from mpjax.errors import require
-from mpjax.nn import layers
+from mpjax.nn import conv, initializers, norm, pool
 
 STEMS = ("imagenet", "cifar")
 INITS = ("torchvision", "torch_default")
@@ -125,25 +125,25 @@ def latent_shape(cfg: ResNetConfig, height: int, width: int) -> tuple[int, int, 
 
 def _conv_spec(cfg: ResNetConfig, cin: int, cout: int, k: int) -> dict:
     init = "kaiming_normal_fan_out" if cfg.init == "torchvision" else "torch_default"
-    return layers.conv2d_spec(cin, cout, k, bias=False, init=init)
+    return conv.conv2d_spec(cin, cout, k, bias=False, init=init)
 
 
 def _tconv_spec(
     cfg: ResNetConfig, cin: int, cout: int, k: int, bias: bool = False
 ) -> dict:
     init = "kaiming_normal_fan_out" if cfg.init == "torchvision" else "torch_default"
-    return layers.conv_transpose2d_spec(cin, cout, k, bias=bias, init=init)
+    return conv.conv_transpose2d_spec(cin, cout, k, bias=bias, init=init)
 
 
 def _bn_init(channels: int, zero_scale: bool = False):
-    params, state = layers.batch_norm_init(channels)
+    params, state = norm.batch_norm_init(channels)
     if zero_scale:
         params = {**params, "scale": jnp.zeros_like(params["scale"])}
     return params, state
 
 
 def _bn(params, state, x, cfg: ResNetConfig, train: bool):
-    return layers.batch_norm(
+    return norm.batch_norm(
         params, state, x, train, momentum=cfg.bn_momentum, eps=cfg.bn_eps
     )
 
@@ -156,7 +156,7 @@ def _bn(params, state, x, cfg: ResNetConfig, train: bool):
 def basic_block_spec(
     cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
 ) -> tuple[dict, dict]:
-    """:func:`basic_block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`basic_block_init` with deferred ``initializers.Init`` leaves."""
     params, state = {}, {}
     params["conv1"] = _conv_spec(cfg, in_channels, out_channels, 3)
     params["bn1"], state["bn1"] = _bn_init(out_channels)
@@ -184,7 +184,7 @@ def basic_block_init(
         ``(params, state)``.
     """
     params, state = basic_block_spec(cfg, in_channels, out_channels, stride)
-    return layers.materialize(key, params), state
+    return initializers.materialize(key, params), state
 
 
 def basic_block_apply(
@@ -196,13 +196,13 @@ def basic_block_apply(
         ``(y [N, H / stride, W / stride, C_out], new_state)``.
     """
     new_state = {}
-    h = layers.conv2d(params["conv1"], x, stride=stride, padding=1)
+    h = conv.conv2d(params["conv1"], x, stride=stride, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
-    h = layers.conv2d(params["conv2"], h, stride=1, padding=1)
+    h = conv.conv2d(params["conv2"], h, stride=1, padding=1)
     h, new_state["bn2"] = _bn(params["bn2"], state["bn2"], h, cfg, train)
     if "downsample" in params:
-        shortcut = layers.conv2d(
+        shortcut = conv.conv2d(
             params["downsample"]["conv"], x, stride=stride, padding=0
         )
         shortcut, bn_state = _bn(
@@ -234,7 +234,7 @@ def _stage_plan(cfg: ResNetConfig) -> list[tuple[str, int, int, int, int]]:
 
 def init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
     """Initialises the encoder (all random leaves from one flat draw per distribution,
-    see :func:`mpjax.nn.layers.materialize`).
+    see :func:`mpjax.nn.initializers.materialize`).
 
     Returns:
         ``(params, state)``: params
@@ -242,12 +242,12 @@ def init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
         BatchNorm running statistics.
     """
     params, state = spec(cfg)
-    return layers.materialize(key, params), state
+    return initializers.materialize(key, params), state
 
 
 def spec(cfg: ResNetConfig) -> tuple[dict, dict]:
-    """:func:`init` with deferred :class:`~mpjax.nn.layers.Init` leaves: compose it
-    into a larger model's spec tree and call ``layers.materialize`` once."""
+    """:func:`init` with deferred ``initializers.Init`` leaves: compose it
+    into a larger model's spec tree and call ``initializers.materialize`` once."""
     stem_kernel = 7 if cfg.stem == "imagenet" else 3
     params = {"conv1": _conv_spec(cfg, cfg.in_channels, cfg.widths[0], stem_kernel)}
     state = {}
@@ -283,13 +283,13 @@ def apply(
     latent_shape(cfg, x.shape[1], x.shape[2])
     new_state = {}
     if cfg.stem == "imagenet":
-        h = layers.conv2d(params["conv1"], x, stride=2, padding=3)
+        h = conv.conv2d(params["conv1"], x, stride=2, padding=3)
     else:
-        h = layers.conv2d(params["conv1"], x, stride=1, padding=1)
+        h = conv.conv2d(params["conv1"], x, stride=1, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
     if cfg.stem == "imagenet":
-        h = layers.max_pool(h, 3, stride=2, padding=1)
+        h = pool.max_pool(h, 3, stride=2, padding=1)
     for name, block, _, _, stride in _stage_plan(cfg):
         h, block_state = basic_block_apply(
             params[name][str(block)], state[name][str(block)], h, cfg, stride, train
@@ -306,7 +306,7 @@ def apply(
 def up_block_spec(
     cfg: ResNetConfig, in_channels: int, out_channels: int, stride: int
 ) -> tuple[dict, dict]:
-    """:func:`up_block_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`up_block_init` with deferred ``initializers.Init`` leaves."""
     require(stride in (1, 2), f"up-block stride must be 1 or 2, got {stride}")
     params, state = {}, {}
     params["conv1"] = _conv_spec(cfg, in_channels, in_channels, 3)
@@ -318,12 +318,12 @@ def up_block_spec(
     params["bn2"], state["bn2"] = _bn_init(out_channels, cfg.zero_init_residual)
     if stride != 1 or in_channels != out_channels:
         bn_params, bn_state = _bn_init(out_channels)
-        conv = (
+        projection = (
             _tconv_spec(cfg, in_channels, out_channels, 1)
             if stride == 2
             else _conv_spec(cfg, in_channels, out_channels, 1)
         )
-        params["upsample"] = {"conv": conv, "bn": bn_params}
+        params["upsample"] = {"conv": projection, "bn": bn_params}
         state["upsample"] = {"bn": bn_state}
     return params, state
 
@@ -342,7 +342,7 @@ def up_block_init(
         ``(params, state)``.
     """
     params, state = up_block_spec(cfg, in_channels, out_channels, stride)
-    return layers.materialize(key, params), state
+    return initializers.materialize(key, params), state
 
 
 def up_block_apply(
@@ -354,23 +354,23 @@ def up_block_apply(
         ``(y [N, H * stride, W * stride, C_out], new_state)``.
     """
     new_state = {}
-    h = layers.conv2d(params["conv1"], x, stride=1, padding=1)
+    h = conv.conv2d(params["conv1"], x, stride=1, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
     if stride == 2:
-        h = layers.conv_transpose2d(
+        h = conv.conv_transpose2d(
             params["conv2"], h, stride=2, padding=1, output_padding=1
         )
     else:
-        h = layers.conv2d(params["conv2"], h, stride=1, padding=1)
+        h = conv.conv2d(params["conv2"], h, stride=1, padding=1)
     h, new_state["bn2"] = _bn(params["bn2"], state["bn2"], h, cfg, train)
     if "upsample" in params:
         if stride == 2:
-            shortcut = layers.conv_transpose2d(
+            shortcut = conv.conv_transpose2d(
                 params["upsample"]["conv"], x, stride=2, padding=0, output_padding=1
             )
         else:
-            shortcut = layers.conv2d(params["upsample"]["conv"], x, stride=1, padding=0)
+            shortcut = conv.conv2d(params["upsample"]["conv"], x, stride=1, padding=0)
         shortcut, bn_state = _bn(
             params["upsample"]["bn"], state["upsample"]["bn"], shortcut, cfg, train
         )
@@ -391,7 +391,7 @@ def _decoder_plan(cfg: ResNetConfig) -> list[tuple[str, int, int, int, int]]:
 
 def decoder_init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
     """Initialises the decoder mirroring the encoder of ``cfg`` (one flat draw per
-    distribution, see :func:`mpjax.nn.layers.materialize`).
+    distribution, see :func:`mpjax.nn.initializers.materialize`).
 
     Returns:
         ``(params, state)`` with keys ``"layer{num_stages}" ... "layer1"`` (up-blocks),
@@ -399,11 +399,11 @@ def decoder_init(key: jax.Array, cfg: ResNetConfig) -> tuple[dict, dict]:
         transposed conv, with bias).
     """
     params, state = decoder_spec(cfg)
-    return layers.materialize(key, params), state
+    return initializers.materialize(key, params), state
 
 
 def decoder_spec(cfg: ResNetConfig) -> tuple[dict, dict]:
-    """:func:`decoder_init` with deferred :class:`~mpjax.nn.layers.Init` leaves."""
+    """:func:`decoder_init` with deferred ``initializers.Init`` leaves."""
     params, state = {}, {}
     for name, block, cin, cout, stride in _decoder_plan(cfg):
         block_params, block_state = up_block_spec(cfg, cin, cout, stride)
@@ -457,15 +457,15 @@ def decoder_apply(
         )
         new_state.setdefault(name, {})[str(block)] = block_state
     if cfg.stem == "imagenet":
-        h = layers.conv_transpose2d(
+        h = conv.conv_transpose2d(
             params["unpool"]["conv"], h, stride=2, padding=1, output_padding=1
         )
         h, bn_state = _bn(params["unpool"]["bn"], state["unpool"]["bn"], h, cfg, train)
         new_state["unpool"] = {"bn": bn_state}
         h = jax.nn.relu(h)
-        h = layers.conv_transpose2d(
+        h = conv.conv_transpose2d(
             params["head"], h, stride=2, padding=3, output_padding=1
         )
     else:
-        h = layers.conv2d(params["head"], h, stride=1, padding=1)
+        h = conv.conv2d(params["head"], h, stride=1, padding=1)
     return (h if logits else jax.nn.sigmoid(h)), new_state

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from mpjax.errors import require
-from mpjax.nn import attention, layers, resnet
+from mpjax.nn import attention, conv, dense, norm, resnet
 
 POSITIONAL_ENCODINGS = ("none", "sinusoidal", "learned")
 
@@ -156,7 +156,7 @@ def map_attention(
     """
     length, pixels, channels = x.shape
     head_channels = channels // num_heads
-    qkv = layers.dense(params["in_proj"], x)  # [T, P, 3C]
+    qkv = dense.dense(params["in_proj"], x)  # [T, P, 3C]
     q, k, v = jnp.split(qkv, 3, axis=-1)
     shape = (length, pixels, num_heads, head_channels)
     q, k, v = q.reshape(shape), k.reshape(shape), v.reshape(shape)  # [T, P, h, c]
@@ -167,14 +167,14 @@ def map_attention(
         scores = jnp.where(allowed, scores, -jnp.inf)
     weights = jax.nn.softmax(scores, axis=-1).astype(v.dtype)  # [h, T, T]
     out = jnp.einsum("hts,sphc->tphc", weights, v).reshape(length, pixels, channels)
-    return layers.dense(params["out_proj"], out)
+    return dense.dense(params["out_proj"], out)
 
 
 def _step_layer_norm(params: dict, x: jax.Array) -> jax.Array:
     """LayerNorm of each time step's whole map: ``[T, P, C]`` normalised per ``t``."""
     length = x.shape[0]
     flat = x.reshape(length, -1)  # [T, P C]
-    return layers.layer_norm(params, flat).reshape(x.shape)
+    return norm.layer_norm(params, flat).reshape(x.shape)
 
 
 def sequence_init(key: jax.Array, cfg: PCConfig) -> dict:
@@ -187,14 +187,14 @@ def sequence_init(key: jax.Array, cfg: PCConfig) -> dict:
         k_attn, k_ffn1, k_ffn2 = jax.random.split(keys[i], 3)
         params[f"block{i}"] = {
             "attn": attention.mha_init(k_attn, channels, cfg.num_heads),
-            "ln1": layers.layer_norm_init(size),
-            "ffn1": layers.conv2d_init(
+            "ln1": norm.layer_norm_init(size),
+            "ffn1": conv.conv2d_init(
                 k_ffn1, channels, channels, 1, init="kaiming_normal_fan_out"
             ),
-            "ffn2": layers.conv2d_init(
+            "ffn2": conv.conv2d_init(
                 k_ffn2, channels, channels, 1, init="kaiming_normal_fan_out"
             ),
-            "ln2": layers.layer_norm_init(size),
+            "ln2": norm.layer_norm_init(size),
         }
     if cfg.positional_encoding == "learned":
         params["position"] = 0.02 * jax.random.normal(keys[-1], (cfg.seq_len, size))
@@ -226,7 +226,7 @@ def sequence_apply(params: dict, z: jax.Array, cfg: PCConfig) -> jax.Array:
             block["ln1"], f + map_attention(block["attn"], f, cfg.num_heads)
         )
         g = f.reshape(length, hh, ww, channels)
-        g = layers.conv2d(block["ffn2"], jax.nn.relu(layers.conv2d(block["ffn1"], g)))
+        g = conv.conv2d(block["ffn2"], jax.nn.relu(conv.conv2d(block["ffn1"], g)))
         f = _step_layer_norm(block["ln2"], f + g.reshape(f.shape))
     return f.reshape(length, hh, ww, channels)
 
@@ -241,16 +241,16 @@ def position_decoder_init(key: jax.Array, cfg: PCConfig) -> dict:
     _, _, channels = cfg.latent_shape
     k_conv, k_fc1, k_fc2 = jax.random.split(key, 3)
     return {
-        "conv": layers.conv2d_init(k_conv, channels, cfg.pos_conv_channels, 3),
-        "fc1": layers.dense_init(k_fc1, cfg.pooled_size, cfg.pos_hidden),
-        "fc2": layers.dense_init(k_fc2, cfg.pos_hidden, cfg.n_place),
+        "conv": conv.conv2d_init(k_conv, channels, cfg.pos_conv_channels, 3),
+        "fc1": dense.dense_init(k_fc1, cfg.pooled_size, cfg.pos_hidden),
+        "fc2": dense.dense_init(k_fc2, cfg.pos_hidden, cfg.n_place),
     }
 
 
 def _max_pool_2x2(x: jax.Array) -> jax.Array:
     """2x2/2 max-pool of ``[N, H, W, C]`` (floor, as PyTorch); identity below 2x2.
 
-    Written as a reshape + max (differentiable under ``jit``; ``nn.layers.max_pool``
+    Written as a reshape + max (differentiable under ``jit``; ``nn.pool.max_pool``
     with an array ``-inf`` init currently fails to linearise inside ``jit(grad)``).
     """
     n, h, w, c = x.shape
@@ -273,11 +273,11 @@ def position_decoder_apply(
         ``(logits [N, n_p], hidden [N, pos_hidden])``; ``hidden`` is the FC-256
         pre-activation.
     """
-    x = jax.nn.relu(layers.conv2d(params["conv"], latent, padding=1))
+    x = jax.nn.relu(conv.conv2d(params["conv"], latent, padding=1))
     x = _max_pool_2x2(x)
     x = x.reshape(x.shape[0], -1)
-    hidden = layers.dense(params["fc1"], x)
-    logits = layers.dense(params["fc2"], jax.nn.relu(hidden))
+    hidden = dense.dense(params["fc1"], x)
+    logits = dense.dense(params["fc2"], jax.nn.relu(hidden))
     return logits.astype(jnp.float32), hidden.astype(jnp.float32)
 
 
@@ -305,7 +305,7 @@ def init(key: jax.Array, cfg: PCConfig) -> tuple[dict, dict]:
         "position_decoder": position_decoder_init(k_pos, cfg),
     }
     if cfg.velocity_input:
-        params["velocity_embed"] = layers.dense_init(k_vel, 3, cfg.latent_shape[2])
+        params["velocity_embed"] = dense.dense_init(k_vel, 3, cfg.latent_shape[2])
     return params, {"encoder": enc_state, "image_decoder": dec_state}
 
 
@@ -339,9 +339,7 @@ def apply(
     z = z.reshape(batch, length, *z.shape[1:])  # [B, T, h, w, C]
     if cfg.velocity_input:
         require(velocity is not None, "this PC model needs the velocity input")
-        embed = layers.dense(
-            params["velocity_embed"], velocity.astype(dtype)
-        )  # [B,T,C]
+        embed = dense.dense(params["velocity_embed"], velocity.astype(dtype))  # [B,T,C]
         z = z + embed[:, :, None, None, :]
     latent = jax.vmap(sequence_apply, in_axes=(None, 0, None))(
         params["sequence"], z, cfg
@@ -377,7 +375,7 @@ def encode_sequence(
     z, _ = resnet.apply(params["encoder"], state["encoder"], x, cfg.encoder, False)
     z = z.reshape(batch, length, *z.shape[1:])
     if cfg.velocity_input:
-        embed = layers.dense(params["velocity_embed"], velocity.astype(dtype))
+        embed = dense.dense(params["velocity_embed"], velocity.astype(dtype))
         z = z + embed[:, :, None, None, :]
     latent = jax.vmap(sequence_apply, in_axes=(None, 0, None))(
         params["sequence"], z, cfg

@@ -161,7 +161,7 @@ def test_eval_mode_uses_running_stats_and_matches_train_after_warmup(tiny_model)
 
 def test_tiny_autoencoder_learns_under_jit_grad():
     """jit(grad) through encoder and decoder in train mode (cifar stem: the cheapest
-    compile; the max-pool gradient is tested in test_nn_layers): every gradient leaf
+    compile; the max-pool gradient is tested in test_nn_pool): every gradient leaf
     is finite and non-zero, and 40 Adam steps on 8 fixed smooth images cut the
     reconstruction MSE by >= 4x (measured: 0.143 -> 0.005)."""
     from mpjax import optim

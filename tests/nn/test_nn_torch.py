@@ -9,7 +9,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from mpjax.nn import attention, layers, resnet, torch_compat  # noqa: E402
+from mpjax.nn import attention, conv, norm, pool, resnet, torch_compat  # noqa: E402
 from mpjax.nn import torch_reference as tref  # noqa: E402
 
 F = torch.nn.functional
@@ -40,7 +40,7 @@ def test_conv_and_conv_transpose_match_torch():
     w = _rand(1, (3, 3, 3, 5))
     b = _rand(2, (5,))
     for stride, pad, dil in [(1, 1, 1), (2, 1, 1), (2, 0, 2)]:
-        ours = layers.conv2d({"w": w, "b": b}, jnp.asarray(x), stride, pad, dil)
+        ours = conv.conv2d({"w": w, "b": b}, jnp.asarray(x), stride, pad, dil)
         ref = F.conv2d(
             _nchw(x),
             torch.from_numpy(w.transpose(3, 2, 0, 1)),
@@ -57,7 +57,7 @@ def test_conv_and_conv_transpose_match_torch():
         (3, 2, 1, 1),
         (2, 1, 1, 2),
     ]:
-        ours = layers.conv_transpose2d(
+        ours = conv.conv_transpose2d(
             {"w": wt}, jnp.asarray(x), stride, pad, out_pad, dil
         )
         ref = F.conv_transpose2d(
@@ -75,12 +75,12 @@ def test_conv_and_conv_transpose_match_torch():
 def test_pools_norms_match_torch():
     x = _rand(4, (2, 7, 9, 3))
     np.testing.assert_allclose(
-        layers.max_pool(jnp.asarray(x), 3, 2, 1),
+        pool.max_pool(jnp.asarray(x), 3, 2, 1),
         _nhwc(F.max_pool2d(_nchw(x), 3, 2, 1)),
         rtol=1e-6,
     )
     np.testing.assert_allclose(
-        layers.adaptive_avg_pool(jnp.asarray(x), (3, 4)),
+        pool.adaptive_avg_pool(jnp.asarray(x), (3, 4)),
         _nhwc(F.adaptive_avg_pool2d(_nchw(x), (3, 4))),
         rtol=1e-5,
         atol=1e-6,
@@ -88,7 +88,7 @@ def test_pools_norms_match_torch():
     # Gradient with ties (integer inputs): PyTorch routes it to the first maximum.
     xt = np.round(x)
     cot = _rand(7, (2, 4, 5, 3))
-    grad = jax.jit(jax.grad(lambda v: jnp.sum(layers.max_pool(v, 3, 2, 1) * cot)))(
+    grad = jax.jit(jax.grad(lambda v: jnp.sum(pool.max_pool(v, 3, 2, 1) * cot)))(
         jnp.asarray(xt)
     )
     xt_torch = _nchw(xt).requires_grad_(True)
@@ -99,18 +99,18 @@ def test_pools_norms_match_torch():
         bn.weight.copy_(torch.tensor([1.0, 2.0, -0.5]))
         bn.bias.copy_(torch.tensor([0.1, 0.0, 1.0]))
     params = {"scale": bn.weight.detach().numpy(), "bias": bn.bias.detach().numpy()}
-    _, state = layers.batch_norm_init(3)
+    _, state = norm.batch_norm_init(3)
     for _ in range(2):  # two train steps: running stats compound
-        y, state = layers.batch_norm(params, state, jnp.asarray(x), True)
+        y, state = norm.batch_norm(params, state, jnp.asarray(x), True)
         ref = bn.train()(_nchw(x))
         np.testing.assert_allclose(y, _nhwc(ref), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(state["mean"], bn.running_mean, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(state["var"], bn.running_var, rtol=1e-5)
-    y_eval, _ = layers.batch_norm(params, state, jnp.asarray(x), False)
+    y_eval, _ = norm.batch_norm(params, state, jnp.asarray(x), False)
     np.testing.assert_allclose(y_eval, _nhwc(bn.eval()(_nchw(x))), rtol=1e-4, atol=1e-5)
     ln = torch.nn.LayerNorm(3)
     np.testing.assert_allclose(
-        layers.layer_norm(layers.layer_norm_init(3), jnp.asarray(x)),
+        norm.layer_norm(norm.layer_norm_init(3), jnp.asarray(x)),
         ln(torch.from_numpy(x)).detach().numpy(),
         rtol=1e-4,
         atol=1e-5,
