@@ -421,11 +421,12 @@ def write_report(report: Path, size: Size, configs, results, command: str) -> Pa
             "",
             *rows,
             "",
-            "## One choice at a time",
-            "",
-            *compared,
-            "",
-            ("Not run at this size: " + ", ".join(missing)) if missing else "",
+            *(
+                ["## One choice at a time", "", *compared, ""]
+                if len(compared) > 2
+                else []
+            ),
+            ("Not in this run: " + ", ".join(missing)) if missing else "",
             "",
             "![gridness](gridness_histograms.png)",
             "",
