@@ -70,8 +70,8 @@ class _Parser(argparse.ArgumentParser):
 def parser(name: str, description: str, family: str = "pi") -> argparse.ArgumentParser:
     """The command line of an experiment script: the common flags and the sizes of
     its ``family`` (``"pi"``: sweep steps, seeds, chunks; ``"pc"``: datasets, epochs,
-    PI pretraining)."""
-    require(family in ("pi", "pc"), f"unknown experiment family {family!r}")
+    PI pretraining; ``None``: the common flags only)."""
+    require(family in ("pi", "pc", None), f"unknown experiment family {family!r}")
     p = _Parser(name, description=description)
     p.add_argument("--smoke", action="store_true", help="tiny CPU run (minutes)")
     p.add_argument(
@@ -80,7 +80,7 @@ def parser(name: str, description: str, family: str = "pi") -> argparse.Argument
     p.add_argument("--report", default=None, help="report directory")
     if family == "pi":
         _pi_arguments(p)
-    else:
+    elif family == "pc":
         _pc_arguments(p)
     return p
 

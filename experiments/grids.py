@@ -1,4 +1,5 @@
-"""Grid cells: a published grid-emergence control, then the paper's PI one choice at a time.
+"""Grid cells: a published grid-emergence control, then the paper's PI one choice
+at a time.
 
 Every configuration is one `mpjax pi train` run (resumable) followed by `mpjax pi eval`
 (test error, ratemaps, hexagonal and square gridness). The report tabulates the
@@ -27,9 +28,7 @@ Configurations (one choice changed at a time from the paper's defaults):
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import datetime
 import json
 import math
 import os
@@ -40,7 +39,10 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import _common as C  # noqa: E402
+
 CLI = "import sys; from mpjax.cli import main; sys.exit(main(sys.argv[1:]))"
 TOP_UNITS = 64
 UNIFORM_STD = 1 / math.sqrt(3)  # PyTorch's default init: U(-1/sqrt(fan_in), ...)
@@ -366,17 +368,11 @@ def figures(work: Path, report: Path, results: dict) -> list[str]:
     return made
 
 
-def _device() -> str:
-    import jax
-
-    device = jax.devices()[0]
-    return f"{device.platform}: {getattr(device, 'device_kind', '')}".strip()
-
-
-def write_report(report: Path, size: Size, configs, results, command: str) -> Path:
+def write_report(report: Path, size: Size, configs, results, args) -> Path:
     rows = [
         "| configuration | change from the paper | steps | test error (cm) | "
-        "hexagonal gridness mean | units > 0.3 hex | square mean | units > 0.3 square |",
+        "hexagonal gridness mean | units > 0.3 hex | square mean | "
+        "units > 0.3 square |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, result in results.items():
@@ -404,17 +400,14 @@ def write_report(report: Path, size: Size, configs, results, command: str) -> Pa
                 f"{100 * b['frac_hexagonal_gt_0_3']:.1f} % |"
             )
     settings = next(iter(results.values()))["settings"]
-    text = "\n".join(
+    word = {"full": "full", "CPU reduced size": "reduced", "smoke": "smoke"}
+    meta = C.provenance("grids", args, word[size.label], [("sizes", size_line(size))])
+    text = C.header(f"Grid cells: control and ablations ({size.label})", meta)
+    text += "\n".join(
         [
-            f"# Grid cells: control and ablations ({size.label})",
-            "",
-            f"- command: `{command}`",
-            f"- device: {_device()}",
-            f"- date: {datetime.date.today().isoformat()}",
-            f"- sizes: {size_line(size)}",
-            "",
             "Each row is one training run (one seed) evaluated by `mpjax pi eval` "
-            f"({settings['n_trajectories']} test trajectories; ratemaps of the latent g "
+            f"({settings['n_trajectories']} test trajectories; ratemaps of the "
+            "latent g "
             f"over {settings['ratemap_trajectories']} trajectories, "
             f"{settings['bins']} x {settings['bins']} bins; hexagonal and square "
             "gridness of the ratemap's autocorrelogram). Steps are those actually run.",
@@ -436,21 +429,12 @@ def write_report(report: Path, size: Size, configs, results, command: str) -> Pa
             "",
         ]
     )
-    path = report / "report.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    return C.write_report(report, text)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--smoke", action="store_true", help="tiny sizes (~1 min on CPU)"
-    )
+    parser = C.parser("grids", __doc__.split("\n\n")[0].replace("\n", " "), None)
     parser.add_argument("--cpu", action="store_true", help="CPU reduced size")
-    parser.add_argument("--work", help="run directories (default runs/grids/SIZE)")
-    parser.add_argument("--report", help="report directory")
     parser.add_argument("--only", help="comma-separated configuration names")
     parser.add_argument(
         "--time-budget",
@@ -487,8 +471,7 @@ def main(argv: list[str] | None = None) -> int:
     size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
     if args.steps is not None:
         if args.steps < 1:
-            print(f"error: --steps must be >= 1, got {args.steps}", file=sys.stderr)
-            return 2
+            parser.error(f"--steps must be >= 1, got {args.steps}")
         size = dataclasses.replace(size, steps=args.steps)
     configs = configurations(size.control_hidden)
     names = list(configs)
@@ -496,15 +479,14 @@ def main(argv: list[str] | None = None) -> int:
         names = [n.strip() for n in args.only.split(",") if n.strip()]
         bad = [n for n in names if n not in configs]
         if bad:
-            print(
-                f"error: unknown configuration {bad[0]!r} (known: {', '.join(configs)})",
-                file=sys.stderr,
+            parser.error(
+                f"unknown configuration {bad[0]!r} (known: {', '.join(configs)})"
             )
-            return 2
     key = size.label.split()[0].lower()
-    work = Path(args.work or ROOT / "runs" / "grids" / key)
-    default_report = ROOT / "runs" / "grids" / f"{key}_report"
-    report = Path(args.report or default_report)
+    work = Path(args.out) if args.out else C.work_dir("grids", args) / key
+    report = C.report_dir("grids", args)
+    if not (args.report or args.smoke):
+        report = report / ("cpu_reduced" if args.cpu else "full")
     report.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     results = {}
@@ -533,10 +515,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     results = {n: results[n] for n in configs if n in results}
     figures(work, report, results)
-    command = "python experiments/grids.py " + shlex.join(
-        sys.argv[1:] if argv is None else argv
-    )
-    path = write_report(report, size, configs, results, command.strip())
+    path = write_report(report, size, configs, results, args)
     print(f"report -> {path}")
     return 0
 

@@ -1,4 +1,4 @@
-"""experiments/grids.py: the smoke run writes a report from real runs; bad names exit 2."""
+"""experiments/grids.py: the smoke report comes from real runs; bad names exit 2."""
 
 import importlib.util
 import json
@@ -6,6 +6,7 @@ import math
 import sys
 from pathlib import Path
 
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,8 +36,10 @@ def test_control_uses_the_published_task():
 
 
 def test_unknown_configuration_exits_2(tmp_path, capsys):
-    assert _grids().main(["--smoke", "--only", "nope", "--work", str(tmp_path)]) == 2
-    assert "nope" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        _grids().main(["--smoke", "--only", "nope", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "grids: error: unknown configuration 'nope'" in capsys.readouterr().err
 
 
 def test_smoke_report(tmp_path):
