@@ -12,10 +12,11 @@ re-run of the same command resumes exactly (the compiled programs come back from
 compilation cache in ``WORK/jax_cache/``). Finished models are ordinary PC run
 directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done; the
 report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
-their ratio, last epoch) and each figure's results table. ``WORK/<figure>/`` then holds
-each figure script's layout as links into the study, so that
-``python experiments/fig5_constraints.py --from WORK`` (with the study's size flags)
-writes its report training nothing.
+their ratio, last epoch), the quality of each PI prior (its zero-shot error on each
+scene's dataset, ``WORK/zero_shot.json``) and each figure's results table.
+``WORK/<figure>/`` then holds each figure script's layout as links into the study, so
+that ``python experiments/fig5_constraints.py --from WORK`` (with the study's size
+flags) writes its report training nothing.
 
     python experiments/pc_study.py                      # full (GPU)
     python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
@@ -26,6 +27,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -198,6 +201,180 @@ def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed:
             _link(root / f"pi_{variant}", path)
 
 
+ZERO_SHOT = "zero_shot.json"
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _window_errors(source, pi_cfg, run, motion: dict, settings) -> dict:
+    """:func:`mpjax.pc.zero_shot.summary` of a loaded PI on ``settings.steps``-step
+    windows of ``motion``, plus per step ``t`` the mean error over steps ``1..t`` of a
+    window, averaged over windows, with its 95 % bootstrap interval
+    (``window_mean_cm``, ``window_low_cm``, ``window_high_cm`` and ``zero_``-prefixed
+    for the constant start)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mpjax.pc import zero_shot as Z
+    from mpjax.pi.zero_shot import error_curve
+
+    steps = settings.steps
+    index = Z.window_index(
+        *motion["velocity"].shape[:2],
+        steps,
+        settings.stride,
+        settings.max_windows,
+        settings.seed,
+    )
+    windows = Z.gather_windows(motion, index, steps)
+    result = Z.evaluate(source, pi_cfg, windows, settings)
+    out = Z.summary(result, run.trajectory.arena_size, settings.velocity_scale)
+    keys = jax.random.split(jax.random.fold_in(jax.random.key(settings.seed), 1))
+    count = np.arange(1, steps + 1, dtype=np.float32)
+    for prefix, key, errors in zip(
+        ("", "zero_"), keys, (result["error_cm"], result["zero_error_cm"]), strict=True
+    ):
+        running = (np.cumsum(errors, axis=1) / count).astype(np.float32)  # [N, L]
+        curve = error_curve(key, jnp.asarray(running), len(index), settings.n_resamples)
+        out[f"{prefix}window_mean_cm"] = np.asarray(curve.mean).tolist()
+        out[f"{prefix}window_low_cm"] = np.asarray(curve.low).tolist()
+        out[f"{prefix}window_high_cm"] = np.asarray(curve.high).tolist()
+    return out
+
+
+def prior_quality(work: Path, data, pis, groups, scene_of, args, log) -> dict:
+    """``WORK/zero_shot.json``: every PI of the study decoded zero-shot on every
+    scene's dataset as the PC constraint feeds it (:mod:`mpjax.pc.zero_shot`), over
+    windows of the PC models' length (``seq_len - 1`` steps) and of the PI's
+    pretraining length T (capped by the dataset's frames). An entry whose PI run,
+    dataset and settings are unchanged is reused, not recomputed."""
+    from mpjax.io import atomic_write_json
+    from mpjax.pc import zero_shot as Z
+    from mpjax.pc.constraint import ConstraintConfig
+
+    path = work / ZERO_SHOT
+    try:
+        old = json.loads(path.read_text()).get("entries", []) if path.is_file() else []
+    except (OSError, json.JSONDecodeError):
+        old = []
+    cached = {(e.get("scene"), e.get("pi")): e for e in old}
+    members = [m for ms in groups.values() for m in ms]
+    scale = next(
+        (
+            m.cfg.constraint.velocity_scale
+            for m in members
+            if m.cfg.constraint.pi_run is not None
+        ),
+        ConstraintConfig().velocity_scale,
+    )
+    entries, motions = [], {}
+    for scene, data_dir in data.items():
+        pc_steps = (
+            min(m.cfg.model.seq_len for m in members if scene_of[m.name] == scene) - 1
+        )
+        for variant, run_dir in pis.items():
+            settings = Z.ZeroShotSettings(
+                steps=pc_steps,
+                max_windows=256 if args.smoke else 2048,
+                velocity_scale=scale,
+                n_resamples=200 if args.smoke else 1000,
+                seed=args.seed,
+            )
+            key = {
+                "run": str(run_dir),
+                "run_config_sha256": _sha256(Path(run_dir) / "config.json"),
+                "checkpoint_sha256": _sha256(Path(run_dir) / "checkpoint.npz"),
+                "data": str(data_dir),
+                "data_meta_sha256": _sha256(Path(data_dir) / "meta.json"),
+                "settings": dataclasses.asdict(settings),
+            }
+            entry = cached.get((scene, variant))
+            if entry is not None and entry.get("key") == key:
+                entries.append(entry)
+                continue
+            log(f"zero-shot: {variant} PI on the {scene} dataset")
+            if scene not in motions:
+                motions[scene] = Z.read_motion(data_dir)[0]
+            motion = motions[scene]
+            source, pi_cfg, run = Z.load_pi(run_dir, settings)
+            frames = motion["velocity"].shape[1]
+            pretraining = min(int(run.trajectory.n_steps), frames - 1)
+            windows = {
+                "pc": _window_errors(source, pi_cfg, run, motion, settings),
+                "pretraining": _window_errors(
+                    source,
+                    pi_cfg,
+                    run,
+                    motion,
+                    dataclasses.replace(settings, steps=pretraining),
+                ),
+            }
+            entries.append(
+                {
+                    "scene": scene,
+                    "pi": variant,
+                    "key": key,
+                    "pretraining_steps": int(run.trajectory.n_steps),
+                    "windows": windows,
+                }
+            )
+    out = {
+        "interval": "95 % percentile bootstrap over windows",
+        "units": "cm of robot motion",
+        "entries": entries,
+    }
+    if entries != old or not path.is_file():
+        atomic_write_json(path, out)
+    return out
+
+
+def _interval(curve: dict, prefix: str, t: int) -> str:
+    i = t - 1
+    return (
+        f"{curve[prefix + 'mean_cm'][i]:.1f} [{curve[prefix + 'low_cm'][i]:.1f}, "
+        f"{curve[prefix + 'high_cm'][i]:.1f}]"
+    )
+
+
+def prior_table(prior: dict) -> list[str]:
+    """The report's section on the PI priors' zero-shot error (cm)."""
+    lines = [
+        "## Prior quality: each PI's zero-shot error on each scene's dataset\n",
+        "The frozen PI fed each window's velocities as the constraint feeds them "
+        "(egocentric frame of the window's first frame, start at the origin) and "
+        "decoded after every step; error (cm) against the true displacement, mean "
+        "over non-overlapping windows [95 % bootstrap interval]. Constant start: the "
+        "error of estimating no motion. 'end': the last step of a PC window "
+        "(seq_len - 1 steps); 'mean': over its steps; 'step T': the PI's "
+        f"pretraining length. Computed once ({ZERO_SHOT}).\n",
+    ]
+    if not prior["entries"]:
+        return lines + ["(no PI in this study)"]
+    lines += [
+        "| scene | PI | windows | end | mean | constant start: end | "
+        "constant start: mean | windows (T) | step T | constant start: step T |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in prior["entries"]:
+        pc, pre = e["windows"]["pc"], e["windows"]["pretraining"]
+        n, t = pc["steps"], pre["steps"]
+        lines.append(
+            f"| {e['scene']} | {e['pi']} | {pc['n_windows']} x {n} steps | "
+            f"{_interval(pc, '', n)} | {_interval(pc, 'window_', n)} | "
+            f"{_interval(pc, 'zero_', n)} | {_interval(pc, 'zero_window_', n)} | "
+            f"{pre['n_windows']} x {t} steps | {_interval(pre, '', t)} | "
+            f"{_interval(pre, 'zero_', t)} |"
+        )
+    return lines
+
+
 def last_balance(run: Path) -> dict | None:
     """The last epoch's loss balance of a run's ``metrics.csv``."""
     path = run / "metrics.csv"
@@ -226,7 +403,7 @@ def progress_line(work: Path, groups: dict, started: float, budget) -> str:
     return f"pc study: models x epochs done {done:.0f}/{total}{left}"
 
 
-def report(args, specs, groups, work, evals, sz) -> Path:
+def report(args, specs, groups, work, evals, sz, prior: dict) -> Path:
     """The study's report: status, loss balance and each figure's results."""
     from mpjax.pc import study
     from mpjax.pc import summary as S
@@ -257,6 +434,7 @@ def report(args, specs, groups, work, evals, sz) -> Path:
         lines.append(
             f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} |"
         )
+    lines += ["", *prior_table(prior)]
     if evals:
         for fig, models in study.figure_models(args.seed).items():
             for scene in study.scenes(models):  # changes relative to the scene's first
@@ -326,6 +504,7 @@ def main(argv=None) -> int:
     )
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
     scene_of = {m.name: m.scene for m in specs}
+    prior = prior_quality(work, data, pis, groups, scene_of, args, log)
     trained = False  # the call's first chunk runs whatever the budget
     for key, members in groups.items():
         if trained and deadline is not None and time.time() >= deadline:
@@ -358,7 +537,7 @@ def main(argv=None) -> int:
                 )
     if evals:
         write_figure_dirs(work, specs, evals, data, pis, args.seed)
-    path = report(args, specs, groups, work, evals, sz)
+    path = report(args, specs, groups, work, evals, sz, prior)
     print(progress_line(work, groups, started, budget))
     state = "done" if finished and len(evals) == len(specs) else "resumable"
     print(

@@ -1,11 +1,13 @@
 """experiments/pc_study.py: the paper's union deduplicated, bad input as one line and
 exit 2 with nothing written, a study stopped by its time budget and re-run ending with
-the parameters of an uninterrupted run, and a figure script reporting from the study
+the parameters of an uninterrupted run, the zero-shot error of the study's PI on its
+dataset in the report (computed once), and a figure script reporting from the study
 (``--from``) without training."""
 
 import csv
 import importlib
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -155,17 +157,30 @@ def _figure(name: str):
 def test_figure_reports_from_the_study_training_nothing(tmp_path, capsys):
     work = tmp_path / "study"
     _write_dataset(work / "data_aliased", robots=3, steps=80)
-    argv = ["--smoke", "--frames", "80", "--models", MODELS, "--no-progress"]
-    argv += ["--out", str(work), "--report", str(tmp_path / "study_report")]
+    models = "aliased/none,aliased/brain-pi/kl/0.2"
+    argv = ["--smoke", "--frames", "80", "--models", models, "--no-progress"]
+    argv += ["--pi-steps", "20", "--out", str(work)]
+    argv += ["--report", str(tmp_path / "study_report")]
     assert _run(argv) == 0
-    assert (work / "fig5_constraints" / "oracle").resolve() == (
-        work / "runs" / "aliased-oracle-kl-0.2-s0"
+    assert (work / "fig5_constraints" / "brain-pi").resolve() == (
+        work / "runs" / "aliased-brain-pi-kl-0.2-s0"
     ).resolve()
+    # the prior's quality: the PI's zero-shot error on the scene's dataset
+    prior = json.loads((work / "zero_shot.json").read_text())
+    assert [(e["scene"], e["pi"]) for e in prior["entries"]] == [("aliased", "brain")]
+    windows = prior["entries"][0]["windows"]
+    assert windows["pc"]["steps"] == 9 and windows["pretraining"]["steps"] == 20
+    text = (tmp_path / "study_report" / "report.md").read_text()
+    assert "## Prior quality: each PI's zero-shot error" in text
+    assert "| aliased | brain | " in text
+    before = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
+    assert _run(argv) == 0  # a re-run recomputes nothing
+    assert (work / "zero_shot.json").stat().st_mtime == before[work / "zero_shot.json"]
     before = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
     fig5 = _figure("fig5_constraints")
     report = tmp_path / "fig5"
-    flags = ["--smoke", "--frames", "80", "--from", str(work), "--no-progress"]
-    flags += ["--sources", "none,oracle", "--report", str(report)]
+    flags = ["--smoke", "--frames", "80", "--pi-steps", "20", "--from", str(work)]
+    flags += ["--sources", "none,brain-pi", "--report", str(report), "--no-progress"]
     assert run_script(lambda: fig5.main(flags), "fig5_constraints") == 0
     assert (report / "report.md").is_file()
     after = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
