@@ -49,7 +49,7 @@ def test_smoke_report(tmp_path):
         "--smoke",
         "--only",
         "paper-brain",
-        "--work",
+        "--out",
         str(work),
         "--report",
         str(report),
