@@ -254,15 +254,9 @@ def bench_group(args, n_models: int, chunk: int):
     shape = (n_total, chunk, args.batch)
     robot = rng.integers(0, robots, shape).astype(np.int32)
     start = rng.integers(0, frames_per_robot - args.seq + 1, shape).astype(np.int32)
-    shard = group.model_sharding(mesh)
-    inputs = [
-        jax.device_put(states, shard),
-        jax.device_put(robot, shard),
-        jax.device_put(start, shard),
-        jax.device_put(data, group.replicated(mesh)),
-        jax.device_put(sources, shard),
-        jax.device_put(hparams, shard),
-    ]
+    inputs = list(
+        group.place_inputs(mesh, states, robot, start, data, sources, hparams)
+    )
     program = group.make_group_chunk(gsetup, mesh)
     begin = time.perf_counter()
     compiled = program.lower(*inputs).compile()

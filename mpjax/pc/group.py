@@ -306,6 +306,20 @@ def replicated(mesh):
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
 
+def place_inputs(mesh, states, robots, starts, data, sources, hparams) -> tuple:
+    """The arguments of :func:`make_group_chunk`'s program on ``mesh``: every
+    per-model tree split along the model axis, the window data replicated."""
+    shard = model_sharding(mesh)
+    return (
+        jax.device_put(states, shard),
+        jax.device_put(robots, shard),
+        jax.device_put(starts, shard),
+        jax.device_put(data, replicated(mesh)),
+        jax.device_put(sources, shard),
+        jax.device_put(hparams, shard),
+    )
+
+
 def padded_count(n_models: int, mesh) -> int:
     """``n_models`` rounded up to a multiple of the mesh's devices."""
     n_dev = mesh.devices.size

@@ -142,15 +142,9 @@ def test_group_equals_models_trained_alone(setting):
     gsetup, states, robots, starts, data, sources, hparams = _group_inputs(
         setting, mesh
     )
-    shard = group.model_sharding(mesh)
     program = group.make_group_chunk(gsetup, mesh)
     out, metrics = program(
-        jax.device_put(states, shard),
-        jax.device_put(robots, shard),
-        jax.device_put(starts, shard),
-        jax.device_put(data, group.replicated(mesh)),
-        jax.device_put(sources, shard),
-        jax.device_put(hparams, shard),
+        *group.place_inputs(mesh, states, robots, starts, data, sources, hparams)
     )
     out, metrics = jax.device_get(out), jax.device_get(metrics)
     assert metrics["loss"].shape == (group.padded_count(4, mesh), STEPS)
