@@ -137,6 +137,7 @@ def train_config(args):
 def bench_jax(args, batch):
     import jax
 
+    from mpjax.pc import step as step_lib
     from mpjax.pc import train
 
     cfg = train_config(args)
@@ -168,7 +169,7 @@ def bench_jax(args, batch):
                 run()
     chunk = {"compile_s": float("nan"), "step_s": float("nan")}
     if args.chunk > 1:
-        chunk_fn = train.make_train_chunk(setup)
+        chunk_fn = step_lib.make_train_chunk(setup)
         stacked = jax.device_put(
             {k: np.stack([v] * args.chunk) for k, v in batch.items()}
         )

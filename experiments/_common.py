@@ -118,6 +118,11 @@ def _pi_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _pc_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--cpu",
+        action="store_true",
+        help="CPU reduced size: 32 px frames, narrowed PC model, small PIs (~2 h)",
+    )
     p.add_argument("--epochs", type=int, default=None, help="PC epochs (paper 200/50)")
     p.add_argument("--max-steps", type=int, default=None, help="cap on PC steps")
     p.add_argument("--robots", type=int, default=None, help="dataset robots (64)")
@@ -156,16 +161,20 @@ def work_dir(name: str, args) -> Path:
         return folder
     if args.out:
         return Path(args.out)
-    return RUNS / (name + ("-smoke" if args.smoke else ""))
+    suffix = "-smoke" if args.smoke else "-cpu" if getattr(args, "cpu", False) else ""
+    return RUNS / (name + suffix)
 
 
 def report_dir(name: str, args) -> Path:
-    """``--report``, else ``runs/<name>-smoke/report`` for a smoke run and
+    """``--report``, else ``runs/<name>-smoke/report`` for a smoke run,
+    ``experiments/reports/<name>/cpu_reduced`` at the CPU size and
     ``experiments/reports/<name>`` otherwise."""
     if args.report:
         return Path(args.report)
     if args.smoke:
         return RUNS / f"{name}-smoke" / "report"
+    if getattr(args, "cpu", False):
+        return REPORTS / name / "cpu_reduced"
     return REPORTS / name
 
 

@@ -7,6 +7,9 @@ windows, 200 epochs; EDEN: Adam 1e-3, 50 epochs) on datasets of ``--robots`` x
 ``--frames`` frames at 64 x 64 and PIs pretrained for ``--pi-steps`` (paper: 500k)
 with 256 units and 3600 place cells. ``--smoke`` shrinks everything to finish in
 minutes on CPU (tiny datasets and models; the report says its numbers are not results).
+``--cpu`` is the CPU reduced size (:data:`CPU_SIZES`): 32 x 32 frames, the narrowed
+model of :func:`mpjax.pc.model.cpu_config`, PIs of 128 units and 900 place cells, so
+that the whole study trains in about two hours on two cores.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from mpjax.errors import require
 PAPER_PI_STEPS = 500_000
 #: ``pi train --smoke`` sizes: 32 hidden units, 144 place cells, batch 32.
 SMOKE_PI = dict(n_hidden=32, n_place=144, batch_size=32, chunk_steps=50)
+#: the CPU reduced size's PIs: 128 hidden units, 900 place cells, batch 100.
+CPU_PI = dict(n_hidden=128, n_place=900, batch_size=100, chunk_steps=500)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +38,7 @@ class Sizes:
     pi_steps: int
     epochs: int
     max_steps: int
+    scale: str = "paper"  # "paper", "cpu" (CPU reduced size) or "smoke"
 
 
 def paper_sizes(real: bool = False) -> Sizes:
@@ -47,12 +53,32 @@ def paper_sizes(real: bool = False) -> Sizes:
     )
 
 
+CPU_SIZES = Sizes(
+    robots=12,
+    frames=500,
+    resolution=32,
+    pi_steps=6000,
+    epochs=8,
+    max_steps=0,
+    scale="cpu",
+)
+CPU_SIZES_REAL = CPU_SIZES
+
+
 def sizes(args, real: bool = False) -> Sizes:
     """The sizes of parsed ``args`` (paper sizes, or tiny ones with ``--smoke``)."""
     if args.smoke:
         base = Sizes(
-            robots=3, frames=40, resolution=16, pi_steps=200, epochs=2, max_steps=12
+            robots=3,
+            frames=40,
+            resolution=16,
+            pi_steps=200,
+            epochs=2,
+            max_steps=12,
+            scale="smoke",
         )
+    elif getattr(args, "cpu", False):
+        base = CPU_SIZES_REAL if real else CPU_SIZES
     else:
         base = paper_sizes(real)
     changes = {
@@ -73,7 +99,9 @@ def meta(name: str, args, sz: Sizes, real: bool = False) -> dict:
     """Report ``meta`` (:func:`experiments._common.provenance`) of a PC experiment."""
     paper = paper_sizes(real)
     size = "smoke" if args.smoke else "full"
-    if not args.smoke and (
+    if sz.scale == "cpu":
+        size = "CPU reduced size"
+    elif not args.smoke and (
         sz.robots < paper.robots
         or sz.frames < paper.frames
         or sz.pi_steps < paper.pi_steps
@@ -94,6 +122,18 @@ def meta(name: str, args, sz: Sizes, real: bool = False) -> dict:
             ),
             ("PC training", f"{sz.epochs} epochs{steps} (paper: {paper.epochs})"),
             ("PI pretraining", f"{sz.pi_steps:,} steps (paper: {paper.pi_steps:,})"),
+            *(
+                [
+                    (
+                        "models",
+                        "PC: mpjax.pc.model.cpu_config (1 block per stage, 32/64 "
+                        "channels); PI: 128 hidden, 900 place cells, batch 100 (paper: "
+                        "64/128 channels, 2 blocks; 256 hidden, 3600 cells, batch 200)",
+                    )
+                ]
+                if sz.scale == "cpu"
+                else []
+            ),
             ("seed", str(args.seed)),
         ],
     )
@@ -134,21 +174,23 @@ def ensure_dataset(
 
 def pi_run_config(variant: str, sz: Sizes, smoke: bool):
     """The :class:`mpjax.pi.train.RunConfig` of a frozen PI: the paper's sizes, or
-    :data:`SMOKE_PI` with ``smoke``, trained for ``sz.pi_steps``."""
+    :data:`SMOKE_PI` with ``smoke`` (:data:`CPU_PI` at the CPU size), trained for
+    ``sz.pi_steps``."""
     from mpjax.pi.model import PIConfig
     from mpjax.pi.train import RunConfig, TrainSettings
 
-    if not smoke:
+    size = SMOKE_PI if smoke else CPU_PI if sz.scale == "cpu" else None
+    if size is None:
         return RunConfig(train=TrainSettings(variant=variant, steps=sz.pi_steps))
     return RunConfig(
         train=TrainSettings(
             variant=variant,
             steps=sz.pi_steps,
-            batch_size=SMOKE_PI["batch_size"],
-            chunk_steps=SMOKE_PI["chunk_steps"],
+            batch_size=size["batch_size"],
+            chunk_steps=size["chunk_steps"],
             checkpoint_every=1,
         ),
-        model=PIConfig(n_hidden=SMOKE_PI["n_hidden"], n_place=SMOKE_PI["n_place"]),
+        model=PIConfig(n_hidden=size["n_hidden"], n_place=size["n_place"]),
     )
 
 
@@ -205,6 +247,7 @@ def run_pc(
         data,
         recipe=recipe,
         smoke=smoke,
+        cpu=sz.scale == "cpu",
         constraint=constraint,
         pi=pi,
         geo_loss=geo_loss,
@@ -213,5 +256,5 @@ def run_pc(
         max_steps=sz.max_steps or None,
         seed=seed,
     )
-    ecfg = fit.eval_config(cfg, smoke, save_latents)
+    ecfg = fit.eval_config(cfg, smoke, save_latents, cpu=sz.scale == "cpu")
     return fit.fit(cfg, data, out, ecfg, progress=progress)

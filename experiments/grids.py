@@ -483,10 +483,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"unknown configuration {bad[0]!r} (known: {', '.join(configs)})"
             )
     key = size.label.split()[0].lower()
-    work = Path(args.out) if args.out else C.work_dir("grids", args) / key
+    work = (
+        Path(args.out)
+        if args.out
+        else C.RUNS / ("grids-smoke" if args.smoke else "grids") / key
+    )
     report = C.report_dir("grids", args)
-    if not (args.report or args.smoke):
-        report = report / ("cpu_reduced" if args.cpu else "full")
+    if not (args.report or args.smoke or args.cpu):
+        report = report / "full"
     report.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     results = {}
@@ -501,8 +505,8 @@ def main(argv: list[str] | None = None) -> int:
             seconds = min(seconds or math.inf, args.train_seconds)
         tables = sized(configs[name][1], size, name.startswith("control"))
         if args.unroll:
-            tables["model"]["unroll"] = args.unroll
-            tables["trajectory"]["unroll"] = args.unroll
+            tables.setdefault("model", {})["unroll"] = args.unroll
+            tables.setdefault("trajectory", {})["unroll"] = args.unroll
         result = run_configuration(work, name, tables, size.eval_args, seconds)
         if result is not None:
             results[name] = result

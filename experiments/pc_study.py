@@ -72,6 +72,14 @@ def _parser():
     p.add_argument("--chunk-steps", type=int, default=50, help="steps per call (50)")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
+        "--program",
+        default="auto",
+        choices=("auto", "group", "sequential"),
+        help="group: each group's models as one compiled program; sequential: one "
+        "model after another, one step per call (auto: sequential on CPU, where "
+        "XLA runs convolutions inside compiled loops many times slower)",
+    )
+    p.add_argument(
         "--train-only",
         action="store_true",
         help="train and checkpoint only; a later call without it evaluates",
@@ -142,6 +150,7 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
                 data[m.scene],
                 recipe=m.recipe,
                 smoke=args.smoke,
+                cpu=size.scale == "cpu",
                 constraint=m.source,
                 pi=pis.get(variant),
                 geo_loss=m.geo_loss or "kl",
@@ -385,16 +394,29 @@ def last_balance(run: Path) -> dict | None:
     return rows[-1] if rows else None
 
 
-def progress_line(work: Path, groups: dict, started: float, budget) -> str:
-    """``models x epochs done`` over the study, and the time left of this call."""
+def statuses(work: Path, key: str, members, sequential: bool) -> list[dict]:
+    """The training status of each model of group ``key``
+    (:func:`mpjax.pc.group_train.group_status` / :func:`mpjax.pc.train.run_status`)."""
     from mpjax.pc.group_train import group_status
+    from mpjax.pc.train import run_status
 
+    if sequential:
+        return [run_status(work / "runs" / m.name) for m in members]
+    return [group_status(work / "groups" / key)] * len(members)
+
+
+def progress_line(
+    work: Path, groups: dict, started: float, budget, sequential: bool
+) -> str:
+    """``models x epochs done`` over the study, and the time left of this call."""
     done = total = 0
     for key, members in groups.items():
-        status = group_status(work / "groups" / key)
-        epochs = status["epochs"] or members[0].cfg.epochs
-        done += len(members) * min(status["epochs_done"], epochs)
-        total += len(members) * epochs
+        for m, status in zip(
+            members, statuses(work, key, members, sequential), strict=True
+        ):
+            epochs = status["epochs"] or m.cfg.epochs
+            done += min(status["epochs_done"], epochs)
+            total += epochs
     left = (
         ""
         if budget is None
@@ -403,19 +425,28 @@ def progress_line(work: Path, groups: dict, started: float, budget) -> str:
     return f"pc study: models x epochs done {done:.0f}/{total}{left}"
 
 
-def report(args, specs, groups, work, evals, sz, prior: dict) -> Path:
+def report(args, specs, groups, work, evals, sz, prior: dict, sequential) -> Path:
     """The study's report: status, loss balance and each figure's results."""
     from mpjax.pc import study
     from mpjax.pc import summary as S
-    from mpjax.pc.group_train import group_status
 
-    lines = ["## Groups (one compiled program each)\n"]
+    how = (
+        "models trained one after another, one step per call"
+        if sequential
+        else "one compiled program each"
+    )
+    lines = [f"## Groups ({how})\n"]
     lines += ["| group | models | steps done | finished |", "|---|---|---|---|"]
     for key, members in groups.items():
-        st = group_status(work / "groups" / key)
+        sts = statuses(work, key, members, sequential)
+        if not sequential:
+            sts = sts[:1]
+        step = sum(st["step"] for st in sts)
+        totals = [st["total_steps"] for st in sts]
+        total = "?" if None in totals else sum(totals)
+        done = all(st["done"] for st in sts)
         lines.append(
-            f"| {key} | {len(members)} | {st['step']}/{st['total_steps'] or '?'} | "
-            f"{'yes' if st['done'] else 'no'} |"
+            f"| {key} | {len(members)} | {step}/{total} | {'yes' if done else 'no'} |"
         )
     lines += [
         "",
@@ -459,6 +490,7 @@ def main(argv=None) -> int:
     from mpjax.io import atomic_write_json
     from mpjax.pc import fit
     from mpjax.pc import study as study_lib
+    from mpjax.pc import train as train_lib
     from mpjax.pc.group_train import group_status, train_group
 
     args = _parser().parse_args(argv)
@@ -505,11 +537,28 @@ def main(argv=None) -> int:
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
     scene_of = {m.name: m.scene for m in specs}
     prior = prior_quality(work, data, pis, groups, scene_of, args, log)
+    sequential = args.program == "sequential" or (
+        args.program == "auto" and jax.default_backend() == "cpu"
+    )
     trained = False  # the call's first chunk runs whatever the budget
     for key, members in groups.items():
         if trained and deadline is not None and time.time() >= deadline:
             break
         scene = scene_of[members[0].name]
+        if sequential:
+            for m in members:
+                run = work / "runs" / m.name
+                if train_lib.is_finished(run):
+                    continue
+                if trained and deadline is not None and time.time() >= deadline:
+                    break
+                log(f"pc study: {m.name}")
+                train_lib.train(
+                    m.cfg, data[scene], run, progress=progress, deadline=deadline
+                )
+                trained = True
+            print(progress_line(work, groups, started, budget, sequential))
+            continue
         before = group_status(work / "groups" / key)
         summary = train_group(
             members,
@@ -522,23 +571,29 @@ def main(argv=None) -> int:
             log=log,
         )
         trained = trained or summary["step"] > before["step"]
-        print(progress_line(work, groups, started, budget))
-    finished = all(group_status(work / "groups" / k)["done"] for k in groups)
+        print(progress_line(work, groups, started, budget, sequential))
+    finished = all(
+        st["done"]
+        for k, ms in groups.items()
+        for st in statuses(work, k, ms, sequential)
+    )
     evals = {}
     if finished and not args.train_only:
         for members in groups.values():
             for m in members:
                 if deadline is not None and time.time() >= deadline:
                     break
-                ecfg = fit.eval_config(m.cfg, args.smoke, scene_of[m.name] == "eden")
+                ecfg = fit.eval_config(
+                    m.cfg, args.smoke, scene_of[m.name] == "eden", cpu=sz.scale == "cpu"
+                )
                 data_dir = data[scene_of[m.name]]
                 evals[m.name] = fit.fit(
                     m.cfg, data_dir, work / "runs" / m.name, ecfg, progress=progress
                 )
     if evals:
         write_figure_dirs(work, specs, evals, data, pis, args.seed)
-    path = report(args, specs, groups, work, evals, sz, prior)
-    print(progress_line(work, groups, started, budget))
+    path = report(args, specs, groups, work, evals, sz, prior, sequential)
+    print(progress_line(work, groups, started, budget, sequential))
     state = "done" if finished and len(evals) == len(specs) else "resumable"
     print(
         f"pc study ({state}): {len(specs)} models, {len(groups)} groups; report {path}"

@@ -95,6 +95,18 @@ def smoke_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
     )
 
 
+def cpu_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
+    """The CPU reduced size: fewer frames and a shorter, narrower probe."""
+    return dataclasses.replace(
+        cfg,
+        max_frames=4000,
+        probe_frames=4000,
+        probe_steps=500,
+        probe_channels=32,
+        probe_hidden=128,
+    )
+
+
 def collect(setup, state, source, traj, windows, batch_size: int, length: int):
     """Eval-mode pass over ``windows``.
 

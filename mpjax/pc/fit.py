@@ -23,6 +23,7 @@ def train_config(
     *,
     recipe: str = "simulation",
     smoke: bool = False,
+    cpu: bool = False,
     constraint: str = "none",
     pi: str | Path | None = None,
     geo_loss: str = "kl",
@@ -31,12 +32,15 @@ def train_config(
     max_steps: int | None = None,
     seed: int = 0,
 ) -> step_lib.TrainConfig:
-    """The paper's ``recipe`` (tiny with ``smoke``) for the dataset in ``data_dir``,
+    """The paper's ``recipe`` (tiny with ``smoke``, the CPU reduced-size model with
+    ``cpu``) for the dataset in ``data_dir``,
     with ``constraint`` (``pi``: the frozen PI's run directory), the geometric loss and
     its ``lambda``; ``epochs`` / ``max_steps`` override the recipe's when given."""
     cfg = step_lib.recipe_config(recipe)
     if smoke:
         cfg = step_lib.smoke_config(cfg)
+    elif cpu:
+        cfg = step_lib.cpu_config(cfg)
     changes = {"epochs": epochs, "max_steps": max_steps}
     cfg = dataclasses.replace(
         cfg,
@@ -55,10 +59,17 @@ def train_config(
 
 
 def eval_config(
-    cfg: step_lib.TrainConfig, smoke: bool = False, save_latents: bool = False
+    cfg: step_lib.TrainConfig,
+    smoke: bool = False,
+    save_latents: bool = False,
+    cpu: bool = False,
 ) -> evaluate.EvalConfig:
     """Evaluation settings matching ``cfg``'s snapshot window (the final epochs)."""
-    ecfg = evaluate.smoke_config() if smoke else evaluate.EvalConfig()
+    ecfg = evaluate.EvalConfig()
+    if smoke:
+        ecfg = evaluate.smoke_config()
+    elif cpu:
+        ecfg = evaluate.cpu_config()
     window = cfg.snapshot_epochs
     return dataclasses.replace(
         ecfg,

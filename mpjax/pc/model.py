@@ -399,3 +399,18 @@ def smoke_config(
         pos_hidden=pos_hidden,
         n_place=n_place,
     )
+
+
+def cpu_config(
+    image_size: int = 32, n_place: int = 900, pos_hidden: int = 128
+) -> PCConfig:
+    """The CPU reduced-size model: the paper's architecture narrowed (one block per
+    stage, 32/64 channels; a ``4 x 4 x 64`` latent for 32 x 32 frames)."""
+    encoder = resnet.ResNetConfig(stages=(1, 1), widths=(32, 64), num_stages=2)
+    return PCConfig(
+        image_size=image_size,
+        encoder=encoder,
+        pos_conv_channels=16,
+        pos_hidden=pos_hidden,
+        n_place=n_place,
+    )

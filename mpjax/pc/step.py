@@ -40,7 +40,7 @@ from mpjax.pc import model as model_lib
 RECIPES = ("simulation", "real")
 OPTIMIZERS = ("sgd", "adam")
 SCHEDULES = ("onecycle", "constant")
-METRIC_NAMES = ("loss", "img", "geo", "head_error")
+METRIC_NAMES = ("loss", "img", "geo", "head_error", "img_term", "geo_term")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,6 +218,19 @@ def smoke_config(base: TrainConfig | None = None) -> TrainConfig:
     )
 
 
+def cpu_config(base: TrainConfig | None = None) -> TrainConfig:
+    """``base`` with the CPU reduced-size model (:func:`mpjax.pc.model.cpu_config`);
+    the optimiser recipe and the epochs stay ``base``'s."""
+    base = TrainConfig() if base is None else base
+    model = model_lib.cpu_config(
+        image_size=min(base.model.image_size, 32),
+        n_place=min(base.model.n_place, 900),
+        pos_hidden=min(base.model.pos_hidden, 128),
+    )
+    model = dataclasses.replace(model, seq_len=base.model.seq_len)
+    return dataclasses.replace(base, model=model)
+
+
 class PCHparams(NamedTuple):
     """Sweepable values (``[]`` float32 arrays; vmap over a leading axis to sweep)."""
 
@@ -336,7 +349,7 @@ def batch_losses(
     )
     steps = frames.shape[1] - 1
     l_img = jax.vmap(losses.image_loss)(out.predicted, frames[:, 1:])  # [B]
-    metrics = {"img": jnp.mean(l_img) / steps}
+    metrics = {"img": jnp.mean(l_img) / steps, "img_term": jnp.mean(l_img)}
     total = jnp.mean(l_img)
     target = geo_targets(setup, source, batch)
     if target is not None:
@@ -348,12 +361,14 @@ def batch_losses(
         )(out.logits, out.hidden, target)
         total = total + hparams.lambda_geo * jnp.mean(l_geo)
         metrics["geo"] = jnp.mean(l_geo) / steps
+        metrics["geo_term"] = hparams.lambda_geo * jnp.mean(l_geo)
         centres = place_centres(setup, source)
         decoded = motion.decode(out.logits, centres)
         wanted = motion.decode(target.log_prob, centres)
         metrics["head_error"] = jnp.mean(jnp.linalg.norm(decoded - wanted, axis=-1))
     else:
         metrics["geo"] = jnp.zeros(())
+        metrics["geo_term"] = jnp.zeros(())
         metrics["head_error"] = jnp.zeros(())
     metrics["loss"] = total
     return total, (metrics, new_state, out)

@@ -85,6 +85,35 @@ def is_finished(run_dir: str | Path) -> bool:
     return int(rows[-1]["step"]) >= total
 
 
+def run_status(run_dir: str | Path) -> dict:
+    """``{"step", "total_steps", "epochs_done", "epochs", "done"}`` of the run in
+    ``run_dir`` at its last finished epoch (as
+    :func:`mpjax.pc.group_train.group_status`; zeros and None before it starts)."""
+    run_dir = Path(run_dir)
+    try:
+        record = json.loads((run_dir / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        record = None
+    if record is None:
+        return {
+            "step": 0,
+            "total_steps": None,
+            "epochs_done": 0.0,
+            "epochs": None,
+            "done": False,
+        }
+    rows = _read_metrics_csv(run_dir / "metrics.csv")
+    step = int(float(rows[-1]["step"])) if rows else 0
+    total, per_epoch = int(record["total_steps"]), int(record["batches_per_epoch"])
+    return {
+        "step": step,
+        "total_steps": total,
+        "epochs_done": step / per_epoch,
+        "epochs": -(-total // per_epoch),
+        "done": step >= total,
+    }
+
+
 def prepare_source(cfg: TrainConfig):
     """Load/build the constraint's source and adapt the model to it.
 
@@ -191,6 +220,7 @@ def train(
     resume: bool = True,
     progress: bool = True,
     stop_after: int | None = None,
+    deadline: float | None = None,
 ) -> dict:
     """Train (or resume) a PC model and write its run directory.
 
@@ -202,6 +232,8 @@ def train(
         progress: show a tqdm bar.
         stop_after: stop (with a checkpoint) once this many total steps are done, as if
             interrupted; the schedule still spans the full run.
+        deadline: stop (with a checkpoint) after the first step that ends past this
+            ``time.time()``; a later call resumes.
 
     Returns:
         Summary dict: ``steps``, ``epochs_done``, the last epoch's metrics.
@@ -261,7 +293,9 @@ def train(
     rows = []
     if resume and ckpt.is_file():
         state, extra = load_checkpoint(ckpt, state)
-        sums = np.asarray(extra.get("epoch_sums", sums), np.float64)
+        saved = np.asarray(extra.get("epoch_sums", sums), np.float64)
+        if saved.shape == sums.shape:  # older runs summed fewer metrics
+            sums = saved
         rows = _read_metrics_csv(out_dir / "metrics.csv")
     record = {
         "config": config_lib.to_dict(cfg),
@@ -325,6 +359,10 @@ def train(
                 row.update(
                     {f"train_{k}": sums[i] / count for i, k in enumerate(METRIC_NAMES)}
                 )
+                img_term = row["train_img_term"]
+                row["geo_img_ratio"] = (
+                    row["train_geo_term"] / img_term if img_term > 0 else float("nan")
+                )
                 row.update(_validate(eval_fn, state, val_loader, source, hparams, cfg))
                 row["wall_s"] = time.time() - t0
                 rows.append(row)
@@ -341,6 +379,9 @@ def train(
                 flush()
                 save()
             if step >= stop:
+                break
+            if deadline is not None and time.time() >= deadline:
+                stop = step
                 break
     flush()
     bar.close()
