@@ -18,6 +18,7 @@ Configurations (one choice changed at a time from the paper's defaults):
   initialisation, i.e. std 1/sqrt(3 fan_in)). mpjax's differences: a 23 x 23 lattice
   of 529 centres instead of 512 random ones, and the start code's latent is not
   passed through the ReLU.
+* ``control-rate-random``: the control with 529 random centres (uniform over the box).
 * ``control-brain``: the same task and place code with the brain-inspired cell.
 * ``paper-brain`` / ``paper-rate``: Supp. Table 4 (3600 cells, 256 hidden, clip code).
 * ``brain-shift`` / ``rate-shift``: the code shifted by its minimum instead of clipped.
@@ -69,6 +70,7 @@ COMPARISONS = (
     ("brain-shift", "brain-shift-lowwd"),
     ("paper-brain", "brain-nowd"),
     ("control-rate", "control-brain"),
+    ("control-rate", "control-rate-random"),
 )
 RATE = {"variant": "rate", "learning_rate": 1e-4, "weight_decay": 1e-4}
 BRAIN = {"variant": "brain", "learning_rate": 1e-3, "weight_decay": 1e-3}
@@ -97,6 +99,16 @@ def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
             "Sorscher et al. rate RNN and task",
             _merge(
                 SORSCHER_TASK, {"model": {**control_model, **torch_init}, "train": RATE}
+            ),
+        ),
+        "control-rate-random": (
+            "control with random place-cell centres (Sorscher et al.'s layout)",
+            _merge(
+                SORSCHER_TASK,
+                {
+                    "model": {**control_model, **torch_init, "place_layout": "random"},
+                    "train": RATE,
+                },
             ),
         ),
         "control-brain": (

@@ -38,6 +38,9 @@ class PlaceCellConfig:
         nonnegative: "shift" (subtract the per-position minimum, the reference's choice)
             or "clip" (``max(u, 0)``) before L1 normalisation.
         decode_k: number of most active cells averaged by :func:`decode` (3).
+        layout: "lattice" (a uniform ``m x m`` lattice, the paper's) or "random"
+            (centres drawn uniformly over the arena, as Sorscher et al.).
+        layout_seed: the seed of the "random" centres.
     """
 
     n_place: int = 3600
@@ -46,6 +49,8 @@ class PlaceCellConfig:
     sigma2: float = 0.12
     nonnegative: str = "clip"
     decode_k: int = 3
+    layout: str = "lattice"
+    layout_seed: int = 0
 
 
 def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
@@ -67,13 +72,19 @@ def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
         f"nonnegative must be 'shift' or 'clip', got {cfg.nonnegative!r}",
     )
     require(
+        cfg.layout in ("lattice", "random"),
+        f"layout must be 'lattice' or 'random', got {cfg.layout!r}",
+    )
+    require(
         1 <= cfg.decode_k <= cfg.n_place,
         f"decode_k must be in [1, n_place], got {cfg.decode_k}",
     )
 
 
 def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
-    """Centres of a uniform ``m x m`` lattice (``m = sqrt(n_place)``), cell-centred.
+    """Centres of a uniform ``m x m`` lattice (``m = sqrt(n_place)``), cell-centred;
+    with ``cfg.layout == "random"``, ``n_place`` centres uniform over the arena
+    (NumPy ``default_rng(cfg.layout_seed)``).
 
     Centre ``(i, j)`` sits at ``-L/2 + (i + 1/2) L / m`` on each axis, so the lattice
     covers the arena evenly with spacing ``L / m``.
@@ -87,6 +98,10 @@ def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
             f"n_place (place cells) must be a perfect square, got {cfg.n_place}"
         )
     half = cfg.arena_size / 2
+    if cfg.layout == "random":
+        rng = np.random.default_rng(cfg.layout_seed)
+        centres = rng.uniform(-half, half, (cfg.n_place, 2))
+        return jnp.asarray(centres, dtype=jnp.float32)
     axis = -half + (np.arange(side) + 0.5) * cfg.arena_size / side
     xs, ys = np.meshgrid(axis, axis, indexing="xy")
     return jnp.asarray(np.stack([xs.ravel(), ys.ravel()], axis=-1), dtype=jnp.float32)

@@ -79,6 +79,7 @@ class PIConfig:
     decoder_dtype: str = "float32"
     gradient: str = "fused"
     loss_reduction: str = "auto"
+    place_layout: str = "lattice"
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -89,6 +90,7 @@ class PIConfig:
             sigma2=self.sigma2,
             nonnegative=self.place_nonnegative,
             decode_k=self.decode_k,
+            layout=self.place_layout,
         )
 
 
@@ -382,6 +384,13 @@ def resolve(cfg: PIConfig, backend: str, arena_size: float = 1.2) -> PIConfig:
         UserError: a "window" reduction named with a smaller arena.
     """
     code_arena = cfg.place_cell_config().arena_size
+    if cfg.place_layout != "lattice":  # the window needs the lattice's geometry
+        require(
+            cfg.loss_reduction != "window",
+            f"loss_reduction 'window' needs place_layout 'lattice', got "
+            f"{cfg.place_layout!r}",
+        )
+        return dataclasses.replace(cfg, loss_reduction="separate")
     finer = arena_size < code_arena
     if cfg.loss_reduction == "auto":
         fast = backend == "gpu" and not finer
