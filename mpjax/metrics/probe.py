@@ -123,9 +123,12 @@ def probe_apply(params: dict, latents, cfg: ProbeConfig):
     return dense.dense(params["out"], x)
 
 
-def _train_step(cfg, opt, latents, targets, carry, key):
-    """One Adam step on a random mini-batch; ``lax.scan`` body."""
+def _train_step(cfg, opt, impl, latents, targets, carry, key_data):
+    """One Adam step on a random mini-batch; ``lax.scan`` body over raw key data of
+    PRNG implementation ``impl`` (typed keys as scan inputs under ``vmap`` trip JAX's
+    key-reuse checker)."""
     params, opt_state = carry
+    key = jax.random.wrap_key_data(key_data, impl=impl)
     n = latents.shape[0]
     batch = jax.random.randint(key, (min(cfg.batch_size, n),), 0, n)
     x = jnp.take(latents, batch, axis=0)
@@ -137,6 +140,26 @@ def _train_step(cfg, opt, latents, targets, carry, key):
     loss, grads = jax.value_and_grad(loss_fn)(params)
     updates, opt_state = opt.update(grads, opt_state, params)
     return (optim.apply_updates(params, updates), opt_state), loss
+
+
+def _fit_probe(key, latents, positions, hparams: ProbeHParams, cfg: ProbeConfig):
+    """:func:`fit_probe` before ``jit``: one probe, vmappable over states."""
+    latents = jnp.asarray(latents, jnp.float32)
+    positions = jnp.asarray(positions, jnp.float32)
+    in_mean = jnp.mean(latents, axis=0)
+    in_std = jnp.std(latents, axis=0) + 1e-6
+    out_mean = jnp.mean(positions, axis=0)
+    out_std = jnp.std(positions, axis=0) + 1e-6
+    x = (latents - in_mean[None]) / in_std[None]
+    y = (positions - out_mean[None]) / out_std[None]
+    key_init, key_train = jax.random.split(key)
+    params = probe_init(key_init, tuple(latents.shape[1:]), cfg)
+    opt = optim.adam(hparams.learning_rate, weight_decay=hparams.weight_decay)
+    impl = jax.random.key_impl(key)
+    step = functools.partial(_train_step, cfg, opt, impl, x, y)
+    keys = jax.random.key_data(jax.random.split(key_train, cfg.steps))
+    (params, _), losses = lax.scan(step, (params, opt.init(params)), keys)
+    return ProbeModel(params, in_mean, in_std, out_mean, out_std), losses
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -154,21 +177,29 @@ def fit_probe(key, latents, positions, hparams: ProbeHParams, cfg: ProbeConfig):
         ``(model, losses)``: a :class:`ProbeModel` and the training loss ``[steps]``
         (mean squared error in standardised units).
     """
-    latents = jnp.asarray(latents, jnp.float32)
-    positions = jnp.asarray(positions, jnp.float32)
-    in_mean = jnp.mean(latents, axis=0)
-    in_std = jnp.std(latents, axis=0) + 1e-6
-    out_mean = jnp.mean(positions, axis=0)
-    out_std = jnp.std(positions, axis=0) + 1e-6
-    x = (latents - in_mean[None]) / in_std[None]
-    y = (positions - out_mean[None]) / out_std[None]
-    key_init, key_train = jax.random.split(key)
-    params = probe_init(key_init, tuple(latents.shape[1:]), cfg)
-    opt = optim.adam(hparams.learning_rate, weight_decay=hparams.weight_decay)
-    step = functools.partial(_train_step, cfg, opt, x, y)
-    keys = jax.random.split(key_train, cfg.steps)
-    (params, _), losses = lax.scan(step, (params, opt.init(params)), keys)
-    return ProbeModel(params, in_mean, in_std, out_mean, out_std), losses
+    return _fit_probe(key, latents, positions, hparams, cfg)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def fit_probes(keys, latents, positions, hparams: ProbeHParams, cfg: ProbeConfig):
+    """Train ``S`` independent probes in one program (:func:`fit_probe` vmapped).
+
+    Args:
+        keys: ``[S]`` PRNG keys, one per probe.
+        latents: ``[S, N, H, W, C]`` or ``[S, N, D]`` training latents.
+        positions: ``[S, N, 2]`` training positions (metres).
+        hparams: shared by all probes.
+        cfg: static settings.
+
+    Returns:
+        ``(models, losses)``: :class:`ProbeModel` leaves with a leading ``[S]`` axis
+        and the training losses ``[S, steps]``.
+    """
+
+    def fit(key, state_latents, state_positions):
+        return _fit_probe(key, state_latents, state_positions, hparams, cfg)
+
+    return jax.vmap(fit)(keys, latents, positions)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -178,6 +209,13 @@ def predict_positions(model: ProbeModel, latents, cfg: ProbeConfig):
     return (
         probe_apply(model.params, x, cfg) * model.out_std[None] + model.out_mean[None]
     )
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def predict_positions_batched(models: ProbeModel, latents, cfg: ProbeConfig):
+    """Positions ``[S, N, 2]`` of ``S`` probes (leading axis of ``models``) from raw
+    latents ``[S, N, ...]``."""
+    return jax.vmap(lambda m, x: predict_positions(m, x, cfg))(models, latents)
 
 
 def error_heatmap(positions, errors, bounds, n_bins: int = 20):
@@ -215,6 +253,55 @@ def score_predictions(predicted, positions, train_mean, radius: float = 0.5):
         "fraction_within": jnp.mean((errors <= radius).astype(jnp.float32)),
         "baseline_mean_error_m": jnp.mean(baseline),
     }
+
+
+def _checked_split(train_latents, train_positions, test_latents, test_positions):
+    """The four arrays as float32 NumPy, after the shape and finiteness checks of
+    :func:`evaluate_probe`."""
+    train_latents = np.asarray(train_latents, np.float32)
+    test_latents = np.asarray(test_latents, np.float32)
+    train_positions = np.asarray(train_positions, np.float32)
+    test_positions = np.asarray(test_positions, np.float32)
+    for name, lat, pos in (
+        ("train", train_latents, train_positions),
+        ("test", test_latents, test_positions),
+    ):
+        require(
+            lat.ndim in (2, 4),
+            f"{name} latents must be [N, D] or [N, H, W, C], got {lat.shape}",
+        )
+        require(pos.ndim == 2 and pos.shape[1] == 2, f"{name} positions must be [N, 2]")
+        require(
+            lat.shape[0] == pos.shape[0] and lat.shape[0] > 0,
+            f"{name}: {lat.shape[0]} latents but {pos.shape[0]} positions",
+        )
+        require(np.all(np.isfinite(lat)), f"{name} latents contain NaN or inf")
+        require(np.all(np.isfinite(pos)), f"{name} positions contain NaN or inf")
+    require(
+        train_latents.shape[1:] == test_latents.shape[1:],
+        f"train latents {train_latents.shape[1:]} and test latents "
+        f"{test_latents.shape[1:]} differ in shape",
+    )
+    return train_latents, train_positions, test_latents, test_positions
+
+
+def _probe_config(config, steps) -> ProbeConfig:
+    cfg = config or ProbeConfig()
+    if steps is not None:
+        cfg = dataclasses.replace(cfg, steps=int(steps))
+    require(cfg.steps >= 1, f"probe steps must be >= 1, got {cfg.steps}")
+    return cfg
+
+
+def _scored(predicted, test_positions, out_mean, losses, radius, bounds, n_bins):
+    """The result dict of :func:`evaluate_probe` for one probe's test predictions."""
+    out = score_predictions(predicted, test_positions, out_mean, radius)
+    if bounds is None:
+        lo, hi = test_positions.min(0), test_positions.max(0)
+        bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+    out["heatmap"] = error_heatmap(test_positions, out["errors"], bounds, n_bins)
+    out.update(predicted=predicted, train_loss=losses, bounds=bounds, radius_m=radius)
+    return out
 
 
 def evaluate_probe(
@@ -255,44 +342,88 @@ def evaluate_probe(
     Raises:
         UserError: for mismatched shapes or non-finite values.
     """
-    cfg = config or ProbeConfig()
-    if steps is not None:
-        cfg = dataclasses.replace(cfg, steps=int(steps))
-    hparams = hparams or ProbeHParams()
-    train_latents = np.asarray(train_latents, np.float32)
-    test_latents = np.asarray(test_latents, np.float32)
-    train_positions = np.asarray(train_positions, np.float32)
-    test_positions = np.asarray(test_positions, np.float32)
-    for name, lat, pos in (
-        ("train", train_latents, train_positions),
-        ("test", test_latents, test_positions),
-    ):
-        require(
-            lat.ndim in (2, 4),
-            f"{name} latents must be [N, D] or [N, H, W, C], got {lat.shape}",
-        )
-        require(pos.ndim == 2 and pos.shape[1] == 2, f"{name} positions must be [N, 2]")
-        require(
-            lat.shape[0] == pos.shape[0] and lat.shape[0] > 0,
-            f"{name}: {lat.shape[0]} latents but {pos.shape[0]} positions",
-        )
-        require(np.all(np.isfinite(lat)), f"{name} latents contain NaN or inf")
-        require(np.all(np.isfinite(pos)), f"{name} positions contain NaN or inf")
-    require(
-        train_latents.shape[1:] == test_latents.shape[1:],
-        f"train latents {train_latents.shape[1:]} and test latents "
-        f"{test_latents.shape[1:]} differ in shape",
+    train_latents, train_positions, test_latents, test_positions = _checked_split(
+        train_latents, train_positions, test_latents, test_positions
     )
-    require(cfg.steps >= 1, f"probe steps must be >= 1, got {cfg.steps}")
+    cfg = _probe_config(config, steps)
+    hparams = hparams or ProbeHParams()
     model, losses = fit_probe(key, train_latents, train_positions, hparams, cfg)
     predicted = predict_positions(model, test_latents, cfg)
-    out = score_predictions(predicted, test_positions, model.out_mean, radius)
-    if bounds is None:
-        lo, hi = test_positions.min(0), test_positions.max(0)
-        bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-    out["heatmap"] = error_heatmap(test_positions, out["errors"], bounds, n_bins)
-    out.update(predicted=predicted, train_loss=losses, bounds=bounds, radius_m=radius)
-    return out
+    return _scored(
+        predicted, test_positions, model.out_mean, losses, radius, bounds, n_bins
+    )
+
+
+def evaluate_probes(
+    keys,
+    train_latents,
+    train_positions,
+    test_latents,
+    test_positions,
+    *,
+    steps: int | None = None,
+    config: ProbeConfig | None = None,
+    hparams: ProbeHParams | None = None,
+    radius: float = 0.5,
+    bounds: tuple[float, float, float, float] | None = None,
+    n_bins: int = 20,
+) -> list[dict]:
+    """:func:`evaluate_probe` for ``S`` states at once, the probes trained in one
+    program (:func:`fit_probes`); the same keys give the same results.
+
+    Args:
+        keys: ``[S]`` PRNG keys, one per state.
+        train_latents: ``[S, N_train, H, W, C]`` or ``[S, N_train, D]``.
+        train_positions: ``[S, N_train, 2]`` (metres).
+        test_latents: ``[S, N_test, ...]``.
+        test_positions: ``[S, N_test, 2]`` (metres).
+        steps, config, hparams, radius, n_bins: as :func:`evaluate_probe`, shared.
+        bounds: shared heatmap bounds (default: each state's test extent).
+
+    Returns:
+        ``S`` dicts, each as :func:`evaluate_probe` returns.
+
+    Raises:
+        UserError: for mismatched shapes or non-finite values.
+    """
+    n_states = len(train_latents)
+    require(
+        n_states >= 1
+        and len(keys) == len(train_positions) == len(test_latents) == n_states
+        and len(test_positions) == n_states,
+        "keys, latents and positions must share their leading (state) axis",
+    )
+    splits = [
+        _checked_split(*arrays)
+        for arrays in zip(
+            train_latents, train_positions, test_latents, test_positions, strict=True
+        )
+    ]
+    require(
+        all(
+            [a.shape for a in split] == [a.shape for a in splits[0]] for split in splits
+        ),
+        "every state's latents and positions must have the same shapes",
+    )
+    train_latents, train_positions, test_latents, test_positions = (
+        np.stack(column) for column in zip(*splits, strict=True)
+    )
+    cfg = _probe_config(config, steps)
+    hparams = hparams or ProbeHParams()
+    models, losses = fit_probes(keys, train_latents, train_positions, hparams, cfg)
+    predicted = predict_positions_batched(models, test_latents, cfg)
+    return [
+        _scored(
+            predicted[s],
+            test_positions[s],
+            models.out_mean[s],
+            losses[s],
+            radius,
+            bounds,
+            n_bins,
+        )
+        for s in range(n_states)
+    ]
 
 
 def train_test_split(key, n: int, test_fraction: float = 0.2, block: int = 1):

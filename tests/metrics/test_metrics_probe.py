@@ -67,3 +67,57 @@ def test_probe_rejects_bad_input():
     bad[0, 0] = np.nan
     with pytest.raises(UserError, match="NaN"):
         probe.evaluate_probe(jax.random.key(0), bad, pos, code, pos, config=SMALL)
+
+
+def test_batched_probes_equal_one_probe_per_state():
+    """S probes in one program: per state, the numbers of the single-probe function."""
+    cfg = probe.ProbeConfig(conv_channels=4, hidden=16, steps=30, batch_size=32)
+    states = [place_code(seed, 120) for seed in (2, 3, 4)]
+    code = np.stack([c.reshape(-1, 2, 2, 4) for _, c in states])  # [S, N, 2, 2, 4]
+    pos = np.stack([p for p, _ in states])  # [S, N, 2]
+
+    def keys():  # fresh keys per call (the key-reuse checker)
+        return jax.random.split(jax.random.key(5), len(states))
+
+    train, test = slice(0, 90), slice(90, None)
+    batched = probe.evaluate_probes(
+        keys(),
+        code[:, train],
+        pos[:, train],
+        code[:, test],
+        pos[:, test],
+        config=cfg,
+        hparams=FAST,
+        n_bins=4,
+    )
+    assert len(batched) == len(states)
+    for s, result in enumerate(batched):
+        single = probe.evaluate_probe(
+            keys()[s],
+            code[s, train],
+            pos[s, train],
+            code[s, test],
+            pos[s, test],
+            config=cfg,
+            hparams=FAST,
+            n_bins=4,
+        )
+        assert result.keys() == single.keys()
+        assert result["bounds"] == single["bounds"]
+        for name in ("predicted", "errors", "train_loss", "heatmap", "mean_error_m"):
+            np.testing.assert_allclose(
+                result[name], single[name], rtol=1e-5, atol=1e-6, err_msg=name
+            )
+        for name in ("median_error_m", "fraction_within", "baseline_mean_error_m"):
+            np.testing.assert_allclose(result[name], single[name], rtol=1e-5)
+    # different states (own latents and keys) give different probes
+    assert not np.allclose(batched[0]["train_loss"], batched[1]["train_loss"])
+    with pytest.raises(UserError, match="same shapes"):
+        probe.evaluate_probes(
+            keys()[:2],
+            [code[0, :90], code[1, :80]],
+            [pos[0, :90], pos[1, :80]],
+            code[:2, test],
+            pos[:2, test],
+            config=cfg,
+        )
