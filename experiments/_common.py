@@ -131,6 +131,13 @@ def _pc_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pi-brain", default=None, help="existing brain-PI run directory")
     p.add_argument("--pi-rate", default=None, help="existing rate-PI run directory")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="seeds per model: --seed .. --seed + N - 1, reported as means with 95 %% "
+        "t intervals (1)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument(
         "--from",

@@ -95,6 +95,30 @@ def sizes(args, real: bool = False) -> Sizes:
     return out
 
 
+def seeds(args) -> list[int]:
+    """The PC models' seeds of ``args``: ``--seed .. --seed + --seeds - 1``."""
+    n = getattr(args, "seeds", 1)
+    require(n >= 1, f"--seeds must be >= 1, got {n}")
+    return [args.seed + i for i in range(n)]
+
+
+def seed_dir(work: Path, seed: int, args) -> Path:
+    """The folder of one seed's PC runs in a figure script's work directory:
+    ``work`` itself for one seed, else (and always with ``--from``)
+    ``work/seed_<seed>`` (datasets and PIs stay in ``work``, shared by the seeds)."""
+    if getattr(args, "seeds", 1) > 1 or getattr(args, "from_study", None):
+        return work / f"seed_{seed}"
+    return work
+
+
+def seeds_detail(args) -> str:
+    """The report's ``seeds`` row."""
+    s = seeds(args)
+    if len(s) == 1:
+        return f"{s[0]} (one seed: no interval)"
+    return f"{s[0]}..{s[-1]} ({len(s)} seeds, 95 % t intervals over seeds)"
+
+
 def meta(name: str, args, sz: Sizes, real: bool = False) -> dict:
     """Report ``meta`` (:func:`experiments._common.provenance`) of a PC experiment."""
     paper = paper_sizes(real)
@@ -134,7 +158,7 @@ def meta(name: str, args, sz: Sizes, real: bool = False) -> dict:
                 if sz.scale == "cpu"
                 else []
             ),
-            ("seed", str(args.seed)),
+            ("seeds" if getattr(args, "seeds", 1) > 1 else "seed", seeds_detail(args)),
         ],
     )
 
@@ -238,11 +262,19 @@ def run_pc(
     seed: int = 0,
     progress: bool = True,
     save_latents: bool = False,
+    evaluated_only: bool = False,
 ) -> dict:
     """Train (or resume) and evaluate one PC model; returns its ``eval.json`` with the
-    reported metrics averaged over the final epochs (:mod:`mpjax.pc.fit`)."""
+    reported metrics averaged over the final epochs (:mod:`mpjax.pc.fit`).
+    ``evaluated_only`` (``--from``): a run without ``eval.json`` is a UserError, never
+    trained."""
     from mpjax.pc import fit
 
+    require(
+        not evaluated_only or (out / "eval.json").is_file(),
+        f"--from: no evaluated model in {out} (run experiments/pc_study.py with "
+        "--seeds covering this seed, then re-run this command)",
+    )
     cfg = fit.train_config(
         data,
         recipe=recipe,
@@ -258,3 +290,26 @@ def run_pc(
     )
     ecfg = fit.eval_config(cfg, smoke, save_latents, cpu=sz.scale == "cpu")
     return fit.fit(cfg, data, out, ecfg, progress=progress)
+
+
+def run_seeds(args, work: Path, sz: Sizes, runs: dict, **shared) -> dict:
+    """Every model of ``runs`` (``{path in a seed's folder: (dataset, run_pc
+    keywords)}``) for every seed of ``args`` (:func:`seed_dir`), trained or resumed and
+    evaluated, or, with ``--from``, read from the study; returns ``{path: {seed:
+    eval summary}}``."""
+    out = {name: {} for name in runs}
+    for seed in seeds(args):
+        root = seed_dir(work, seed, args)
+        for name, (data, kw) in runs.items():
+            out[name][seed] = run_pc(
+                data,
+                root / name,
+                sz=sz,
+                smoke=args.smoke,
+                seed=seed,
+                progress=not args.no_progress,
+                evaluated_only=bool(getattr(args, "from_study", None)),
+                **kw,
+                **shared,
+            )
+    return out

@@ -39,37 +39,29 @@ def main(argv=None):
     args = p.parse_args(argv)
     default = "aliased" if args.smoke else ",".join(SCENES)
     scenes = tuple(s for s in (args.scenes or default).split(",") if s)
+    seeds = P.seeds(args)
     sz = P.sizes(args)
     work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
     pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
-    panels, body = [], []
+    runs = {}
     for scene in scenes:
         data = P.ensure_dataset(scene, work, sz, args.seed, progress)
-        base = P.run_pc(
-            data,
-            work / scene / "pc",
-            sz=sz,
-            smoke=args.smoke,
-            seed=args.seed,
-            progress=progress,
-        )
-        brain = P.run_pc(
-            data,
-            work / scene / "pc_brain",
-            constraint="brain-pi",
-            pi=pi,
-            sz=sz,
-            smoke=args.smoke,
-            seed=args.seed,
-            progress=progress,
-        )
-        rows = [(S.LABELS["none"], base), (S.LABELS["brain-pi"], brain)]
-        panels.append((scene, rows))
+        runs[f"{scene}/pc"] = (data, {})
+        runs[f"{scene}/pc_brain"] = (data, dict(constraint="brain-pi", pi=pi))
+    results = P.run_seeds(args, work, sz, runs)
+    panels, body = [], []
+    for scene in scenes:
+        base = results[f"{scene}/pc"]
+        rows = [
+            (S.LABELS["none"], base),
+            (S.LABELS["brain-pi"], results[f"{scene}/pc_brain"]),
+        ]
+        panels.append((scene, [(label, S.mean_summary(r)) for label, r in rows]))
         paper = PAPER_POSITION.get(scene)
         body += [
             f"## {scene}\n",
-            S.results_table(rows, base),
+            S.seed_table(rows, base),
             "",
             f"Paper (position error change with the constraint): {paper:+.1f}%."
             if paper is not None
@@ -90,7 +82,9 @@ def main(argv=None):
         f"PC vs PC + brain-inspired PI (KL, lambda 0.2) in {len(scenes)} scene(s); "
         f"{sz.robots} robots x {sz.frames} frames at {sz.resolution} px per scene, "
         f"{sz.epochs} epochs{f' (max {sz.max_steps} steps)' if sz.max_steps else ''}"
-        f", PI pretrained {sz.pi_steps} steps. Metrics on held-out robots.\n\n"
+        f", PI pretrained {sz.pi_steps} steps. Metrics on held-out robots; changes "
+        f"relative to plain PC of the same seed. {S.seeds_note(len(seeds))} "
+        "Figures: means over seeds.\n\n"
         "![H(k), LCMC(k)](neighborhood.png)\n\n![errors](errors.png)\n\n"
     )
     title = (

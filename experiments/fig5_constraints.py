@@ -31,6 +31,7 @@ def main(argv=None):
     p.add_argument("--sources", default=",".join(SOURCES))
     args = p.parse_args(argv)
     sources = tuple(s for s in args.sources.split(",") if s)
+    seeds = P.seeds(args)
     sz = P.sizes(args)
     work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
@@ -44,24 +45,15 @@ def main(argv=None):
         pis["brain-pi"] = P.ensure_pi(
             "brain", work, sz, args.smoke, progress, args.pi_brain
         )
-    rows = []
-    for source in sources:
-        summary = P.run_pc(
-            data,
-            work / source,
-            constraint=source,
-            pi=pis.get(source),
-            sz=sz,
-            smoke=args.smoke,
-            seed=args.seed,
-            progress=progress,
-        )
-        rows.append((S.LABELS[source], summary))
+    runs = {s: (data, dict(constraint=s, pi=pis.get(s))) for s in sources}
+    results = P.run_seeds(args, work, sz, runs)
+    rows = [(S.LABELS[source], results[source]) for source in sources]
+    means = [(label, S.mean_summary(per_seed)) for label, per_seed in rows]
     report.mkdir(parents=True, exist_ok=True)
-    S.curves_figure(report / "neighborhood.png", [(args.scene, rows)])
+    S.curves_figure(report / "neighborhood.png", [(args.scene, means)])
     S.bar_figure(
         report / "metrics.png",
-        rows,
+        means,
         [
             ("H_mean", "H(k) mean"),
             ("LCMC_mean", "LCMC(k) mean"),
@@ -73,8 +65,9 @@ def main(argv=None):
     body = (
         f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "
         f"{sz.resolution} px; {sz.epochs} epochs per model; PIs pretrained "
-        f"{sz.pi_steps} steps. Changes relative to plain PC.\n\n"
-        + S.results_table(rows, baseline)
+        f"{sz.pi_steps} steps. Changes relative to plain PC of the same seed. "
+        f"{S.seeds_note(len(seeds))} Figures: means over seeds.\n\n"
+        + S.seed_table(rows, baseline)
         + "\n\n![H(k), LCMC(k)](neighborhood.png)\n\n![metrics](metrics.png)\n"
     )
     meta = P.meta(NAME, args, sz)

@@ -72,9 +72,10 @@ def landmark_scores(run: Path, landmarks: np.ndarray, radius: float) -> dict:
     }
 
 
-def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
-    """Fig. 6d-f in simulation: ``{source: TrialRecord}`` of both models on the same
-    trials (records saved to ``WORK/online_trials.npz``)."""
+def online_trials(args, data: Path, runs: dict, work: Path, progress: bool, seed: int):
+    """Fig. 6d-f in simulation: ``{source: TrialRecord}`` of both models of one seed
+    on the same trials (drawn from ``seed``; records saved to
+    ``work/online_trials.npz``)."""
     from mpjax.config import from_dict
     from mpjax.errors import require
     from mpjax.io import atomic_save_npz
@@ -101,7 +102,7 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
         spawn_radius=args.spawn_radius,
         nav_frames=args.nav_frames,
     )
-    rollouts = online.run_trials(world, models, cfg, seed=args.seed, progress=progress)
+    rollouts = online.run_trials(world, models, cfg, seed=seed, progress=progress)
     records = {
         source: lm.score_trials(rollout, world.landmark_xy, args.goal_radius)
         for source, rollout in rollouts.items()
@@ -116,27 +117,84 @@ def online_trials(args, data: Path, runs: dict, work: Path, progress: bool):
 
 
 def online_table(records: dict) -> str:
+    """The online results of ``{seed: {source: TrialRecord}}``: trials summed over
+    seeds, and per-seed rates as means [95 % t interval], changes versus PC as the
+    mean per-seed paired difference."""
     from mpjax.metrics import landmarks as lm
 
+    scores = {
+        source: {seed: lm.summarize_trials(r[source]) for seed, r in records.items()}
+        for source in next(iter(records.values()))
+    }
+    base = scores.get("none")
     lines = [
-        "| model | success (ours) | success (paper, robot) | identification "
-        "accuracy | reached the predicted landmark | failures | failures choosing "
-        "the 2nd-closest |",
-        "|---|---|---|---|---|---|---|",
+        "| model | seeds | success, all trials | success rate per seed | vs PC | "
+        "success (paper, robot) | identification accuracy | reached the predicted "
+        "landmark | failures | failures choosing the 2nd-closest |",
+        "|---|---:|---|---|---|---|---|---|---|---|",
     ]
-    for source, record in records.items():
-        s = lm.summarize_trials(record)
+    for source, per_seed in scores.items():
         ok, of = PAPER_ONLINE[source]
-        share = (
-            "n/a"
-            if s["failures"] == 0
-            else f"{s['failures_second_closest']} ({s['second_closest_share']:.0%})"
+        successes = sum(s["successes"] for s in per_seed.values())
+        trials = sum(s["trials"] for s in per_seed.values())
+        failures = sum(s["failures"] for s in per_seed.values())
+        second = sum(s["failures_second_closest"] for s in per_seed.values())
+        share = "n/a" if failures == 0 else f"{second} ({second / failures:.0%})"
+        rate = S.seed_values(per_seed, "success_rate")
+        change = (
+            "-"
+            if per_seed is base or base is None
+            else S.format_change(
+                S.paired_change(rate, S.seed_values(base, "success_rate"), False),
+                True,
+                False,
+                2,
+            )
         )
+
+        def mean(key, values=per_seed):
+            iv = S.t_interval(list(S.seed_values(values, key).values()))
+            return S.format_interval(iv, 2)
+
         lines.append(
-            f"| {S.LABELS[source]} | {s['successes']}/{s['trials']} "
-            f"({s['success_rate']:.0%}) | {ok}/{of} ({ok / of:.0%}) | "
-            f"{s['identification_accuracy']:.0%} | {s['navigation_rate']:.0%} | "
-            f"{s['failures']} | {share} |"
+            f"| {S.LABELS[source]} | {len(per_seed)} | {successes}/{trials} "
+            f"({successes / trials:.0%}) | {mean('success_rate')} | {change} | "
+            f"{ok}/{of} ({ok / of:.0%}) | {mean('identification_accuracy')} | "
+            f"{mean('navigation_rate')} | {failures} | {share} |"
+        )
+    return "\n".join(lines)
+
+
+def landmark_table(ident: dict) -> str:
+    """Offline identification of ``{label: {seed: landmark_scores}}``: success rate
+    mean [95 % t interval] and its paired change versus the first row (absolute),
+    queries and confusion summed over seeds."""
+    rows = list(ident.items())
+    base = rows[0][1]
+    lines = [
+        "| model | seeds | success rate | vs PC | queries (all seeds) | confusion "
+        "(rows: true; all seeds) |",
+        "|---|---:|---|---|---:|---|",
+    ]
+    for label, per_seed in rows:
+        rate = S.seed_values(per_seed, "success_rate")
+        change = (
+            "-"
+            if per_seed is base
+            else S.format_change(
+                S.paired_change(rate, S.seed_values(base, "success_rate"), False),
+                True,
+                False,
+                3,
+            )
+        )
+        confusions = [np.asarray(r["confusion"]) for r in per_seed.values()]
+        confusions = [c for c in confusions if c.size]
+        confusion = np.sum(confusions, axis=0).tolist() if confusions else []
+        lines.append(
+            f"| {label} | {len(per_seed)} | "
+            f"{S.format_interval(S.t_interval(list(rate.values())), 3)} | {change} | "
+            f"{sum(r['n_queries'] for r in per_seed.values())} | {confusion} |"
         )
     return "\n".join(lines)
 
@@ -242,6 +300,7 @@ def main(argv=None):
     require(args.nav_frames >= 1, f"--nav-frames must be >= 1, got {args.nav_frames}")
     from mpjax.sim import scenes
 
+    seeds = P.seeds(args)
     sz = P.sizes(args, real=True)
     work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
@@ -249,51 +308,51 @@ def main(argv=None):
     pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
     scene = scenes.build_scene("eden")
     marks = np.asarray([scene.landmarks[n] for n in LANDMARKS], np.float64)
-    rows, ident, runs = [], [], {}
-    for source in ("none", "brain-pi"):
-        run = work / ("pc" if source == "none" else "pc_brain")
-        runs[source] = run
-        summary = P.run_pc(
+    layout = {"none": "pc", "brain-pi": "pc_brain"}
+    runs = {
+        "pc": (data, {}),
+        "pc_brain": (data, dict(constraint="brain-pi", pi=pi)),
+    }
+    results = P.run_seeds(args, work, sz, runs, recipe="real", save_latents=True)
+    rows = [(S.LABELS[source], results[path]) for source, path in layout.items()]
+    ident, records = {S.LABELS[source]: {} for source in layout}, {}
+    for seed in seeds:
+        root = P.seed_dir(work, seed, args)
+        for source, path in layout.items():
+            ident[S.LABELS[source]][seed] = landmark_scores(
+                root / path, marks, args.radius
+            )
+        records[seed], ocfg, fps = online_trials(
+            args,
             data,
-            run,
-            constraint=source,
-            pi=pi if source != "none" else None,
-            sz=sz,
-            smoke=args.smoke,
-            recipe="real",
-            seed=args.seed,
-            progress=progress,
-            save_latents=True,
+            {source: root / path for source, path in layout.items()},
+            root,
+            progress,
+            seed,
         )
-        rows.append((S.LABELS[source], summary))
-        ident.append((S.LABELS[source], landmark_scores(run, marks, args.radius)))
-    records, ocfg, fps = online_trials(args, data, runs, work, progress)
-    first = next(iter(records.values()))
+    first = records[seeds[0]]["none"]
     nav_frames = first.path.shape[1] - first.query_frames
     report.mkdir(parents=True, exist_ok=True)
-    S.curves_figure(report / "neighborhood.png", [("eden", rows)])
-    rollout_figure(report / "online_rollouts.png", scene, records)
-    lines = [
-        "| model | success rate | queries | confusion (rows: true) |",
-        "|---|---|---|---|",
-    ]
-    for label, r in ident:
-        lines.append(
-            f"| {label} | {r['success_rate']:.3f} | {r['n_queries']} | "
-            f"{r['confusion']} |"
-        )
+    S.curves_figure(
+        report / "neighborhood.png",
+        [("eden", [(label, S.mean_summary(r)) for label, r in rows])],
+    )
+    rollout_figure(report / "online_rollouts.png", scene, records[seeds[0]])
     body = (
         f"Scene eden: {sz.robots} robots x {sz.frames} frames at {sz.resolution} px; "
         f"real-world recipe, {sz.epochs} epochs; brain PI pretrained {sz.pi_steps} "
-        f"steps. Landmarks {', '.join(LANDMARKS)}, radius {args.radius} m.\n\n"
+        f"steps. Landmarks {', '.join(LANDMARKS)}, radius {args.radius} m. Changes "
+        f"relative to plain PC of the same seed. {S.seeds_note(len(seeds))}\n\n"
         "## Offline metrics (Fig. 6b-c)\n\n"
-        + S.results_table(rows, rows[0][1])
-        + "\n\n![H(k), LCMC(k)](neighborhood.png)\n"
+        + S.seed_table(rows, rows[0][1])
+        + "\n\n![H(k), LCMC(k)](neighborhood.png) (means over seeds)\n"
         + "\n\n## Landmark identification, offline (held-out frames)\n\n"
-        + "\n".join(lines)
+        + "'vs PC': absolute change of the success rate.\n\n"
+        + landmark_table(ident)
         + "\n\n## Online landmark identification and navigation (Fig. 6d-f)\n\n"
-        + f"{ocfg.trials} trials per model, the same for both models (seed "
-        f"{args.seed}): start within {ocfg.spawn_radius} m of a landmark, "
+        + f"{ocfg.trials} trials per model and seed, the same for both models of a "
+        f"seed (drawn from the seed): start within {ocfg.spawn_radius} m of a "
+        "landmark, "
         f"{ocfg.warmup_windows} warm-up + 1 query window of {ocfg.seq_len} frames "
         f"walking towards a waypoint {ocfg.query_min}-{ocfg.query_max} m ahead, "
         f"identification by the last query latent's nearest memory-bank embedding "
@@ -304,7 +363,8 @@ def main(argv=None):
         "on the physical robot, where all failures chose the second-closest "
         "landmark.\n\n"
         + online_table(records)
-        + "\n\nRepresentative rollouts (the same trials for both models; thick: "
+        + f"\n\nRepresentative rollouts of seed {seeds[0]} (the same trials for both "
+        "models; thick: "
         "query walk, thin: navigation; green: success, red: failure; o start, "
         "x end):\n\n![online rollouts](online_rollouts.png)\n"
     )

@@ -14,9 +14,11 @@ directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done
 report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
 their ratio, last epoch), the quality of each PI prior (its zero-shot error on each
 scene's dataset, ``WORK/zero_shot.json``) and each figure's results table.
-``WORK/<figure>/`` then holds each figure script's layout as links into the study, so
-that ``python experiments/fig5_constraints.py --from WORK`` (with the study's size
-flags) writes its report training nothing.
+``WORK/<figure>/`` then holds each figure script's layout as links into the study, every
+seed in ``seed_<s>/``, so that ``python experiments/fig5_constraints.py --from WORK``
+(with the study's size flags, and ``--seeds N`` for N of its seeds) writes its report
+training nothing. With several seeds every results table gives means over seeds with
+95 % t intervals, changes versus plain PC as mean per-seed paired differences.
 
     python experiments/pc_study.py                      # full (GPU)
     python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
@@ -50,7 +52,6 @@ def _parser():
         help="comma-separated scene/source[/loss/lambda] models instead of the "
         "paper's union (e.g. aliased/none,aliased/brain-pi/kl/0.2)",
     )
-    p.add_argument("--seeds", type=int, default=1, help="seeds per model (1)")
     p.add_argument(
         "--time-budget",
         type=float,
@@ -196,18 +197,42 @@ def _link(link: Path, target: Path) -> None:
 def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed: int):
     """``WORK/<figure>/``: each figure script's work-directory layout, as links to the
     study's datasets, PIs and evaluated runs, so that ``--from WORK`` reports from
-    them (``experiments/_common.py``)."""
+    them (``experiments/_common.py``): every seed of ``specs`` in
+    ``seed_<s>/<layout>``, and ``seed``'s models also in ``<layout>`` itself."""
     from mpjax.pc import study
 
-    for fig, models in study.figure_models(seed).items():
-        root = work / fig
-        for m in models:
-            if m.name in evaluated:
-                _link(root / FIGURE_RUNS[fig](m), work / "runs" / m.name)
+    for s in sorted({m.seed for m in specs}):
+        for fig, models in study.figure_models(s).items():
+            root = work / fig
+            for m in models:
+                if m.name in evaluated:
+                    run = work / "runs" / m.name
+                    _link(root / f"seed_{s}" / FIGURE_RUNS[fig](m), run)
+                    if s == seed:
+                        _link(root / FIGURE_RUNS[fig](m), run)
+    for fig in study.figure_models(seed):
         for scene, path in data.items():
-            _link(root / f"data_{scene}", path)
+            _link(work / fig / f"data_{scene}", path)
         for variant, path in pis.items():
-            _link(root / f"pi_{variant}", path)
+            _link(work / fig / f"pi_{variant}", path)
+
+
+def seed_rows(models, scene: str, seeds, evals: dict) -> list[tuple[str, dict]]:
+    """``[(model name without its seed, {seed: eval summary})]`` of ``models`` (one
+    seed's :class:`mpjax.pc.study.ModelSpec`) in ``scene``, over ``seeds``; models
+    without any evaluated seed are left out."""
+    rows = []
+    for m in models:
+        if m.scene != scene:
+            continue
+        per_seed = {
+            s: evals[m._replace(seed=s).name]
+            for s in seeds
+            if m._replace(seed=s).name in evals
+        }
+        if per_seed:
+            rows.append((m.name.rsplit("-s", 1)[0], per_seed))
+    return rows
 
 
 ZERO_SHOT = "zero_shot.json"
@@ -467,15 +492,17 @@ def report(args, specs, groups, work, evals, sz, prior: dict, sequential) -> Pat
         )
     lines += ["", *prior_table(prior)]
     if evals:
-        for fig, models in study.figure_models(args.seed).items():
-            for scene in study.scenes(models):  # changes relative to the scene's first
-                rows = [
-                    (m.name, evals[m.name])
-                    for m in models
-                    if m.name in evals and m.scene == scene
-                ]
+        seeds = sorted({m.seed for m in specs})
+        lines += [
+            "",
+            "Figure tables: changes relative to the scene's first model (plain PC) of "
+            f"the same seed. {S.seeds_note(len(seeds))}",
+        ]
+        for fig, models in study.figure_models(seeds[0]).items():
+            for scene in study.scenes(models):
+                rows = seed_rows(models, scene, seeds, evals)
                 if rows:
-                    table = S.results_table(rows, rows[0][1])
+                    table = S.seed_table(rows, rows[0][1])
                     lines += ["", f"## {fig}: {scene}\n", table]
     else:
         lines += ["", "Evaluation: not yet (training unfinished or --train-only)."]

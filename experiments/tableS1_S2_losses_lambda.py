@@ -33,90 +33,75 @@ PAPER_S1 = {
 }
 PAPER_S2 = {0.1: (0.0376, 0.0453), 0.2: (0.0385, 0.0427), 0.3: (0.0385, 0.0480)}
 GEO_LABELS = {"mse": "place, MSE", "mse-grid": "place and grid, MSE", "kl": "place, KL"}
+#: the tables' columns: the paper's two metrics first
+TABLE_METRICS = (
+    S.Metric("next_image_error", "next-image error", False, 4),
+    S.Metric("position_error_m", "position error (m)", False, 4),
+    S.Metric("H_mean", "H(k) mean", True, 4),
+    S.Metric("LCMC_mean", "LCMC(k) mean", True, 4),
+)
 
 
 def main(argv=None):
     p = C.parser(NAME, __doc__.split("\n\n")[0], "pc")
     p.add_argument("--scene", default="aliased")
     args = p.parse_args(argv)
+    seeds = P.seeds(args)
     sz = P.sizes(args)
     work, report = C.work_dir(NAME, args), C.report_dir(NAME, args)
     progress = not args.no_progress
     data = P.ensure_dataset(args.scene, work, sz, args.seed, progress)
     pi = P.ensure_pi("brain", work, sz, args.smoke, progress, args.pi_brain)
-
-    def run(name, **kw):
-        return P.run_pc(
-            data,
-            work / name,
-            sz=sz,
-            smoke=args.smoke,
-            seed=args.seed,
-            progress=progress,
-            **kw,
-        )
-
-    base = run("pc")
+    brain = dict(constraint="brain-pi", pi=pi)
+    runs = {"pc": (data, {})}
+    for geo in ("mse", "mse-grid", "kl"):
+        runs[f"brain_{geo}_0.2"] = (data, dict(brain, geo_loss=geo, lambda_geo=0.2))
+    for lam in (0.1, 0.2, 0.3):
+        runs[f"brain_kl_{lam}"] = (data, dict(brain, geo_loss="kl", lambda_geo=lam))
+    results = P.run_seeds(args, work, sz, runs)
+    base = results["pc"]
     s1 = [("PC", base, PAPER_S1["none"])]
     for geo in ("mse", "mse-grid", "kl"):
         s1.append(
-            (
-                f"PC + brain PI ({GEO_LABELS[geo]})",
-                run(
-                    f"brain_{geo}_0.2",
-                    constraint="brain-pi",
-                    pi=pi,
-                    geo_loss=geo,
-                    lambda_geo=0.2,
-                ),
-                PAPER_S1[geo],
-            )
+            (f"PC + brain PI ({GEO_LABELS[geo]})", results[f"brain_{geo}_0.2"])
+            + (PAPER_S1[geo],)
         )
     s2 = [("PC", base, PAPER_S2.get(None, PAPER_S1["none"]))]
     for lam in (0.1, 0.2, 0.3):
         s2.append(
-            (
-                f"PC + brain PI (lambda={lam})",
-                run(
-                    f"brain_kl_{lam}",
-                    constraint="brain-pi",
-                    pi=pi,
-                    geo_loss="kl",
-                    lambda_geo=lam,
-                ),
-                PAPER_S2[lam],
-            )
+            (f"PC + brain PI (lambda={lam})", results[f"brain_kl_{lam}"], PAPER_S2[lam])
         )
 
     def table(rows):
-        lines = [
-            "| model | next-image error (paper) | position error m (paper) | "
-            "H(k) mean | LCMC(k) mean |",
-            "|---|---|---|---|---|",
-        ]
-        for label, s, (p_img, p_pos) in rows:
-            lines.append(
-                f"| {label} | {s['next_image_error']:.4f} ({p_img:.4f}) | "
-                f"{s['position_error_m']:.4f} ({p_pos:.4f}) | "
-                f"{s['H_mean']:.4f} | {s['LCMC_mean']:.4f} |"
-            )
-        return "\n".join(lines)
+        paper = {
+            label: {"next_image_error": p_img, "position_error_m": p_pos}
+            for label, _, (p_img, p_pos) in rows
+        }
+        return S.seed_table(
+            [(label, per_seed) for label, per_seed, _ in rows],
+            base,
+            TABLE_METRICS,
+            percent=False,
+            paper=paper,
+        )
+
+    def means(rows):
+        return [(label, S.mean_summary(per_seed)) for label, per_seed, _ in rows]
 
     report.mkdir(parents=True, exist_ok=True)
     S.curves_figure(
         report / "figS3_S4.png",
-        [
-            ("loss formulation (Fig. S3)", [(r[0], r[1]) for r in s1]),
-            ("lambda (Fig. S4)", [(r[0], r[1]) for r in s2]),
-        ],
+        [("loss formulation (Fig. S3)", means(s1)), ("lambda (Fig. S4)", means(s2))],
     )
     body = (
         f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "
         f"{sz.resolution} px; {sz.epochs} epochs per model; brain PI pretrained "
         f"{sz.pi_steps} steps. Metrics on held-out robots, averaged over the final "
         "epochs (the final checkpoint for runs under 20 epochs); paper "
-        "values in parentheses (their position errors are in Minecraft-world units "
-        "and not directly comparable in scale).\n\n"
+        "values in their own columns (their position errors are in Minecraft-world "
+        "units and not directly comparable in scale). 'vs PC': the absolute change "
+        f"from plain PC of the same seed. {S.seeds_note(len(seeds))} Figures: means "
+        "over seeds.\n\n"
         "## Table S1: geometric-loss formulation (lambda 0.2)\n\n"
         + table(s1)
         + "\n\n## Table S2: constraint strength (KL)\n\n"

@@ -2,7 +2,7 @@
 exit 2 with nothing written, a study stopped by its time budget and re-run ending with
 the parameters of an uninterrupted run, the zero-shot error of the study's PI on its
 dataset in the report (computed once), and a figure script reporting from the study
-(``--from``) without training."""
+(``--from``, one seed or every seed with t intervals) without training."""
 
 import csv
 import importlib
@@ -17,6 +17,7 @@ import pytest
 from mpjax.errors import run_script
 from mpjax.io import load_npz
 from mpjax.pc import study
+from mpjax.pc.evaluate import reported_metrics
 
 ROOT = Path(__file__).resolve().parents[2]
 MODELS = "aliased/none,aliased/oracle/kl/0.2"  # two of Fig. 5's models
@@ -154,14 +155,25 @@ def _figure(name: str):
         sys.path.remove(str(ROOT))
 
 
-def test_figure_reports_from_the_study_training_nothing(tmp_path, capsys):
-    work = tmp_path / "study"
+STUDY_MODELS = "aliased/none,aliased/brain-pi/kl/0.2"
+
+
+@pytest.fixture(scope="module")
+def smoke_study(tmp_path_factory):
+    """A finished smoke study of two seeds of a plain and a brain-PI model:
+    ``(argv, work, study report folder)``."""
+    root = tmp_path_factory.mktemp("smoke_study")
+    work = root / "study"
     _write_dataset(work / "data_aliased", robots=3, steps=80)
-    models = "aliased/none,aliased/brain-pi/kl/0.2"
-    argv = ["--smoke", "--frames", "80", "--models", models, "--no-progress"]
-    argv += ["--pi-steps", "20", "--out", str(work)]
-    argv += ["--report", str(tmp_path / "study_report")]
+    argv = ["--smoke", "--frames", "80", "--models", STUDY_MODELS, "--no-progress"]
+    argv += ["--pi-steps", "20", "--seeds", "2", "--out", str(work)]
+    argv += ["--report", str(root / "study_report")]
     assert _run(argv) == 0
+    return argv, work, root / "study_report"
+
+
+def test_figure_reports_from_the_study_training_nothing(smoke_study, tmp_path, capsys):
+    argv, work, study_report = smoke_study
     assert (work / "fig5_constraints" / "brain-pi").resolve() == (
         work / "runs" / "aliased-brain-pi-kl-0.2-s0"
     ).resolve()
@@ -170,7 +182,7 @@ def test_figure_reports_from_the_study_training_nothing(tmp_path, capsys):
     assert [(e["scene"], e["pi"]) for e in prior["entries"]] == [("aliased", "brain")]
     windows = prior["entries"][0]["windows"]
     assert windows["pc"]["steps"] == 9 and windows["pretraining"]["steps"] == 20
-    text = (tmp_path / "study_report" / "report.md").read_text()
+    text = (study_report / "report.md").read_text()
     assert "## Prior quality: each PI's zero-shot error" in text
     assert "| aliased | brain | " in text
     before = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
@@ -186,7 +198,50 @@ def test_figure_reports_from_the_study_training_nothing(tmp_path, capsys):
     after = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
     assert after == before  # nothing trained, evaluated or written in the study
     capsys.readouterr()
-    not_a_study = ["--smoke", "--from", str(tmp_path / "study_report")]
+    not_a_study = ["--smoke", "--from", str(study_report)]
     assert run_script(lambda: fig5.main(not_a_study), "fig5_constraints") == 2
     err = capsys.readouterr().err.strip()
     assert "not a PC study directory" in err and "\n" not in err
+
+
+def test_figure_reports_every_seed_of_the_study(smoke_study, tmp_path, capsys):
+    _, work, study_report = smoke_study
+    fig_dir, brain = work / "fig5_constraints", "aliased-brain-pi-kl-0.2"
+    for seed in (0, 1):
+        assert (fig_dir / f"seed_{seed}" / "brain-pi").resolve() == (
+            work / "runs" / f"{brain}-s{seed}"
+        ).resolve()
+    text = (study_report / "report.md").read_text()
+    assert "2 seeds, 95 % t interval" in text
+    section = text.split("## fig5_constraints: aliased")[1]
+    assert "| aliased-none | 2 | " in section and f"| {brain} | 2 | " in section
+    before = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
+    fig5 = _figure("fig5_constraints")
+    report = tmp_path / "fig5"
+    flags = ["--smoke", "--frames", "80", "--pi-steps", "20", "--from", str(work)]
+    flags += ["--sources", "none,brain-pi", "--report", str(report), "--no-progress"]
+    assert run_script(lambda: fig5.main([*flags, "--seeds", "2"]), "fig5") == 0
+    after = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
+    assert after == before  # nothing trained, evaluated or written in the study
+    fig_text = (report / "report.md").read_text()
+    assert "2 seeds, 95 % t interval" in fig_text
+    assert "| seeds | 0..1 (2 seeds" in fig_text
+    rows = {
+        line.split(" | ")[0]: line.split(" | ")
+        for line in fig_text.splitlines()
+        if line.startswith("| PC")
+    }
+    evals = [
+        reported_metrics(
+            json.loads((work / "runs" / f"{brain}-s{s}" / "eval.json").read_text())
+        )
+        for s in (0, 1)
+    ]
+    row = rows["| PC + brain-inspired PI"]
+    assert row[1] == "2" and row[2].count("[") == 1  # H(k): mean [interval]
+    assert row[2].startswith(f"{np.mean([e['H_mean'] for e in evals]):.4f} [")
+    assert rows["| PC"][3] == "-" and "%" in row[3]
+    capsys.readouterr()
+    assert run_script(lambda: fig5.main([*flags, "--seeds", "3"]), "fig5") == 2
+    err = capsys.readouterr().err.strip()
+    assert "no evaluated model" in err and "seed_2" in err and "\n" not in err
