@@ -108,43 +108,52 @@ def _checkpoints(work: Path) -> dict:
     return out
 
 
-def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys):
+@pytest.mark.parametrize("program", ["group", "sequential"])
+def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys, program):
     common = ["--smoke", "--frames", "80", "--models", MODELS, "--no-progress"]
     common += ["--train-only", "--report", str(tmp_path / "report")]
+    common += ["--program", program]
     works = {}
     for name in ("straight", "resumed"):
         work = tmp_path / name
         _write_dataset(work / "data_aliased", robots=3, steps=80)
         works[name] = work
     assert _run([*common, "--out", str(works["straight"])]) == 0
-    calls = 0
-    group = works["resumed"] / "groups" / "aliased" / "group.json"
-    while calls < 10:  # a zero budget: one chunk per call
-        assert (
-            _run([*common, "--out", str(works["resumed"]), "--time-budget", "0"]) == 0
-        )
-        calls += 1
-        if '"done": true' in group.read_text():
-            break
-    assert calls >= 2, "the study was not interrupted"
+    resumed = [*common, "--out", str(works["resumed"])]
+    if program == "group":
+        calls = 0
+        group = works["resumed"] / "groups" / "aliased" / "group.json"
+        while calls < 10:  # a zero budget: one chunk per call
+            assert _run([*resumed, "--time-budget", "0"]) == 0
+            calls += 1
+            if '"done": true' in group.read_text():
+                break
+        assert calls >= 2, "the study was not interrupted"
+    else:  # a zero budget: one step of the first model, then the rest in one call
+        assert _run([*resumed, "--time-budget", "0"]) == 0
+        runs = sorted((works["resumed"] / "runs").iterdir())
+        assert len(runs) == 1 and (runs[0] / "checkpoint.npz").is_file()
+        assert _run(resumed) == 0
     text = capsys.readouterr().out
     assert "models x epochs done" in text
-    straight, resumed = _checkpoints(works["straight"]), _checkpoints(works["resumed"])
-    assert straight.keys() == resumed.keys() and len(straight) == 4
+    straight, again = _checkpoints(works["straight"]), _checkpoints(works["resumed"])
+    assert straight.keys() == again.keys() and len(straight) == 4
     for key, value in straight.items():
         if key.endswith("/metrics"):
-            assert value == resumed[key]
+            assert value == again[key]
             assert {"train_img_term", "train_geo_term", "geo_img_ratio"} <= set(
                 value[0]
             )
             continue
         for leaf, array in value.items():
-            np.testing.assert_array_equal(array, resumed[key][leaf], err_msg=leaf)
+            np.testing.assert_array_equal(array, again[key][leaf], err_msg=leaf)
     # a re-run of a finished study trains nothing more
-    before = (works["resumed"] / "groups" / "aliased" / "state.npz").stat().st_mtime
-    assert _run([*common, "--out", str(works["resumed"])]) == 0
-    after = (works["resumed"] / "groups" / "aliased" / "state.npz").stat().st_mtime
-    assert before == after
+    states = [works["resumed"] / "groups" / "aliased" / "state.npz"]
+    if program == "sequential":
+        states = sorted((works["resumed"] / "runs").glob("*/checkpoint.npz"))
+    before = [p.stat().st_mtime for p in states]
+    assert _run(resumed) == 0
+    assert [p.stat().st_mtime for p in states] == before
 
 
 def _figure(name: str):
