@@ -88,6 +88,7 @@ def probe_init(key, latent_shape: tuple[int, ...], cfg: ProbeConfig) -> dict:
         len(latent_shape) in (1, 3),
         f"latent must be a vector (D,) or a map (H, W, C), got shape {latent_shape}",
     )
+    require(cfg.kernel_size % 2 == 1, f"kernel_size must be odd, got {cfg.kernel_size}")
     key_conv, key_hidden, key_out = jax.random.split(key, 3)
     params = {}
     if len(latent_shape) == 3:
@@ -104,6 +105,20 @@ def probe_init(key, latent_shape: tuple[int, ...], cfg: ProbeConfig) -> dict:
     return params
 
 
+def _conv_same(params: dict, x):
+    """``conv.conv2d`` with odd ``k x k`` HWIO kernel and ``'SAME'`` zero padding,
+    ``[N, H, W, C] -> [N, H, W, O]``, as one matmul over the ``k x k`` shifted views
+    of the map: a convolution inside the training scan runs on XLA:CPU's slow path
+    (~60x a step outside the scan), and a matmul batches over probes under vmap."""
+    kh, kw, c, _ = params["w"].shape
+    n, h, w, _ = x.shape
+    padded = jnp.pad(x, ((0, 0), (kh // 2, kh // 2), (kw // 2, kw // 2), (0, 0)))
+    views = [padded[:, i : i + h, j : j + w] for i in range(kh) for j in range(kw)]
+    views = jnp.concatenate(views, axis=-1)  # [N, H, W, kh kw C]
+    kernel = params["w"].reshape(kh * kw * c, -1)  # [kh kw C, O]
+    return jnp.einsum("nhwk,ko->nhwo", views, kernel) + params["b"][None, None, None]
+
+
 def probe_apply(params: dict, latents, cfg: ProbeConfig):
     """Standardised position predictions ``[N, 2]`` from standardised ``latents``.
 
@@ -114,8 +129,7 @@ def probe_apply(params: dict, latents, cfg: ProbeConfig):
     """
     x = latents
     if "conv" in params:
-        pad = cfg.kernel_size // 2
-        x = jax.nn.relu(conv.conv2d(params["conv"], x, padding=pad))
+        x = jax.nn.relu(_conv_same(params["conv"], x))
         window = (min(cfg.pool, x.shape[1]), min(cfg.pool, x.shape[2]))
         x = pool.max_pool(x, window)
         x = x.reshape(x.shape[0], -1)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import io
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -64,6 +65,10 @@ class EvalConfig:
             averaged (paper: 10), from the run's snapshots.
         position_epochs: the final epochs over which the position errors are
             averaged (paper: 20).
+        probe_batch: most states (final checkpoint and snapshots, of one or several
+            runs) whose position probes are trained in one program; 1 trains one
+            after another. Their latents are held at once: about ``probe_batch x
+            (probe_frames + held-out frames) x h w C x 4`` bytes.
     """
 
     ks: tuple[int, ...] = DEFAULT_KS
@@ -78,6 +83,7 @@ class EvalConfig:
     save_latents: bool = False
     map_epochs: int = 10
     position_epochs: int = 20
+    probe_batch: int = 16
 
 
 def smoke_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
@@ -189,10 +195,61 @@ def position_probe(
         test_latent.reshape(-1, h, w, c),
         test_pos.astype(np.float32),
         steps=cfg.probe_steps,
-        config=probe_lib.ProbeConfig(
-            conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
-        ),
+        config=_probe_config(cfg),
     )
+    return _probe_summary(result, test_pos)
+
+
+def position_probes(
+    train_latents, train_pos, test_latents, test_pos, latent_shape, cfg
+):
+    """:func:`position_probe` for ``S`` states, the probes trained in one program
+    (``mpjax.metrics.probe.evaluate_probes``, each with the key of ``cfg.seed``).
+
+    Args:
+        train_latents: ``[S, n, D]``; train_pos: ``[S, n, 2]``.
+        test_latents: ``[S, m, D]``; test_pos: ``[S, m, 2]``.
+        latent_shape: ``(h, w, C)`` with ``D = h w C``.
+        cfg: evaluation settings.
+
+    Returns:
+        ``S`` dicts, each as :func:`position_probe` returns.
+    """
+    h, w, c = latent_shape
+    n_states = len(train_latents)
+    results = probe_lib.evaluate_probes(
+        _repeated_key(cfg.seed, n_states),
+        np.stack(train_latents).reshape(n_states, -1, h, w, c),
+        np.stack(train_pos).astype(np.float32),
+        np.stack(test_latents).reshape(n_states, -1, h, w, c),
+        np.stack(test_pos).astype(np.float32),
+        steps=cfg.probe_steps,
+        config=_probe_config(cfg),
+    )
+    return [
+        _probe_summary(result, pos)
+        for result, pos in zip(results, test_pos, strict=True)
+    ]
+
+
+def _repeated_key(seed: int, n: int):
+    """``[n]`` copies of ``jax.random.key(seed)`` (wrapped from its raw data: stacked
+    typed keys count as consumed for the key-reuse checker)."""
+    key = jax.random.key(seed)
+    data = np.asarray(jax.random.key_data(key))
+    return jax.random.wrap_key_data(
+        np.repeat(data[None], n, axis=0), impl=jax.random.key_impl(key)
+    )
+
+
+def _probe_config(cfg: EvalConfig) -> probe_lib.ProbeConfig:
+    return probe_lib.ProbeConfig(
+        conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
+    )
+
+
+def _probe_summary(result: dict, test_pos) -> dict:
+    """A probe result as host values: arrays as NumPy, scalars as floats."""
     out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
     for k, v in dict(result).items():
         out[k] = np.asarray(v) if np.ndim(v) else float(v)
@@ -211,75 +268,90 @@ def evaluate(
 ) -> dict:
     """Evaluate ``run_dir``; writes ``eval.json`` and figures and returns the summary.
 
+    The final checkpoint and the final-epoch snapshots are scored together, their
+    position probes trained in batched calls of up to ``cfg.probe_batch`` states.
+
     Args:
         run_dir: a ``mpjax pc train`` run directory.
         data_dir: dataset to evaluate on (default: the one the run trained on).
         cfg: evaluation settings.
         progress: print a line per stage.
     """
-    run_dir = Path(run_dir)
-    tcfg, state, record = train_lib.load_run(run_dir)
-    data_dir = Path(data_dir) if data_dir is not None else Path(record["data"])
-    traj = data_lib.open_trajectories(data_dir)
-    length = tcfg.model.seq_len
+    return evaluate_runs([run_dir], [data_dir], [cfg], progress)[0]
+
+
+def evaluate_runs(
+    run_dirs: Sequence[str | Path],
+    data_dirs: Sequence[str | Path | None] | None = None,
+    cfgs: EvalConfig | Sequence[EvalConfig] = EvalConfig(),
+    progress: bool = True,
+) -> list[dict]:
+    """Evaluate several runs; each run's files are those :func:`evaluate` writes.
+
+    Every state (final checkpoint, final-epoch snapshots) of every run is collected
+    first; the position probes of states with the same probe inputs (latent shape,
+    frame counts, probe settings: e.g. the models of one dataset) are trained in
+    batched calls of up to ``probe_batch`` states (:func:`position_probes`).
+
+    Args:
+        run_dirs: ``mpjax pc train`` run directories.
+        data_dirs: one dataset per run (``None``: the run's own; default all ``None``).
+        cfgs: one evaluation config per run, or one for all.
+        progress: print a line per stage.
+
+    Returns:
+        The summaries (as in ``eval.json``), in the order of ``run_dirs``.
+    """
+    run_dirs = [Path(r) for r in run_dirs]
+    data_dirs = [None] * len(run_dirs) if data_dirs is None else list(data_dirs)
+    cfgs = [cfgs] * len(run_dirs) if isinstance(cfgs, EvalConfig) else list(cfgs)
     require(
-        traj.resolution == (tcfg.model.image_size,) * 2,
-        f"dataset frames {traj.resolution} do not match the run's image_size "
-        f"{tcfg.model.image_size}",
+        len(data_dirs) == len(cfgs) == len(run_dirs),
+        f"{len(run_dirs)} runs but {len(data_dirs)} datasets and {len(cfgs)} configs",
     )
-    # The model recorded in config.json is already adapted to its source.
-    _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
-    setup = step_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
-    val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
-    train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
-    if val_w.robot.size == 0:
-        val_w = train_w
+    for cfg in cfgs:
+        require(
+            cfg.probe_batch >= 1, f"probe_batch must be >= 1, got {cfg.probe_batch}"
+        )
     log = print if progress else (lambda *a, **k: None)
-    log(f"pc eval: {val_w.robot.size} held-out windows, {train_w.robot.size} training")
-    keep = _subsample(
-        train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
-    )
-    probe_w = data_lib.Windows(train_w.robot[keep], train_w.start[keep])
-    context = _Context(setup, source, traj, val_w, probe_w, length, cfg, log)
-    metrics, val, train, probe = _state_metrics(state, context)
-    summary = {
-        "run": str(run_dir),
-        "data": str(data_dir),
-        "constraint": tcfg.constraint.kind,
-        "geo_loss": tcfg.geo_loss,
-        "lambda": tcfg.lambda_geo,
-        **metrics,
-    }
-    last = max(cfg.map_epochs, cfg.position_epochs)
-    snapshots = train_lib.load_snapshots(run_dir, state, last) if last > 0 else []
-    if snapshots:
-        summary["final_epochs"] = _final_epochs(snapshots, context, run_dir)
-    if cfg.figures:
-        _figures(run_dir / "figures", summary, val, probe)
-    if cfg.save_latents:
-        atomic_save_npz(
-            run_dir / "latents.npz",
-            val_latent=val["latent"],
-            val_position=val["position"],
-            train_latent=train["latent"],
-            train_position=train["position"],
+    runs = [
+        _prepare(run_dir, data_dir, cfg, log)
+        for run_dir, data_dir, cfg in zip(run_dirs, data_dirs, cfgs, strict=True)
+    ]
+    metrics, finals, pending, epochs = {}, {}, {}, {}
+
+    def flush(signature):
+        items = pending.pop(signature)
+        context = runs[items[0].run].context
+        if len(items) > 1:
+            log(f"pc eval: position probes of {len(items)} states in one program")
+        for item, probe in zip(items, _probes(items, context), strict=True):
+            metrics[item.run, item.epoch] = _state_record(item, probe)
+            if item.epoch is None:
+                finals[item.run] = (item.val, item.train, probe)
+
+    for index, run in enumerate(runs):
+        cfg = run.context.cfg
+        last = max(cfg.map_epochs, cfg.position_epochs)
+        snapshots = (
+            train_lib.load_snapshots(run.run_dir, run.state, last) if last > 0 else []
         )
-    atomic_write_json(run_dir / "eval.json", summary)
-    log(
-        f"pc eval: H mean {summary['H_mean']:.4f}, "
-        f"LCMC mean {summary['LCMC_mean']:.4f}, "
-        f"position error {summary['position_error_m']:.4f} m, next-image error "
-        f"{summary['next_image_error']:.5f}"
-    )
-    final = summary.get("final_epochs")
-    if final and final["H_mean"] is not None:
-        log(
-            f"pc eval: over the final {len(final['map_epochs'])} epochs H mean "
-            f"{final['H_mean']:.4f}, LCMC mean {final['LCMC_mean']:.4f}, next-image "
-            f"error {final['next_image_error']:.5f}; position error over the final "
-            f"{len(final['position_epochs'])}: {final['position_error_m']:.4f} m"
-        )
-    return summary
+        epochs[index] = [epoch for epoch, _ in snapshots]
+        for epoch, state in [(None, run.state), *snapshots]:
+            if epoch is not None:
+                run.context.log(f"pc eval: snapshot of epoch {epoch}")
+            item = _collect_state(index, epoch, state, run.context)
+            signature = _probe_signature(item, run.context)
+            pending.setdefault(signature, []).append(item)
+            if len(pending[signature]) >= cfg.probe_batch:
+                flush(signature)
+    for signature in list(pending):
+        flush(signature)
+    summaries = []
+    for index, run in enumerate(runs):
+        rows = [{"epoch": epoch, **metrics[index, epoch]} for epoch in epochs[index]]
+        summaries.append(_write_run(run, metrics[index, None], rows, *finals[index]))
+    return summaries
 
 
 REPORTED = ("H", "LCMC", "H_mean", "LCMC_mean", "next_image_error", "position_error_m")
@@ -315,10 +387,56 @@ class _Context(NamedTuple):
     log: Any
 
 
-def _state_metrics(state, context: _Context):
-    """Map metrics of one parameter state: ``(metrics, val, train, probe)``."""
+class _Run(NamedTuple):
+    """One run to evaluate: its directories, config, context and final state."""
+
+    run_dir: Path
+    data_dir: Path
+    tcfg: Any
+    context: _Context
+    state: Any
+
+
+class _Collected(NamedTuple):
+    """One state's latents and probe-free metrics, waiting for its position probe."""
+
+    run: int  # index of the run
+    epoch: int | None  # None: the final checkpoint
+    metrics: dict  # n_frames, ks, H, LCMC, T, C, next-image and head errors
+    val: dict  # collect() of the held-out windows
+    train: dict  # collect() of the probe-training windows
+
+
+def _prepare(run_dir: Path, data_dir, cfg: EvalConfig, log) -> _Run:
+    """Load ``run_dir``'s config and final state and split its dataset."""
+    tcfg, state, record = train_lib.load_run(run_dir)
+    data_dir = Path(data_dir) if data_dir is not None else Path(record["data"])
+    traj = data_lib.open_trajectories(data_dir)
+    length = tcfg.model.seq_len
+    require(
+        traj.resolution == (tcfg.model.image_size,) * 2,
+        f"dataset frames {traj.resolution} do not match the run's image_size "
+        f"{tcfg.model.image_size}",
+    )
+    # The model recorded in config.json is already adapted to its source.
+    _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
+    setup = step_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
+    train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
+    if val_w.robot.size == 0:
+        val_w = train_w
+    log(f"pc eval: {val_w.robot.size} held-out windows, {train_w.robot.size} training")
+    keep = _subsample(
+        train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
+    )
+    probe_w = data_lib.Windows(train_w.robot[keep], train_w.start[keep])
+    context = _Context(setup, source, traj, val_w, probe_w, length, cfg, log)
+    return _Run(run_dir, data_dir, tcfg, context, state)
+
+
+def _collect_state(run: int, epoch, state, context: _Context) -> _Collected:
+    """Latents, neighbourhood scores and image errors of one parameter state."""
     setup, source, traj, val_w, probe_w, length, cfg, log = context
-    tcfg = setup.cfg
     val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
     train = collect(setup, state, source, traj, probe_w, cfg.batch_size, length)
     n = val["latent"].shape[0]
@@ -328,46 +446,127 @@ def _state_metrics(state, context: _Context):
     log(f"pc eval: neighbourhood scores on {len(idx)} frames, k = {ks[0]}..{ks[-1]}")
     scores = neighborhood_scores(val["position"][idx], val["latent"][idx], ks)
     scores = {k: np.asarray(v, np.float64) for k, v in scores.items()}
-    log("pc eval: position probe")
-    probe = position_probe(
-        train["latent"],
-        train["position"],
-        val["latent"],
-        val["position"],
-        tcfg.model.latent_shape,
-        cfg,
-    )
     metrics = {
         "n_frames": int(n),
         "n_frames_neighborhood": int(len(idx)),
         "ks": list(ks),
-        "H": scores["H"].tolist(),
-        "LCMC": scores["LCMC"].tolist(),
-        "T": scores["T"].tolist(),
-        "C": scores["C"].tolist(),
+        **{name: scores[name].tolist() for name in ("H", "LCMC", "T", "C")},
         "H_mean": float(np.mean(scores["H"])),
         "LCMC_mean": float(np.mean(scores["LCMC"])),
         "next_image_error": float(np.mean(val["frame_error"])),
+        "head_error": float(np.nanmean(val["head_error"]))
+        if np.isfinite(val["head_error"]).any()
+        else None,
+    }
+    return _Collected(run, epoch, metrics, val, train)
+
+
+def _probe_signature(item: _Collected, context: _Context) -> tuple:
+    """States with equal signatures can share one batched probe program."""
+    cfg = context.cfg
+    return (
+        context.setup.cfg.model.latent_shape,
+        item.train["latent"].shape,
+        item.val["latent"].shape,
+        cfg.probe_steps,
+        cfg.probe_channels,
+        cfg.probe_hidden,
+        cfg.seed,
+        cfg.probe_batch,
+    )
+
+
+def _probes(items: list[_Collected], context: _Context) -> list[dict]:
+    """The position probes of ``items`` (one signature): one call, batched if more
+    than one."""
+    latent_shape = context.setup.cfg.model.latent_shape
+    context.log("pc eval: position probe")
+    if len(items) == 1:
+        (item,) = items
+        train, val = item.train, item.val
+        return [
+            position_probe(
+                train["latent"],
+                train["position"],
+                val["latent"],
+                val["position"],
+                latent_shape,
+                context.cfg,
+            )
+        ]
+    return position_probes(
+        [item.train["latent"] for item in items],
+        [item.train["position"] for item in items],
+        [item.val["latent"] for item in items],
+        [item.val["position"] for item in items],
+        latent_shape,
+        context.cfg,
+    )
+
+
+def _state_record(item: _Collected, probe: dict) -> dict:
+    """The metrics of one state (``eval.json``'s keys, in its order)."""
+    metrics = dict(item.metrics)
+    head_error = metrics.pop("head_error")
+    return {
+        **metrics,
         "position_error_m": float(probe["mean_error_m"]),
         "position_probe": probe["kind"],
         "position_baseline_m": float(probe["baseline_mean_error_m"])
         if "baseline_mean_error_m" in probe
         else None,
-        "head_error": float(np.nanmean(val["head_error"]))
-        if np.isfinite(val["head_error"]).any()
-        else None,
+        "head_error": head_error,
     }
-    return metrics, val, train, probe
 
 
-def _final_epochs(snapshots, context: _Context, run_dir: Path) -> dict:
-    """Metrics of every snapshot (``RUN_DIR/epoch_metrics.json``) and their means
-    over the final ``map_epochs`` / ``position_epochs`` epochs (paper's reporting)."""
-    cfg = context.cfg
-    rows = []
-    for epoch, snap in snapshots:
-        context.log(f"pc eval: snapshot of epoch {epoch}")
-        rows.append({"epoch": epoch, **_state_metrics(snap, context)[0]})
+def _write_run(run: _Run, final: dict, rows: list, val, train, probe) -> dict:
+    """Write ``run``'s ``epoch_metrics.json`` (``rows``: one per snapshot), figures,
+    latents and ``eval.json`` (``final``: the final checkpoint's metrics, ``val`` /
+    ``train`` / ``probe`` its collected windows and probe); returns the summary."""
+    run_dir, tcfg, cfg, log = run.run_dir, run.tcfg, run.context.cfg, run.context.log
+    summary = {
+        "run": str(run_dir),
+        "data": str(run.data_dir),
+        "constraint": tcfg.constraint.kind,
+        "geo_loss": tcfg.geo_loss,
+        "lambda": tcfg.lambda_geo,
+        **final,
+    }
+    if rows:
+        summary["final_epochs"] = _final_epochs(rows, cfg, run_dir)
+    if cfg.figures:
+        _figures(run_dir / "figures", summary, val, probe)
+    if cfg.save_latents:
+        atomic_save_npz(
+            run_dir / "latents.npz",
+            val_latent=val["latent"],
+            val_position=val["position"],
+            train_latent=train["latent"],
+            train_position=train["position"],
+        )
+    atomic_write_json(run_dir / "eval.json", summary)
+    log(
+        f"pc eval: H mean {summary['H_mean']:.4f}, "
+        f"LCMC mean {summary['LCMC_mean']:.4f}, "
+        f"position error {summary['position_error_m']:.4f} m, next-image error "
+        f"{summary['next_image_error']:.5f}"
+    )
+    final_epochs = summary.get("final_epochs")
+    if final_epochs and final_epochs["H_mean"] is not None:
+        log(
+            f"pc eval: over the final {len(final_epochs['map_epochs'])} epochs H mean "
+            f"{final_epochs['H_mean']:.4f}, LCMC mean {final_epochs['LCMC_mean']:.4f}, "
+            f"next-image error {final_epochs['next_image_error']:.5f}; position error "
+            f"over the final {len(final_epochs['position_epochs'])}: "
+            f"{final_epochs['position_error_m']:.4f} m"
+        )
+    return summary
+
+
+def _final_epochs(rows: list, cfg: EvalConfig, run_dir: Path) -> dict:
+    """Write the snapshots' metrics ``rows`` (``RUN_DIR/epoch_metrics.json``) and
+    return their means over the final ``map_epochs`` / ``position_epochs`` epochs
+    (paper's reporting)."""
     atomic_write_json(run_dir / "epoch_metrics.json", rows)
     map_rows = rows[-cfg.map_epochs :] if cfg.map_epochs else []
     pos_rows = rows[-cfg.position_epochs :] if cfg.position_epochs else []

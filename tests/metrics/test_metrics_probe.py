@@ -6,6 +6,7 @@ import pytest
 
 from mpjax.errors import UserError
 from mpjax.metrics import probe
+from mpjax.nn import conv
 
 SMALL = probe.ProbeConfig(conv_channels=8, hidden=64, steps=150, batch_size=128)
 FAST = probe.ProbeHParams(learning_rate=3e-3)
@@ -53,6 +54,19 @@ def test_probe_shapes_for_vector_and_map_latents():
         x = jax.ShapeDtypeStruct((7, *shape), np.float32)
         y = jax.eval_shape(lambda p, x: probe.probe_apply(p, x, SMALL), params, x)
         assert y.shape == (7, 2)
+
+
+def test_probe_convolution_equals_the_conv_layer():
+    """The probe's matmul form of the 'SAME' convolution is mpjax.nn.conv.conv2d."""
+    x = np.random.default_rng(0).normal(size=(3, 5, 6, 4)).astype(np.float32)
+    for k in (1, 3, 5):
+        params = conv.conv2d_init(jax.random.key(k), 4, 7, k)
+        np.testing.assert_allclose(
+            probe._conv_same(params, x),
+            conv.conv2d(params, x, padding=k // 2),
+            rtol=1e-5,
+            atol=1e-5,
+        )
 
 
 def test_probe_rejects_bad_input():
