@@ -606,17 +606,22 @@ def main(argv=None) -> int:
     )
     evals = {}
     if finished and not args.train_only:
-        for members in groups.values():
-            for m in members:
-                if deadline is not None and time.time() >= deadline:
-                    break
-                ecfg = fit.eval_config(
+        for members in groups.values():  # a group's runs share a dataset and shape
+            if deadline is not None and time.time() >= deadline:
+                break
+            ecfgs = [
+                fit.eval_config(
                     m.cfg, args.smoke, scene_of[m.name] == "eden", cpu=sz.scale == "cpu"
                 )
-                data_dir = data[scene_of[m.name]]
-                evals[m.name] = fit.fit(
-                    m.cfg, data_dir, work / "runs" / m.name, ecfg, progress=progress
-                )
+                for m in members
+            ]
+            reported = fit.evaluate_all(
+                [work / "runs" / m.name for m in members],
+                [data[scene_of[m.name]] for m in members],
+                ecfgs,
+                progress=progress,
+            )
+            evals.update({m.name: r for m, r in zip(members, reported, strict=True)})
     if evals:
         write_figure_dirs(work, specs, evals, data, pis, args.seed)
     path = report(args, specs, groups, work, evals, sz, prior, sequential)

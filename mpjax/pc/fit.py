@@ -95,6 +95,13 @@ def fit(
     run_dir = Path(run_dir)
     if not train_lib.is_finished(run_dir):
         train_lib.train(cfg, data_dir, run_dir, progress=progress)
+    return evaluate_all([run_dir], [data_dir], [ecfg], progress)[0]
+
+
+def current_evaluation(run_dir: str | Path, ecfg: evaluate.EvalConfig) -> dict | None:
+    """``run_dir``'s ``eval.json`` when it is at least as new as the checkpoint (and
+    ``latents.npz`` exists where ``ecfg`` asks for it), else ``None``."""
+    run_dir = Path(run_dir)
     summary_path = run_dir / "eval.json"
     checkpoint = run_dir / train_lib.CHECKPOINT
     current = (
@@ -102,7 +109,29 @@ def fit(
         and summary_path.stat().st_mtime >= checkpoint.stat().st_mtime
         and (not ecfg.save_latents or (run_dir / "latents.npz").is_file())
     )
-    if current:
-        return evaluate.reported_metrics(json.loads(summary_path.read_text()))
-    summary = evaluate.evaluate(run_dir, data_dir, ecfg, progress=progress)
-    return evaluate.reported_metrics(summary)
+    return json.loads(summary_path.read_text()) if current else None
+
+
+def evaluate_all(
+    run_dirs: list[str | Path],
+    data_dirs: list[str | Path],
+    ecfgs: list[evaluate.EvalConfig],
+    progress: bool = True,
+) -> list[dict]:
+    """The reported metrics (:func:`mpjax.pc.evaluate.reported_metrics`) of finished
+    runs: a current ``eval.json`` is reused, the other runs are evaluated together
+    (:func:`mpjax.pc.evaluate.evaluate_runs`: their probes in batched programs)."""
+    summaries = [
+        current_evaluation(run, ecfg) for run, ecfg in zip(run_dirs, ecfgs, strict=True)
+    ]
+    todo = [i for i, summary in enumerate(summaries) if summary is None]
+    if todo:
+        fresh = evaluate.evaluate_runs(
+            [run_dirs[i] for i in todo],
+            [data_dirs[i] for i in todo],
+            [ecfgs[i] for i in todo],
+            progress=progress,
+        )
+        for i, summary in zip(todo, fresh, strict=True):
+            summaries[i] = summary
+    return [evaluate.reported_metrics(summary) for summary in summaries]

@@ -9,7 +9,7 @@ import pytest
 from pc_synthetic import tiny_train_config
 
 from mpjax.metrics import probe as probe_lib
-from mpjax.pc import evaluate, train
+from mpjax.pc import evaluate, fit, train
 
 ECFG = dataclasses.replace(
     evaluate.smoke_config(),
@@ -86,3 +86,9 @@ def test_batched_evaluation_equals_per_state(two_runs, monkeypatch):
             assert (run / "figures" / f"{name}.png").stat().st_size > 1000
     # two datasets: different latents, not one state evaluated twice
     assert summaries[0]["H"] != summaries[1]["H"]
+    # current eval.json files are reused, not rewritten
+    stamps = [(run / "eval.json").stat().st_mtime_ns for run in runs]
+    reported = fit.evaluate_all(runs, datasets, [ECFG, ECFG], progress=False)
+    assert [(run / "eval.json").stat().st_mtime_ns for run in runs] == stamps
+    for again, summary in zip(reported, summaries, strict=True):
+        assert again == json.loads(json.dumps(evaluate.reported_metrics(summary)))
