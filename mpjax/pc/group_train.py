@@ -283,13 +283,7 @@ def group_status(out_dir) -> dict:
     ``out_dir`` (None for the sizes of a group that has not started)."""
     path = Path(out_dir) / "group.json"
     if not path.is_file():
-        return {
-            "step": 0,
-            "total_steps": None,
-            "epochs_done": 0.0,
-            "epochs": None,
-            "done": False,
-        }
+        return train_lib.not_started()
     record = json.loads(path.read_text())
     step = int(record.get("step", 0))
     return {

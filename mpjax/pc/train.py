@@ -85,6 +85,17 @@ def is_finished(run_dir: str | Path) -> bool:
     return int(rows[-1]["step"]) >= total
 
 
+def not_started() -> dict:
+    """The training status of a run or group that has not started."""
+    return {
+        "step": 0,
+        "total_steps": None,
+        "epochs_done": 0.0,
+        "epochs": None,
+        "done": False,
+    }
+
+
 def run_status(run_dir: str | Path) -> dict:
     """``{"step", "total_steps", "epochs_done", "epochs", "done"}`` of the run in
     ``run_dir`` at its last finished epoch (as
@@ -95,13 +106,7 @@ def run_status(run_dir: str | Path) -> dict:
     except (OSError, json.JSONDecodeError):
         record = None
     if record is None:
-        return {
-            "step": 0,
-            "total_steps": None,
-            "epochs_done": 0.0,
-            "epochs": None,
-            "done": False,
-        }
+        return not_started()
     rows = _read_metrics_csv(run_dir / "metrics.csv")
     step = int(float(rows[-1]["step"])) if rows else 0
     total, per_epoch = int(record["total_steps"]), int(record["batches_per_epoch"])
