@@ -143,3 +143,22 @@ def test_coarse_lattice_code_is_finite_and_normalised():
     assert np.all(np.isfinite(code))
     np.testing.assert_allclose(code.sum(-1), 1.0, rtol=1e-6)
     np.testing.assert_array_equal(np.argmax(code[:4], -1), np.arange(4))
+
+
+def test_random_layout_is_seeded_uniform_centres_inside_the_arena():
+    cfg = dataclasses.replace(CFG, layout="random", layout_seed=3)
+    centres = np.asarray(place_cell_centres(cfg))
+    assert centres.shape == (400, 2)
+    half = cfg.arena_size / 2
+    assert np.all(np.abs(centres) <= half)
+    np.testing.assert_array_equal(centres, np.asarray(place_cell_centres(cfg)))
+    other = np.asarray(place_cell_centres(dataclasses.replace(cfg, layout_seed=4)))
+    assert not np.allclose(centres, other)
+    lattice = np.asarray(place_cell_centres(CFG))
+    # a lattice has sqrt(n) distinct x values; random centres have n
+    assert len(np.unique(lattice[:, 0])) == 20 and len(np.unique(centres[:, 0])) == 400
+    # the code over random centres is still a distribution
+    code = np.asarray(encode(jnp.zeros((5, 2)), jnp.asarray(centres), cfg))
+    np.testing.assert_allclose(code.sum(-1), 1.0, rtol=1e-5)
+    with pytest.raises(UserError, match="layout"):
+        validate_place_cell_config(dataclasses.replace(CFG, layout="hexagonal"))

@@ -54,3 +54,17 @@ def test_bfloat16_compute_keeps_float32_outputs():
     )
     assert out.predicted.dtype == out.logits.dtype == out.latent.dtype == jnp.float32
     assert all(p.dtype == jnp.float32 for p in jax.tree_util.tree_leaves(params))
+
+
+def test_cpu_reduced_model_shapes():
+    cfg = model.cpu_config()  # 32 x 32 frames, 64 x 4 x 4 latent, 900 place cells
+    cfg.validate()
+    params, state = jax.eval_shape(lambda k: model.init(k, cfg), jax.random.key(0))
+    frames = jax.ShapeDtypeStruct((4, 10, 32, 32, 3), jnp.float32)
+    out, _ = jax.eval_shape(
+        lambda p, s, f: model.apply(p, s, f, cfg, True), params, state, frames
+    )
+    assert out.predicted.shape == (4, 9, 32, 32, 3)
+    assert out.latent.shape == (4, 10, 4, 4, 64)
+    assert out.logits.shape == (4, 9, 900)
+    assert out.hidden.shape == (4, 9, 128)

@@ -211,3 +211,13 @@ def test_auto_resolves_on_the_host_by_backend_and_arena():
     assert model.resolve(window, "cpu") == window
     with pytest.raises(UserError, match="arena_size is 1.0 m"):
         model.resolve(window, "gpu", 1.0)
+
+
+def test_random_place_layout_resolves_to_the_separate_loss():
+    """The window loss needs the lattice's geometry: with random centres "auto" runs
+    "separate" everywhere and a named window is a clear error."""
+    cfg = model.PIConfig(place_layout="random")
+    assert model.resolve(cfg, "gpu").loss_reduction == "separate"
+    assert cfg.place_cell_config().layout == "random"
+    with pytest.raises(UserError, match="place_layout"):
+        model.resolve(dataclasses.replace(cfg, loss_reduction="window"), "gpu")
