@@ -31,6 +31,7 @@ import csv
 import dataclasses
 import hashlib
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -450,7 +451,15 @@ def progress_line(
     return f"pc study: models x epochs done {done:.0f}/{total}{left}"
 
 
-def report(args, specs, groups, work, evals, sz, prior: dict, sequential) -> Path:
+def _finite_training(run: Path) -> bool:
+    """Whether the run's last epoch has a finite training loss (True before any)."""
+    row = last_balance(run)
+    return row is None or math.isfinite(float(row["train_loss"]))
+
+
+def report(
+    args, specs, groups, work, evals, sz, prior: dict, sequential, diverged=()
+) -> Path:
     """The study's report: status, loss balance and each figure's results."""
     from mpjax.pc import study
     from mpjax.pc import summary as S
@@ -490,6 +499,12 @@ def report(args, specs, groups, work, evals, sz, prior: dict, sequential) -> Pat
         lines.append(
             f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} |"
         )
+    if diverged:
+        lines += [
+            "",
+            "## Diverged (non-finite training loss; not evaluated)\n",
+            *(f"- {name}" for name in diverged),
+        ]
     lines += ["", *prior_table(prior)]
     if evals:
         seeds = sorted({m.seed for m in specs})
@@ -605,10 +620,19 @@ def main(argv=None) -> int:
         for st in statuses(work, k, ms, sequential)
     )
     evals = {}
+    diverged = [
+        m.name
+        for ms in groups.values()
+        for m in ms
+        if not _finite_training(work / "runs" / m.name)
+    ]
     if finished and not args.train_only:
         for members in groups.values():  # a group's runs share a dataset and shape
             if deadline is not None and time.time() >= deadline:
                 break
+            members = [m for m in members if m.name not in diverged]
+            if not members:
+                continue
             ecfgs = [
                 fit.eval_config(
                     m.cfg, args.smoke, scene_of[m.name] == "eden", cpu=sz.scale == "cpu"
@@ -624,9 +648,10 @@ def main(argv=None) -> int:
             evals.update({m.name: r for m, r in zip(members, reported, strict=True)})
     if evals:
         write_figure_dirs(work, specs, evals, data, pis, args.seed)
-    path = report(args, specs, groups, work, evals, sz, prior, sequential)
+    path = report(args, specs, groups, work, evals, sz, prior, sequential, diverged)
     print(progress_line(work, groups, started, budget, sequential))
-    state = "done" if finished and len(evals) == len(specs) else "resumable"
+    done = finished and len(evals) + len(diverged) == len(specs)
+    state = "done" if done else "resumable"
     print(
         f"pc study ({state}): {len(specs)} models, {len(groups)} groups; report {path}"
     )
