@@ -62,7 +62,6 @@ CPU_SIZES = Sizes(
     max_steps=0,
     scale="cpu",
 )
-CPU_SIZES_REAL = CPU_SIZES
 
 
 def sizes(args, real: bool = False) -> Sizes:
@@ -78,7 +77,7 @@ def sizes(args, real: bool = False) -> Sizes:
             scale="smoke",
         )
     elif getattr(args, "cpu", False):
-        base = CPU_SIZES_REAL if real else CPU_SIZES
+        base = CPU_SIZES  # the EDEN recipe trains as long at this size
     else:
         base = paper_sizes(real)
     changes = {
