@@ -82,6 +82,13 @@ def _parser():
         "XLA runs convolutions inside compiled loops many times slower)",
     )
     p.add_argument(
+        "--conv",
+        default="xla",
+        choices=("xla", "matmul"),
+        help="the models' convolutions: lax.conv (xla) or patches @ kernel (matmul: "
+        "a batched GEMM when a group's models are vmapped)",
+    )
+    p.add_argument(
         "--train-only",
         action="store_true",
         help="train and checkpoint only; a later call without it evaluates",
@@ -161,7 +168,10 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
                 max_steps=size.max_steps or None,
                 seed=m.seed,
             )
-            model = cfg.model
+            model = dataclasses.replace(
+                cfg.model,
+                encoder=dataclasses.replace(cfg.model.encoder, conv=args.conv),
+            )
             if shape is not None:  # one position head for every model of the study
                 model = dataclasses.replace(
                     model, n_place=shape[0], pos_hidden=shape[1]
