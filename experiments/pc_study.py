@@ -71,6 +71,13 @@ def _parser():
         choices=("sum", "mean"),
         help="the place term of L_geo over the cells (sum: the KL itself)",
     )
+    p.add_argument(
+        "--kl-direction",
+        default="forward",
+        choices=("forward", "paper"),
+        help="KL(p || p_hat) (forward, default) or KL(p_hat || p) as the paper writes "
+        "it (collapses the position head under the SGD recipe)",
+    )
     p.add_argument("--chunk-steps", type=int, default=50, help="steps per call (50)")
     p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
@@ -177,7 +184,10 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
                     model, n_place=shape[0], pos_hidden=shape[1]
                 )
             cfg = dataclasses.replace(
-                cfg, model=model, geo_reduction=args.geo_reduction
+                cfg,
+                model=model,
+                geo_reduction=args.geo_reduction,
+                kl_direction=args.kl_direction,
             )
             members.append(Member(m.name, cfg))
         out[key] = members
@@ -420,14 +430,22 @@ def prior_table(prior: dict) -> list[str]:
     return lines
 
 
-def last_balance(run: Path) -> dict | None:
-    """The last epoch's loss balance of a run's ``metrics.csv``."""
+def epoch_rows(run: Path) -> list[dict]:
+    """The per-epoch rows of a run's ``metrics.csv`` (empty when there is none)."""
     path = run / "metrics.csv"
     if not path.is_file():
-        return None
+        return []
     with path.open() as f:
-        rows = list(csv.DictReader(f))
-    return rows[-1] if rows else None
+        return list(csv.DictReader(f))
+
+
+def head_state(rows: list[dict]) -> str:
+    """Whether the position head learned after epoch 1: ``"stuck"`` when the validation
+    ``L_geo`` of epochs 2.. stays within 1e-4 of its value (a collapsed softmax head)."""
+    geo = [float(r["val_geo"]) for r in rows[1:] if r.get("val_geo")]
+    if len(geo) < 2 or not all(math.isfinite(g) for g in geo):
+        return "-"
+    return "stuck" if max(geo) - min(geo) <= 1e-4 * max(abs(geo[0]), 1.0) else "learns"
 
 
 def statuses(work: Path, key: str, members, sequential: bool) -> list[dict]:
@@ -463,8 +481,8 @@ def progress_line(
 
 def _finite_training(run: Path) -> bool:
     """Whether the run's last epoch has a finite training loss (True before any)."""
-    row = last_balance(run)
-    return row is None or math.isfinite(float(row["train_loss"]))
+    rows = epoch_rows(run)
+    return not rows or math.isfinite(float(rows[-1]["train_loss"]))
 
 
 def report(
@@ -496,18 +514,26 @@ def report(
         "",
         "## Loss balance (last epoch, training batches)\n",
         "L_img: the batch mean of the summed per-frame MSE; lambda L_geo: the weighted "
-        f"constraint (place term reduced by {args.geo_reduction} over the cells).\n",
-        "| model | L_img | lambda L_geo | ratio |",
-        "|---|---|---|---|",
+        f"constraint (place term reduced by {args.geo_reduction} over the cells; "
+        f"KL direction {args.kl_direction}).\n",
+        "Position head: the validation error (m) of the displacement decoded from "
+        "the head's place code, and whether the validation L_geo still moved after "
+        "epoch 1 ('stuck': constant, a collapsed head whose constraint does nothing).\n",
+        "| model | L_img | lambda L_geo | ratio | head error (m) | head |",
+        "|---|---|---|---|---|---|",
     ]
     for m in specs:
-        row = last_balance(work / "runs" / m.name)
-        if row is None:
-            lines.append(f"| {m.name} | - | - | - |")
+        rows = epoch_rows(work / "runs" / m.name)
+        if not rows:
+            lines.append(f"| {m.name} | - | - | - | - | - |")
             continue
+        row = rows[-1]
         img, geo = float(row["train_img_term"]), float(row["train_geo_term"])
+        head = "-" if m.source in ("none", "velocity") else head_state(rows)
+        error = "-" if head == "-" else f"{float(row['val_head_error']):.3f}"
         lines.append(
-            f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} |"
+            f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} "
+            f"| {error} | {head} |"
         )
     if diverged:
         lines += [
@@ -538,6 +564,23 @@ def report(
     )
 
 
+def check_losses(path: Path, args) -> None:
+    """Refuse to continue a study whose models were trained with another ``L_geo``
+    reduction or KL direction (a study recorded before the choice existed used
+    ``sum`` / ``paper``)."""
+    if not path.is_file():
+        return
+    old = json.loads(path.read_text())
+    for key, before in (("geo_reduction", "sum"), ("kl_direction", "paper")):
+        was, now = old.get(key, before), getattr(args, key)
+        flag = "--" + key.replace("_", "-")
+        require(
+            was == now,
+            f"{path.parent} was trained with {flag} {was}, not {now} "
+            f"(pass {flag} {was}, or another --out)",
+        )
+
+
 def main(argv=None) -> int:
     from mpjax.io import atomic_write_json
     from mpjax.pc import fit
@@ -560,6 +603,7 @@ def main(argv=None) -> int:
     pi_shape(given)
     deadline = None if budget is None else started + budget
     work = C.work_dir(NAME, args)
+    check_losses(work / "study.json", args)
     progress = not args.no_progress
     import jax
 
@@ -584,6 +628,7 @@ def main(argv=None) -> int:
             "smoke": args.smoke,
             "seed": args.seed,
             "geo_reduction": args.geo_reduction,
+            "kl_direction": args.kl_direction,
         },
     )
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)

@@ -10,13 +10,21 @@ axis has length ``T - 1``: index ``i`` holds the prediction of frame ``i + 2`` m
   channels of one frame (values in [0, 1]).
 * ``L_geo`` in three formulations (``GEO_LOSSES``):
 
-  - ``"kl"`` (the paper's primary model): ``sum_t KL(p_hat_t || p_t)`` as written in
-    the paper's eq. (loss_gi); ``kl_direction="forward"`` gives ``KL(p_t || p_hat_t)``
-    instead (what ``torch.nn.functional.kl_div(log p_hat, p)`` computes).
-  - ``"mse"``: ``sum_t mean_i (n_p p_hat_ti - n_p p_ti)^2``. The paper does not say how
-    the MSE is scaled; we compare the distributions multiplied by ``n_p`` (a uniform
-    code has entries 1) so that ``lambda`` has the same order of magnitude as for KL.
-    This scale is OUR choice.
+  - ``"kl"`` (the paper's primary model): ``sum_t KL(p_t || p_hat_t)``
+    (``kl_direction="forward"``, default: what ``torch.nn.functional.kl_div(log p_hat,
+    p)`` computes, and the cross-entropy the PI itself is trained with, up to the
+    target's entropy). ``kl_direction="paper"`` gives ``KL(p_hat_t || p_t)`` as the
+    paper's eq. (loss_gi) writes it. Against place codes with exact zeros (the
+    oracle's clipped code, floored at ``_TARGET_FLOOR``) or near-zero PI outputs, that
+    direction drives the softmax head onto a single cell, where its gradient vanishes:
+    under the paper's SGD recipe the head stopped learning in epoch 1 in 20 of 24 KL
+    models of the CPU reduced-size study (its validation ``L_geo`` constant to 7
+    digits; every one that learned was a rate-PI or Adam-recipe model).
+  - ``"mse"``: ``sum_t sum_i (p_hat_ti - p_ti)^2``, the squared error of the two
+    distributions summed over the cells (at most 2 per frame). The paper does not
+    give the MSE's scale; this one is OUR choice. (Multiplied by ``n_p`` per entry,
+    ``n_p`` times larger, the term diverged to a non-finite loss in 5 of 6 runs
+    under the paper's SGD 0.1.)
   - ``"mse-grid"``: the ``"mse"`` term plus
     ``grid_weight * sum_t mean_j (a_tj - g_tj)^2`` aligning the position
     decoder's hidden layer ``a_t`` (256-d) with the frozen PI's latent state
@@ -47,7 +55,7 @@ import jax
 import jax.numpy as jnp
 
 GEO_LOSSES = ("kl", "mse", "mse-grid")
-KL_DIRECTIONS = ("paper", "forward")
+KL_DIRECTIONS = ("forward", "paper")
 GEO_REDUCTIONS = ("sum", "mean")
 
 # Floor for target probabilities that may be exactly zero (the oracle's clipped
@@ -89,14 +97,14 @@ def per_frame_image_error(predicted: jax.Array, target: jax.Array) -> jax.Array:
 
 
 def kl_loss(
-    logits: jax.Array, target_log_prob: jax.Array, direction: str = "paper"
+    logits: jax.Array, target_log_prob: jax.Array, direction: str = "forward"
 ) -> jax.Array:
     """``sum_t KL`` between the decoded and the target place-cell distributions.
 
     Args:
         logits: ``[T-1, n_p]`` position-decoder logits (``p_hat = softmax(logits)``).
         target_log_prob: ``[T-1, n_p]`` ``log p_t`` (finite; see ``_TARGET_FLOOR``).
-        direction: ``"paper"``: ``KL(p_hat || p)``; ``"forward"``: ``KL(p || p_hat)``.
+        direction: ``"forward"``: ``KL(p || p_hat)``; ``"paper"``: ``KL(p_hat || p)``.
 
     Returns:
         ``[]`` KL in nats summed over time.
@@ -115,11 +123,10 @@ def kl_loss(
 
 
 def place_mse_loss(logits: jax.Array, target_log_prob: jax.Array) -> jax.Array:
-    """``sum_t mean_i (n_p p_hat - n_p p)^2`` (see module docstring for the scale)."""
-    n_place = logits.shape[-1]
+    """``sum_t sum_i (p_hat_ti - p_ti)^2`` (see module docstring for the scale)."""
     p_hat = jax.nn.softmax(logits, axis=-1)
     p = jnp.exp(jax.lax.stop_gradient(target_log_prob))
-    return jnp.sum(jnp.mean(jnp.square(n_place * (p_hat - p)), axis=-1))
+    return jnp.sum(jnp.square(p_hat - p))
 
 
 def grid_alignment_loss(hidden: jax.Array, pi_latent: jax.Array) -> jax.Array:
@@ -149,7 +156,7 @@ def geo_loss(
     hidden: jax.Array,
     target: GeoTarget,
     grid_weight: jax.Array | float = 1.0,
-    kl_direction: str = "paper",
+    kl_direction: str = "forward",
     place_scale: jax.Array | float = 1.0,
 ) -> jax.Array:
     """``L_geo`` of formulation ``kind`` (one of ``GEO_LOSSES``) for one sequence.

@@ -51,7 +51,8 @@ class TrainConfig:
         model: the PC architecture.
         constraint: the self-motion source.
         geo_loss: ``"kl"`` (primary), ``"mse"`` or ``"mse-grid"``.
-        kl_direction: ``"paper"`` (``KL(p_hat || p)``) or ``"forward"``.
+        kl_direction: ``"forward"`` (``KL(p || p_hat)``, default) or ``"paper"``
+            (``KL(p_hat || p)`` as written); see :mod:`mpjax.pc.losses`.
         geo_reduction: the place term of ``L_geo`` over the cells: ``"sum"`` (the
             KL itself) or ``"mean"`` (divided by ``n_p``); see :mod:`mpjax.pc.losses`.
         lambda_geo: default ``lambda`` (a sweepable hparam; see :class:`PCHparams`).
@@ -83,7 +84,7 @@ class TrainConfig:
     model: model_lib.PCConfig = model_lib.PCConfig()
     constraint: constraint_lib.ConstraintConfig = constraint_lib.ConstraintConfig()
     geo_loss: str = "kl"
-    kl_direction: str = "paper"
+    kl_direction: str = "forward"
     geo_reduction: str = "sum"
     lambda_geo: float = 0.2
     grid_weight: float = 1.0

@@ -167,7 +167,9 @@ def test_group_equals_models_trained_alone(setting):
         for name in ("loss", "img", "geo", "head_error"):
             got = metrics[name][j]
             want = np.array([float(m[name]) for m in alone_metrics])
-            np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-7, err_msg=name)
+            # the MSE place term (~0.04) is a sum of squared differences of nearly
+            # equal probabilities: float32 reordering moves it by up to ~2e-6
+            np.testing.assert_allclose(got, want, rtol=2e-5, atol=5e-6, err_msg=name)
         # the loss balance: L_img + lambda L_geo is the total loss
         np.testing.assert_allclose(
             metrics["img_term"][j] + metrics["geo_term"][j],

@@ -56,10 +56,9 @@ def test_kl_both_directions(example):
 
 def test_mse_and_grid_terms(example):
     logits, target_logits, hidden, latent, target = example
-    n = logits.shape[-1]
     q = np.exp(_log_softmax64(logits))
     p = np.exp(_log_softmax64(target_logits))
-    place = ((n * (q - p)) ** 2).mean(-1).sum()
+    place = ((q - p) ** 2).sum()
     grid = ((hidden.astype(np.float64) - latent) ** 2).mean(-1).sum()
     np.testing.assert_allclose(
         losses.geo_loss("mse", logits, hidden, target), place, rtol=1e-5
@@ -69,6 +68,19 @@ def test_mse_and_grid_terms(example):
         place + 0.5 * grid,
         rtol=1e-5,
     )
+
+
+def test_collapsed_head_learns_only_under_forward_kl():
+    # A head saturated on one cell of a wide target: KL(p_hat || p) is large but its
+    # gradient vanishes; KL(p || p_hat) still pulls the head towards the target.
+    code = np.zeros((1, 50))
+    code[0, 20:30] = 0.1
+    target = losses.log_prob_from_code(jnp.asarray(code, jnp.float32))
+    logits = jnp.zeros((1, 50)).at[0, 25].set(40.0)
+    for direction, grad_small in (("paper", True), ("forward", False)):
+        value, grad = jax.value_and_grad(losses.kl_loss)(logits, target, direction)
+        assert float(value) > 1.0
+        assert (float(jnp.abs(grad).max()) < 1e-6) == grad_small, direction
 
 
 def test_targets_get_no_gradient(example):
