@@ -96,6 +96,28 @@ def test_missing_pi_run_is_one_line(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "recorded, flags, message",
+    [
+        ({}, [], "--kl-direction paper, not forward"),  # recorded before the choice
+        ({"kl_direction": "forward"}, ["--geo-reduction", "mean"], "--geo-reduction"),
+    ],
+)
+def test_study_trained_with_other_losses_is_refused(
+    tmp_path, capsys, recorded, flags, message
+):
+    out = tmp_path / "study"
+    out.mkdir()
+    before = json.dumps({"models": [], **recorded})
+    (out / "study.json").write_text(before)
+    assert _run(["--smoke", "--out", str(out), "--models", MODELS, *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pc_study: error: ") and "\n" not in err, err
+    assert message in err
+    assert (out / "study.json").read_text() == before
+    assert sorted(p.name for p in out.iterdir()) == ["study.json"]
+
+
 def _checkpoints(work: Path) -> dict:
     out = {}
     for run in sorted((work / "runs").iterdir()):
