@@ -160,15 +160,15 @@ def format_change(
     iv: Interval, higher_is_better: bool, percent: bool, digits: int
 ) -> str:
     """A change cell: ``"+12.3% [+5.0, +19.6]"`` (percent) or the absolute difference
-    at ``digits``; ``" (worse)"`` when the mean change is for the worse."""
+    at ``digits``; ``" (worse)"`` when the mean change is for the worse (none for 0)."""
     if iv.n == 0 or not math.isfinite(iv.mean):
         return "n/a"
     text = format_interval(iv, 1 if percent else digits, signed=True)
     if percent:
         head, _, rest = text.partition(" ")
         text = head + "%" + (" " + rest if rest else "")
-    good = iv.mean > 0 if higher_is_better else iv.mean < 0
-    return text + ("" if good else " (worse)")
+    worse = iv.mean < 0 if higher_is_better else iv.mean > 0
+    return text + (" (worse)" if worse else "")
 
 
 def seed_values(per_seed: Mapping[int, dict], key: str) -> dict[int, float]:

@@ -57,6 +57,9 @@ def test_change_cells_mark_the_worse_direction():
     assert S.format_change(better, True, True, 4).endswith(" (worse)")
     one = S.Interval(0.0123, math.nan, math.nan, 1)
     assert S.format_change(one, True, False, 4) == "+0.0123"
+    zero = S.Interval(0.0, -0.1, 0.1, 3)  # no change is not "worse"
+    assert "(worse)" not in S.format_change(zero, True, False, 2)
+    assert "(worse)" not in S.format_change(zero, False, False, 2)
 
 
 def _summary(h, pos):
