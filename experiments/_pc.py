@@ -14,8 +14,10 @@ that the whole study trains in about two hours on two cores.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 from experiments import _common as C
@@ -262,13 +264,15 @@ def run_pc(
     progress: bool = True,
     save_latents: bool = False,
     evaluated_only: bool = False,
-) -> dict:
+) -> dict | None:
     """Train (or resume) and evaluate one PC model; returns its ``eval.json`` with the
     reported metrics averaged over the final epochs (:mod:`mpjax.pc.fit`).
     ``evaluated_only`` (``--from``): a run without ``eval.json`` is a UserError, never
-    trained."""
+    trained, unless its training loss went non-finite (None: a diverged run)."""
     from mpjax.pc import fit
 
+    if evaluated_only and not (out / "eval.json").is_file() and diverged(out):
+        return None
     require(
         not evaluated_only or (out / "eval.json").is_file(),
         f"--from: no evaluated model in {out} (run experiments/pc_study.py with "
@@ -291,16 +295,44 @@ def run_pc(
     return fit.fit(cfg, data, out, ecfg, progress=progress)
 
 
+def diverged(run: Path) -> bool:
+    """Whether the last epoch of ``run``'s ``metrics.csv`` has a non-finite training
+    loss (the study leaves such runs unevaluated)."""
+    try:
+        with (run / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        return False
+    return bool(rows) and not math.isfinite(float(rows[-1]["train_loss"]))
+
+
+def diverged_note(results: dict, args) -> str:
+    """The report's line naming the ``(model, seed)`` pairs of ``results``
+    (:func:`run_seeds`) that diverged; empty when none did."""
+    missing = [
+        f"{name} seed {seed}"
+        for name, per_seed in results.items()
+        for seed in seeds(args)
+        if seed not in per_seed
+    ]
+    if not missing:
+        return ""
+    return (
+        "\n\nDiverged (non-finite training loss, not evaluated; the row's mean is over "
+        "the other seeds): " + ", ".join(missing) + ".\n"
+    )
+
+
 def run_seeds(args, work: Path, sz: Sizes, runs: dict, **shared) -> dict:
     """Every model of ``runs`` (``{path in a seed's folder: (dataset, run_pc
     keywords)}``) for every seed of ``args`` (:func:`seed_dir`), trained or resumed and
     evaluated, or, with ``--from``, read from the study; returns ``{path: {seed:
-    eval summary}}``."""
+    eval summary}}`` (a seed whose study run diverged is absent)."""
     out = {name: {} for name in runs}
     for seed in seeds(args):
         root = seed_dir(work, seed, args)
         for name, (data, kw) in runs.items():
-            out[name][seed] = run_pc(
+            result = run_pc(
                 data,
                 root / name,
                 sz=sz,
@@ -311,4 +343,6 @@ def run_seeds(args, work: Path, sz: Sizes, runs: dict, **shared) -> dict:
                 **kw,
                 **shared,
             )
+            if result is not None:  # a diverged run of the study
+                out[name][seed] = result
     return out

@@ -92,7 +92,8 @@ def main(argv=None):
         "constraint"
     )
     meta = P.meta(NAME, args, sz)
-    path = C.write_report(report, C.header(title, meta) + intro + "\n".join(body))
+    text = C.header(title, meta) + intro + "\n".join(body)
+    path = C.write_report(report, text + P.diverged_note(results, args))
     print(f"report: {path}")
 
 

@@ -69,6 +69,7 @@ def main(argv=None):
         f"{S.seeds_note(len(seeds))} Figures: means over seeds.\n\n"
         + S.seed_table(rows, baseline)
         + "\n\n![H(k), LCMC(k)](neighborhood.png)\n\n![metrics](metrics.png)\n"
+        + P.diverged_note(results, args)
     )
     meta = P.meta(NAME, args, sz)
     path = C.write_report(

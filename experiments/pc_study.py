@@ -217,8 +217,8 @@ def _link(link: Path, target: Path) -> None:
 
 def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed: int):
     """``WORK/<figure>/``: each figure script's work-directory layout, as links to the
-    study's datasets, PIs and evaluated runs, so that ``--from WORK`` reports from
-    them (``experiments/_common.py``): every seed of ``specs`` in
+    study's datasets, PIs and evaluated (or diverged) runs, so that ``--from WORK``
+    reports from them (``experiments/_common.py``): every seed of ``specs`` in
     ``seed_<s>/<layout>``, and ``seed``'s models also in ``<layout>`` itself."""
     from mpjax.pc import study
 
@@ -226,8 +226,8 @@ def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed:
         for fig, models in study.figure_models(s).items():
             root = work / fig
             for m in models:
-                if m.name in evaluated:
-                    run = work / "runs" / m.name
+                run = work / "runs" / m.name
+                if m.name in evaluated or not _finite_training(run):
                     _link(root / f"seed_{s}" / FIGURE_RUNS[fig](m), run)
                     if s == seed:
                         _link(root / FIGURE_RUNS[fig](m), run)

@@ -107,6 +107,7 @@ def main(argv=None):
         + "\n\n## Table S2: constraint strength (KL)\n\n"
         + table(s2)
         + "\n\n![H(k), LCMC(k)](figS3_S4.png)\n"
+        + P.diverged_note(results, args)
     )
     title = "Supplementary Tables 1-2: loss formulations and constraint strength"
     meta = P.meta(NAME, args, sz)

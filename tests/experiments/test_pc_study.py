@@ -276,3 +276,36 @@ def test_figure_reports_every_seed_of_the_study(smoke_study, tmp_path, capsys):
     assert run_script(lambda: fig5.main([*flags, "--seeds", "3"]), "fig5") == 2
     err = capsys.readouterr().err.strip()
     assert "no evaluated model" in err and "seed_2" in err and "\n" not in err
+
+
+def test_a_diverged_run_is_listed_not_evaluated(smoke_study, tmp_path, capsys):
+    import shutil
+
+    argv, work, _ = smoke_study
+    copy = tmp_path / "study"
+    shutil.copytree(work, copy, symlinks=True)
+    run = copy / "runs" / "aliased-brain-pi-kl-0.2-s1"
+    (run / "eval.json").unlink()
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    rows[-1]["train_loss"] = "nan"
+    with (run / "metrics.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    report = tmp_path / "study_report"
+    out = argv.index("--out")
+    rerun = [*argv[:out], "--out", str(copy), "--report", str(report)]
+    assert _run(rerun) == 0
+    assert not (run / "eval.json").exists()  # never evaluated
+    text = (report / "report.md").read_text()
+    assert "## Diverged" in text and "- aliased-brain-pi-kl-0.2-s1" in text
+    assert (copy / "fig5_constraints" / "seed_1" / "brain-pi").resolve() == run
+    fig5 = _figure("fig5_constraints")
+    flags = ["--smoke", "--frames", "80", "--pi-steps", "20", "--from", str(copy)]
+    flags += ["--sources", "none,brain-pi", "--report", str(tmp_path / "fig5")]
+    assert run_script(lambda: fig5.main([*flags, "--no-progress", "--seeds", "2"]), "f") == 0
+    fig_text = (tmp_path / "fig5" / "report.md").read_text()
+    assert "Diverged (non-finite training loss" in fig_text
+    assert "brain-pi seed 1" in fig_text
+    assert "| PC + brain-inspired PI | 1 | " in fig_text
