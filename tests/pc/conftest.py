@@ -63,14 +63,14 @@ def write_dataset(
     return path
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def tiny_dataset(tmp_path_factory) -> Path:
     return write_dataset(
         tmp_path_factory.mktemp("pcdata") / "data", robots=6, steps=60, shards=2
     )
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def tiny_dataset_other(tmp_path_factory) -> Path:
     """The sizes of ``tiny_dataset`` with other trajectories (seed 1)."""
     return write_dataset(
