@@ -40,9 +40,20 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
+from mpjax.io import atomic_write_json  # noqa: E402
+from mpjax.metrics.gridness import GridScoreConfig  # noqa: E402
+from mpjax.motion.place_cells import encode  # noqa: E402
+from mpjax.motion.trajectory import sample_trajectories  # noqa: E402
+from mpjax.pi import model  # noqa: E402
+from mpjax.pi.evaluate import gridness_summary  # noqa: E402
+from mpjax.pi.train import load_run_full  # noqa: E402
 
 CLI = "import sys; from mpjax.cli import main; sys.exit(main(sys.argv[1:]))"
 TOP_UNITS = 64
@@ -238,7 +249,7 @@ def run_configuration(
     if eval_path.exists():
         result = json.loads(eval_path.read_text())
         if result["step"] >= steps:
-            return result
+            return rescored(run_dir, result)
     work.mkdir(parents=True, exist_ok=True)
     config.write_text(_toml(tables))
     argv = ["pi", "train", "--config", str(config), "--out", str(run_dir)]
@@ -255,10 +266,24 @@ def run_configuration(
     return result
 
 
+def rescored(run_dir: Path, result: dict) -> dict:
+    """``result`` with its gridness from the current scorer: an ``eval.json`` scored
+    with another ``grid_support`` is re-scored from ``ratemaps.npz`` (and rewritten)
+    where that file was kept; else it is returned as it is, its support on record."""
+    current = GridScoreConfig().support
+    result.setdefault("grid_support", "box")  # eval.json before the support existed
+    maps = run_dir / "ratemaps.npz"
+    if result["grid_support"] == current or not maps.exists():
+        return result
+    result.update(gridness_summary(np.load(maps)["ratemaps"]))
+    atomic_write_json(run_dir / "eval.json", result)
+    _keep_top_ratemaps(run_dir, result, TOP_UNITS)
+    return result
+
+
 def _keep_top_ratemaps(run_dir: Path, result: dict, k: int) -> None:
     """``ratemaps_top.npz``: the ``k`` most hexagonal units' maps (small enough to keep
     when the full ``ratemaps.npz`` of thousands of units is not)."""
-    import numpy as np
 
     maps = np.load(run_dir / "ratemaps.npz")["ratemaps"]
     hexa = np.nan_to_num(np.asarray(result["gridness_hexagonal"]), nan=-9.0)
@@ -269,15 +294,7 @@ def _keep_top_ratemaps(run_dir: Path, result: dict, k: int) -> None:
 
 def place_code_figure(run_dir: Path, path: Path, seed: int = 7) -> None:
     """Fig. 3a-b: true vs predicted place-cell activity along a held-out trajectory."""
-    import jax
-    import jax.numpy as jnp
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from mpjax.motion.place_cells import encode
-    from mpjax.motion.trajectory import sample_trajectories
-    from mpjax.pi import model
-    from mpjax.pi.train import load_run_full
+    plt = C.pyplot()
 
     cfg, hparams, state, run = load_run_full(run_dir)
     traj_cfg = run.trajectory
@@ -305,21 +322,10 @@ def place_code_figure(run_dir: Path, path: Path, seed: int = 7) -> None:
             if row == 0:
                 ax.set_title(f"step {t + 1}")
     fig.tight_layout()
-    _save(fig, path)
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    C.save_figure(fig, path)
 
 
 def _top_ratemaps(run_dir: Path, result: dict, k: int):
-    import numpy as np
-
     top = np.load(run_dir / "ratemaps_top.npz")
     hexa = np.nan_to_num(np.asarray(result["gridness_hexagonal"]), nan=-9.0)
     units = top["units"][:k]
@@ -327,11 +333,7 @@ def _top_ratemaps(run_dir: Path, result: dict, k: int):
 
 
 def figures(work: Path, report: Path, results: dict) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    plt = C.pyplot()
 
     names = list(results)
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -355,7 +357,7 @@ def figures(work: Path, report: Path, results: dict) -> list[str]:
         ax.set_xlabel("score")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    _save(fig, report / "gridness_histograms.png")
+    C.save_figure(fig, report / "gridness_histograms.png")
     k = 8
     fig, axes = plt.subplots(
         len(names), k, figsize=(1.4 * k, 1.5 * len(names)), squeeze=False
@@ -372,7 +374,7 @@ def figures(work: Path, report: Path, results: dict) -> list[str]:
         axes[row, 0].set_ylabel(name, fontsize=7)
     fig.suptitle("most hexagonal units (hexagonal gridness above each map)", fontsize=9)
     fig.tight_layout()
-    _save(fig, report / "ratemaps.png")
+    C.save_figure(fig, report / "ratemaps.png")
     made = ["gridness_histograms.png", "ratemaps.png"]
     if "paper-brain" in results:
         place_code_figure(work / "paper-brain", report / "place_codes.png")
@@ -396,6 +398,8 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
             f"{100 * result['frac_square_gt_0_3']:.1f} % |"
         )
     missing = [name for name in configs if name not in results]
+    support = GridScoreConfig().support
+    on_box = [n for n, r in results.items() if r.get("grid_support", "box") != support]
     compared = [
         "| change | from -> to | test error (cm) | hexagonal mean | units > 0.3 hex |",
         "|---|---|---|---|---|",
@@ -422,7 +426,17 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
             "latent g "
             f"over {settings['ratemap_trajectories']} trajectories, "
             f"{settings['bins']} x {settings['bins']} bins; hexagonal and square "
-            "gridness of the ratemap's autocorrelogram). Steps are those actually run.",
+            "gridness of the ratemap's autocorrelogram over the bins inside the "
+            "inscribed disc, `mpjax.metrics.gridness`). Steps are those actually run.",
+            "",
+            (
+                "Scored on the whole box (Banino et al.'s scorer; its square score "
+                "is high for single fields), their full ratemaps not kept: "
+                + ", ".join(on_box)
+                + "."
+            )
+            if on_box
+            else "",
             "",
             *rows,
             "",

@@ -13,6 +13,13 @@ deepmind/grid-cells; Sorscher et al. 2019):
    ``min(c60, c120) - max(c30, c90, c150)``, square score ``c90 - max(c45, c135)``;
    each score is the maximum over the ring masks (as ``GridScorer.get_scores``).
 
+Support: by default (``support="disc"``) only the bins inside the map's inscribed disc
+enter the SAC, so the SAC's support and every lag's overlap are rotation-invariant.
+Banino's scorer uses the whole square box (``support="box"``); there the overlap of a
+lag and the SAC's support have 90-degree symmetry, which gives maps without any grid a
+high square score (one Gaussian field in the box's centre scores square 1.36 on 32 x 32
+bins, 0.03 with the disc).
+
 Per-example functions on one map; batch over units with ``jax.vmap`` (or the
 :func:`grid_scores` convenience). Difference from Banino's code: the rotation uses
 bilinear interpolation (``order=1``; scipy's default is cubic), and unvisited bins are
@@ -32,6 +39,7 @@ from jax.scipy.ndimage import map_coordinates
 from mpjax.errors import UserError, require
 
 CORR_ANGLES = (30, 45, 60, 90, 120, 135, 150)  # degrees
+SUPPORTS = ("disc", "box")
 _MIN_VARIANCE = 1e-4  # of the standardised map, per SAC lag
 
 
@@ -42,10 +50,19 @@ class GridScoreConfig:
     Attributes:
         mask_min: inner ring radius, as a fraction of ``n_bins``.
         mask_max: outer ring radii, fractions of ``n_bins`` (one mask each).
+        support: ``"disc"`` (bins inside the inscribed disc) or ``"box"`` (all bins,
+            Banino's scorer).
     """
 
     mask_min: float = 0.2
     mask_max: tuple[float, ...] = tuple(float(v) for v in np.linspace(0.4, 1.0, 10))
+    support: str = "disc"
+
+    def __post_init__(self):
+        require(
+            self.support in SUPPORTS,
+            f"support must be one of {SUPPORTS}, got {self.support!r}",
+        )
 
 
 def _bin_index(coord, low, high, n_bins):
@@ -170,6 +187,12 @@ def autocorrelogram(ratemap):
     return jnp.where(ok, corr, 0.0)
 
 
+def disc_mask(n_bins: int) -> np.ndarray:
+    """``[n, n]`` bool: bins whose centre lies in the disc inscribed in the map."""
+    r = np.arange(n_bins) + 0.5 - n_bins / 2.0
+    return r[:, None] ** 2 + r[None, :] ** 2 <= (n_bins / 2.0) ** 2
+
+
 def ring_masks(n_bins: int, config: GridScoreConfig = GridScoreConfig()) -> np.ndarray:
     """Ring masks ``[M, 2 n_bins - 1, 2 n_bins - 1]`` (float 0/1) over SAC lags.
 
@@ -238,7 +261,7 @@ def gridness(ratemap, config: GridScoreConfig = GridScoreConfig()):
 
     Args:
         ratemap: ``[n, n]`` rate map (``NaN`` = unvisited bin).
-        config: ring masks (static).
+        config: ring masks and support (static).
 
     Returns:
         ``(hexagonal_score, square_score)``: scalars, each the maximum over ring masks.
@@ -247,6 +270,8 @@ def gridness(ratemap, config: GridScoreConfig = GridScoreConfig()):
     require(
         ratemap.ndim == 2 and ratemap.shape[1] == n, "ratemap must be square [n, n]"
     )
+    if config.support == "disc":
+        ratemap = jnp.where(jnp.asarray(disc_mask(n)), ratemap, jnp.nan)
     sac = autocorrelogram(ratemap)
     masks = jnp.asarray(ring_masks(n, config), sac.dtype)
     hexagonal, square = _scores_for_masks(sac, masks)

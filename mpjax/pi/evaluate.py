@@ -141,6 +141,23 @@ def gridness_scores(ratemaps: np.ndarray):
     return np.asarray(hexa, np.float64), np.asarray(square, np.float64)
 
 
+def gridness_summary(ratemaps: np.ndarray) -> dict:
+    """The ``eval.json`` gridness entries of ``ratemaps [n, bins, bins]``: per-unit
+    scores, means, maxima, fractions above 0.3 and the scorer's ``grid_support``."""
+    hexa, square = gridness_scores(ratemaps)
+    return dict(
+        gridness_hexagonal_mean=float(np.nanmean(hexa)),
+        gridness_hexagonal_max=float(np.nanmax(hexa)),
+        gridness_square_mean=float(np.nanmean(square)),
+        gridness_square_max=float(np.nanmax(square)),
+        frac_hexagonal_gt_0_3=float(np.mean(hexa > 0.3)),
+        frac_square_gt_0_3=float(np.mean(square > 0.3)),
+        gridness_hexagonal=hexa.tolist(),
+        gridness_square=square.tolist(),
+        grid_support=gridness.GridScoreConfig().support,
+    )
+
+
 def _save_figure(fig, path: Path) -> None:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
@@ -256,17 +273,8 @@ def evaluate_params(
     ratemaps, counts = compute_ratemaps(k_map, params, hparams, cfg, traj_cfg, settings)
     real_units = np.flatnonzero(np.asarray(hparams.hidden_mask) > 0)
     ratemaps = ratemaps[real_units]
-    hexa, square = gridness_scores(ratemaps)
-    result.update(
-        gridness_hexagonal_mean=float(np.nanmean(hexa)),
-        gridness_hexagonal_max=float(np.nanmax(hexa)),
-        gridness_square_mean=float(np.nanmean(square)),
-        gridness_square_max=float(np.nanmax(square)),
-        frac_hexagonal_gt_0_3=float(np.mean(hexa > 0.3)),
-        frac_square_gt_0_3=float(np.mean(square > 0.3)),
-        gridness_hexagonal=hexa.tolist(),
-        gridness_square=square.tolist(),
-    )
+    result.update(gridness_summary(ratemaps))
+    hexa = np.asarray(result["gridness_hexagonal"])
     order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
     result["settings"] = dataclasses.asdict(settings)
     if out_dir is not None:

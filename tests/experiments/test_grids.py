@@ -65,3 +65,33 @@ def test_smoke_report(tmp_path):
     # a second run trains nothing more and gives the same numbers
     assert grids.main(argv) == 0
     assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
+    assert result["grid_support"] == "disc"
+    # an eval.json from the box scorer is re-scored from the kept ratemaps
+    stale = dict(result, gridness_hexagonal_mean=99.0)
+    del stale["grid_support"]
+    (work / "paper-brain" / "eval.json").write_text(json.dumps(stale))
+    assert grids.main(argv) == 0
+    assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
+
+
+def test_gridness_scorer_smoke(tmp_path):
+    """The scorer's synthetic report: grids pass on both supports, a single centred
+    field passes square only on the box."""
+    sys.path.insert(0, str(ROOT))
+    try:
+        script = importlib.import_module("experiments.gridness_scorer")
+    finally:
+        sys.path.remove(str(ROOT))
+    assert script.main(["--smoke", "--report", str(tmp_path)]) == 0
+    rows = {
+        line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:]
+        for line in (tmp_path / "report.md").read_text().splitlines()
+        if line.startswith("| ") and " | " in line
+    }
+    box_hex, box_sq, disc_hex, disc_sq = (
+        float(v.split()[0].rstrip("|"))
+        for v in rows["one field, sigma 1.5 bins, box centre"]
+    )
+    assert box_sq > 1.0 and abs(disc_sq) < 0.2
+    hexagonal = rows["hexagonal grid + noise: 20 maps"]
+    assert all(float(hexagonal[i].split()[0]) > 1.0 for i in (0, 2))

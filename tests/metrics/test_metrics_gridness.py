@@ -56,9 +56,12 @@ def banino_sac(seq, valid):
     return np.nan_to_num(np.real(out), nan=0.0, posinf=0.0, neginf=0.0), nb
 
 
+BOX = g.GridScoreConfig(support="box")  # Banino's scorer
+
+
 def banino_scores(sac, n):
     """float64 reference of GridScorer.get_scores (rotation order 1, zero outside)."""
-    config = g.GridScoreConfig()
+    config = BOX
     rotated = {
         a: scipy.ndimage.rotate(sac, a, reshape=False, order=1, mode="grid-constant")
         for a in g.CORR_ANGLES
@@ -120,12 +123,16 @@ def test_synthetic_grids_and_reference_scores():
             rng.normal(size=(n, n)),  # noise
         ]
     )
-    hexagonal, square = (np.asarray(v) for v in g.grid_scores(jnp.asarray(maps)))
-    assert hexagonal.shape == (4,)
-    assert hexagonal[0] > 0.8 and hexagonal[1] > 0.8
-    assert square[0] < 0.5 * hexagonal[0] and square[1] < 0.5 * hexagonal[1]
-    assert square[2] > 0.8 and hexagonal[2] < 0.0
-    assert abs(hexagonal[3]) < 0.3 and abs(square[3]) < 0.3
+    for config in (g.GridScoreConfig(), BOX):
+        hexagonal, square = (
+            np.asarray(v) for v in g.grid_scores(jnp.asarray(maps), config)
+        )
+        assert hexagonal.shape == (4,)
+        assert hexagonal[0] > 0.8 and hexagonal[1] > 0.8
+        assert square[0] < 0.5 * hexagonal[0] and square[1] < 0.5 * hexagonal[1]
+        assert square[2] > 0.8 and hexagonal[2] < 0.0
+        assert abs(hexagonal[3]) < 0.3 and abs(square[3]) < 0.3
+    # hexagonal, square: the last config's, the box (Banino's reference)
     for i, m in enumerate(maps):
         sac, _ = banino_sac(m, np.ones_like(m, bool))
         ref_hex, ref_sq = banino_scores(sac, n)
@@ -133,6 +140,39 @@ def test_synthetic_grids_and_reference_scores():
         assert square[i] == pytest.approx(ref_sq, abs=2e-3)
     shapes = jax.eval_shape(g.grid_scores, jax.ShapeDtypeStruct((7, n, n), jnp.float32))
     assert shapes[0].shape == (7,) and shapes[1].shape == (7,)
+
+
+def test_single_field_scores_no_square_grid_on_the_disc():
+    """One Gaussian field: the box's square-symmetric overlaps make it score square;
+    on the disc neither score sees a grid, and the disc keeps a grid's scores."""
+    n = 32
+    xs = np.arange(n) + 0.5
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    fields = np.stack(
+        [
+            np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * 1.5**2))
+            for cx, cy in [(16, 16), (10, 20), (12, 14)]
+        ]
+    )
+    hex_disc, sq_disc = (np.asarray(v) for v in g.grid_scores(jnp.asarray(fields)))
+    _, sq_box = (np.asarray(v) for v in g.grid_scores(jnp.asarray(fields), BOX))
+    assert sq_box[0] > 1.0  # the bias the disc removes
+    assert np.all(np.abs(sq_disc) < 0.2) and np.all(np.abs(hex_disc) < 0.2)
+    grid = pattern(n, [10, 70, 130], period=0.35)
+    h_disc, s_disc = g.gridness(jnp.asarray(grid))
+    h_box, _ = g.gridness(jnp.asarray(grid), BOX)
+    assert float(h_disc) > 1.0 and abs(float(h_disc) - float(h_box)) < 0.2
+    assert float(s_disc) < 0.5
+    inside = g.disc_mask(n)
+    assert inside.sum() == pytest.approx(np.pi * n**2 / 4, rel=0.03)
+    assert np.array_equal(inside, inside.T) and np.array_equal(inside, inside[::-1])
+
+
+def test_grid_score_config_rejects_unknown_support():
+    from mpjax.errors import UserError
+
+    with pytest.raises(UserError, match="'ring'"):
+        g.GridScoreConfig(support="ring")
 
 
 @pytest.mark.parametrize(
