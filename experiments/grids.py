@@ -262,20 +262,42 @@ def run_configuration(
         return None
     result = json.loads(eval_path.read_text())
     result["target_steps"] = steps
+    result.update(weight_diagnostics(run_dir))
+    atomic_write_json(eval_path, result)
     _keep_top_ratemaps(run_dir, result, TOP_UNITS)
     return result
 
 
+def weight_diagnostics(run_dir: Path) -> dict:
+    """From the checkpoint's weights: the fraction of units whose velocity input
+    ``W_in [2, N]`` points within 10 degrees of the x or y axis (0.22 for isotropic
+    weights) and the Frobenius norm of ``W_rec``."""
+    weights = np.load(run_dir / "checkpoint.npz")
+    w_in = weights["params/recurrent/w_in"]
+    angle = np.degrees(np.arctan2(w_in[1], w_in[0])) % 90.0
+    return {
+        "input_axis_fraction": float(np.mean((angle < 10.0) | (angle > 80.0))),
+        "w_rec_norm": float(np.linalg.norm(weights["params/recurrent/w_rec"])),
+    }
+
+
 def rescored(run_dir: Path, result: dict) -> dict:
-    """``result`` with its gridness from the current scorer: an ``eval.json`` scored
-    with another ``grid_support`` is re-scored from ``ratemaps.npz`` (and rewritten)
-    where that file was kept; else it is returned as it is, its support on record."""
+    """``result`` with its gridness from the current scorer and its
+    :func:`weight_diagnostics`: an ``eval.json`` scored with another ``grid_support``
+    is re-scored from ``ratemaps.npz``, one without the diagnostics gets them from the
+    checkpoint (and is rewritten), where those files were kept; else it is returned as
+    it is, its support on record."""
     current = GridScoreConfig().support
     result.setdefault("grid_support", "box")  # eval.json before the support existed
     maps = run_dir / "ratemaps.npz"
-    if result["grid_support"] == current or not maps.exists():
+    stale_weights = "w_rec_norm" not in result and (run_dir / "checkpoint.npz").exists()
+    stale_scores = result["grid_support"] != current and maps.exists()
+    if not (stale_weights or stale_scores):
         return result
-    result.update(gridness_summary(np.load(maps)["ratemaps"]))
+    if stale_weights:
+        result.update(weight_diagnostics(run_dir))
+    if stale_scores:
+        result.update(gridness_summary(np.load(maps)["ratemaps"]))
     atomic_write_json(run_dir / "eval.json", result)
     _keep_top_ratemaps(run_dir, result, TOP_UNITS)
     return result
@@ -386,8 +408,8 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
     rows = [
         "| configuration | change from the paper | steps | test error (cm) | "
         "hexagonal gridness mean | units > 0.3 hex | square mean | "
-        "units > 0.3 square |",
-        "|---|---|---|---|---|---|---|---|",
+        "units > 0.3 square | W_in within 10 deg of an axis | norm of W_rec |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, result in results.items():
         rows.append(
@@ -395,7 +417,13 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
             f"{result['error_cm']:.2f} | {result['gridness_hexagonal_mean']:.3f} | "
             f"{100 * result['frac_hexagonal_gt_0_3']:.1f} % | "
             f"{result['gridness_square_mean']:.3f} | "
-            f"{100 * result['frac_square_gt_0_3']:.1f} % |"
+            f"{100 * result['frac_square_gt_0_3']:.1f} % | "
+            + (
+                f"{100 * result['input_axis_fraction']:.0f} % | "
+                f"{result['w_rec_norm']:.3g} |"
+                if "w_rec_norm" in result
+                else "- | - |"
+            )
         )
     missing = [name for name in configs if name not in results]
     support = GridScoreConfig().support
@@ -427,7 +455,12 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
             f"over {settings['ratemap_trajectories']} trajectories, "
             f"{settings['bins']} x {settings['bins']} bins; hexagonal and square "
             "gridness of the ratemap's autocorrelogram over the bins inside the "
-            "inscribed disc, `mpjax.metrics.gridness`). Steps are those actually run.",
+            "inscribed disc, `mpjax.metrics.gridness`). Steps are those actually run. "
+            "The last two columns come from the final weights: the share of units "
+            "whose velocity input W_in points within 10 degrees of the x or y axis "
+            "(22 % for isotropic weights; a high share means x/y-aligned bands and "
+            "square patterns), and the Frobenius norm of W_rec (near 0: the "
+            "recurrence has collapsed under its weight decay).",
             "",
             (
                 "Scored on the whole box (Banino et al.'s scorer; its square score "

@@ -6,6 +6,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,11 +67,12 @@ def test_smoke_report(tmp_path):
     assert grids.main(argv) == 0
     assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
     assert result["grid_support"] == "disc"
+    assert 0.0 <= result["input_axis_fraction"] <= 1.0 and result["w_rec_norm"] > 0.0
     # an eval.json from the box scorer is re-scored from the kept ratemaps
     stale = dict(result, gridness_hexagonal_mean=99.0)
     del stale["grid_support"]
     (work / "paper-brain" / "eval.json").write_text(json.dumps(stale))
-    assert grids.main(argv) == 0
+    assert grids.rescored(work / "paper-brain", stale) == result
     assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
 
 
@@ -95,3 +97,15 @@ def test_gridness_scorer_smoke(tmp_path):
     assert box_sq > 1.0 and abs(disc_sq) < 0.2
     hexagonal = rows["hexagonal grid + noise: 20 maps"]
     assert all(float(hexagonal[i].split()[0]) > 1.0 for i in (0, 2))
+
+
+def test_weight_diagnostics_count_axis_aligned_inputs(tmp_path):
+    angles = np.deg2rad([0.0, 5.0, 45.0, 90.0, 130.0, 178.0, 263.0, 30.0])
+    w_in = np.stack([np.cos(angles), np.sin(angles)]) * 0.3
+    np.savez(
+        tmp_path / "checkpoint.npz",
+        **{"params/recurrent/w_in": w_in, "params/recurrent/w_rec": np.eye(8) * 0.5},
+    )
+    got = _grids().weight_diagnostics(tmp_path)
+    assert got["input_axis_fraction"] == pytest.approx(5 / 8)  # 0, 5, 90, 178, 263
+    assert got["w_rec_norm"] == pytest.approx(0.5 * np.sqrt(8))

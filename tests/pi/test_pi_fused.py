@@ -245,15 +245,18 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
     train like float32."""
     traj = sample_trajectories(jax.random.key(4), TrajectoryConfig(n_steps=T), 16)
     results = {}
-    for dtype in ("float32", "bfloat16"):
-        for gradient in ("fused", "autodiff"):
-            cfg = dataclasses.replace(FUSED, decoder_dtype=dtype, gradient=gradient)
-            hp = model.hparams_for_variant("brain", cfg)
-            params = model.init(jax.random.key(3), cfg, hp)
-            (loss, aux), grads = jax.value_and_grad(step.loss_fn, has_aux=True)(
-                params, hp, cfg, traj
-            )
-            results[dtype, gradient] = (float(loss), aux["logits"].dtype, grads)
+    for dtype, gradient in (
+        ("float32", "fused"),
+        ("bfloat16", "fused"),
+        ("bfloat16", "autodiff"),
+    ):
+        cfg = dataclasses.replace(FUSED, decoder_dtype=dtype, gradient=gradient)
+        hp = model.hparams_for_variant("brain", cfg)
+        params = model.init(jax.random.key(3), cfg, hp)
+        (loss, aux), grads = jax.value_and_grad(step.loss_fn, has_aux=True)(
+            params, hp, cfg, traj
+        )
+        results[dtype, gradient] = (float(loss), aux["logits"].dtype, grads)
     assert results["bfloat16", "fused"][1] == jnp.bfloat16
     assert results["float32", "fused"][1] == jnp.float32
     np.testing.assert_allclose(
