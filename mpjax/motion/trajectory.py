@@ -3,16 +3,19 @@
 A random walk in a square arena centred at the origin. Each step of ``dt`` seconds:
 
 1. Wall rule: if the agent is within ``border`` metres of the nearest wall and its
-   heading points toward that wall (|angle to the wall normal| < pi/2), the heading is
-   turned by ``sign(a) * (pi/2 - |a|)`` so that it runs parallel to the wall, and the
+   heading points toward that wall (|angle to the wall normal| < pi/2), the wall turn is
+   ``sign(a) * (pi/2 - |a|)`` (it makes the heading parallel to the wall), and the
    speed is multiplied by ``wall_slowdown``.
-2. Step: the agent moves ``speed * dt`` metres along that heading, where
-   ``speed ~ Rayleigh(speed_scale)`` m/s. The step length is then capped so that the new
-   position stays at least ``margin`` metres inside the arena (ray-box intersection).
-   This cap is OUR addition: the common reference generator (Sorscher et al. 2019)
-   moves along the old heading before turning and leaks about 0.5 % of its points
-   outside the arena.
-3. Turn: ``heading += dt * omega`` with ``omega ~ Normal(0, turn_std)`` rad/s.
+2. Step: the agent moves ``speed * dt`` metres, where ``speed ~ Rayleigh(speed_scale)``
+   m/s, along the turned heading (``wall_rule="turn_first"``, the default) or along the
+   old one (``"step_first"``, the reference generator of Sorscher et al. 2019). The step
+   length is then capped so that the new position stays at least ``margin`` metres
+   inside the arena (ray-box intersection). This cap is OUR addition: the reference
+   generator leaks about 0.5 % of its points outside the arena.
+3. Turn: ``heading += dt * omega`` with ``omega ~ Normal(0, turn_std)`` rad/s, after the
+   wall turn (``"step_first"`` adds both after the step). With ``"turn_first"`` the step
+   after a wall turn runs exactly along the wall, i.e. along x or y (about 4 % of the
+   steps of Sorscher et al.'s task); with ``"step_first"`` it carries the turn noise.
 
 The velocity input is the per-step displacement (metres, world frame), so
 ``position[0] + cumsum(velocity) == position[1:]`` up to float rounding. Away from walls
@@ -45,6 +48,9 @@ class TrajectoryConfig:
         wall_slowdown: speed factor near a wall (OUR choice, 0.25 as in the reference).
         margin: minimal distance kept from the walls, metres (OUR confinement
             guarantee).
+        wall_rule: ``"turn_first"`` (step along the wall-turned heading) or
+            ``"step_first"`` (step along the old heading, then turn: the reference
+            generator's order).
         unroll: static ``lax.scan`` unroll factor (1 = rolled; ``n_steps`` = fully
             unrolled, faster on GPU).
     """
@@ -58,7 +64,11 @@ class TrajectoryConfig:
     border: float = 0.03
     wall_slowdown: float = 0.25
     margin: float = 1e-4
+    wall_rule: str = "turn_first"
     unroll: int = 1
+
+
+WALL_RULES = ("turn_first", "step_first")
 
 
 class Trajectory(NamedTuple):
@@ -93,6 +103,10 @@ def validate_trajectory_config(cfg: TrajectoryConfig) -> None:
         f"margin must be in [0, arena_size/2), got {cfg.margin}",
     )
     require(cfg.unroll >= 1, f"unroll must be >= 1, got {cfg.unroll}")
+    require(
+        cfg.wall_rule in WALL_RULES,
+        f"wall_rule must be one of {WALL_RULES}, got {cfg.wall_rule!r}",
+    )
 
 
 def wall_turn(position: jax.Array, heading: jax.Array, cfg: TrajectoryConfig):
@@ -163,12 +177,12 @@ def trajectory_step(carry, noise, cfg: TrajectoryConfig):
     speed, omega = noise
     near_wall, turn = wall_turn(position, heading, cfg)
     speed = jnp.where(near_wall, speed * cfg.wall_slowdown, speed)
-    direction_angle = heading + turn
+    direction_angle = heading + turn if cfg.wall_rule == "turn_first" else heading
     direction = jnp.stack([jnp.cos(direction_angle), jnp.sin(direction_angle)])
     length = jnp.minimum(speed * cfg.dt, max_step(position, direction, cfg))
     displacement = length * direction
     new_position = position + displacement
-    new_heading = direction_angle + cfg.dt * omega
+    new_heading = heading + turn + cfg.dt * omega
     return (new_position, new_heading), (displacement, new_position, new_heading)
 
 

@@ -145,3 +145,65 @@ def test_bad_config_is_a_user_error():
         validate_trajectory_config(dataclasses.replace(CFG, n_steps=0))
     with pytest.raises(UserError, match="arena_size"):
         validate_trajectory_config(dataclasses.replace(CFG, arena_size=-1.0))
+    with pytest.raises(UserError, match="'sideways'"):
+        validate_trajectory_config(dataclasses.replace(CFG, wall_rule="sideways"))
+
+
+def _reference_walk(start, heading0, speeds, omegas, cfg):
+    """float64 NumPy port of Sorscher et al.'s generator loop (one agent): the wall
+    turn and the noise rotate the heading after the step along the old heading."""
+    half = cfg.arena_size / 2
+    position, heading, out = np.array(start, np.float64), float(heading0), []
+    for speed, omega in zip(speeds, omegas, strict=True):
+        dists = [half - position[0], half - position[1], half + position[0]]
+        dists.append(half + position[1])
+        theta = np.argmin(dists) * np.pi / 2
+        a_wall = np.mod(np.mod(heading, 2 * np.pi) - theta + np.pi, 2 * np.pi) - np.pi
+        near = min(dists) < cfg.border and abs(a_wall) < np.pi / 2
+        turn = np.sign(a_wall) * (np.pi / 2 - abs(a_wall)) if near else 0.0
+        v = speed * (cfg.wall_slowdown if near else 1.0)
+        position = position + v * cfg.dt * np.array([np.cos(heading), np.sin(heading)])
+        heading = heading + turn + cfg.dt * omega
+        out.append(position.copy())
+    return np.array(out)
+
+
+def test_step_first_is_the_reference_walk_float64():
+    """wall_rule="step_first" equals the reference loop on the same noise wherever
+    the step cap does not bind; "turn_first" steps exactly along x or y after each
+    wall turn, the reference never does."""
+    from scipy.special import ndtri
+
+    from mpjax.motion.trajectory import trajectory_from_uniforms
+
+    task = dataclasses.replace(
+        CFG, arena_size=2.2, dt=0.02, speed_scale=0.13 * 2 * np.pi, turn_std=11.52
+    )
+    n, bound = task.n_steps, task.arena_size / 2 - task.margin
+    uniforms = np.random.default_rng(0).uniform(1e-6, 1 - 1e-6, (300, 3 + 2 * n))
+    walks, axis_share = {}, {}
+    with jax.enable_x64(True):
+        for rule in ("step_first", "turn_first"):
+            cfg = dataclasses.replace(task, wall_rule=rule)
+            walks[rule] = jax.device_get(
+                jax.jit(jax.vmap(lambda u, c=cfg: trajectory_from_uniforms(u, c)))(
+                    jnp.asarray(uniforms, jnp.float64)
+                )
+            )
+            v = walks[rule].velocity.reshape(-1, 2)
+            along_axis = np.min(np.abs(v), axis=1) < 1e-12
+            moving = np.max(np.abs(v), axis=1) > 1e-9  # capped steps at a wall are 0
+            axis_share[rule] = np.mean(along_axis & moving)
+    checked = 0
+    for u, position in zip(uniforms, walks["step_first"].position, strict=True):
+        start = (u[0:2] - 0.5) * 2 * bound
+        speeds = task.speed_scale * np.sqrt(-2.0 * np.log1p(-u[3 : 3 + n]))
+        omegas = task.turn_mean + task.turn_std * ndtri(u[3 + n :])
+        want = _reference_walk(start, 2 * np.pi * u[2], speeds, omegas, task)
+        if np.max(np.abs(want)) < bound:  # the step cap never binds
+            np.testing.assert_allclose(position[0], start, atol=1e-12)
+            np.testing.assert_allclose(position[1:], want, atol=1e-9)
+            checked += 1
+    assert checked > 250
+    assert axis_share["step_first"] == 0.0
+    assert axis_share["turn_first"] > 0.01
