@@ -16,9 +16,13 @@ Configurations (one choice changed at a time from the paper's defaults):
   difference of softmaxes shifted by its minimum and L1-normalised, CE loss, Adam
   lr 1e-4, weight decay 1e-4 on W_rec, batch 200, 20 steps, PyTorch's default uniform
   initialisation, i.e. std 1/sqrt(3 fan_in)). mpjax's differences: a 23 x 23 lattice
-  of 529 centres instead of 512 random ones, and the start code's latent is not
-  passed through the ReLU.
+  of 529 centres instead of 512 random ones, weights drawn from a normal of that std
+  rather than uniform, the walk's step order (``wall_rule``; mpjax's default steps
+  along the wall-turned heading), float32 matmuls at JAX's default GPU precision, and
+  ratemaps that include the start state g_1 (the reference maps g_2 ... g_{T+1}).
 * ``control-rate-random``: the control with 529 random centres (uniform over the box).
+* ``control-rate-reference-walk``: and the reference generator's step order
+  (``wall_rule = "step_first"``: no step runs exactly along a wall).
 * ``control-brain``: the same task and place code with the brain-inspired cell.
 * ``paper-brain`` / ``paper-rate``: Supp. Table 4 (3600 cells, 256 hidden, clip code).
 * ``brain-shift`` / ``rate-shift``: the code shifted by its minimum instead of clipped.
@@ -82,6 +86,7 @@ COMPARISONS = (
     ("paper-brain", "brain-nowd"),
     ("control-rate", "control-brain"),
     ("control-rate", "control-rate-random"),
+    ("control-rate-random", "control-rate-reference-walk"),
 )
 RATE = {"variant": "rate", "learning_rate": 1e-4, "weight_decay": 1e-4}
 BRAIN = {"variant": "brain", "learning_rate": 1e-3, "weight_decay": 1e-3}
@@ -118,6 +123,17 @@ def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
                 SORSCHER_TASK,
                 {
                     "model": {**control_model, **torch_init, "place_layout": "random"},
+                    "train": RATE,
+                },
+            ),
+        ),
+        "control-rate-reference-walk": (
+            "control with random centres and the reference walk's step order",
+            _merge(
+                SORSCHER_TASK,
+                {
+                    "model": {**control_model, **torch_init, "place_layout": "random"},
+                    "trajectory": {"wall_rule": "step_first"},
                     "train": RATE,
                 },
             ),
