@@ -225,24 +225,11 @@ def test_place_cross_entropy_matches_materialised_targets(nonnegative, reduction
         assert not np.any(np.asarray(g_raw)[..., n_real:])
 
 
-def test_fused_training_step_lowers_loss_like_autodiff():
-    """A few float32 training steps: both paths give the same losses (to rounding)."""
-    traj_cfg = TrajectoryConfig(n_steps=T)
-    losses = {}
-    for cfg in (FUSED, AUTODIFF):
-        hp = model.hparams_for_variant("brain", cfg)
-        state = step.init_train_state(jax.random.key(0), cfg, hp)
-        chunk = step.make_train_chunk(cfg, traj_cfg, 16, 30)
-        state, metrics = chunk(state, jax.random.key(1), hp)
-        losses[cfg.gradient] = float(metrics["loss"])
-    np.testing.assert_allclose(losses["fused"], losses["autodiff"], rtol=2e-3)
-
-
 def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
     """decoder_dtype bfloat16: logits (the largest arrays) are bf16, the loss is
     float32 arithmetic on them (fused and autodiff agree to float32 rounding), the
     parameter gradients stay float32 and near the float32 decoder's, and 30 steps
-    train like float32."""
+    train like float32; the fused float32 chunk trains like autodiff's."""
     traj = sample_trajectories(jax.random.key(4), TrajectoryConfig(n_steps=T), 16)
     results = {}
     for dtype, gradient in (
@@ -276,14 +263,19 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
             cosine = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
             assert cosine > 0.99, cosine
     losses = {}
-    for dtype in ("float32", "bfloat16"):
-        cfg = dataclasses.replace(FUSED, decoder_dtype=dtype)
+    for name, cfg in (
+        ("float32", FUSED),
+        ("autodiff", AUTODIFF),
+        ("bfloat16", dataclasses.replace(FUSED, decoder_dtype="bfloat16")),
+    ):
         hp = model.hparams_for_variant("brain", cfg)
         state = step.init_train_state(jax.random.key(0), cfg, hp)
         first = step.batch_metrics(state.params, hp, cfg, traj)["loss"]
         chunk = step.make_train_chunk(cfg, TrajectoryConfig(n_steps=T), 16, 30)
         state, metrics = chunk(state, jax.random.key(1), hp)
-        losses[dtype] = (float(first), float(metrics["loss"]))
+        losses[name] = (float(first), float(metrics["loss"]))
+    # the fused float32 training step trains as autodiff's (to float32 rounding)
+    np.testing.assert_allclose(losses["float32"][1], losses["autodiff"][1], rtol=2e-3)
     assert losses["bfloat16"][1] < losses["bfloat16"][0]
     np.testing.assert_allclose(losses["bfloat16"][1], losses["float32"][1], rtol=2e-2)
 
