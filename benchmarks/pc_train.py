@@ -15,7 +15,6 @@ steps (host->device transfer excluded on both sides).
     python benchmarks/pc_train.py --dtype bfloat16   # bf16 activations (both sides)
     python benchmarks/pc_train.py --profile DIR      # + a jax.profiler trace
     python benchmarks/pc_train.py --models 8         # + groups of 1, 2 and 8 models
-    python benchmarks/pc_train.py --models 8 --conv matmul   # one conv formulation
     python benchmarks/pc_train.py --smoke            # seconds on CPU
 
 ``--models N`` also times ``mpjax.pc.group``'s program (one ``jit(vmap)`` of
@@ -25,13 +24,6 @@ projects the whole PC study at paper sizes (64 robots x 2000 frames per scene, 2
 epochs; EDEN 50) from those rates: each group at the rate of the largest measured size
 not above it, one group after another.
 
-``--conv`` picks the convolutions' formulation (:mod:`mpjax.nn.conv`): ``xla``
-(``lax.conv``, a grouped convolution once vmapped over the models' weights),
-``matmul`` (patches @ kernel, a batched GEMM once vmapped) or ``both`` (the default
-with ``--models``; else ``xla``): every JAX row and every group row for each, in one
-process, so both are timed on the same card; the group table's ``vs 1 xla`` column is
-the rate over one model with ``lax.conv``.
-
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
 removes the per-step dispatch; on CPU it is several times slower per step than the
 single step (XLA:CPU runs convolutions inside a loop body on a slow path,
@@ -39,7 +31,8 @@ jax-ml/jax#12868), so ``--smoke`` leaves it out unless ``--chunk`` is given.
 
 Prints a markdown table: device, dtype, batch, compile time apart from the steady state
 (median of ``--repeats`` steps after ``block_until_ready`` / ``cuda.synchronize``),
-ms/step, steps/s, peak device memory and the speed-up over PyTorch.
+ms/step, steps/s, memory (XLA's temp + argument bytes of the compiled step; PyTorch's
+peak allocation) and the speed-up over PyTorch.
 """
 
 from __future__ import annotations
@@ -84,16 +77,7 @@ def parse_args(argv=None):
         default=0,
         help="also time groups of 1, 2 and N models in one program (0: off)",
     )
-    p.add_argument(
-        "--conv",
-        default=None,
-        choices=("xla", "matmul", "both"),
-        help="conv formulation(s) to time (default: both with --models, else xla)",
-    )
     args = p.parse_args(argv)
-    if args.conv is None:
-        args.conv = "both" if args.models else "xla"
-    args.convs = ("xla", "matmul") if args.conv == "both" else (args.conv,)
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
     if args.models < 0:
@@ -126,7 +110,7 @@ def make_batch(args, seed=0):
     }
 
 
-def train_config(args, conv: str = "xla"):
+def train_config(args):
     from mpjax.pc import constraint, model, train
 
     pc = model.PCConfig(
@@ -141,7 +125,6 @@ def train_config(args, conv: str = "xla"):
             seq_len=args.seq,
             compute_dtype=args.dtype,
         )
-    pc = dataclasses.replace(pc, encoder=dataclasses.replace(pc.encoder, conv=conv))
     return train.TrainConfig(
         model=pc,
         constraint=constraint.ConstraintConfig(kind="oracle", n_place=args.n_place),
@@ -152,13 +135,13 @@ def train_config(args, conv: str = "xla"):
     )
 
 
-def bench_jax(args, batch, conv: str = "xla"):
+def bench_jax(args, batch):
     import jax
 
     from mpjax.pc import step as step_lib
     from mpjax.pc import train
 
-    cfg = train_config(args, conv)
+    cfg = train_config(args)
     cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
     setup = train.Setup(cfg, 10_000, pi_cfg, place_cfg)
     hparams = train.hparams_from_config(cfg)
@@ -205,7 +188,7 @@ def bench_jax(args, batch, conv: str = "xla"):
 
         run_chunk()
         chunk["step_s"] = median_time(run_chunk, max(1, args.repeats // 2)) / args.chunk
-    # XLA's own count, not the process peak: with --conv both one process runs both
+    # XLA's own count, not the process peak (which grows with whatever ran before)
     memory = compiled_memory_mib(compiled)
     return {
         "compile_s": compile_s,
@@ -227,15 +210,14 @@ def group_sizes(n_models: int) -> list[int]:
     return sorted({1, min(2, n_models), n_models})
 
 
-def bench_group(args, n_models: int, chunk: int, conv: str = "xla"):
+def bench_group(args, n_models: int, chunk: int):
     """model-steps/s of ``n_models`` oracle-KL models (lambdas 0.1, 0.2, ..., seeds
-    0..) trained as one :mod:`mpjax.pc.group` program, ``chunk`` steps per call, with
-    convolutions of formulation ``conv``."""
+    0..) trained as one :mod:`mpjax.pc.group` program, ``chunk`` steps per call."""
     import jax
 
     from mpjax.pc import group, train
 
-    cfg = train_config(args, conv)
+    cfg = train_config(args)
     cfg, source, _, place_cfg = train.prepare_source(cfg)
     gsetup = group.GroupSetup(
         train.Setup(cfg, 10_000, None, place_cfg), has_oracle=True
@@ -284,7 +266,6 @@ def bench_group(args, n_models: int, chunk: int, conv: str = "xla"):
     call_s = median_time(run, max(1, args.repeats // 2))
     return {
         "models": n_models,
-        "conv": conv,
         "compile_s": compile_s,
         "model_steps_per_s": n_models * chunk / call_s,
         "memory_mib": compiled_memory_mib(compiled),
@@ -468,8 +449,7 @@ def bench_torch(args, batch, weights, cfg):
 def main(argv=None):
     args = parse_args(argv)
     batch = make_batch(args)
-    jax_runs = {conv: bench_jax(args, batch, conv) for conv in args.convs}
-    jax_res = jax_runs[args.convs[0]]
+    jax_res = bench_jax(args, batch)
     torch_res = None
     if not args.no_torch:
         try:
@@ -499,14 +479,9 @@ def main(argv=None):
             f"| {frames / r['step_s']:.0f} | {mem} | {speed} |"
         )
 
-    for conv, res in jax_runs.items():
-        row(f"mpjax (JAX, conv {conv})", res, torch_res)
-        if args.chunk > 1:
-            row(
-                f"mpjax (JAX, conv {conv}, {args.chunk}-step scan)",
-                res["chunk"],
-                torch_res,
-            )
+    row("mpjax (JAX)", jax_res, torch_res)
+    if args.chunk > 1:
+        row(f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"], torch_res)
     if torch_res is not None:
         row("PyTorch reference", torch_res, None)
     print(
@@ -518,38 +493,28 @@ def main(argv=None):
         print(f"jax.profiler trace of 3 JAX steps: {args.profile}")
     if args.models:
         chunk = max(args.chunk, 2)
-        groups = {
-            conv: [bench_group(args, n, chunk, conv) for n in group_sizes(args.models)]
-            for conv in args.convs
-        }
+        groups = [bench_group(args, n, chunk) for n in group_sizes(args.models)]
+        one = groups[0]["model_steps_per_s"]
         print(
             f"\nPC models in one program (mpjax.pc.group), {chunk} steps per call, "
             "oracle KL constraint, same batch shape\n"
         )
-        first = groups[args.convs[0]][0]["model_steps_per_s"]
-        print(
-            f"| conv | models | device | compile s | model-steps/s | vs 1 model | "
-            f"vs 1 {args.convs[0]} | MiB |"
-        )
-        print("|---|---|---|---|---|---|---|---|")
-        for rows in groups.values():
-            one = rows[0]["model_steps_per_s"]
-            for g in rows:
-                rate = g["model_steps_per_s"]
-                mem = "n/a" if g["memory_mib"] is None else f"{g['memory_mib']:.0f}"
-                print(
-                    f"| {g['conv']} | {g['models']} | {g['device']} | "
-                    f"{g['compile_s']:.1f} | {rate:.1f} | {rate / one:.2f}x | "
-                    f"{rate / first:.2f}x | {mem} |"
-                )
+        print("| models | device | compile s | model-steps/s | vs 1 model | MiB |")
+        print("|---|---|---|---|---|---|")
+        for g in groups:
+            mem = "n/a" if g["memory_mib"] is None else f"{g['memory_mib']:.0f}"
+            print(
+                f"| {g['models']} | {g['device']} | {g['compile_s']:.1f} | "
+                f"{g['model_steps_per_s']:.1f} | {g['model_steps_per_s'] / one:.2f}x | "
+                f"{mem} |"
+            )
+        rates = {g["models"]: g["model_steps_per_s"] for g in groups}
         plan = ", ".join(f"{m} x {s:,}" for m, s in paper_study_steps())
         print(
             f"\nprojected PC study training at paper sizes (groups of models x steps: "
-            f"{plan}){' (smoke sizes: not the paper model)' if args.smoke else ''}:"
+            f"{plan}): {projected_hours(rates):.2f} h at these rates"
+            f"{' (smoke sizes: not the paper model)' if args.smoke else ''}"
         )
-        for conv, rows in groups.items():
-            rates = {g["models"]: g["model_steps_per_s"] for g in rows}
-            print(f"- conv {conv}: {projected_hours(rates):.2f} h at these rates")
     return 0
 
 

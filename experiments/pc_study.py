@@ -89,13 +89,6 @@ def _parser():
         "XLA runs convolutions inside compiled loops many times slower)",
     )
     p.add_argument(
-        "--conv",
-        default="xla",
-        choices=("xla", "matmul"),
-        help="the models' convolutions: lax.conv (xla) or patches @ kernel (matmul: "
-        "a batched GEMM when a group's models are vmapped)",
-    )
-    p.add_argument(
         "--train-only",
         action="store_true",
         help="train and checkpoint only; a later call without it evaluates",
@@ -175,10 +168,7 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
                 max_steps=size.max_steps or None,
                 seed=m.seed,
             )
-            model = dataclasses.replace(
-                cfg.model,
-                encoder=dataclasses.replace(cfg.model.encoder, conv=args.conv),
-            )
+            model = cfg.model
             if shape is not None:  # one position head for every model of the study
                 model = dataclasses.replace(
                     model, n_place=shape[0], pos_hidden=shape[1]
@@ -440,8 +430,9 @@ def epoch_rows(run: Path) -> list[dict]:
 
 
 def head_state(rows: list[dict]) -> str:
-    """Whether the position head learned after epoch 1: ``"stuck"`` when the validation
-    ``L_geo`` of epochs 2.. stays within 1e-4 of its value (a collapsed softmax head)."""
+    """Whether the position head learned after epoch 1: ``"stuck"`` when the
+    validation ``L_geo`` of epochs 2.. stays within 1e-4 of its value (a collapsed
+    softmax head)."""
     geo = [float(r["val_geo"]) for r in rows[1:] if r.get("val_geo")]
     if len(geo) < 2 or not all(math.isfinite(g) for g in geo):
         return "-"
@@ -518,7 +509,8 @@ def report(
         f"KL direction {args.kl_direction}).\n",
         "Position head: the validation error (m) of the displacement decoded from "
         "the head's place code, and whether the validation L_geo still moved after "
-        "epoch 1 ('stuck': constant, a collapsed head whose constraint does nothing).\n",
+        "epoch 1 ('stuck': constant, a collapsed head whose constraint does "
+        "nothing).\n",
         "| model | L_img | lambda L_geo | ratio | head error (m) | head |",
         "|---|---|---|---|---|---|",
     ]

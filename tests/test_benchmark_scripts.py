@@ -38,7 +38,7 @@ def _has(module: str) -> bool:
 SMOKE = [
     ("pi_step.py", ["--no-torch"], "| mpjax brain (fused gradient, decoder float32) |"),
     ("pi_sweep.py", [], "| 2 | one after another |"),
-    ("pc_train.py", ["--no-torch"], "| mpjax (JAX, conv xla) |"),
+    ("pc_train.py", ["--no-torch"], "| mpjax (JAX) |"),
     ("nn_resnet.py", ["--no-torch"], "| mpjax (jit) |"),
     pytest.param(
         "sim.py",

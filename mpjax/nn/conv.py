@@ -1,17 +1,5 @@
 """2-D convolution and transposed convolution (PyTorch semantics), batch-native NHWC
-``[N, H, W, C]`` with HWIO kernels ``[kh, kw, in, out]``.
-
-Two formulations (``impl``), equal up to float rounding:
-
-* ``"xla"``: ``lax.conv_general_dilated``. Under ``vmap`` over the weights (many
-  models in one program) XLA lowers it to a grouped convolution, which cuDNN runs
-  slowly.
-* ``"matmul"``: patches (strided slices of the zero-padded input stacked on the
-  channel axis, ``[N, H', W', kh kw in]``) times the kernel reshaped to
-  ``[kh kw in, out]``: one ``dot_general``, a batched GEMM under ``vmap``. It costs
-  ``kh kw`` times the input's memory; a transposed conv first inserts the stride's
-  zeros (``lax.pad`` interior padding), as ``"xla"``'s ``lhs_dilation`` does.
-"""
+``[N, H, W, C]`` with HWIO kernels ``[kh, kw, in, out]``."""
 
 from __future__ import annotations
 
@@ -28,8 +16,6 @@ from mpjax.nn.shapes import channels_last, pair
 Padding = str | int | tuple[int, int]
 
 _CONV_DIMS = ("NHWC", "HWIO", "NHWC")
-#: the formulations of :func:`conv2d` / :func:`conv_transpose2d`
-IMPLS = ("xla", "matmul")
 
 
 def _conv_padding(padding: Padding) -> str | list[tuple[int, int]]:
@@ -44,57 +30,6 @@ def _conv_padding(padding: Padding) -> str | list[tuple[int, int]]:
     ph, pw = pair(padding, "padding")
     require(ph >= 0 and pw >= 0, f"padding must be >= 0, got {padding}")
     return [(ph, ph), (pw, pw)]
-
-
-def _check_impl(impl: str) -> None:
-    require(impl in IMPLS, f"conv impl must be one of {IMPLS}, got {impl!r}")
-
-
-def _pad(x: jax.Array, pads, interior=(0, 0)) -> jax.Array:
-    """Zero-pads the spatial axes of ``x [N, H, W, C]``: ``pads = ((lo, hi), (lo, hi))``
-    (negative crops), ``interior`` zeros between neighbours."""
-    (h_lo, h_hi), (w_lo, w_hi) = pads
-    config = [
-        (0, 0, 0),
-        (h_lo, h_hi, interior[0]),
-        (w_lo, w_hi, interior[1]),
-        (0, 0, 0),
-    ]
-    return lax.pad(x, jnp.zeros((), x.dtype), config)
-
-
-def _patch_matmul(x: jax.Array, w: jax.Array, stride, dilation) -> jax.Array:
-    """Unpadded cross-correlation as patches @ kernel.
-
-    Args:
-        x: ``[N, H, W, in]`` (already padded).
-        w: ``[kh, kw, in, out]``.
-        stride, dilation: ``(sh, sw)``, ``(dh, dw)``.
-
-    Returns:
-        ``[N, H', W', out]``, ``H' = (H - dh (kh - 1) - 1) // sh + 1``.
-    """
-    kh, kw, cin, cout = w.shape
-    n, h, width, _ = x.shape
-    (sh, sw), (dh, dw) = stride, dilation
-    ho = (h - dh * (kh - 1) - 1) // sh + 1
-    wo = (width - dw * (kw - 1) - 1) // sw + 1
-    require(
-        ho >= 1 and wo >= 1,
-        f"conv input {h}x{width} (padded) is smaller than its dilated kernel",
-    )
-    taps = [
-        lax.slice(
-            x,
-            (0, i * dh, j * dw, 0),
-            (n, i * dh + (ho - 1) * sh + 1, j * dw + (wo - 1) * sw + 1, cin),
-            (1, sh, sw, 1),
-        )
-        for i in range(kh)
-        for j in range(kw)
-    ]  # kh kw x [N, H', W', in], in the kernel's (i, j) order
-    patches = taps[0] if len(taps) == 1 else jnp.concatenate(taps, axis=-1)
-    return jnp.einsum("nhwk,ko->nhwo", patches, w.reshape(kh * kw * cin, cout))
 
 
 def _check_conv(kind, in_channels, out_channels, kernel_size, init):
@@ -175,7 +110,6 @@ def conv2d(
     padding: Padding = 0,
     dilation: int | tuple[int, int] = 1,
     groups: int = 1,
-    impl: str = "xla",
 ) -> jax.Array:
     """2-D cross-correlation (``torch.nn.Conv2d`` semantics for int padding), NHWC.
 
@@ -186,33 +120,21 @@ def conv2d(
         padding: ``'SAME'``, ``'VALID'``, int ``p`` or ``(ph, pw)`` (symmetric zeros, as
             PyTorch). XLA's ``'SAME'`` pads asymmetrically for even kernels/strides.
         dilation: kernel dilation, int or pair.
-        groups: feature groups (``in`` and ``out`` must be divisible by it; ``"xla"``
-            only).
-        impl: ``"xla"`` or ``"matmul"`` (see the module docstring).
+        groups: feature groups (``in`` and ``out`` must be divisible by it).
 
     Returns:
         ``[N, H', W', out]`` with ``H' = floor((H + 2p - d(k-1) - 1) / s) + 1``.
     """
-    _check_impl(impl)
     w = params["w"].astype(x.dtype)
-    strides, dilation = pair(stride, "stride"), pair(dilation, "dilation")
-    pads = _conv_padding(padding)
-    if impl == "matmul":
-        require(groups == 1, f"the matmul conv has no groups (got {groups}): use xla")
-        if isinstance(pads, str):
-            window = [dilation[a] * (w.shape[a] - 1) + 1 for a in (0, 1)]
-            pads = lax.padtype_to_pads(x.shape[1:3], window, strides, pads)
-        y = _patch_matmul(_pad(x, pads), w, strides, dilation)
-    else:
-        y = lax.conv_general_dilated(
-            x,
-            w,
-            window_strides=strides,
-            padding=pads,
-            rhs_dilation=dilation,
-            dimension_numbers=_CONV_DIMS,
-            feature_group_count=groups,
-        )
+    y = lax.conv_general_dilated(
+        x,
+        w,
+        window_strides=pair(stride, "stride"),
+        padding=_conv_padding(padding),
+        rhs_dilation=pair(dilation, "dilation"),
+        dimension_numbers=_CONV_DIMS,
+        feature_group_count=groups,
+    )
     if "b" in params:
         y = y + channels_last(params["b"].astype(x.dtype), y.ndim)
     return y
@@ -264,7 +186,6 @@ def conv_transpose2d(
     padding: int | tuple[int, int] = 0,
     output_padding: int | tuple[int, int] = 0,
     dilation: int | tuple[int, int] = 1,
-    impl: str = "xla",
 ) -> jax.Array:
     """Transposed convolution with ``torch.nn.ConvTranspose2d`` semantics, batch-native.
 
@@ -278,12 +199,10 @@ def conv_transpose2d(
         params: ``{"w": [kh, kw, in, out], "b": [out] (optional)}``.
         x: ``[N, H, W, in]``.
         stride, padding, output_padding, dilation: ints or pairs, as PyTorch.
-        impl: ``"xla"`` or ``"matmul"`` (see the module docstring).
 
     Returns:
         ``[N, H', W', out]``.
     """
-    _check_impl(impl)
     sh, sw = pair(stride, "stride")
     ph, pw = pair(padding, "padding")
     oph, opw = pair(output_padding, "output_padding")
@@ -299,20 +218,15 @@ def conv_transpose2d(
     # kernel, padded by d(k-1) - p on the low side and d(k-1) - p + output_padding high.
     pad_h = (dh * (kh - 1) - ph, dh * (kh - 1) - ph + oph)
     pad_w = (dw * (kw - 1) - pw, dw * (kw - 1) - pw + opw)
-    flipped = jnp.flip(w, axis=(0, 1))
-    if impl == "matmul":
-        dilated = _pad(x, (pad_h, pad_w), interior=(sh - 1, sw - 1))
-        y = _patch_matmul(dilated, flipped, (1, 1), (dh, dw))
-    else:
-        y = lax.conv_general_dilated(
-            x,
-            flipped,
-            window_strides=(1, 1),
-            padding=[pad_h, pad_w],
-            lhs_dilation=(sh, sw),
-            rhs_dilation=(dh, dw),
-            dimension_numbers=_CONV_DIMS,
-        )
+    y = lax.conv_general_dilated(
+        x,
+        jnp.flip(w, axis=(0, 1)),
+        window_strides=(1, 1),
+        padding=[pad_h, pad_w],
+        lhs_dilation=(sh, sw),
+        rhs_dilation=(dh, dw),
+        dimension_numbers=_CONV_DIMS,
+    )
     if "b" in params:
         y = y + channels_last(params["b"].astype(x.dtype), y.ndim)
     return y

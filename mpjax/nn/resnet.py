@@ -55,9 +55,6 @@ class ResNetConfig:
         zero_init_residual: start each block's last BN scale at 0 (torchvision option).
         bn_momentum: PyTorch BatchNorm momentum.
         bn_eps: BatchNorm epsilon.
-        conv: the convolutions' formulation, ``"xla"`` or ``"matmul"`` (patches @
-            kernel: a batched GEMM when many models are vmapped; see
-            :mod:`mpjax.nn.conv`).
     """
 
     stages: tuple[int, ...] = (2, 2, 2, 2)
@@ -69,7 +66,6 @@ class ResNetConfig:
     zero_init_residual: bool = False
     bn_momentum: float = 0.1
     bn_eps: float = 1e-5
-    conv: str = "xla"
 
     def __post_init__(self):
         require(
@@ -98,10 +94,6 @@ class ResNetConfig:
             f"bn_momentum must be in [0, 1], got {self.bn_momentum}",
         )
         require(self.bn_eps > 0, f"bn_eps must be > 0, got {self.bn_eps}")
-        require(
-            self.conv in conv.IMPLS,
-            f"conv must be one of {conv.IMPLS}, got {self.conv!r}",
-        )
 
     @property
     def latent_channels(self) -> int:
@@ -204,14 +196,14 @@ def basic_block_apply(
         ``(y [N, H / stride, W / stride, C_out], new_state)``.
     """
     new_state = {}
-    h = conv.conv2d(params["conv1"], x, stride=stride, padding=1, impl=cfg.conv)
+    h = conv.conv2d(params["conv1"], x, stride=stride, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
-    h = conv.conv2d(params["conv2"], h, stride=1, padding=1, impl=cfg.conv)
+    h = conv.conv2d(params["conv2"], h, stride=1, padding=1)
     h, new_state["bn2"] = _bn(params["bn2"], state["bn2"], h, cfg, train)
     if "downsample" in params:
         shortcut = conv.conv2d(
-            params["downsample"]["conv"], x, stride=stride, padding=0, impl=cfg.conv
+            params["downsample"]["conv"], x, stride=stride, padding=0
         )
         shortcut, bn_state = _bn(
             params["downsample"]["bn"], state["downsample"]["bn"], shortcut, cfg, train
@@ -291,9 +283,9 @@ def apply(
     latent_shape(cfg, x.shape[1], x.shape[2])
     new_state = {}
     if cfg.stem == "imagenet":
-        h = conv.conv2d(params["conv1"], x, stride=2, padding=3, impl=cfg.conv)
+        h = conv.conv2d(params["conv1"], x, stride=2, padding=3)
     else:
-        h = conv.conv2d(params["conv1"], x, stride=1, padding=1, impl=cfg.conv)
+        h = conv.conv2d(params["conv1"], x, stride=1, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
     if cfg.stem == "imagenet":
@@ -362,30 +354,23 @@ def up_block_apply(
         ``(y [N, H * stride, W * stride, C_out], new_state)``.
     """
     new_state = {}
-    h = conv.conv2d(params["conv1"], x, stride=1, padding=1, impl=cfg.conv)
+    h = conv.conv2d(params["conv1"], x, stride=1, padding=1)
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
     if stride == 2:
         h = conv.conv_transpose2d(
-            params["conv2"], h, stride=2, padding=1, output_padding=1, impl=cfg.conv
+            params["conv2"], h, stride=2, padding=1, output_padding=1
         )
     else:
-        h = conv.conv2d(params["conv2"], h, stride=1, padding=1, impl=cfg.conv)
+        h = conv.conv2d(params["conv2"], h, stride=1, padding=1)
     h, new_state["bn2"] = _bn(params["bn2"], state["bn2"], h, cfg, train)
     if "upsample" in params:
         if stride == 2:
             shortcut = conv.conv_transpose2d(
-                params["upsample"]["conv"],
-                x,
-                stride=2,
-                padding=0,
-                output_padding=1,
-                impl=cfg.conv,
+                params["upsample"]["conv"], x, stride=2, padding=0, output_padding=1
             )
         else:
-            shortcut = conv.conv2d(
-                params["upsample"]["conv"], x, stride=1, padding=0, impl=cfg.conv
-            )
+            shortcut = conv.conv2d(params["upsample"]["conv"], x, stride=1, padding=0)
         shortcut, bn_state = _bn(
             params["upsample"]["bn"], state["upsample"]["bn"], shortcut, cfg, train
         )
@@ -473,19 +458,14 @@ def decoder_apply(
         new_state.setdefault(name, {})[str(block)] = block_state
     if cfg.stem == "imagenet":
         h = conv.conv_transpose2d(
-            params["unpool"]["conv"],
-            h,
-            stride=2,
-            padding=1,
-            output_padding=1,
-            impl=cfg.conv,
+            params["unpool"]["conv"], h, stride=2, padding=1, output_padding=1
         )
         h, bn_state = _bn(params["unpool"]["bn"], state["unpool"]["bn"], h, cfg, train)
         new_state["unpool"] = {"bn": bn_state}
         h = jax.nn.relu(h)
         h = conv.conv_transpose2d(
-            params["head"], h, stride=2, padding=3, output_padding=1, impl=cfg.conv
+            params["head"], h, stride=2, padding=3, output_padding=1
         )
     else:
-        h = conv.conv2d(params["head"], h, stride=1, padding=1, impl=cfg.conv)
+        h = conv.conv2d(params["head"], h, stride=1, padding=1)
     return (h if logits else jax.nn.sigmoid(h)), new_state

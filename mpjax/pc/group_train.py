@@ -250,18 +250,10 @@ def init_states(plan: GroupPlan):
     return group_lib.stack_trees(states, plan.n_total)
 
 
-def _without_conv(config: dict) -> dict:
-    """A run's config dict without ``model.encoder.conv``: the conv formulation does
-    not change the arithmetic, so a group started with one resumes with the other."""
-    model = config["model"]
-    encoder = {k: v for k, v in model["encoder"].items() if k != "conv"}
-    return {**config, "model": {**model, "encoder": encoder}}
-
-
 def _spec_record(plan: GroupPlan) -> dict:
     return {
         "models": [m.name for m in plan.members],
-        "configs": [_without_conv(r["config"]) for r in plan.records],
+        "configs": [r["config"] for r in plan.records],
         "total_steps": plan.total_steps,
         "batches_per_epoch": plan.per_epoch,
         "epochs": -(-plan.total_steps // plan.per_epoch),

@@ -29,8 +29,6 @@
 Conv stacks are batch-native on ``[N, H, W, C]``: the encoder and decoders run on all
 ``B T`` frames at once (BatchNorm statistics over those frames in training, running
 statistics in evaluation); S is written for one sequence and vmapped over the batch.
-Every conv (E, D_img, D_pos, S's 1x1 FFN) uses ``encoder.conv``'s formulation
-(``"xla"`` or ``"matmul"``, :mod:`mpjax.nn.conv`).
 """
 
 from __future__ import annotations
@@ -55,8 +53,7 @@ class PCConfig:
     Attributes:
         image_size: frame height = width (pixels).
         seq_len: frames per training window ``T``.
-        encoder: the ResNet encoder (the image decoder mirrors it); its ``conv``
-            formulation is every conv's.
+        encoder: the ResNet encoder (the image decoder mirrors it).
         num_blocks: transformer blocks in S (reference: 2).
         num_heads: attention heads (reference: 8).
         positional_encoding: ``"none"`` (the reference's forward pass), ``"sinusoidal"``
@@ -229,8 +226,7 @@ def sequence_apply(params: dict, z: jax.Array, cfg: PCConfig) -> jax.Array:
             block["ln1"], f + map_attention(block["attn"], f, cfg.num_heads)
         )
         g = f.reshape(length, hh, ww, channels)
-        g = jax.nn.relu(conv.conv2d(block["ffn1"], g, impl=cfg.encoder.conv))
-        g = conv.conv2d(block["ffn2"], g, impl=cfg.encoder.conv)
+        g = conv.conv2d(block["ffn2"], jax.nn.relu(conv.conv2d(block["ffn1"], g)))
         f = _step_layer_norm(block["ln2"], f + g.reshape(f.shape))
     return f.reshape(length, hh, ww, channels)
 
@@ -265,20 +261,19 @@ def _max_pool_2x2(x: jax.Array) -> jax.Array:
 
 
 def position_decoder_apply(
-    params: dict, latent: jax.Array, impl: str = "xla"
+    params: dict, latent: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """D_pos on a batch of maps.
 
     Args:
         params: from :func:`position_decoder_init`.
         latent: ``[N, h, w, C]``.
-        impl: the conv's formulation (:data:`mpjax.nn.conv.IMPLS`).
 
     Returns:
         ``(logits [N, n_p], hidden [N, pos_hidden])``; ``hidden`` is the FC-256
         pre-activation.
     """
-    x = jax.nn.relu(conv.conv2d(params["conv"], latent, padding=1, impl=impl))
+    x = jax.nn.relu(conv.conv2d(params["conv"], latent, padding=1))
     x = _max_pool_2x2(x)
     x = x.reshape(x.shape[0], -1)
     hidden = dense.dense(params["fc1"], x)
@@ -354,9 +349,7 @@ def apply(
     image, dec_state = resnet.decoder_apply(
         params["image_decoder"], state["image_decoder"], flat, cfg.encoder, train
     )
-    logits, hidden = position_decoder_apply(
-        params["position_decoder"], flat, cfg.encoder.conv
-    )
+    logits, hidden = position_decoder_apply(params["position_decoder"], flat)
     outputs = PCOutputs(
         predicted=image.astype(jnp.float32).reshape(
             batch, length - 1, height, width, 3

@@ -173,6 +173,22 @@ def _read_metrics_csv(path: Path) -> list[dict]:
         return [dict(r) for r in csv.DictReader(f)]
 
 
+# ResNetConfig fields of older records that name implementation choices no longer
+# offered (all computed the same model): dropped when a record is read
+RETIRED_ENCODER_KEYS = ("conv",)
+
+
+def config_from_record(config: dict) -> TrainConfig:
+    """The :class:`TrainConfig` of a ``config.json``'s ``config`` part, retired keys
+    dropped, so a run made by an older mpjax still loads."""
+    model = config.get("model")
+    if isinstance(model, dict) and isinstance(model.get("encoder"), dict):
+        encoder = model["encoder"]
+        encoder = {k: v for k, v in encoder.items() if k not in RETIRED_ENCODER_KEYS}
+        config = {**config, "model": {**model, "encoder": encoder}}
+    return config_lib.from_dict(TrainConfig, config)
+
+
 def load_run(run_dir: str | Path):
     """Load a finished (or interrupted) run.
 
@@ -189,7 +205,7 @@ def load_run(run_dir: str | Path):
         record = json.loads(cfg_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise UserError(f"corrupt {cfg_path}: {err}") from None
-    cfg = config_lib.from_dict(TrainConfig, record["config"])
+    cfg = config_from_record(record["config"])
     setup = Setup(cfg, int(record["total_steps"]))
     template = jax.eval_shape(
         lambda k: init_train_state(k, setup, hparams_from_config(cfg)),

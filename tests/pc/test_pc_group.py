@@ -281,28 +281,3 @@ def test_plan_rejects_mismatched_pi_and_dataset(tiny_dataset, monkeypatch):
     )
     assert plan.gsetup.has_pi and not plan.gsetup.has_oracle
     assert plan.total_steps % plan.chunk == 0 and plan.per_epoch % plan.chunk == 0
-
-
-def test_conv_formulation_is_one_per_program_and_not_part_of_a_groups_identity(
-    tiny_dataset,
-):
-    """Models of one program share the conv formulation; a group's record (what a
-    resumed group must match) leaves it out, so a group resumes with the other."""
-    from mpjax.errors import UserError
-    from mpjax.pc import group_train
-
-    def member(name, conv):
-        cfg = tiny_train_config()
-        encoder = dataclasses.replace(cfg.model.encoder, conv=conv)
-        model = dataclasses.replace(cfg.model, encoder=encoder)
-        return group_train.Member(name, dataclasses.replace(cfg, model=model))
-
-    with pytest.raises(UserError, match="static setting model.encoder.conv"):
-        group_train.plan_group(
-            [member("a", "xla"), member("b", "matmul")], tiny_dataset
-        )
-    records = [
-        group_train._spec_record(group_train.plan_group([member("a", c)], tiny_dataset))
-        for c in ("xla", "matmul")
-    ]
-    assert records[0] == records[1]

@@ -4,10 +4,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-import pytest
 
-from mpjax.errors import UserError
 from mpjax.pc import model
 
 
@@ -71,26 +68,3 @@ def test_cpu_reduced_model_shapes():
     assert out.latent.shape == (4, 10, 4, 4, 64)
     assert out.logits.shape == (4, 9, 900)
     assert out.hidden.shape == (4, 9, 128)
-
-
-def test_matmul_convs_give_the_xla_outputs():
-    """The smoke model with every conv as patches @ kernel (``encoder.conv="matmul"``)
-    computes what it computes with ``lax.conv``, BatchNorm statistics included."""
-    cfg = dataclasses.replace(model.smoke_config(), velocity_input=True)
-    matmul = dataclasses.replace(
-        cfg, encoder=dataclasses.replace(cfg.encoder, conv="matmul")
-    )
-    params, state = model.init(jax.random.key(0), cfg)
-    k_frames, k_velocity = jax.random.split(jax.random.key(1))
-    frames = jax.random.uniform(k_frames, (2, 4, 16, 16, 3))
-    velocity = jax.random.normal(k_velocity, (2, 4, 3))
-    outs = [
-        jax.jit(model.apply, static_argnums=(3, 4))(
-            params, state, frames, c, True, velocity
-        )
-        for c in (cfg, matmul)
-    ]  # (PCOutputs, new BatchNorm state) of each
-    for a, b in zip(*map(jax.tree.leaves, outs), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-    with pytest.raises(UserError, match="conv"):
-        dataclasses.replace(cfg.encoder, conv="fft")

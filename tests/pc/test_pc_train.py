@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from pc_synthetic import tiny_train_config
 
+from mpjax import config as config_lib
 from mpjax.cli import main
+from mpjax.errors import UserError
 from mpjax.io import load_npz
 from mpjax.pc import data as data_lib
 from mpjax.pc import model, train
@@ -114,6 +116,18 @@ def test_constrained_head_tracks_the_pi_code(tiny_dataset, pi_run, tmp_path):
     assert float(history[-1]["train_geo"]) < 0.2 * float(history[0]["train_geo"])
     record = json.loads((run / "config.json").read_text())
     assert record["config"]["model"]["n_place"] == 64
+
+
+def test_a_record_with_the_retired_conv_choice_still_loads():
+    """``config.json`` of a run made while ResNetConfig had ``conv`` ("xla" or
+    "matmul", the same model) reads as today's config; other unknown keys still fail."""
+    cfg = tiny_config()
+    record = config_lib.to_dict(cfg)
+    record["model"]["encoder"]["conv"] = "matmul"
+    assert train.config_from_record(record) == cfg
+    record["model"]["encoder"]["kernel"] = 3
+    with pytest.raises(UserError, match="model.encoder.kernel"):
+        train.config_from_record(record)
 
 
 def test_causal_outputs_of_a_trained_model(plain_run):
