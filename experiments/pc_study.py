@@ -1,24 +1,26 @@
 """The paper's PC study: every predictive-coding model of Figs. 2, 5, 6, S3-S4 and Supp.
 Tables S1-S2, from shared data, many models per compiled program.
 
-The union of the figures' models (scene x constraint source x geo loss x lambda x
-seed, deduplicated: 15 models per seed) lives in one work directory. Each scene's
-dataset is generated once (``data_<scene>/``); the brain and rate PIs are pretrained
-once (``pi_brain/``, ``pi_rate/``) or taken from ``--pi-dir`` / ``--pi-brain`` /
-``--pi-rate``. The models of one scene and input stream train as one program
-(:mod:`mpjax.pc.group`: sources, formulations, lambdas and seeds as data), group by
-group, to ``--time-budget`` seconds; every chunk is checkpointed atomically and a
-re-run of the same command resumes exactly (the compiled programs come back from JAX's
-compilation cache in ``WORK/jax_cache/``). Finished models are ordinary PC run
-directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done; the
-report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
+The union of the figures' models (scene x constraint source x geo loss x lambda x seed,
+deduplicated: 15 models per seed) lives in one work directory. Each scene's dataset is
+generated once (``data_<scene>/``); the brain and rate PIs are pretrained once
+(``pi_brain/``, ``pi_rate/``) or taken from ``--pi-dir`` / ``--pi-brain`` /
+``--pi-rate``. The models of one scene and input stream form a group; over several GPUs
+a group trains as one program sharded over them (:mod:`mpjax.pc.group`: sources,
+formulations, lambdas and seeds as data), on one device or a CPU its models train one
+after another (``--program auto``; benchmarks/RESULTS.md: on one H200 a group of 8 runs
+at 0.82x one model), to ``--time-budget`` seconds; every chunk is checkpointed
+atomically and a re-run of the same command resumes exactly (the compiled programs come
+back from JAX's compilation cache in ``WORK/jax_cache/``). Finished models are ordinary
+PC run directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done;
+the report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
 their ratio, last epoch), the quality of each PI prior (its zero-shot error on each
 scene's dataset, ``WORK/zero_shot.json``) and each figure's results table.
 ``WORK/<figure>/`` then holds each figure script's layout as links into the study, every
 seed in ``seed_<s>/``, so that ``python experiments/fig5_constraints.py --from WORK``
 (with the study's size flags, and ``--seeds N`` for N of its seeds) writes its report
-training nothing. With several seeds every results table gives means over seeds with
-95 % t intervals, changes versus plain PC as mean per-seed paired differences.
+training nothing. With several seeds every results table gives means over seeds with 95
+% t intervals, changes versus plain PC as mean per-seed paired differences.
 
     python experiments/pc_study.py                      # full (GPU)
     python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
@@ -85,8 +87,9 @@ def _parser():
         default="auto",
         choices=("auto", "group", "sequential"),
         help="group: each group's models as one compiled program; sequential: one "
-        "model after another, one step per call (auto: sequential on CPU, where "
-        "XLA runs convolutions inside compiled loops many times slower)",
+        "model after another, one step per call (auto: sequential on one device, "
+        "where it is the faster, and on CPU, where XLA runs convolutions inside "
+        "compiled loops many times slower; group over several GPUs)",
     )
     p.add_argument(
         "--train-only",
@@ -626,8 +629,9 @@ def main(argv=None) -> int:
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
     scene_of = {m.name: m.scene for m in specs}
     prior = prior_quality(work, data, pis, groups, scene_of, args, log)
+    devices = args.devices or len(jax.devices())
     sequential = args.program == "sequential" or (
-        args.program == "auto" and jax.default_backend() == "cpu"
+        args.program == "auto" and (jax.default_backend() == "cpu" or devices == 1)
     )
     trained = False  # the call's first chunk runs whatever the budget
     for key, members in groups.items():
