@@ -19,8 +19,8 @@ scene's dataset, ``WORK/zero_shot.json``) and each figure's results table.
 ``WORK/<figure>/`` then holds each figure script's layout as links into the study, every
 seed in ``seed_<s>/``, so that ``python experiments/fig5_constraints.py --from WORK``
 (with the study's size flags, and ``--seeds N`` for N of its seeds) writes its report
-training nothing. With several seeds every results table gives means over seeds with 95
-% t intervals, changes versus plain PC as mean per-seed paired differences.
+training nothing. With several seeds every results table gives means over seeds with
+95 % t intervals, changes versus plain PC as mean per-seed paired differences.
 
     python experiments/pc_study.py                      # full (GPU)
     python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
