@@ -18,8 +18,7 @@ Configurations (one choice changed at a time from the paper's defaults):
   initialisation, i.e. std 1/sqrt(3 fan_in)). mpjax's differences: a 23 x 23 lattice
   of 529 centres instead of 512 random ones, weights drawn from a normal of that std
   rather than uniform, the walk's step order (``wall_rule``; mpjax's default steps
-  along the wall-turned heading), float32 matmuls at JAX's default GPU precision, and
-  ratemaps that include the start state g_1 (the reference maps g_2 ... g_{T+1}).
+  along the wall-turned heading) and float32 matmuls at JAX's default GPU precision.
 * ``control-rate-random``: the control with 529 random centres (uniform over the box).
 * ``control-rate-reference-walk``: and the reference generator's step order
   (``wall_rule = "step_first"``: no step runs exactly along a wall).

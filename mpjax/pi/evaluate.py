@@ -86,10 +86,13 @@ def error_batch(key, params, hparams, cfg, traj_cfg, batch_size):
 
 @partial(jax.jit, static_argnames=("cfg", "traj_cfg", "batch_size", "bins"))
 def ratemap_batch(key, params, hparams, cfg, traj_cfg, batch_size, bins):
-    """Sums of latent activity ``[bins*bins, n_h]`` and visit counts ``[bins*bins]``."""
+    """Sums of latent activity ``[bins*bins, n_h]`` and visit counts ``[bins*bins]``
+    over the states after each velocity step, ``g_2 .. g_{T+1}`` at positions 1..T."""
     traj = sample_trajectories(key, traj_cfg, batch_size)
     out = _predict(params, hparams, cfg, traj)
-    return ratemap_sums(traj.position, out.latent, traj_cfg.arena_size, bins)
+    return ratemap_sums(
+        traj.position[:, 1:], out.latent[:, 1:], traj_cfg.arena_size, bins
+    )
 
 
 def ratemap_sums(position, activity, arena_size: float, bins: int):

@@ -207,3 +207,20 @@ def test_block_sampling_equals_sampling_every_step():
     for a, b in zip(jax.tree.leaves(state_b), jax.tree.leaves(state_1), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
     assert int(state_b.step) == 7
+
+
+def test_ratemaps_bin_the_states_after_each_velocity_step():
+    """``g_2 .. g_{T+1}`` at positions 1..T: T samples per trajectory, the start
+    state (the start code's projection) left out, as the reference code maps."""
+    from mpjax.pi import evaluate
+
+    hparams = model.hparams_for_variant("rate", CFG)
+    params = model.init(jax.random.key(0), CFG, hparams)
+    sums, counts = evaluate.ratemap_batch(
+        jax.random.key(1), params, hparams, CFG, TRAJ, 8, 4
+    )
+    assert float(counts.sum()) == 8 * TRAJ.n_steps
+    traj = sample_trajectories(jax.random.key(1), TRAJ, 8)
+    start = step.batch_targets(hparams, CFG, traj.position[:, 0])
+    latent = model.apply(params, hparams, CFG, traj.velocity, start).latent
+    np.testing.assert_allclose(float(sums.sum()), float(latent[:, 1:].sum()), rtol=1e-4)

@@ -49,7 +49,8 @@ def evaluate_config(
     Returns:
         dict: ``error_cm`` [] mean top-k decoded error over all predicted steps (the
         training metric ``error_cm`` on held-out data), ``error_cm_t`` [T] per step,
-        ``ratemaps`` [n_hidden, n_bins, n_bins] of the latent state ``g``,
+        ``ratemaps`` [n_hidden, n_bins, n_bins] of the latent states ``g_2 ..
+        g_{T+1}`` (after each velocity step; the start state is the start code's),
         ``hex``/``square`` [n_hidden] gridness (NaN for padded units). All NaN when
         the parameters are not finite (a diverged configuration), whose decoding
         would otherwise report an arbitrary cell's error.
@@ -80,9 +81,9 @@ def evaluate_config(
         "error_cm_t": 100.0 * jnp.mean(err, axis=0),
     }
     half = arena_size / 2
-    maps = gridness.ratemaps(
-        position.reshape(-1, 2),
-        latent.reshape(-1, latent.shape[-1]),
+    maps = gridness.ratemaps(  # the states after each velocity step, g_2 .. g_{T+1}
+        position[:, 1:].reshape(-1, 2),
+        latent[:, 1:].reshape(-1, latent.shape[-1]),
         bounds=(-half, half, -half, half),
         n_bins=n_bins,
     )
