@@ -55,7 +55,7 @@ from mpjax.metrics.gridness import GridScoreConfig  # noqa: E402
 from mpjax.motion.place_cells import encode  # noqa: E402
 from mpjax.motion.trajectory import sample_trajectories  # noqa: E402
 from mpjax.pi import model  # noqa: E402
-from mpjax.pi.evaluate import gridness_summary  # noqa: E402
+from mpjax.pi.evaluate import RATEMAP_STATES, gridness_summary  # noqa: E402
 from mpjax.pi.train import load_run_full  # noqa: E402
 
 CLI = "import sys; from mpjax.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -261,20 +261,31 @@ def run_configuration(
     config = work / f"{name}.toml"
     steps = tables["train"]["steps"]
     eval_path = run_dir / "eval.json"
+    checkpoint = run_dir / "checkpoint.npz"
     if eval_path.exists():
         result = json.loads(eval_path.read_text())
         if result["step"] >= steps:
-            return rescored(run_dir, result)
+            current = result.get("ratemap_states") == RATEMAP_STATES
+            if current or not checkpoint.exists():
+                return rescored(run_dir, result)
+            return evaluate(run_dir, eval_args, steps)  # ratemaps of other states
     work.mkdir(parents=True, exist_ok=True)
     config.write_text(_toml(tables))
     argv = ["pi", "train", "--config", str(config), "--out", str(run_dir)]
     if (run_dir / "checkpoint.npz").exists():
         argv.append("--resume")
     _mpjax(argv + ["--no-progress"], seconds)
-    if not (run_dir / "checkpoint.npz").exists():
+    if not checkpoint.exists():
         return None
+    return evaluate(run_dir, eval_args, steps)
+
+
+def evaluate(run_dir: Path, eval_args, steps: int) -> dict | None:
+    """``mpjax pi eval`` of the last checkpoint, with :func:`weight_diagnostics`;
+    ``eval.json`` or None."""
     if _mpjax(["pi", "eval", str(run_dir), *eval_args]) != 0:
         return None
+    eval_path = run_dir / "eval.json"
     result = json.loads(eval_path.read_text())
     result["target_steps"] = steps
     result.update(weight_diagnostics(run_dir))
@@ -443,6 +454,9 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
     missing = [name for name in configs if name not in results]
     support = GridScoreConfig().support
     on_box = [n for n, r in results.items() if r.get("grid_support", "box") != support]
+    with_start = [
+        n for n, r in results.items() if r.get("ratemap_states") != RATEMAP_STATES
+    ]
     compared = [
         "| change | from -> to | test error (cm) | hexagonal mean | units > 0.3 hex |",
         "|---|---|---|---|---|",
@@ -466,7 +480,7 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
         [
             "Each row is one training run (one seed) evaluated by `mpjax pi eval` "
             f"({settings['n_trajectories']} test trajectories; ratemaps of the "
-            "latent g "
+            "latent states after each velocity step, g_2 .. g_T+1, "
             f"over {settings['ratemap_trajectories']} trajectories, "
             f"{settings['bins']} x {settings['bins']} bins; hexagonal and square "
             "gridness of the ratemap's autocorrelogram over the bins inside the "
@@ -484,6 +498,12 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
                 + "."
             )
             if on_box
+            else "",
+            (
+                "Ratemaps that also bin the start state g_1 (1 sample in T + 1), "
+                "their checkpoints not kept: " + ", ".join(with_start) + "."
+            )
+            if with_start
             else "",
             "",
             *rows,

@@ -134,6 +134,9 @@ def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings
     )
 
 
+RATEMAP_STATES = "after_each_step"  # g_2 .. g_{T+1}, recorded in eval.json
+
+
 def gridness_scores(ratemaps: np.ndarray):
     """``(hexagonal [n], square [n])`` scores via
     :func:`mpjax.metrics.gridness.grid_scores`.
@@ -158,6 +161,7 @@ def gridness_summary(ratemaps: np.ndarray) -> dict:
         gridness_hexagonal=hexa.tolist(),
         gridness_square=square.tolist(),
         grid_support=gridness.GridScoreConfig().support,
+        ratemap_states=RATEMAP_STATES,
     )
 
 

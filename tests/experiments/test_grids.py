@@ -74,6 +74,13 @@ def test_smoke_report(tmp_path):
     (work / "paper-brain" / "eval.json").write_text(json.dumps(stale))
     assert grids.rescored(work / "paper-brain", stale) == result
     assert json.loads((work / "paper-brain" / "eval.json").read_text()) == result
+    # an evaluation whose ratemaps also binned the start state is evaluated again
+    older = dict(result)
+    del older["ratemap_states"]
+    (work / "paper-brain" / "eval.json").write_text(json.dumps(older))
+    assert grids.main(argv) == 0
+    again = json.loads((work / "paper-brain" / "eval.json").read_text())
+    assert again["ratemap_states"] == "after_each_step" and again["step"] == 60
 
 
 def test_gridness_scorer_smoke(tmp_path):
