@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mpjax.errors import require
+from mpjax.pc.summary import Interval, format_interval, t_interval
 
 REPO = Path(__file__).resolve().parent.parent
 REPORTS = REPO / "experiments" / "reports"
@@ -450,19 +451,19 @@ def error_at(r: ConfigResult, step: int) -> float:
     return math.nan
 
 
-def mean_sd(values) -> tuple[float, float]:
-    v = np.asarray([x for x in values if np.isfinite(x)], np.float64)
-    if v.size == 0:
-        return math.nan, math.nan
-    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+def seed_interval(values) -> Interval:
+    """Mean over seeds of the finite ``values`` with its 95 % Student-t interval
+    (``mpjax.pc.summary.t_interval``; ``[0]`` is the mean)."""
+    return t_interval(values)
 
 
-def fmt(mean: float, sd: float | None = None, digits: int = 2) -> str:
-    if not np.isfinite(mean):
-        return "n/a"
-    if sd is None or not np.isfinite(sd) or sd == 0:
-        return f"{mean:.{digits}f}"
-    return f"{mean:.{digits}f} ± {sd:.{digits}f}"
+def fmt_interval(iv: Interval, digits: int = 2) -> str:
+    """``"1.23 [1.01, 1.45]"``; the mean alone for one seed; ``"n/a"`` for none."""
+    return format_interval(iv, digits)
+
+
+def fmt(value: float, digits: int = 2) -> str:
+    return f"{value:.{digits}f}" if np.isfinite(value) else "n/a"
 
 
 def reduction(ours: float, baseline: float) -> float:

@@ -41,7 +41,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     by_variant = {v: C.select(results, variant=v) for v in VARIANTS}
     by_variant = {v: rs for v, rs in by_variant.items() if rs}
     errors = {
-        v: C.mean_sd([C.final_error(r) for r in rs]) for v, rs in by_variant.items()
+        v: C.seed_interval([C.final_error(r) for r in rs])
+        for v, rs in by_variant.items()
     }
     lines = [
         C.header("Figure 3c-d: five PI variants (256 hidden, 3600 place cells)", meta)
@@ -49,19 +50,19 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     lines += [
         "## Test error (held-out trajectories, top-3 decoding, cm)",
         "",
-        "| variant | test error (cm), mean ± sd over seeds | hex gridness (mean / "
-        "frac > 0.3) "
+        "| variant | test error (cm), mean [95 % t interval] over seeds | "
+        "hex gridness (mean / frac > 0.3) "
         "| square gridness (mean / frac > 0.3) |",
         "| --- | --- | --- | --- |",
     ]
     for v, rs in by_variant.items():
         grid = [C.gridness_summary(r.evals[-1][1]) for r in rs if r.evals]
-        hm = C.mean_sd([g["hex_mean"] for g in grid])[0]
-        hf = C.mean_sd([g["hex_frac"] for g in grid])[0]
-        sm = C.mean_sd([g["square_mean"] for g in grid])[0]
-        sf = C.mean_sd([g["square_frac"] for g in grid])[0]
+        hm = C.seed_interval([g["hex_mean"] for g in grid])[0]
+        hf = C.seed_interval([g["hex_frac"] for g in grid])[0]
+        sm = C.seed_interval([g["square_mean"] for g in grid])[0]
+        sf = C.seed_interval([g["square_frac"] for g in grid])[0]
         lines.append(
-            f"| {C.VARIANT_LABELS[v]} | {C.fmt(*errors[v])} | {C.fmt(hm)} / "
+            f"| {C.VARIANT_LABELS[v]} | {C.fmt_interval(errors[v])} | {C.fmt(hm)} / "
             f"{C.fmt(hf)} "
             f"| {C.fmt(sm)} / {C.fmt(sf)} |"
         )

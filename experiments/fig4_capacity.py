@@ -50,17 +50,20 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             for p in cells:
                 rs = C.select(results, variant=v, n_hidden=h, n_place=p)
                 if rs:
-                    err[v, h, p] = C.mean_sd([C.final_error(r) for r in rs])
+                    err[v, h, p] = C.seed_interval([C.final_error(r) for r in rs])
     lines = [C.header("Figure 4a-b: capacity (hidden size x place cells)", meta)]
     lines += [
-        "## Test error (cm, mean ± sd over seeds)",
+        "## Test error (cm, mean [95 % t interval] over seeds)",
         "",
         "| variant | hidden | " + " | ".join(f"{p} cells" for p in cells) + " |",
         "| --- | --- | " + " | ".join("---" for _ in cells) + " |",
     ]
     for h in hidden:
         for v in VARIANTS:
-            row = [C.fmt(*err[v, h, p]) if (v, h, p) in err else "n/a" for p in cells]
+            row = [
+                C.fmt_interval(err[v, h, p]) if (v, h, p) in err else "n/a"
+                for p in cells
+            ]
             lines.append(f"| {C.VARIANT_LABELS[v]} | {h} | " + " | ".join(row) + " |")
     lines += ["", "## Brain-inspired reductions per configuration (ours)", ""]
     lines += [

@@ -51,7 +51,10 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     for v in VARIANTS:
         rs = C.select(results, variant=v)
         if rs:
-            row = [C.fmt(*C.mean_sd([C.error_at(r, s) for r in rs])) for s in steps]
+            row = [
+                C.fmt_interval(C.seed_interval([C.error_at(r, s) for r in rs]))
+                for s in steps
+            ]
             lines.append(f"| {C.VARIANT_LABELS[v]} | " + " | ".join(row) + " |")
     lines += [
         "",
@@ -65,8 +68,8 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             grids = [
                 C.gridness_summary(vals) for r in rs for t, vals in r.evals if t == s
             ]
-            hm = C.mean_sd([g["hex_mean"] for g in grids])[0]
-            sm = C.mean_sd([g["square_mean"] for g in grids])[0]
+            hm = C.seed_interval([g["hex_mean"] for g in grids])[0]
+            sm = C.seed_interval([g["square_mean"] for g in grids])[0]
             cells.append(f"{C.fmt(hm)} / {C.fmt(sm)}")
         if rs:
             lines.append(f"| {C.VARIANT_LABELS[v]} | " + " | ".join(cells) + " |")
@@ -83,7 +86,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         if rs:
             curve = np.stack([r.history["error_cm"] for r in rs]).mean(0)
             ax.plot(rs[0].step, curve, label=f"{C.VARIANT_LABELS[v]} (train batch)")
-            ev = [C.mean_sd([C.error_at(r, s) for r in rs])[0] for s in steps]
+            ev = [C.seed_interval([C.error_at(r, s) for r in rs])[0] for s in steps]
             ax.plot(steps, ev, "o", label=f"{C.VARIANT_LABELS[v]} (test)")
     ax.set(
         xlabel="training step", ylabel="decoded error (cm)", xscale="log", yscale="log"

@@ -11,6 +11,7 @@ place-like as alpha increases. The paper does not list its alpha values; we use
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -50,18 +51,18 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         rs = C.select(results, alpha=a)
         if not rs:
             continue
-        err = C.mean_sd([C.final_error(r) for r in rs])
+        err = C.seed_interval([C.final_error(r) for r in rs])
         grid = [C.gridness_summary(r.evals[-1][1]) for r in rs if r.evals]
-        field = C.mean_sd(
+        field = C.seed_interval(
             [C.place_field_fraction(r.evals[-1][1]) for r in rs if r.evals]
         )[0]
-        hm = C.mean_sd([g["hex_mean"] for g in grid])[0]
-        hf = C.mean_sd([g["hex_frac"] for g in grid])[0]
-        sm = C.mean_sd([g["square_mean"] for g in grid])[0]
+        hm = C.seed_interval([g["hex_mean"] for g in grid])[0]
+        hf = C.seed_interval([g["hex_frac"] for g in grid])[0]
+        sm = C.seed_interval([g["square_mean"] for g in grid])[0]
         rows.append((a, err))
         lines.append(
-            f"| {a:g} | {C.fmt(*err)} | {C.fmt(hm)} / {C.fmt(hf)} | {C.fmt(sm)} "
-            f"| {C.fmt(field, digits=3)} |"
+            f"| {a:g} | {C.fmt_interval(err)} | {C.fmt(hm)} / {C.fmt(hf)} "
+            f"| {C.fmt(sm)} | {C.fmt_interval(field, digits=3)} |"
         )
     lines += [
         "",
@@ -79,7 +80,9 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     ax.errorbar(
         [a for a, _ in rows],
         [e[0] for _, e in rows],
-        yerr=[e[1] for _, e in rows],
+        yerr=[  # the 95 % t interval's half-width (none for one seed)
+            (e.high - e.low) / 2 if math.isfinite(e.low) else 0.0 for _, e in rows
+        ],
         marker="o",
         capsize=2,
     )

@@ -96,3 +96,11 @@ def test_scripts_reject_bad_sizes_with_one_line(tmp_path, script, argv, words):
     assert result.returncode == 2, result.stderr[-2000:]
     assert result.stderr.strip() == f"{script}: error: {words}"
     assert not out.exists()
+
+
+def test_pi_reports_give_95_percent_t_intervals_over_seeds():
+    C = _harness()
+    # mean 2, sd 1, n 3: half-width t_{0.975, 2} / sqrt(3) = 4.303 / 1.732 = 2.484
+    assert C.fmt_interval(C.seed_interval([1.0, 2.0, 3.0])) == "2.00 [-0.48, 4.48]"
+    assert C.fmt_interval(C.seed_interval([1.5, float("nan")])) == "1.50"  # one seed
+    assert C.fmt_interval(C.seed_interval([])) == "n/a"
