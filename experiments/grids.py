@@ -22,6 +22,9 @@ Configurations (one choice changed at a time from the paper's defaults):
 * ``control-rate-random``: the control with 529 random centres (uniform over the box).
 * ``control-rate-reference-walk``: and the reference generator's step order
   (``wall_rule = "step_first"``: no step runs exactly along a wall).
+* ``control-rate-reference``: and uniform initial weights and float32 matmuls at full
+  precision (``JAX_DEFAULT_MATMUL_PRECISION=highest``; JAX's GPU default is TF32): the
+  reference code's settings in every respect that mpjax has a choice for.
 * ``control-brain``: the same task and place code with the brain-inspired cell.
 * ``paper-brain`` / ``paper-rate``: Supp. Table 4 (3600 cells, 256 hidden, clip code).
 * ``brain-shift`` / ``rate-shift``: the code shifted by its minimum instead of clipped.
@@ -86,7 +89,10 @@ COMPARISONS = (
     ("control-rate", "control-brain"),
     ("control-rate", "control-rate-random"),
     ("control-rate-random", "control-rate-reference-walk"),
+    ("control-rate-reference-walk", "control-rate-reference"),
 )
+# environment of a configuration's `mpjax` processes (its training and evaluation)
+CONFIG_ENV = {"control-rate-reference": {"JAX_DEFAULT_MATMUL_PRECISION": "highest"}}
 RATE = {"variant": "rate", "learning_rate": 1e-4, "weight_decay": 1e-4}
 BRAIN = {"variant": "brain", "learning_rate": 1e-3, "weight_decay": 1e-3}
 
@@ -132,6 +138,23 @@ def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
                 SORSCHER_TASK,
                 {
                     "model": {**control_model, **torch_init, "place_layout": "random"},
+                    "trajectory": {"wall_rule": "step_first"},
+                    "train": RATE,
+                },
+            ),
+        ),
+        "control-rate-reference": (
+            "the reference walk, uniform initial weights, float32 matmuls at full "
+            "precision",
+            _merge(
+                SORSCHER_TASK,
+                {
+                    "model": {
+                        **control_model,
+                        **torch_init,
+                        "place_layout": "random",
+                        "init_distribution": "uniform",
+                    },
                     "trajectory": {"wall_rule": "step_first"},
                     "train": RATE,
                 },
@@ -240,11 +263,13 @@ def _toml(tables: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _mpjax(argv: list[str], seconds: float | None = None) -> int:
-    """Run ``mpjax ARGV`` in a child process; SIGINT it after ``seconds`` (the PI
-    trainer then keeps its last chunk's checkpoint)."""
+def _mpjax(argv: list[str], seconds: float | None = None, env=None) -> int:
+    """Run ``mpjax ARGV`` in a child process (``env``: extra environment); SIGINT it
+    after ``seconds`` (the PI trainer then keeps its last chunk's checkpoint)."""
     print("+ mpjax " + shlex.join(argv), flush=True)
-    child = subprocess.Popen([sys.executable, "-c", CLI, *argv])
+    child = subprocess.Popen(
+        [sys.executable, "-c", CLI, *argv], env={**os.environ, **(env or {})}
+    )
     try:
         return child.wait(timeout=seconds)
     except subprocess.TimeoutExpired:
@@ -274,7 +299,7 @@ def run_configuration(
     argv = ["pi", "train", "--config", str(config), "--out", str(run_dir)]
     if (run_dir / "checkpoint.npz").exists():
         argv.append("--resume")
-    _mpjax(argv + ["--no-progress"], seconds)
+    _mpjax(argv + ["--no-progress"], seconds, CONFIG_ENV.get(name))
     if not checkpoint.exists():
         return None
     return evaluate(run_dir, eval_args, steps)
@@ -283,7 +308,8 @@ def run_configuration(
 def evaluate(run_dir: Path, eval_args, steps: int) -> dict | None:
     """``mpjax pi eval`` of the last checkpoint, with :func:`weight_diagnostics`;
     ``eval.json`` or None."""
-    if _mpjax(["pi", "eval", str(run_dir), *eval_args]) != 0:
+    env = CONFIG_ENV.get(run_dir.name)
+    if _mpjax(["pi", "eval", str(run_dir), *eval_args], env=env) != 0:
         return None
     eval_path = run_dir / "eval.json"
     result = json.loads(eval_path.read_text())

@@ -6,3 +6,4 @@ validates without importing JAX before their own flags are set.
 
 GRADIENTS = ("fused", "autodiff")
 LOSS_REDUCTIONS = ("auto", "separate", "window")
+INIT_DISTRIBUTIONS = ("normal", "uniform")

@@ -29,7 +29,7 @@ from mpjax.motion.place_cells import (
 )
 from mpjax.pi import fused
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
-from mpjax.pi.choices import GRADIENTS, LOSS_REDUCTIONS
+from mpjax.pi.choices import GRADIENTS, INIT_DISTRIBUTIONS, LOSS_REDUCTIONS
 from mpjax.pi.surrogate import SURROGATES
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
@@ -54,6 +54,8 @@ class PIConfig:
         input_scale: std of W_in's weights (OUR choice; inputs are ~0.02 m per step).
         recurrent_scale: std of W_rec times sqrt(n_h) (OUR choice).
         decoder_scale: std of D's weights times sqrt(n_h).
+        init_distribution: the initial weights' distribution at those stds,
+            ``"normal"`` or ``"uniform"`` (PyTorch's default layers draw uniform).
         decoder_dtype: "float32" or "bfloat16" (bf16 decoder operands and logits,
             f32 accumulation and loss arithmetic).
         gradient: "fused" (hand-written VJPs of :mod:`mpjax.pi.fused`) or
@@ -76,6 +78,7 @@ class PIConfig:
     input_scale: float = 1.0
     recurrent_scale: float = 1.0
     decoder_scale: float = 1.0
+    init_distribution: str = "normal"
     decoder_dtype: str = "float32"
     gradient: str = "fused"
     loss_reduction: str = "auto"
@@ -200,6 +203,11 @@ def validate_config(cfg: PIConfig) -> None:
         f"loss_reduction must be one of {', '.join(LOSS_REDUCTIONS)}, "
         f"got {cfg.loss_reduction!r}",
     )
+    require(
+        cfg.init_distribution in INIT_DISTRIBUTIONS,
+        f"init_distribution must be one of {', '.join(INIT_DISTRIBUTIONS)}, "
+        f"got {cfg.init_distribution!r}",
+    )
     for name in ("encoder_scale", "input_scale", "recurrent_scale", "decoder_scale"):
         require(
             getattr(cfg, name) >= 0, f"{name} must be >= 0, got {getattr(cfg, name)}"
@@ -270,6 +278,13 @@ def hparams_for_variant(
     )
 
 
+def _unit(key, shape, cfg: PIConfig):
+    """Zero-mean, unit-variance weights of ``cfg.init_distribution``."""
+    if cfg.init_distribution == "uniform":
+        return jax.random.uniform(key, shape, minval=-(3**0.5), maxval=3**0.5)
+    return jax.random.normal(key, shape)
+
+
 def init(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> dict:
     """Initial parameters (weights of padded units/cells are exactly zero).
 
@@ -286,16 +301,10 @@ def init(key: jax.Array, cfg: PIConfig, hparams: PIHparams) -> dict:
     n_h_real = jnp.maximum(jnp.sum(h_mask), 1.0)
     n_p_real = jnp.maximum(jnp.sum(p_mask), 1.0)
     h_row = h_mask[None, :]
-    encoder = (
-        jax.random.normal(k_enc, (n_p, n_h)) * cfg.encoder_scale / jnp.sqrt(n_p_real)
-    )
-    w_in = jax.random.normal(k_in, (n_v, n_h)) * cfg.input_scale
-    w_rec = (
-        jax.random.normal(k_rec, (n_h, n_h)) * cfg.recurrent_scale / jnp.sqrt(n_h_real)
-    )
-    decoder = (
-        jax.random.normal(k_dec, (n_h, n_p)) * cfg.decoder_scale / jnp.sqrt(n_h_real)
-    )
+    encoder = _unit(k_enc, (n_p, n_h), cfg) * cfg.encoder_scale / jnp.sqrt(n_p_real)
+    w_in = _unit(k_in, (n_v, n_h), cfg) * cfg.input_scale
+    w_rec = _unit(k_rec, (n_h, n_h), cfg) * cfg.recurrent_scale / jnp.sqrt(n_h_real)
+    decoder = _unit(k_dec, (n_h, n_p), cfg) * cfg.decoder_scale / jnp.sqrt(n_h_real)
     return {
         "encoder": {"w": encoder * p_mask[:, None] * h_row},
         "recurrent": {

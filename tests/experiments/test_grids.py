@@ -30,6 +30,13 @@ def test_control_uses_the_published_task():
     assert model["place_nonnegative"] == "shift"
     assert traj["arena_size"] == 2.2 and traj["dt"] == 0.02
     assert tables["train"]["variant"] == "rate"
+    reference = grids.configurations(4096)["control-rate-reference"][1]
+    assert reference["model"]["init_distribution"] == "uniform"
+    assert reference["model"]["place_layout"] == "random"
+    assert reference["trajectory"]["wall_rule"] == "step_first"
+    assert grids.CONFIG_ENV["control-rate-reference"] == {
+        "JAX_DEFAULT_MATMUL_PRECISION": "highest"
+    }
     # the brain control keeps the brain cell's own initialisation
     assert (
         "recurrent_scale" not in grids.configurations(4096)["control-brain"][1]["model"]

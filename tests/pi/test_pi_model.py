@@ -221,3 +221,18 @@ def test_random_place_layout_resolves_to_the_separate_loss():
     assert cfg.place_cell_config().layout == "random"
     with pytest.raises(UserError, match="place_layout"):
         model.resolve(dataclasses.replace(cfg, loss_reduction="window"), "gpu")
+
+
+def test_uniform_init_has_the_normal_init_stds():
+    cfg = PIConfig(n_hidden=256, n_place=144, recurrent_scale=1 / np.sqrt(3))
+    hp = model.hparams_for_variant("rate", cfg)
+    uniform = dataclasses.replace(cfg, init_distribution="uniform")
+    model.validate_config(uniform)
+    w = {c: model.init(jax.random.key(0), c, hp) for c in (cfg, uniform)}
+    for part, name in (("recurrent", "w_rec"), ("encoder", "w"), ("decoder", "w")):
+        a, b = (np.asarray(w[c][part][name]) for c in (cfg, uniform))
+        np.testing.assert_allclose(b.std(), a.std(), rtol=0.02)
+        assert np.max(np.abs(b)) <= np.sqrt(3) * b.std() * 1.01  # bounded: uniform
+        assert np.max(np.abs(a)) > 2.5 * a.std()  # normal tails
+    with pytest.raises(UserError, match="'laplace'"):
+        model.validate_config(dataclasses.replace(cfg, init_distribution="laplace"))
