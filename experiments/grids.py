@@ -31,6 +31,8 @@ Configurations (one choice changed at a time from the paper's defaults):
 * ``brain-shift-surround2``: shift, and sigma2 = sqrt(2) sigma1 (Sorscher's ratio).
 * ``brain-shift-lowwd``: shift, and Sorscher et al.'s weight decay 1e-4 instead of 1e-3.
 * ``brain-nowd``: no weight decay on W_rec.
+* ``brain-random`` / ``brain-shift-lowwd-random``: random place-cell centres instead
+  of the lattice (on the control's lattice the velocity inputs turn axis-aligned).
 """
 
 from __future__ import annotations
@@ -86,6 +88,8 @@ COMPARISONS = (
     ("brain-shift", "brain-shift-surround2"),
     ("brain-shift", "brain-shift-lowwd"),
     ("paper-brain", "brain-nowd"),
+    ("paper-brain", "brain-random"),
+    ("brain-shift-lowwd", "brain-shift-lowwd-random"),
     ("control-rate", "control-brain"),
     ("control-rate", "control-rate-random"),
     ("control-rate-random", "control-rate-reference-walk"),
@@ -203,6 +207,20 @@ def configurations(n_control_hidden: int) -> dict[str, tuple[str, dict]]:
         "brain-nowd": (
             "no weight decay on W_rec",
             _merge(paper, {"train": {**BRAIN, "weight_decay": 0.0}}),
+        ),
+        "brain-random": (
+            "random place-cell centres instead of the lattice",
+            _merge(paper, {"train": BRAIN, "model": {"place_layout": "random"}}),
+        ),
+        "brain-shift-lowwd-random": (
+            "shifted code, weight decay 1e-4, random centres",
+            _merge(
+                paper,
+                {
+                    "train": {**BRAIN, "weight_decay": 1e-4},
+                    "model": {"place_nonnegative": "shift", "place_layout": "random"},
+                },
+            ),
         ),
     }
 
