@@ -55,7 +55,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
-from mpjax.io import atomic_write_json  # noqa: E402
+from mpjax.io import atomic_save_npz, atomic_write_json  # noqa: E402
 from mpjax.metrics.gridness import GridScoreConfig  # noqa: E402
 from mpjax.motion.place_cells import encode  # noqa: E402
 from mpjax.motion.trajectory import sample_trajectories  # noqa: E402
@@ -380,8 +380,7 @@ def _keep_top_ratemaps(run_dir: Path, result: dict, k: int) -> None:
     maps = np.load(run_dir / "ratemaps.npz")["ratemaps"]
     hexa = np.nan_to_num(np.asarray(result["gridness_hexagonal"]), nan=-9.0)
     order = np.argsort(-hexa)[:k]
-    np.savez(run_dir / "ratemaps_top.tmp.npz", ratemaps=maps[order], units=order)
-    os.replace(run_dir / "ratemaps_top.tmp.npz", run_dir / "ratemaps_top.npz")
+    atomic_save_npz(run_dir / "ratemaps_top.npz", ratemaps=maps[order], units=order)
 
 
 def place_code_figure(run_dir: Path, path: Path, seed: int = 7) -> None:

@@ -161,7 +161,6 @@ def gridness_summary(ratemaps: np.ndarray) -> dict:
         gridness_hexagonal=hexa.tolist(),
         gridness_square=square.tolist(),
         grid_support=gridness.GridScoreConfig().support,
-        ratemap_states=RATEMAP_STATES,
     )
 
 
@@ -280,7 +279,7 @@ def evaluate_params(
     ratemaps, counts = compute_ratemaps(k_map, params, hparams, cfg, traj_cfg, settings)
     real_units = np.flatnonzero(np.asarray(hparams.hidden_mask) > 0)
     ratemaps = ratemaps[real_units]
-    result.update(gridness_summary(ratemaps))
+    result.update(gridness_summary(ratemaps), ratemap_states=RATEMAP_STATES)
     hexa = np.asarray(result["gridness_hexagonal"])
     order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
     result["settings"] = dataclasses.asdict(settings)

@@ -88,6 +88,9 @@ def test_smoke_report(tmp_path):
     assert grids.main(argv) == 0
     again = json.loads((work / "paper-brain" / "eval.json").read_text())
     assert again["ratemap_states"] == "after_each_step" and again["step"] == 60
+    # re-scoring kept ratemaps leaves their states as recorded (here: unknown)
+    boxed = dict(older, grid_support="box")
+    assert "ratemap_states" not in grids.rescored(work / "paper-brain", boxed)
 
 
 def test_gridness_scorer_smoke(tmp_path):
