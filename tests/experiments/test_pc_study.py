@@ -304,7 +304,10 @@ def test_a_diverged_run_is_listed_not_evaluated(smoke_study, tmp_path, capsys):
     fig5 = _figure("fig5_constraints")
     flags = ["--smoke", "--frames", "80", "--pi-steps", "20", "--from", str(copy)]
     flags += ["--sources", "none,brain-pi", "--report", str(tmp_path / "fig5")]
-    assert run_script(lambda: fig5.main([*flags, "--no-progress", "--seeds", "2"]), "f") == 0
+    assert (
+        run_script(lambda: fig5.main([*flags, "--no-progress", "--seeds", "2"]), "f")
+        == 0
+    )
     fig_text = (tmp_path / "fig5" / "report.md").read_text()
     assert "Diverged (non-finite training loss" in fig_text
     assert "brain-pi seed 1" in fig_text
