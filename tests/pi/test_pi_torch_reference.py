@@ -1,7 +1,7 @@
-"""The rate PI model on the Sorscher et al. (2019) task vs their PyTorch model: the same
-``nn.RNN(relu, bias=False)`` between ``Linear`` encoder and decoder, softmax
-difference-of-Gaussians code shifted by its minimum, cross-entropy plus ``wd ||W_hh||^2``.
-Loss and every gradient agree in float64 (the reference's equations, written with torch)."""
+"""The rate PI model on the Sorscher et al. (2019) task vs their PyTorch model: the
+same ``nn.RNN(relu, bias=False)`` between ``Linear`` encoder and decoder, the softmax
+difference-of-Gaussians code shifted by its minimum, cross-entropy plus
+``wd ||W_hh||^2``. Loss and every gradient agree in float64."""
 
 import math
 
