@@ -604,12 +604,22 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="training steps of the non-control configurations (default: the size's)",
     )
+    parser.add_argument(
+        "--control-steps",
+        type=int,
+        default=None,
+        help="training steps of the control configurations (default: the size's)",
+    )
     args = parser.parse_args(argv)
     size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
     if args.steps is not None:
         if args.steps < 1:
             parser.error(f"--steps must be >= 1, got {args.steps}")
         size = dataclasses.replace(size, steps=args.steps)
+    if args.control_steps is not None:
+        if args.control_steps < 1:
+            parser.error(f"--control-steps must be >= 1, got {args.control_steps}")
+        size = dataclasses.replace(size, control_steps=args.control_steps)
     configs = configurations(size.control_hidden)
     names = list(configs)
     if args.only:

@@ -14,6 +14,7 @@ the measurement.
 
     python experiments/grids_reference.py --reference-code PATH               # GPU
     python experiments/grids_reference.py --reference-code PATH --time-budget 500
+    python experiments/grids_reference.py --reference-code PATH --cpu    # 512 units
     python experiments/grids_reference.py --reference-code PATH --smoke       # CPU
 
 Needs torch (the ``bench`` extra). Re-running the same command resumes from
@@ -48,6 +49,7 @@ from mpjax.pi.evaluate import EvalSettings, evaluate_params  # noqa: E402
 NAME = "grids_reference"
 N_PLACE = 512  # the reference's place cells; mpjax pads them to 23 x 23 = 529 slots
 FULL = dict(hidden=4096, batch=200, steps=100_000, log_every=500)
+CPU = dict(hidden=512, batch=100, steps=20_000, log_every=1000)  # grids.py --cpu's size
 SMOKE = dict(hidden=64, batch=20, steps=200, log_every=50)
 
 
@@ -275,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU pipeline check")
     parser.add_argument(
+        "--cpu", action="store_true", help="CPU reduced size: 512 units, batch 100"
+    )
+    parser.add_argument(
         "--out", type=Path, help="work folder (checkpoint, eval.json, ratemaps.npz)"
     )
     parser.add_argument("--report", type=Path, help="report folder")
@@ -300,10 +305,13 @@ def main(argv: list[str] | None = None) -> int:
             args.ratemap_trajectories > 0,
             f"--ratemap-trajectories must be positive, got {args.ratemap_trajectories}",
         )
-        size = SMOKE if args.smoke else FULL
-        work = args.out or C.RUNS / (NAME + ("-smoke" if args.smoke else ""))
+        size = SMOKE if args.smoke else CPU if args.cpu else FULL
+        label = "-smoke" if args.smoke else "-cpu" if args.cpu else ""
+        work = args.out or C.RUNS / (NAME + label)
         out = args.report or (
-            work / "report" if args.smoke else C.REPORTS / "grids" / "reference_code"
+            work / "report"
+            if args.smoke
+            else C.REPORTS / "grids" / ("reference_code" + label.replace("-", "_"))
         )
         work.mkdir(parents=True, exist_ok=True)
         out.mkdir(parents=True, exist_ok=True)
@@ -339,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = C.provenance(
         NAME,
         args,
-        "smoke" if args.smoke else "full",
+        "smoke" if args.smoke else "reduced" if args.cpu else "full",
         [
             ("reference code", f"ganguli-lab/grid-pattern-formation @ {commit[:7]}"),
             (
