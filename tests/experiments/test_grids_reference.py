@@ -1,0 +1,80 @@
+"""experiments/grids_reference.py: the reference's weights (PyTorch layout, 512 random
+cells) put into mpjax's padded 529-cell rate model compute the reference's equations."""
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mpjax.motion import sample_trajectories
+from mpjax.pi import model, step
+
+ROOT = Path(__file__).resolve().parents[2]
+N, T, B = 8, 6, 3
+
+
+def _module():
+    sys.path.insert(0, str(ROOT))
+    spec = importlib.util.spec_from_file_location(
+        "grids_reference", ROOT / "experiments/grids_reference.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _reference_logits(w, centres, velocity, position, sigma=0.12):
+    """Sorscher et al.'s forward (softmax DoG, shift, linear h0, ReLU RNN), float64."""
+
+    def code(pos):
+        d2 = ((pos[..., None, :] - centres) ** 2).sum(-1)
+
+        def softmax(z):
+            e = np.exp(z - z.max(-1, keepdims=True))
+            return e / e.sum(-1, keepdims=True)
+
+        u = softmax(-d2 / (2 * sigma**2)) - softmax(-d2 / (4 * sigma**2))
+        u = u - u.min(-1, keepdims=True)
+        return u / u.sum(-1, keepdims=True)
+
+    h = code(position[:, 0]) @ w["encoder.weight"].T
+    logits = []
+    for t in range(velocity.shape[1]):
+        h = np.maximum(
+            velocity[:, t] @ w["RNN.weight_ih_l0"].T + h @ w["RNN.weight_hh_l0"].T, 0
+        )
+        logits.append(h @ w["decoder.weight"].T)
+    return np.stack(logits, 1)
+
+
+def test_reference_weights_in_mpjax_give_the_reference_logits():
+    gr = _module()
+    rng = np.random.default_rng(0)
+    n_p = gr.N_PLACE
+    w = {
+        "encoder.weight": rng.normal(size=(N, n_p)) / np.sqrt(n_p),
+        "RNN.weight_ih_l0": rng.normal(size=(N, 2)) * 20,
+        "RNN.weight_hh_l0": rng.normal(size=(N, N)) / np.sqrt(N),
+        "decoder.weight": rng.normal(size=(n_p, N)) / np.sqrt(N),
+    }
+    w = {k: v.astype(np.float32) for k, v in w.items()}
+    centres = rng.uniform(-1.1, 1.1, (n_p, 2)).astype(np.float32)
+    params, hp, cfg, traj_cfg = gr.mpjax_model(w, centres, N)
+    assert cfg.n_place == 529 and float(hp.place_mask.sum()) == n_p
+    traj = sample_trajectories(
+        jax.random.key(1), dataclasses.replace(traj_cfg, n_steps=T), B
+    )
+    start = step.batch_targets(hp, cfg, traj.position[:, 0])
+    out = model.apply(params, hp, cfg, traj.velocity, start)
+    got = np.asarray(out.logits)
+    want = _reference_logits(
+        {k: v.astype(np.float64) for k, v in w.items()},
+        centres.astype(np.float64),
+        np.asarray(traj.velocity, np.float64),
+        np.asarray(traj.position, np.float64),
+    )
+    np.testing.assert_allclose(got[..., :n_p], want, rtol=1e-4, atol=1e-5)
+    assert np.all(np.isneginf(got[..., n_p:]))  # the padded slots are never decoded
