@@ -338,17 +338,23 @@ def evaluate(run_dir: Path, eval_args, steps: int) -> dict | None:
     return result
 
 
-def weight_diagnostics(run_dir: Path) -> dict:
-    """From the checkpoint's weights: the fraction of units whose velocity input
-    ``W_in [2, N]`` points within 10 degrees of the x or y axis (0.22 for isotropic
-    weights) and the Frobenius norm of ``W_rec``."""
-    weights = np.load(run_dir / "checkpoint.npz")
-    w_in = weights["params/recurrent/w_in"]
+def weight_stats(w_in: np.ndarray, w_rec: np.ndarray) -> dict:
+    """The fraction of units whose velocity input ``w_in [2, N]`` points within 10
+    degrees of the x or y axis (0.22 for isotropic weights) and the Frobenius norm of
+    ``w_rec``."""
     angle = np.degrees(np.arctan2(w_in[1], w_in[0])) % 90.0
     return {
         "input_axis_fraction": float(np.mean((angle < 10.0) | (angle > 80.0))),
-        "w_rec_norm": float(np.linalg.norm(weights["params/recurrent/w_rec"])),
+        "w_rec_norm": float(np.linalg.norm(w_rec)),
     }
+
+
+def weight_diagnostics(run_dir: Path) -> dict:
+    """:func:`weight_stats` of the checkpoint's weights."""
+    weights = np.load(run_dir / "checkpoint.npz")
+    return weight_stats(
+        weights["params/recurrent/w_in"], weights["params/recurrent/w_rec"]
+    )
 
 
 def rescored(run_dir: Path, result: dict) -> dict:

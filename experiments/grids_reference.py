@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
-from experiments.grids import SORSCHER_TASK  # noqa: E402
+from experiments.grids import SORSCHER_TASK, weight_stats  # noqa: E402
 from mpjax.errors import UserError, require  # noqa: E402
 from mpjax.io import atomic_write_bytes, atomic_write_json, atomic_write_text  # noqa: E402
 from mpjax.motion import TrajectoryConfig  # noqa: E402
@@ -246,13 +246,16 @@ def report(out: Path, meta: dict, result: dict, trained: dict, size: dict) -> No
             "## Scored by mpjax (test error, disc gridness of g_2..g_{T+1})",
             "",
             "| test error (cm) | decoding floor (cm) | hex mean | hex > 0.3 "
-            "| square mean | square > 0.3 |",
-            "| --- | --- | --- | --- | --- | --- |",
+            "| square mean | square > 0.3 | W_in within 10 deg of an axis "
+            "| norm of W_rec |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
             f"| {result['error_cm']:.2f} | {result['decoding_floor_cm']:.2f} "
             f"| {result['gridness_hexagonal_mean']:.3f} "
             f"| {100 * result['frac_hexagonal_gt_0_3']:.1f} % "
             f"| {result['gridness_square_mean']:.3f} "
-            f"| {100 * result['frac_square_gt_0_3']:.1f} % |",
+            f"| {100 * result['frac_square_gt_0_3']:.1f} % "
+            f"| {100 * result['input_axis_fraction']:.0f} % "
+            f"| {result['w_rec_norm']:.3g} |",
             "",
             "![ratemaps](ratemaps.png)",
             "",
@@ -339,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
         torch_device=trained["device"],
         tf32=trained["tf32"],
         log=trained["rows"],
+        **weight_stats(
+            np.asarray(params["recurrent"]["w_in"]),
+            np.asarray(params["recurrent"]["w_rec"]),
+        ),
         **result,
     )
     atomic_write_json(work / "eval.json", result)
