@@ -41,10 +41,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from experiments import _common as C  # noqa: E402
 from experiments.grids import SORSCHER_TASK, weight_stats  # noqa: E402
 from mpjax.errors import UserError, require  # noqa: E402
-from mpjax.io import atomic_write_bytes, atomic_write_json, atomic_write_text  # noqa: E402
+from mpjax.io import (  # noqa: E402
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    load_checkpoint,
+    save_checkpoint,
+)
 from mpjax.motion import TrajectoryConfig  # noqa: E402
 from mpjax.pi import model  # noqa: E402
 from mpjax.pi.evaluate import EvalSettings, evaluate_params  # noqa: E402
+from mpjax.pi.step import init_train_state, make_train_chunk  # noqa: E402
+from mpjax.pi.train import run_keys  # noqa: E402
 
 NAME = "grids_reference"
 N_PLACE = 512  # the reference's place cells; mpjax pads them to 23 x 23 = 529 slots
@@ -111,6 +119,10 @@ def train(args, size: dict, work: Path) -> dict:
     opts = reference_options(size["hidden"], size["batch"], device)
     torch.manual_seed(args.seed)
     place_cells = PlaceCells(opts)  # seeds NumPy with 0, as the reference does
+    require(
+        np.allclose(place_cells.us.cpu().numpy(), reference_centres(), atol=1e-6),
+        "the reference code's place-cell centres differ from reference_centres()",
+    )
     net = RNN(opts, place_cells).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=opts.learning_rate)
     checkpoint = work / "checkpoint.pt"
@@ -180,11 +192,22 @@ def train(args, size: dict, work: Path) -> dict:
     )
 
 
-def mpjax_model(weights: dict, centres: np.ndarray, hidden: int):
-    """``(params, hparams, cfg, trajectory config)``: the reference's weights in
-    mpjax's rate model, its 512 centres the real cells of a 529-cell code."""
+def reference_centres() -> np.ndarray:
+    """The reference's ``PlaceCells`` centres: ``np.random.seed(0)``, then 512 x and
+    512 y coordinates uniform over the 2.2 m box."""
+    rng = np.random.RandomState(0)
+    x = rng.uniform(-1.1, 1.1, (N_PLACE,))
+    y = rng.uniform(-1.1, 1.1, (N_PLACE,))
+    return np.stack([x, y], axis=-1).astype(np.float32)
+
+
+def mpjax_task(centres: np.ndarray, hidden: int):
+    """``(hparams, cfg, trajectory config)`` of the reference task in mpjax's rate
+    model: ``centres [512, 2]`` the real cells of a 529-cell code, PyTorch's default
+    initialisation (uniform, std 1/sqrt(3 fan_in)), the reference walk."""
     side = math.isqrt(N_PLACE - 1) + 1
     n_place = side * side
+    unit = 1 / math.sqrt(3)
     task = SORSCHER_TASK["model"]
     cfg = model.PIConfig(
         n_hidden=hidden,
@@ -194,14 +217,28 @@ def mpjax_model(weights: dict, centres: np.ndarray, hidden: int):
         place_nonnegative=task["place_nonnegative"],
         place_layout="random",
         loss_reduction="separate",
+        init_distribution="uniform",
+        encoder_scale=unit,
+        recurrent_scale=unit,
+        decoder_scale=unit,
+        input_scale=unit / math.sqrt(hidden),
     )
     padded = np.zeros((n_place, 2), np.float32)
     padded[:N_PLACE] = centres
     mask = np.r_[np.ones(N_PLACE), np.zeros(n_place - N_PLACE)].astype(np.float32)
     hp = model.hparams_for_variant(
-        "rate", cfg, arena_size=2.2, place_mask=mask, centres=padded
-    )
-    pad = n_place - N_PLACE
+        "rate", cfg, arena_size=2.2, place_mask=mask, centres=padded,
+        learning_rate=1e-4, weight_decay=1e-4,
+    )  # fmt: skip
+    traj_cfg = TrajectoryConfig(**SORSCHER_TASK["trajectory"], wall_rule="step_first")
+    return hp, cfg, traj_cfg
+
+
+def mpjax_model(weights: dict, centres: np.ndarray, hidden: int):
+    """``(params, hparams, cfg, trajectory config)``: the reference's weights
+    (PyTorch layout) in :func:`mpjax_task`'s model."""
+    hp, cfg, traj_cfg = mpjax_task(centres, hidden)
+    pad = cfg.n_place - N_PLACE
     params = model.init(jax.random.key(0), cfg, hp)
     params["encoder"]["w"] = jnp.asarray(
         np.pad(weights["encoder.weight"].T, ((0, pad), (0, 0)))
@@ -211,8 +248,40 @@ def mpjax_model(weights: dict, centres: np.ndarray, hidden: int):
     params["decoder"]["w"] = jnp.asarray(
         np.pad(weights["decoder.weight"].T, ((0, 0), (0, pad)))
     )
-    traj_cfg = TrajectoryConfig(**SORSCHER_TASK["trajectory"], wall_rule="step_first")
     return params, hp, cfg, traj_cfg
+
+
+def train_mpjax(args, size: dict, work: Path) -> dict:
+    """The same task trained by mpjax's PI step (:func:`mpjax.pi.step.
+    make_train_chunk`, one chunk per log row) on mpjax's trajectory sampler; resumes
+    from ``work/checkpoint.npz``."""
+    hp, cfg, traj_cfg = mpjax_task(reference_centres(), size["hidden"])
+    init_key, data_key = run_keys(args.seed)
+    state = init_train_state(init_key, cfg, hp)
+    checkpoint, log_path = work / "checkpoint.npz", work / "log.json"
+    rows = []
+    if checkpoint.exists():
+        state, _ = load_checkpoint(checkpoint, state)
+        rows = [r for r in json.loads(log_path.read_text()) if r["step"] <= state.step]
+        print(f"resumed at step {int(state.step)}", flush=True)
+    chunk = make_train_chunk(cfg, traj_cfg, size["batch"], size["log_every"])
+    start = time.monotonic()
+    while int(state.step) < size["steps"]:
+        if args.time_budget and time.monotonic() - start > args.time_budget:
+            break
+        state, metrics = chunk(state, data_key, hp)
+        metrics = jax.device_get(metrics)
+        rows.append(
+            dict(step=int(state.step), loss=float(metrics["loss_mean"]),
+                 err_cm=float(metrics["error_cm"]), l2_w_rec=float(metrics["l2"]),
+                 seconds=time.monotonic() - start)
+        )  # fmt: skip
+        print(json.dumps(rows[-1]), flush=True)
+    save_checkpoint(checkpoint, state)
+    atomic_write_json(log_path, rows)
+    return dict(
+        step=int(state.step), rows=rows, params=state.params, task=(hp, cfg, traj_cfg)
+    )
 
 
 def report(out: Path, meta: dict, result: dict, trained: dict, size: dict) -> None:
@@ -237,10 +306,11 @@ def report(out: Path, meta: dict, result: dict, trained: dict, size: dict) -> No
             f"| {r['step']} | {r['loss']:.5f} | {r['err_cm']:.1f} "
             f"| {r['l2_w_rec']:.3g} | {r['seconds']:.0f} |"
         )
-    text = C.header("Grid-cell control on the reference code (Sorscher et al.)", meta)
+    who = "the reference code" if result["trainer"] == "reference" else "mpjax"
+    text = C.header(f"Grid-cell control: Sorscher et al.'s task trained by {who}", meta)
     text += "\n".join(
         [
-            f"Reference training: {trained['step']:,} of {size['steps']:,} steps; "
+            f"Training: {trained['step']:,} of {size['steps']:,} steps; "
             f"the uniform prediction's loss is ln {N_PLACE} = {math.log(N_PLACE):.5f}.",
             "",
             "## Scored by mpjax (test error, disc gridness of g_2..g_{T+1})",
@@ -261,7 +331,7 @@ def report(out: Path, meta: dict, result: dict, trained: dict, size: dict) -> No
             "",
             "![gridness](gridness.png)",
             "",
-            "## Reference training log (mean over each logging interval)",
+            "## Training log (loss: mean over each logging interval)",
             "",
             *log,
             "",
@@ -296,7 +366,13 @@ def main(argv: list[str] | None = None) -> int:
         "--reference-commit",
         help="the code's commit, where --reference-code is not a git checkout",
     )
-    parser.add_argument("--seed", type=int, default=0, help="torch seed of the init")
+    parser.add_argument(
+        "--trainer",
+        choices=("reference", "mpjax"),
+        default="reference",
+        help="train with the reference code, or the same task with mpjax's PI step",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the init")
     parser.add_argument("--ratemap-trajectories", type=int, default=20_000)
     args = parser.parse_args(argv)
     try:
@@ -309,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
             f"--ratemap-trajectories must be positive, got {args.ratemap_trajectories}",
         )
         size = SMOKE if args.smoke else CPU if args.cpu else FULL
-        label = "-smoke" if args.smoke else "-cpu" if args.cpu else ""
+        trainer = "" if args.trainer == "reference" else "-mpjax"
+        label = trainer + ("-smoke" if args.smoke else "-cpu" if args.cpu else "")
         work = args.out or C.RUNS / (NAME + label)
         out = args.report or (
             work / "report"
@@ -318,29 +395,33 @@ def main(argv: list[str] | None = None) -> int:
         )
         work.mkdir(parents=True, exist_ok=True)
         out.mkdir(parents=True, exist_ok=True)
-        trained = train(args, size, work)
-        params, hp, cfg, traj_cfg = mpjax_model(
-            trained["weights"], trained["centres"], size["hidden"]
-        )
+        if args.trainer == "reference":
+            trained = train(args, size, work)
+            params, hp, cfg, traj_cfg = mpjax_model(
+                trained["weights"], trained["centres"], size["hidden"]
+            )
+        else:
+            trained = train_mpjax(args, size, work)
+            params, (hp, cfg, traj_cfg) = trained["params"], trained["task"]
         settings = EvalSettings(
             ratemap_trajectories=200 if args.smoke else args.ratemap_trajectories,
             n_trajectories=100 if args.smoke else 2000,
             batch_size=100 if args.smoke else 500,
         )
         result = evaluate_params(
-            params, hp, cfg, traj_cfg, settings, out_dir=work, title="reference"
+            params, hp, cfg, traj_cfg, settings, out_dir=work, title=args.trainer
         )
         atomic_write_bytes(out / "ratemaps.png", (work / "ratemaps.png").read_bytes())
     except UserError as e:
         print(f"{NAME}: {e}", file=sys.stderr)
         return 2
+    commit = args.reference_commit or reference_commit(args.reference_code)
     result = dict(
         step=trained["step"],
         target_steps=size["steps"],
-        reference_commit=args.reference_commit or reference_commit(args.reference_code),
-        torch=trained["torch"],
-        torch_device=trained["device"],
-        tf32=trained["tf32"],
+        trainer=args.trainer,
+        reference_commit=commit,
+        **{k: trained[k] for k in ("torch", "device", "tf32") if k in trained},
         log=trained["rows"],
         **weight_stats(
             np.asarray(params["recurrent"]["w_in"]),
@@ -350,23 +431,34 @@ def main(argv: list[str] | None = None) -> int:
     )
     atomic_write_json(work / "eval.json", result)
     atomic_write_json(out / "eval.json", result)
-    commit = result["reference_commit"]
+    details = [("reference code", f"ganguli-lab/grid-pattern-formation @ {commit[:7]}")]
+    if args.trainer == "reference":
+        details.append(
+            (
+                "trained by",
+                f"the reference code, torch {trained['torch']} on {trained['device']} "
+                f"(TF32 matmul {trained['tf32']['matmul']}, cuDNN "
+                f"{trained['tf32']['cudnn']})",
+            )
+        )
+    else:
+        details.append(
+            (
+                "trained by",
+                "mpjax's PI step and trajectory sampler (wall rule step_first) on the "
+                "reference's 512 centres, uniform initial weights",
+            )
+        )
     meta = C.provenance(
         NAME,
         args,
         "smoke" if args.smoke else "reduced" if args.cpu else "full",
-        [
-            ("reference code", f"ganguli-lab/grid-pattern-formation @ {commit[:7]}"),
-            (
-                "torch",
-                f"{trained['torch']} on {trained['device']} (TF32 matmul "
-                f"{trained['tf32']['matmul']}, cuDNN {trained['tf32']['cudnn']})",
-            ),
-        ],
+        details,
     )
     report(out, meta, result, trained, size)
     print(
-        f"reference step {trained['step']}: test error {result['error_cm']:.2f} cm, "
+        f"{args.trainer} step {trained['step']}: test error "
+        f"{result['error_cm']:.2f} cm, "
         f"hex mean {result['gridness_hexagonal_mean']:.3f} "
         f"({100 * result['frac_hexagonal_gt_0_3']:.1f} % > 0.3), square mean "
         f"{result['gridness_square_mean']:.3f} -> {out / 'report.md'}"
