@@ -201,7 +201,7 @@ def reference_centres() -> np.ndarray:
     return np.stack([x, y], axis=-1).astype(np.float32)
 
 
-def mpjax_task(centres: np.ndarray, hidden: int):
+def mpjax_task(centres: np.ndarray, hidden: int, unroll: int = 1):
     """``(hparams, cfg, trajectory config)`` of the reference task in mpjax's rate
     model: ``centres [512, 2]`` the real cells of a 529-cell code, PyTorch's default
     initialisation (uniform, std 1/sqrt(3 fan_in)), the reference walk."""
@@ -222,6 +222,7 @@ def mpjax_task(centres: np.ndarray, hidden: int):
         recurrent_scale=unit,
         decoder_scale=unit,
         input_scale=unit / math.sqrt(hidden),
+        unroll=unroll,
     )
     padded = np.zeros((n_place, 2), np.float32)
     padded[:N_PLACE] = centres
@@ -255,7 +256,7 @@ def train_mpjax(args, size: dict, work: Path) -> dict:
     """The same task trained by mpjax's PI step (:func:`mpjax.pi.step.
     make_train_chunk`, one chunk per log row) on mpjax's trajectory sampler; resumes
     from ``work/checkpoint.npz``."""
-    hp, cfg, traj_cfg = mpjax_task(reference_centres(), size["hidden"])
+    hp, cfg, traj_cfg = mpjax_task(reference_centres(), size["hidden"], args.unroll)
     init_key, data_key = run_keys(args.seed)
     state = init_train_state(init_key, cfg, hp)
     checkpoint, log_path = work / "checkpoint.npz", work / "log.json"
@@ -373,6 +374,9 @@ def main(argv: list[str] | None = None) -> int:
         help="train with the reference code, or the same task with mpjax's PI step",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the init")
+    parser.add_argument(
+        "--unroll", type=int, default=1, help="mpjax trainer's scan unroll (GPU: 20)"
+    )
     parser.add_argument("--ratemap-trajectories", type=int, default=20_000)
     args = parser.parse_args(argv)
     try:
@@ -380,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
             args.time_budget is None or args.time_budget > 0,
             f"--time-budget must be positive, got {args.time_budget}",
         )
+        require(args.unroll >= 1, f"--unroll must be >= 1, got {args.unroll}")
         require(
             args.ratemap_trajectories > 0,
             f"--ratemap-trajectories must be positive, got {args.ratemap_trajectories}",
