@@ -373,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
         default="reference",
         help="train with the reference code, or the same task with mpjax's PI step",
     )
+    parser.add_argument(
+        "--steps", type=int, default=None, help="training steps (default: the size's)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the init")
     parser.add_argument(
         "--unroll", type=int, default=1, help="mpjax trainer's scan unroll (GPU: 20)"
@@ -390,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
             f"--ratemap-trajectories must be positive, got {args.ratemap_trajectories}",
         )
         size = SMOKE if args.smoke else CPU if args.cpu else FULL
+        if args.steps is not None:
+            require(args.steps >= 1, f"--steps must be >= 1, got {args.steps}")
+            size = {**size, "steps": args.steps}
         trainer = "" if args.trainer == "reference" else "-mpjax"
         label = trainer + ("-smoke" if args.smoke else "-cpu" if args.cpu else "")
         work = args.out or C.RUNS / (NAME + label)
