@@ -457,7 +457,8 @@ def main(argv: list[str] | None = None) -> int:
             (
                 "trained by",
                 "mpjax's PI step and trajectory sampler (wall rule step_first) on the "
-                "reference's 512 centres, uniform initial weights",
+                "reference's 512 centres, uniform initial weights; float32 matmul "
+                f"precision {jax.config.jax_default_matmul_precision or 'default'}",
             )
         )
     meta = C.provenance(
