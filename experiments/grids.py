@@ -315,7 +315,7 @@ def run_configuration(
     work.mkdir(parents=True, exist_ok=True)
     config.write_text(_toml(tables))
     argv = ["pi", "train", "--config", str(config), "--out", str(run_dir)]
-    if (run_dir / "checkpoint.npz").exists():
+    if checkpoint.exists():
         argv.append("--resume")
     _mpjax(argv + ["--no-progress"], seconds, CONFIG_ENV.get(name))
     if not checkpoint.exists():

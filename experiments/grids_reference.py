@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import _common as C  # noqa: E402
-from experiments.grids import SORSCHER_TASK, weight_stats  # noqa: E402
+from experiments.grids import configurations, weight_stats  # noqa: E402
 from mpjax.errors import UserError, require  # noqa: E402
 from mpjax.io import (  # noqa: E402
     atomic_write_bytes,
@@ -203,36 +203,21 @@ def reference_centres() -> np.ndarray:
 
 def mpjax_task(centres: np.ndarray, hidden: int, unroll: int = 1):
     """``(hparams, cfg, trajectory config)`` of the reference task in mpjax's rate
-    model: ``centres [512, 2]`` the real cells of a 529-cell code, PyTorch's default
-    initialisation (uniform, std 1/sqrt(3 fan_in)), the reference walk."""
-    side = math.isqrt(N_PLACE - 1) + 1
-    n_place = side * side
-    unit = 1 / math.sqrt(3)
-    task = SORSCHER_TASK["model"]
-    cfg = model.PIConfig(
-        n_hidden=hidden,
-        n_place=n_place,
-        sigma1=task["sigma1"],
-        sigma2=task["sigma2"],
-        place_nonnegative=task["place_nonnegative"],
-        place_layout="random",
-        loss_reduction="separate",
-        init_distribution="uniform",
-        encoder_scale=unit,
-        recurrent_scale=unit,
-        decoder_scale=unit,
-        input_scale=unit / math.sqrt(hidden),
-        unroll=unroll,
-    )
-    padded = np.zeros((n_place, 2), np.float32)
+    model: ``grids.py``'s ``control-rate-reference`` (PyTorch's default initialisation,
+    the reference walk) with ``centres [512, 2]`` the real cells of its 529-cell
+    code."""
+    tables = configurations(hidden)["control-rate-reference"][1]
+    cfg = model.PIConfig(**tables["model"], loss_reduction="separate", unroll=unroll)
+    require(cfg.n_place >= N_PLACE, f"{cfg.n_place} place cells hold no {N_PLACE}")
+    padded = np.zeros((cfg.n_place, 2), np.float32)
     padded[:N_PLACE] = centres
-    mask = np.r_[np.ones(N_PLACE), np.zeros(n_place - N_PLACE)].astype(np.float32)
+    mask = (np.arange(cfg.n_place) < N_PLACE).astype(np.float32)
+    train = tables["train"]
     hp = model.hparams_for_variant(
-        "rate", cfg, arena_size=2.2, place_mask=mask, centres=padded,
-        learning_rate=1e-4, weight_decay=1e-4,
+        train["variant"], cfg, arena_size=2.2, place_mask=mask, centres=padded,
+        learning_rate=train["learning_rate"], weight_decay=train["weight_decay"],
     )  # fmt: skip
-    traj_cfg = TrajectoryConfig(**SORSCHER_TASK["trajectory"], wall_rule="step_first")
-    return hp, cfg, traj_cfg
+    return hp, cfg, TrajectoryConfig(**tables["trajectory"])
 
 
 def mpjax_model(weights: dict, centres: np.ndarray, hidden: int):
