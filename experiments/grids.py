@@ -616,7 +616,16 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="training steps of the control configurations (default: the size's)",
     )
+    parser.add_argument(
+        "--place-seed",
+        type=int,
+        default=None,
+        help="seed of the random place-cell centres of the configurations that draw "
+        "them (default 0); the default work folder is then its own",
+    )
     args = parser.parse_args(argv)
+    if args.place_seed is not None and args.place_seed < 0:
+        parser.error(f"--place-seed must be >= 0, got {args.place_seed}")
     size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
     if args.steps is not None:
         if args.steps < 1:
@@ -636,6 +645,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"unknown configuration {bad[0]!r} (known: {', '.join(configs)})"
             )
     key = size.label.split()[0].lower()
+    if args.place_seed is not None:
+        key += f"-place-seed{args.place_seed}"
     work = (
         Path(args.out)
         if args.out
@@ -660,6 +671,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.unroll:
             tables.setdefault("model", {})["unroll"] = args.unroll
             tables.setdefault("trajectory", {})["unroll"] = args.unroll
+        random = tables["model"].get("place_layout") == "random"
+        if args.place_seed is not None and random:
+            tables["model"]["place_seed"] = args.place_seed
         result = run_configuration(work, name, tables, size.eval_args, seconds)
         if result is not None:
             results[name] = result

@@ -63,6 +63,8 @@ class PIConfig:
         loss_reduction: the fused cross-entropy over the cells: "separate", "window"
             (the clipped code on each position's window of cells) or "auto" ("window"
             on a GPU, else "separate"; resolved by :func:`resolve`).
+        place_layout: the place-cell centres, "lattice" (the paper's) or "random".
+        place_seed: the seed of the "random" centres.
     """
 
     n_hidden: int = 256
@@ -83,6 +85,7 @@ class PIConfig:
     gradient: str = "fused"
     loss_reduction: str = "auto"
     place_layout: str = "lattice"
+    place_seed: int = 0
 
     def place_cell_config(self, arena_size: float = 1.2) -> PlaceCellConfig:
         """The matching :class:`~mpjax.motion.PlaceCellConfig`."""
@@ -94,6 +97,7 @@ class PIConfig:
             nonnegative=self.place_nonnegative,
             decode_k=self.decode_k,
             layout=self.place_layout,
+            layout_seed=self.place_seed,
         )
 
 

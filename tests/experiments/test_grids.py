@@ -50,6 +50,13 @@ def test_unknown_configuration_exits_2(tmp_path, capsys):
     assert "grids: error: unknown configuration 'nope'" in capsys.readouterr().err
 
 
+def test_negative_place_seed_exits_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        _grids().main(["--smoke", "--place-seed", "-1", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "--place-seed must be >= 0, got -1" in capsys.readouterr().err
+
+
 def test_smoke_report(tmp_path):
     work, report = tmp_path / "work", tmp_path / "report"
     grids = _grids()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mpjax.errors import UserError
+from mpjax.motion.place_cells import place_cell_centres
 from mpjax.pi import model
 from mpjax.pi.cells import PIState, cell_step
 from mpjax.pi.model import VARIANTS, PIConfig
@@ -221,6 +222,25 @@ def test_random_place_layout_resolves_to_the_separate_loss():
     assert cfg.place_cell_config().layout == "random"
     with pytest.raises(UserError, match="place_layout"):
         model.resolve(dataclasses.replace(cfg, loss_reduction="window"), "gpu")
+
+
+def test_place_seed_draws_the_random_centres():
+    """``place_seed`` is the random layout's seed: the model's centres are those of
+    :func:`place_cell_centres` with that seed, another seed draws others, and the
+    lattice ignores it."""
+    cfg = model.PIConfig(n_place=144, place_layout="random", place_seed=5)
+    centres = np.asarray(model.hparams_for_variant("rate", cfg, 2.2).centres)
+    expected = place_cell_centres(
+        dataclasses.replace(cfg.place_cell_config(2.2), layout_seed=5)
+    )
+    np.testing.assert_array_equal(centres, np.asarray(expected))
+    other = model.hparams_for_variant("rate", dataclasses.replace(cfg, place_seed=6))
+    assert not np.allclose(np.asarray(other.centres), centres)
+    lattice = [
+        model.hparams_for_variant("rate", PIConfig(n_place=144, place_seed=s)).centres
+        for s in (0, 5)
+    ]
+    np.testing.assert_array_equal(lattice[0], lattice[1])
 
 
 def test_uniform_init_has_the_normal_init_stds():
