@@ -76,6 +76,11 @@ def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
         f"layout must be 'lattice' or 'random', got {cfg.layout!r}",
     )
     require(
+        isinstance(cfg.layout_seed, int) and cfg.layout_seed >= 0,
+        f"layout_seed (PI: place_seed) must be a non-negative integer, got "
+        f"{cfg.layout_seed}",
+    )
+    require(
         1 <= cfg.decode_k <= cfg.n_place,
         f"decode_k must be in [1, n_place], got {cfg.decode_k}",
     )

@@ -162,3 +162,5 @@ def test_random_layout_is_seeded_uniform_centres_inside_the_arena():
     np.testing.assert_allclose(code.sum(-1), 1.0, rtol=1e-5)
     with pytest.raises(UserError, match="layout"):
         validate_place_cell_config(dataclasses.replace(CFG, layout="hexagonal"))
+    with pytest.raises(UserError, match="place_seed.*got -1"):
+        validate_place_cell_config(dataclasses.replace(cfg, layout_seed=-1))

@@ -234,7 +234,8 @@ def test_place_seed_draws_the_random_centres():
         dataclasses.replace(cfg.place_cell_config(2.2), layout_seed=5)
     )
     np.testing.assert_array_equal(centres, np.asarray(expected))
-    other = model.hparams_for_variant("rate", dataclasses.replace(cfg, place_seed=6))
+    other_cfg = dataclasses.replace(cfg, place_seed=6)
+    other = model.hparams_for_variant("rate", other_cfg, 2.2)
     assert not np.allclose(np.asarray(other.centres), centres)
     lattice = [
         model.hparams_for_variant("rate", PIConfig(n_place=144, place_seed=s)).centres
