@@ -55,7 +55,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         grid = [C.gridness_summary(r.evals[-1][1]) for r in rs if r.evals]
         field = C.seed_interval(
             [C.place_field_fraction(r.evals[-1][1]) for r in rs if r.evals]
-        )[0]
+        )
         hm = C.seed_interval([g["hex_mean"] for g in grid])[0]
         hf = C.seed_interval([g["hex_frac"] for g in grid])[0]
         sm = C.seed_interval([g["square_mean"] for g in grid])[0]

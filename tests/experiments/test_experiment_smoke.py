@@ -3,10 +3,12 @@ bad sizes rejected with one line; smoke reports never land in experiments/report
 
 import argparse
 import importlib
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,3 +106,41 @@ def test_pi_reports_give_95_percent_t_intervals_over_seeds():
     assert C.fmt_interval(C.seed_interval([1.0, 2.0, 3.0])) == "2.00 [-0.48, 4.48]"
     assert C.fmt_interval(C.seed_interval([1.5, float("nan")])) == "1.50"  # one seed
     assert C.fmt_interval(C.seed_interval([])) == "n/a"
+
+
+def test_pi_figure_reports_write_from_several_seeds(tmp_path):
+    """Every PI figure's report is written from two seeds of its configurations
+    (synthetic results, no training), and gives its test errors as intervals."""
+    C = _harness()
+    pi_study = importlib.import_module("experiments.pi_study")
+    rng = np.random.default_rng(0)
+    steps = np.array([1000, 2000])
+    meta = dict(
+        command="pi_study.py",
+        device="cpu",
+        date="2026-01-01 00:00 UTC",
+        jax="0",
+        python="3",
+        size="full",
+        steps_run=2000,
+        steps_planned=2000,
+        seeds=2,
+        n_configs=4,
+    )
+    for exp in pi_study.EXPERIMENTS:
+        results = []
+        for i, config in enumerate(
+            {**c, "seed": s} for c in exp.configs() for s in (0, 1)
+        ):
+            values = dict(
+                error_cm=np.float32(1.0 + 0.1 * i),
+                ratemaps=rng.random((8, 6, 6), np.float32),
+                hex=rng.uniform(-0.5, 0.8, 8).astype(np.float32),
+                square=rng.uniform(-0.5, 0.8, 8).astype(np.float32),
+            )
+            history = {k: rng.random(2) for k in ("error_cm", "loss_mean")}
+            evals = [(int(s), values) for s in steps]
+            results.append(C.ConfigResult(i, f"c{i}", config, steps, history, evals))
+        text = exp.report(results, meta, tmp_path / exp.NAME)
+        assert (tmp_path / exp.NAME / "report.md").read_text() == text
+        assert re.search(r"\d\.\d\d \[-?\d+\.\d\d, \d+\.\d\d\]", text), exp.NAME
