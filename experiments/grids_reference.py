@@ -17,6 +17,9 @@ the measurement.
     python experiments/grids_reference.py --reference-code PATH --cpu    # 512 units
     python experiments/grids_reference.py --reference-code PATH --smoke       # CPU
 
+``--trainer mpjax --centres-seed N`` trains mpjax on 512 centres drawn as the reference
+draws them but with NumPy seed ``N``: whether grids need the reference's own sample.
+
 Needs torch (the ``bench`` extra). Re-running the same command resumes from
 ``--out``'s checkpoint.
 """
@@ -192,10 +195,10 @@ def train(args, size: dict, work: Path) -> dict:
     )
 
 
-def reference_centres() -> np.ndarray:
-    """The reference's ``PlaceCells`` centres: ``np.random.seed(0)``, then 512 x and
-    512 y coordinates uniform over the 2.2 m box."""
-    rng = np.random.RandomState(0)
+def reference_centres(seed: int = 0) -> np.ndarray:
+    """The reference's ``PlaceCells`` centres: ``np.random.seed(seed)`` (the
+    reference's is 0), then 512 x and 512 y coordinates uniform over the 2.2 m box."""
+    rng = np.random.RandomState(seed)
     x = rng.uniform(-1.1, 1.1, (N_PLACE,))
     y = rng.uniform(-1.1, 1.1, (N_PLACE,))
     return np.stack([x, y], axis=-1).astype(np.float32)
@@ -241,10 +244,20 @@ def train_mpjax(args, size: dict, work: Path) -> dict:
     """The same task trained by mpjax's PI step (:func:`mpjax.pi.step.
     make_train_chunk`, one chunk per log row) on mpjax's trajectory sampler; resumes
     from ``work/checkpoint.npz``."""
-    hp, cfg, traj_cfg = mpjax_task(reference_centres(), size["hidden"], args.unroll)
+    centres = reference_centres(args.centres_seed)
+    hp, cfg, traj_cfg = mpjax_task(centres, size["hidden"], args.unroll)
     init_key, data_key = run_keys(args.seed)
     state = init_train_state(init_key, cfg, hp)
     checkpoint, log_path = work / "checkpoint.npz", work / "log.json"
+    task = work / "centres.json"  # a checkpoint resumes only on its own centres
+    if checkpoint.exists() and task.exists():
+        drawn = json.loads(task.read_text())["centres_seed"]
+        require(
+            drawn == args.centres_seed,
+            f"--out {work} holds a run on centres seed {drawn}, not "
+            f"--centres-seed {args.centres_seed}",
+        )
+    atomic_write_json(task, {"centres_seed": args.centres_seed})
     rows = []
     if checkpoint.exists():
         state, _ = load_checkpoint(checkpoint, state)
@@ -363,6 +376,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the init")
     parser.add_argument(
+        "--centres-seed",
+        type=int,
+        default=0,
+        help="--trainer mpjax: draw the 512 centres as the reference does with this "
+        "NumPy seed instead of its 0 (the default work and report folders are then "
+        "their own)",
+    )
+    parser.add_argument(
         "--unroll", type=int, default=1, help="mpjax trainer's scan unroll (GPU: 20)"
     )
     parser.add_argument("--ratemap-trajectories", type=int, default=20_000)
@@ -374,6 +395,15 @@ def main(argv: list[str] | None = None) -> int:
         )
         require(args.unroll >= 1, f"--unroll must be >= 1, got {args.unroll}")
         require(
+            args.centres_seed >= 0,
+            f"--centres-seed must be >= 0, got {args.centres_seed}",
+        )
+        require(
+            args.centres_seed == 0 or args.trainer == "mpjax",
+            f"--centres-seed {args.centres_seed} needs --trainer mpjax (the reference "
+            "code draws its centres with NumPy seed 0)",
+        )
+        require(
             args.ratemap_trajectories > 0,
             f"--ratemap-trajectories must be positive, got {args.ratemap_trajectories}",
         )
@@ -383,6 +413,8 @@ def main(argv: list[str] | None = None) -> int:
             size = {**size, "steps": args.steps}
         trainer = "" if args.trainer == "reference" else "-mpjax"
         label = trainer + ("-smoke" if args.smoke else "-cpu" if args.cpu else "")
+        if args.centres_seed:
+            label += f"-centres-seed{args.centres_seed}"
         work = args.out or C.RUNS / (NAME + label)
         out = args.report or (
             work / "report"
@@ -416,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         step=trained["step"],
         target_steps=size["steps"],
         trainer=args.trainer,
+        centres_seed=args.centres_seed,
         reference_commit=commit,
         **{k: trained[k] for k in ("torch", "device", "tf32") if k in trained},
         log=trained["rows"],
@@ -441,9 +474,15 @@ def main(argv: list[str] | None = None) -> int:
         details.append(
             (
                 "trained by",
-                "mpjax's PI step and trajectory sampler (wall rule step_first) on the "
-                "reference's 512 centres, uniform initial weights; float32 matmul "
-                f"precision {jax.config.jax_default_matmul_precision or 'default'}",
+                "mpjax's PI step and trajectory sampler (wall rule step_first) on "
+                + (
+                    "the reference's 512 centres"
+                    if args.centres_seed == 0
+                    else f"512 centres drawn as the reference draws them, NumPy seed "
+                    f"{args.centres_seed} (the reference's: 0)"
+                )
+                + ", uniform initial weights; float32 matmul precision "
+                f"{jax.config.jax_default_matmul_precision or 'default'}",
             )
         )
     meta = C.provenance(

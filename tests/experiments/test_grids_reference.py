@@ -8,6 +8,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 from mpjax.motion import sample_trajectories
 from mpjax.pi import model, step
@@ -78,3 +79,47 @@ def test_reference_weights_in_mpjax_give_the_reference_logits():
     )
     np.testing.assert_allclose(got[..., :n_p], want, rtol=1e-4, atol=1e-5)
     assert np.all(np.isneginf(got[..., n_p:]))  # the padded slots are never decoded
+
+
+def test_centres_seed_draws_the_reference_way_with_another_seed():
+    """Seed 0 is the reference's own draw (512 x, then 512 y, uniform over the 2.2 m
+    box); another seed draws another sample over the same box."""
+    m = _module()
+    rng = np.random.RandomState(0)
+    x, y = rng.uniform(-1.1, 1.1, 512), rng.uniform(-1.1, 1.1, 512)
+    np.testing.assert_allclose(m.reference_centres(), np.stack([x, y], -1), atol=1e-6)
+    other = m.reference_centres(1)
+    assert other.shape == (512, 2) and np.abs(other).max() <= 1.1
+    assert not np.allclose(other, m.reference_centres())
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["--centres-seed", "-1", "--trainer", "mpjax"], "--centres-seed must be >= 0"),
+        (["--centres-seed", "1"], "--centres-seed 1 needs --trainer mpjax"),
+    ],
+)
+def test_bad_centres_seed_exits_2(tmp_path, capsys, argv, words):
+    m = _module()
+    out = tmp_path / "work"
+    args = ["--reference-code", str(tmp_path), "--smoke", "--out", str(out), *argv]
+    assert m.main(args) == 2
+    assert words in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_run_resumes_only_on_its_own_centres(tmp_path, capsys):
+    """A work folder trained on one centres seed refuses another (exit 2), and
+    keeps its checkpoint."""
+    m = _module()
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "checkpoint.npz").write_bytes(b"kept")
+    (work / "centres.json").write_text('{"centres_seed": 1}')
+    args = ["--reference-code", str(tmp_path), "--smoke", "--trainer", "mpjax"]
+    assert m.main([*args, "--out", str(work), "--centres-seed", "2"]) == 2
+    assert "holds a run on centres seed 1, not --centres-seed 2" in (
+        capsys.readouterr().err
+    )
+    assert (work / "checkpoint.npz").read_bytes() == b"kept"
