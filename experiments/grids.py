@@ -261,6 +261,18 @@ def sized(tables: dict, size: Size, control: bool) -> dict:
     return tables
 
 
+def with_random_centres(
+    tables: dict, place_seed: int | None, place_cells: int | None
+) -> dict:
+    """``tables`` with the centres' seed and count set where they are random (a
+    lattice configuration is returned unchanged; None keeps a value)."""
+    if tables["model"].get("place_layout") != "random":
+        return tables
+    given = {"place_seed": place_seed, "n_place": place_cells}
+    model = {**tables["model"], **{k: v for k, v in given.items() if v is not None}}
+    return {**tables, "model": model}
+
+
 def size_line(size: Size) -> str:
     paper = "256 hidden / 3600 cells" if not size.shrink else "128 hidden / 900 cells"
     if size.label == "smoke":
@@ -623,9 +635,19 @@ def main(argv: list[str] | None = None) -> int:
         help="seed of the random place-cell centres of the configurations that draw "
         "them (default 0); the default work folder is then its own",
     )
+    parser.add_argument(
+        "--place-cells",
+        type=int,
+        default=None,
+        help="place cells of the configurations that draw random centres, any count "
+        "(default: the configuration's; Sorscher et al.'s 512); the default work "
+        "folder is then its own",
+    )
     args = parser.parse_args(argv)
     if args.place_seed is not None and args.place_seed < 0:
         parser.error(f"--place-seed must be >= 0, got {args.place_seed}")
+    if args.place_cells is not None and args.place_cells < 1:
+        parser.error(f"--place-cells must be >= 1, got {args.place_cells}")
     size = SIZES["smoke" if args.smoke else "cpu" if args.cpu else "full"]
     if args.steps is not None:
         if args.steps < 1:
@@ -647,6 +669,8 @@ def main(argv: list[str] | None = None) -> int:
     key = size.label.split()[0].lower()
     if args.place_seed is not None:
         key += f"-place-seed{args.place_seed}"
+    if args.place_cells is not None:
+        key += f"-place-cells{args.place_cells}"
     work = (
         Path(args.out)
         if args.out
@@ -671,9 +695,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.unroll:
             tables.setdefault("model", {})["unroll"] = args.unroll
             tables.setdefault("trajectory", {})["unroll"] = args.unroll
-        random = tables["model"].get("place_layout") == "random"
-        if args.place_seed is not None and random:
-            tables["model"]["place_seed"] = args.place_seed
+        tables = with_random_centres(tables, args.place_seed, args.place_cells)
         result = run_configuration(work, name, tables, size.eval_args, seconds)
         if result is not None:
             results[name] = result

@@ -31,7 +31,7 @@ class PlaceCellConfig:
     """Static settings of the place-cell code (paper defaults).
 
     Attributes:
-        n_place: number of place cells, a perfect square (paper: 3600).
+        n_place: number of place cells (paper: 3600); a perfect square on the lattice.
         arena_size: side of the square arena the lattice tiles, metres (paper: 1.2).
         sigma1: excitatory width, metres (paper: 0.06).
         sigma2: inhibitory width, metres (paper: 0.12).
@@ -61,8 +61,9 @@ def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
     )
     side = math.isqrt(cfg.n_place)
     require(
-        side * side == cfg.n_place,
-        f"n_place (place cells) must be a perfect square, got {cfg.n_place}",
+        cfg.layout == "random" or side * side == cfg.n_place,
+        f"n_place (place cells) must be a perfect square on the lattice layout, got "
+        f"{cfg.n_place}",
     )
     require(cfg.arena_size > 0, f"arena_size must be positive, got {cfg.arena_size}")
     require(cfg.sigma1 > 0, f"sigma1 must be positive, got {cfg.sigma1}")
@@ -88,8 +89,8 @@ def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
 
 def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
     """Centres of a uniform ``m x m`` lattice (``m = sqrt(n_place)``), cell-centred;
-    with ``cfg.layout == "random"``, ``n_place`` centres uniform over the arena
-    (NumPy ``default_rng(cfg.layout_seed)``).
+    with ``cfg.layout == "random"``, ``n_place`` centres (any count) uniform over the
+    arena (NumPy ``default_rng(cfg.layout_seed)``).
 
     Centre ``(i, j)`` sits at ``-L/2 + (i + 1/2) L / m`` on each axis, so the lattice
     covers the arena evenly with spacing ``L / m``.
@@ -97,16 +98,17 @@ def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
     Returns:
         ``[n_place, 2]`` float32 centres in metres, x varying fastest.
     """
-    side = math.isqrt(cfg.n_place)
-    if side * side != cfg.n_place:
-        raise UserError(
-            f"n_place (place cells) must be a perfect square, got {cfg.n_place}"
-        )
     half = cfg.arena_size / 2
-    if cfg.layout == "random":
+    if cfg.layout == "random":  # any count
         rng = np.random.default_rng(cfg.layout_seed)
         centres = rng.uniform(-half, half, (cfg.n_place, 2))
         return jnp.asarray(centres, dtype=jnp.float32)
+    side = math.isqrt(cfg.n_place)
+    if side * side != cfg.n_place:
+        raise UserError(
+            f"n_place (place cells) must be a perfect square on the lattice layout, "
+            f"got {cfg.n_place}"
+        )
     axis = -half + (np.arange(side) + 0.5) * cfg.arena_size / side
     xs, ys = np.meshgrid(axis, axis, indexing="xy")
     return jnp.asarray(np.stack([xs.ravel(), ys.ravel()], axis=-1), dtype=jnp.float32)

@@ -224,7 +224,7 @@ def register(subparsers) -> None:
     train.add_argument(
         "--place-cells",
         type=int,
-        help="place cells n_p, a perfect square (default 3600)",
+        help="place cells n_p, a perfect square on the lattice layout (default 3600)",
     )
     train.add_argument("--steps", type=int, help="training steps (default 500000)")
     train.add_argument("--batch", type=int, help="trajectories per step (default 200)")

@@ -41,7 +41,8 @@ class PIConfig:
 
     Attributes:
         n_hidden: latent size n_g (paper: 256, also 128).
-        n_place: place cells n_p, a perfect square (paper: 3600; also 400, 900, 1600).
+        n_place: place cells n_p (paper: 3600; also 400, 900, 1600); a perfect square
+            on the lattice layout.
         n_velocity: velocity input size (2: world-frame displacement per step, metres).
         sigma1: excitatory place-field width, metres (0.06).
         sigma2: inhibitory width, metres (0.12).

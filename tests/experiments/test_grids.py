@@ -57,6 +57,25 @@ def test_negative_place_seed_exits_2(tmp_path, capsys):
     assert "--place-seed must be >= 0, got -1" in capsys.readouterr().err
 
 
+def test_place_cells_below_1_exits_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        _grids().main(["--smoke", "--place-cells", "0", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "--place-cells must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_random_centre_settings_reach_only_random_configurations():
+    grids = _grids()
+    configs = grids.configurations(512)
+    random = grids.with_random_centres(configs["control-rate-reference"][1], 3, 512)
+    assert random["model"]["n_place"] == 512 and random["model"]["place_seed"] == 3
+    assert random["trajectory"] == configs["control-rate-reference"][1]["trajectory"]
+    kept = grids.with_random_centres(configs["control-rate-reference"][1], None, None)
+    assert kept["model"]["n_place"] == 529 and "place_seed" not in kept["model"]
+    lattice = configs["paper-brain"][1]
+    assert grids.with_random_centres(lattice, 3, 512) == lattice
+
+
 def test_smoke_report(tmp_path):
     work, report = tmp_path / "work", tmp_path / "report"
     grids = _grids()

@@ -257,3 +257,23 @@ def test_uniform_init_has_the_normal_init_stds():
         assert np.max(np.abs(a)) > 2.5 * a.std()  # normal tails
     with pytest.raises(UserError, match="'laplace'"):
         model.validate_config(dataclasses.replace(cfg, init_distribution="laplace"))
+
+
+def test_random_layout_takes_any_cell_count():
+    """Random centres need no square count (512, Sorscher et al.'s): they lie in the
+    arena, one training step on them is finite, and the lattice still rejects 512."""
+    from mpjax.motion import TrajectoryConfig, sample_trajectories
+    from mpjax.pi.step import loss_fn
+
+    cfg = model.PIConfig(n_hidden=8, n_place=512, place_layout="random")
+    model.validate_config(cfg)
+    hp = model.hparams_for_variant("rate", cfg, 2.2)
+    centres = np.asarray(hp.centres)
+    assert centres.shape == (512, 2) and np.abs(centres).max() <= 1.1
+    traj_cfg = TrajectoryConfig(arena_size=2.2, n_steps=5)
+    traj = sample_trajectories(jax.random.key(1), traj_cfg, 3)
+    params = model.init(jax.random.key(0), cfg, hp)
+    loss, aux = loss_fn(params, hp, model.resolve(cfg, "cpu", 2.2), traj)
+    assert np.isfinite(float(loss)) and aux["logits"].shape == (3, 5, 512)
+    with pytest.raises(UserError, match="perfect square on the lattice"):
+        model.validate_config(dataclasses.replace(cfg, place_layout="lattice"))
