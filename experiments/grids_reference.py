@@ -244,10 +244,6 @@ def train_mpjax(args, size: dict, work: Path) -> dict:
     """The same task trained by mpjax's PI step (:func:`mpjax.pi.step.
     make_train_chunk`, one chunk per log row) on mpjax's trajectory sampler; resumes
     from ``work/checkpoint.npz``."""
-    centres = reference_centres(args.centres_seed)
-    hp, cfg, traj_cfg = mpjax_task(centres, size["hidden"], args.unroll)
-    init_key, data_key = run_keys(args.seed)
-    state = init_train_state(init_key, cfg, hp)
     checkpoint, log_path = work / "checkpoint.npz", work / "log.json"
     task = work / "centres.json"  # a checkpoint resumes only on its own centres
     if checkpoint.exists() and task.exists():
@@ -258,6 +254,10 @@ def train_mpjax(args, size: dict, work: Path) -> dict:
             f"--centres-seed {args.centres_seed}",
         )
     atomic_write_json(task, {"centres_seed": args.centres_seed})
+    centres = reference_centres(args.centres_seed)
+    hp, cfg, traj_cfg = mpjax_task(centres, size["hidden"], args.unroll)
+    init_key, data_key = run_keys(args.seed)
+    state = init_train_state(init_key, cfg, hp)
     rows = []
     if checkpoint.exists():
         state, _ = load_checkpoint(checkpoint, state)
@@ -471,18 +471,19 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
     else:
+        centres = (
+            "the reference's 512 centres"
+            if args.centres_seed == 0
+            else f"512 centres drawn as the reference draws them, NumPy seed "
+            f"{args.centres_seed} (the reference's: 0)"
+        )
+        precision = jax.config.jax_default_matmul_precision or "default"
         details.append(
             (
                 "trained by",
-                "mpjax's PI step and trajectory sampler (wall rule step_first) on "
-                + (
-                    "the reference's 512 centres"
-                    if args.centres_seed == 0
-                    else f"512 centres drawn as the reference draws them, NumPy seed "
-                    f"{args.centres_seed} (the reference's: 0)"
-                )
-                + ", uniform initial weights; float32 matmul precision "
-                f"{jax.config.jax_default_matmul_precision or 'default'}",
+                f"mpjax's PI step and trajectory sampler (wall rule step_first) on "
+                f"{centres}, uniform initial weights; float32 matmul precision "
+                f"{precision}",
             )
         )
     meta = C.provenance(
