@@ -143,7 +143,7 @@ def bench_jax(args, batch):
 
     cfg = train_config(args)
     cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
-    setup = train.Setup(cfg, 10_000, pi_cfg, place_cfg)
+    setup = step_lib.Setup(cfg, 10_000, pi_cfg, place_cfg)
     hparams = train.hparams_from_config(cfg)
     state = train.make_init(cfg.model, cfg.optimizer)(
         jax.random.key(0, impl="rbg"), hparams
@@ -216,11 +216,12 @@ def bench_group(args, n_models: int, chunk: int):
     import jax
 
     from mpjax.pc import group, train
+    from mpjax.pc import step as step_lib
 
     cfg = train_config(args)
     cfg, source, _, place_cfg = train.prepare_source(cfg)
     gsetup = group.GroupSetup(
-        train.Setup(cfg, 10_000, None, place_cfg), has_oracle=True
+        step_lib.Setup(cfg, 10_000, None, place_cfg), has_oracle=True
     )
     mesh = group.make_mesh()
     n_total = group.padded_count(n_models, mesh)

@@ -420,7 +420,7 @@ def _prepare(run_dir: Path, data_dir, cfg: EvalConfig, log) -> _Run:
     )
     # The model recorded in config.json is already adapted to its source.
     _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
-    setup = step_lib.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    setup = step_lib.program_setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
     val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
     train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
     if val_w.robot.size == 0:

@@ -271,6 +271,31 @@ class Setup:
     place_cfg: Any = None
 
 
+# TrainConfig fields the compiled step never reads: the run's bookkeeping, its seed
+# (the key is an input), and the values it takes from PCHparams
+_RUN_ONLY = (
+    "seed", "lambda_geo", "learning_rate", "weight_decay", "grid_weight", "recipe",
+    "epochs", "max_steps", "batch_size", "window_stride", "val_fraction",
+    "val_batches", "checkpoint_every", "log_every", "prefetch", "snapshot_epochs",
+)  # fmt: skip
+
+
+def program_setup(
+    cfg: TrainConfig, total_steps: int, pi_cfg: Any = None, place_cfg: Any = None
+) -> Setup:
+    """The :class:`Setup` of the compiled step: ``cfg`` with the fields the step never
+    reads (:data:`_RUN_ONLY` and ``constraint.pi_run``) at their defaults, so runs that
+    differ only there (seeds, lambda, learning rate, PI run folders) share one
+    compile. The values themselves travel in :class:`PCHparams` and the sources."""
+    default = TrainConfig()
+    kept = dataclasses.replace(
+        cfg,
+        constraint=dataclasses.replace(cfg.constraint, pi_run=None),
+        **{name: getattr(default, name) for name in _RUN_ONLY},
+    )
+    return Setup(kept, total_steps, pi_cfg, place_cfg)
+
+
 def make_optimizer(setup: Setup, hparams: PCHparams):
     """The optimizer of ``setup.cfg`` with ``hparams``' learning rate and decay."""
     cfg = setup.cfg

@@ -34,7 +34,6 @@ from mpjax.pc import constraint as constraint_lib
 from mpjax.pc import data as data_lib
 from mpjax.pc.step import (
     METRIC_NAMES,
-    Setup,
     TrainConfig,
     TrainState,
     hparams_from_config,
@@ -42,6 +41,7 @@ from mpjax.pc.step import (
     make_eval_step,
     make_init,
     make_train_step,
+    program_setup,
 )
 
 CHECKPOINT = "checkpoint.npz"
@@ -206,7 +206,7 @@ def load_run(run_dir: str | Path):
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise UserError(f"corrupt {cfg_path}: {err}") from None
     cfg = config_from_record(record["config"])
-    setup = Setup(cfg, int(record["total_steps"]))
+    setup = program_setup(cfg, int(record["total_steps"]))
     template = jax.eval_shape(
         lambda k: init_train_state(k, setup, hparams_from_config(cfg)),
         jax.random.key(0),
@@ -291,7 +291,7 @@ def train(
     per_epoch = loader.batches_per_epoch
     total_steps = cfg.max_steps if cfg.max_steps > 0 else cfg.epochs * per_epoch
     total_steps = min(total_steps, cfg.epochs * per_epoch)
-    setup = Setup(cfg, total_steps, pi_cfg, place_cfg)
+    setup = program_setup(cfg, total_steps, pi_cfg, place_cfg)
     hparams = hparams_from_config(cfg)
     val_loader = None
     if val_windows.robot.size > 0:

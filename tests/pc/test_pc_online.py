@@ -9,7 +9,7 @@ from pc_synthetic import tiny_train_config
 from mpjax.errors import UserError
 from mpjax.io import atomic_save_npz
 from mpjax.pc import data as data_lib
-from mpjax.pc import evaluate, train
+from mpjax.pc import evaluate, step, train
 from mpjax.pc import online as pc_online
 
 
@@ -24,7 +24,7 @@ def run(tiny_dataset, tmp_path_factory):
 def test_embedder_matches_the_evaluation_latents(run, tiny_dataset):
     tcfg, state, record = train.load_run(run)
     _, source, pi_cfg, place_cfg = train.prepare_source(tcfg)
-    setup = train.Setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
+    setup = step.program_setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
     traj = data_lib.open_trajectories(tiny_dataset)
     length = tcfg.model.seq_len
     windows = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)

@@ -16,6 +16,8 @@ from mpjax.errors import UserError
 from mpjax.io import load_npz
 from mpjax.pc import data as data_lib
 from mpjax.pc import model, train
+from mpjax.pc.constraint import ConstraintConfig
+from mpjax.pc.step import make_train_step, program_setup
 
 
 def tiny_config(**changes) -> train.TrainConfig:
@@ -302,3 +304,34 @@ def pc_cli_args(**changes):
     )
     base.update(changes)
     return argparse.Namespace(**base)
+
+
+def test_runs_differing_in_seed_and_rates_share_one_compiled_step(
+    tiny_dataset, tmp_path
+):
+    """The step's static context drops the seed, the PCHparams values and the PI
+    folder, and keeps what the program reads (the loss, the optimizer, the model)."""
+    base = tiny_config(constraint=ConstraintConfig("brain-pi", pi_run="a"))
+    other = dataclasses.replace(
+        base,
+        seed=3,
+        lambda_geo=0.5,
+        learning_rate=0.02,
+        epochs=2,
+        constraint=ConstraintConfig("brain-pi", pi_run="b"),
+    )
+    assert program_setup(base, 90) == program_setup(other, 90)
+    for changed in (
+        dataclasses.replace(base, geo_loss="mse"),
+        dataclasses.replace(base, optimizer="adam"),
+        dataclasses.replace(base, model=dataclasses.replace(base.model, n_place=16)),
+    ):
+        assert program_setup(changed, 90) != program_setup(base, 90)
+    assert program_setup(base, 90) != program_setup(base, 91)  # the schedule's length
+    # a second run with another seed and learning rate: no new step is built
+    train.train(tiny_config(epochs=1), tiny_dataset, tmp_path / "a", progress=False)
+    before = make_train_step.cache_info()
+    changed = tiny_config(epochs=1, seed=5, learning_rate=0.05)
+    train.train(changed, tiny_dataset, tmp_path / "b", progress=False)
+    after = make_train_step.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits

@@ -146,11 +146,12 @@ def test_all_outputs_get_the_right_cotangents(variant):
             value = sum(jnp.sum(w * x) for w, x in zip(weights, terms, strict=True))
             return value + jnp.sum(jnp.tanh(out.logits))
 
-        ref = jax.grad(loss)(params, AUTODIFF, True)
-        _close(jax.grad(loss)(params, FUSED, True), ref)
-        _close(jax.grad(loss)(params, FUSED, False), ref)
+        grad = jax.jit(jax.grad(loss), static_argnums=(1, 2))
+        ref = grad(params, AUTODIFF, True)
+        _close(grad(params, FUSED, True), ref)
+        _close(grad(params, FUSED, False), ref)
         unrolled = dataclasses.replace(FUSED, unroll=3)
-        _close(jax.grad(loss)(params, unrolled, True), ref)
+        _close(grad(params, unrolled, True), ref)
 
 
 def test_leak_gradients_only_when_the_leak_factors_are_differentiated():
@@ -168,8 +169,8 @@ def test_leak_gradients_only_when_the_leak_factors_are_differentiated():
             out = model.apply(params, hp, cfg, traj.velocity, start)
             return jnp.sum(weights * out.latent) + jnp.sum(out.membrane**2)
 
-        both = jax.grad(loss, argnums=(0, 1))(params, hp)
-        _close(jax.grad(loss)(params, hp), both[0])
+        both = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, hp)
+        _close(jax.jit(jax.grad(loss))(params, hp), both[0])
         assert float(jnp.max(jnp.abs(both[1].alpha))) > 0
         assert float(jnp.max(jnp.abs(both[1].tau_s))) > 0
         # forward (membrane, latent), then the backward's carries
@@ -240,9 +241,9 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
         cfg = dataclasses.replace(FUSED, decoder_dtype=dtype, gradient=gradient)
         hp = model.hparams_for_variant("brain", cfg)
         params = model.init(jax.random.key(3), cfg, hp)
-        (loss, aux), grads = jax.value_and_grad(step.loss_fn, has_aux=True)(
-            params, hp, cfg, traj
-        )
+        (loss, aux), grads = jax.jit(
+            jax.value_and_grad(step.loss_fn, has_aux=True), static_argnums=2
+        )(params, hp, cfg, traj)
         results[dtype, gradient] = (float(loss), aux["logits"].dtype, grads)
     assert results["bfloat16", "fused"][1] == jnp.bfloat16
     assert results["float32", "fused"][1] == jnp.float32
@@ -270,7 +271,8 @@ def test_bfloat16_decoder_stores_bf16_logits_and_trains_like_float32():
     ):
         hp = model.hparams_for_variant("brain", cfg)
         state = step.init_train_state(jax.random.key(0), cfg, hp)
-        first = step.batch_metrics(state.params, hp, cfg, traj)["loss"]
+        metrics = jax.jit(step.batch_metrics, static_argnums=2)
+        first = metrics(state.params, hp, cfg, traj)["loss"]
         chunk = step.make_train_chunk(cfg, TrajectoryConfig(n_steps=T), 16, 30)
         state, metrics = chunk(state, jax.random.key(1), hp)
         losses[name] = (float(first), float(metrics["loss"]))
