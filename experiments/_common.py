@@ -20,7 +20,6 @@ resumable (``--steps`` may grow).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import math
 import platform
@@ -558,31 +557,15 @@ def place_field_fraction(values: dict) -> float:
 
 
 def reconstruct(r: ConfigResult, n_trajectories: int = 1):
-    """Decoded positions of configuration ``r`` on held-out trajectories.
+    """Decoded positions of configuration ``r`` on held-out trajectories (one
+    compiled program for every configuration of its sweep).
 
     Returns:
         ``(true [n, T+1, 2], decoded [n, T, 2])`` in metres.
     """
-    import jax
+    from mpjax.pi import sweep
 
-    from mpjax import motion
-    from mpjax.pi import model, sweep
-    from mpjax.pi.step import batch_targets
-
-    result, index = r.sweep, r.index
-    plan = result.plan
-    cfg, hparams = plan.own_cfgs[index], plan.own_hparams[index]
-    state = sweep.config_state(result, index)
-    trajs = sweep.eval_trajectories(
-        dataclasses.replace(plan.spec.settings, eval_trajectories=n_trajectories),
-        plan.traj_cfg,
-    )
-    start = batch_targets(hparams, cfg, trajs.position[:, 0])
-    out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
-        state.params, hparams, cfg, trajs.velocity, start
-    )
-    decoded = motion.decode(out.logits, hparams.centres, cfg.decode_k)
-    return np.asarray(trajs.position), np.asarray(decoded)
+    return sweep.decoded_positions(r.sweep, r.index, n_trajectories)
 
 
 def main(name: str, doc: str, configs, report, argv=None, eval_steps=None) -> int:

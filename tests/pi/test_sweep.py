@@ -322,3 +322,30 @@ def test_a_diverging_configuration_is_named_once_and_the_others_train_on(
     np.testing.assert_allclose(loss_both[:, 0], loss_alone[:, 0], rtol=1e-5)
     assert "diverged" not in capsys.readouterr().err
     assert sweep.newly_diverged(np.array([1.0, np.nan, np.inf]), {1}) == [2]
+
+
+def test_decoded_positions_equal_each_configuration_alone(sweeps):
+    """The report's decoded trajectories (padded parameters, one program for the
+    sweep) equal each configuration's own unpadded model on the same trajectories."""
+    from mpjax.motion.place_cells import decode
+    from mpjax.motion.trajectory import sample_trajectories
+
+    full = sweeps["full"]
+    plan = full.plan
+    trajs = sample_trajectories(
+        jax.random.key(plan.spec.settings.eval_seed), plan.traj_cfg, 2
+    )
+    before = sweep.evaluation._decode_program.cache_info().misses
+    for index in range(plan.n_configs):
+        true, decoded = sweep.decoded_positions(full, index, 2)
+        np.testing.assert_array_equal(true, trajs.position)
+        cfg, hp = plan.own_cfgs[index], plan.own_hparams[index]
+        state = sweep.config_state(full, index)
+        start = step.batch_targets(hp, cfg, trajs.position[:, 0])
+        out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+            state.params, hp, cfg, trajs.velocity, start
+        )
+        alone = decode(out.logits, hp.centres, cfg.decode_k)
+        assert decoded.shape == (2, plan.traj_cfg.n_steps, 2)
+        np.testing.assert_allclose(decoded, alone, atol=1e-5)
+    assert sweep.evaluation._decode_program.cache_info().misses - before <= 1

@@ -19,6 +19,7 @@ and place-cell count. All of them run as **one** jitted, vmapped program:
 """
 
 from mpjax.pi.sweep.evaluation import (
+    decoded_positions,
     eval_trajectories,
     make_eval_program,
     summarise_gridness,
@@ -56,6 +57,7 @@ __all__ = [
     "cast_floats",
     "config_sharding",
     "config_state",
+    "decoded_positions",
     "eval_trajectories",
     "init_sweep_carry",
     "make_eval_program",

@@ -136,6 +136,33 @@ def make_eval_program(plan: SweepPlan):
     )
 
 
+@functools.lru_cache(maxsize=8)
+def _decode_program(cfg):
+    def program(params, hparams, velocity, position):
+        start = step.batch_targets(hparams, cfg, position[:, 0])
+        out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+            params, hparams, cfg, velocity, start
+        )
+        return decode(out.logits, hparams.centres, cfg.decode_k)
+
+    return jax.jit(program)
+
+
+def decoded_positions(result, index: int, n_trajectories: int = 1):
+    """``(true [n, T+1, 2], decoded [n, T, 2])`` host arrays (metres): configuration
+    ``index`` of a finished ``SweepResult`` on ``n`` held-out trajectories, decoded
+    with its padded parameters by one jitted program that every configuration of the
+    sweep shares (the padding leaves the decoding unchanged)."""
+    plan = result.plan
+    params = jax.tree_util.tree_map(lambda x: x[index], result.carry.state.params)
+    hparams = jax.tree_util.tree_map(lambda x: x[index], plan.hparams)
+    trajs = sample_trajectories(
+        jax.random.key(plan.spec.settings.eval_seed), plan.traj_cfg, n_trajectories
+    )
+    decoded = _decode_program(plan.cfg)(params, hparams, trajs.velocity, trajs.position)
+    return np.asarray(trajs.position), np.asarray(decoded)
+
+
 def summarise_gridness(hex_scores, square_scores, threshold: float = 0.3) -> dict:
     """Per-configuration gridness summary over real units (NaN-aware numpy).
 
