@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mpjax.errors import UserError, require
+from mpjax.errors import require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,18 +53,25 @@ class PlaceCellConfig:
     layout_seed: int = 0
 
 
+def check_cell_count(n_place, layout: str = "lattice", where: str = "") -> None:
+    """Raise :class:`~mpjax.errors.UserError` unless ``n_place`` is a positive
+    integer and, on the lattice layout, a perfect square (``where``: appended to the
+    message)."""
+    require(
+        isinstance(n_place, int) and n_place > 0,
+        f"n_place (place cells) must be a positive integer, got {n_place}{where}",
+    )
+    side = math.isqrt(n_place)
+    require(
+        layout == "random" or side * side == n_place,
+        f"n_place (place cells) must be a perfect square on the lattice layout, got "
+        f"{n_place}{where}",
+    )
+
+
 def validate_place_cell_config(cfg: PlaceCellConfig) -> None:
     """Raise :class:`~mpjax.errors.UserError` for impossible settings (host-side)."""
-    require(
-        isinstance(cfg.n_place, int) and cfg.n_place > 0,
-        f"n_place (place cells) must be a positive integer, got {cfg.n_place}",
-    )
-    side = math.isqrt(cfg.n_place)
-    require(
-        cfg.layout == "random" or side * side == cfg.n_place,
-        f"n_place (place cells) must be a perfect square on the lattice layout, got "
-        f"{cfg.n_place}",
-    )
+    check_cell_count(cfg.n_place, cfg.layout)
     require(cfg.arena_size > 0, f"arena_size must be positive, got {cfg.arena_size}")
     require(cfg.sigma1 > 0, f"sigma1 must be positive, got {cfg.sigma1}")
     require(cfg.sigma2 > cfg.sigma1, f"sigma2 must exceed sigma1, got {cfg.sigma2}")
@@ -103,12 +110,8 @@ def place_cell_centres(cfg: PlaceCellConfig = PlaceCellConfig()) -> jax.Array:
         rng = np.random.default_rng(cfg.layout_seed)
         centres = rng.uniform(-half, half, (cfg.n_place, 2))
         return jnp.asarray(centres, dtype=jnp.float32)
+    check_cell_count(cfg.n_place, cfg.layout)
     side = math.isqrt(cfg.n_place)
-    if side * side != cfg.n_place:
-        raise UserError(
-            f"n_place (place cells) must be a perfect square on the lattice layout, "
-            f"got {cfg.n_place}"
-        )
     axis = -half + (np.arange(side) + 0.5) * cfg.arena_size / side
     xs, ys = np.meshgrid(axis, axis, indexing="xy")
     return jnp.asarray(np.stack([xs.ravel(), ys.ravel()], axis=-1), dtype=jnp.float32)

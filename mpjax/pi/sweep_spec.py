@@ -41,6 +41,7 @@ from typing import Any
 
 from mpjax.config import from_dict, read_toml, to_dict
 from mpjax.errors import UserError, require
+from mpjax.motion.place_cells import check_cell_count
 
 # Axis name -> python type. Variant names are checked against the model when the plan is
 # built (mpjax.pi.sweep.plan), because the model owns the list.
@@ -206,14 +207,8 @@ def validate_config(config: dict, where: str = "") -> dict:
         require(
             out["n_hidden"] >= 1, f"n_hidden must be >= 1, got {out['n_hidden']}{tag}"
         )
-    if "n_place" in out:
-        n = out["n_place"]
-        side = math.isqrt(n) if n > 0 else 0
-        require(
-            n >= 1 and side * side == n,
-            f"n_place must be a positive perfect square (a uniform lattice), "
-            f"got {n}{tag}",
-        )
+    if "n_place" in out:  # the lattice's square: checked with the layout, build_spec
+        check_cell_count(out["n_place"], "random", tag)
     for axis, low, high in (("alpha", 0.0, 1.0), ("tau_s", 0.0, 1.0)):
         v = out.get(axis)
         if v is not None:
@@ -358,6 +353,9 @@ def build_spec(
             config.update(entry)
             config.update(dict(zip(names, point, strict=True)))
             configs.append(validate_config(config, f"configs[{i}]"))
+    layout = settings.model.get("place_layout", "lattice")
+    for i, c in enumerate(configs):
+        check_cell_count(c["n_place"], layout, f" in configuration {i} of the sweep")
     seen = {}
     for i, c in enumerate(configs):
         key = tuple(sorted((k, repr(v)) for k, v in c.items()))

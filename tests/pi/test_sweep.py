@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mpjax.errors import UserError
 from mpjax.pi import model, step, sweep, train
 from mpjax.pi.sweep_spec import build_spec
 
@@ -238,7 +239,6 @@ def test_run_dirs_load_unpadded_and_csv_summarises(sweeps):
 
 
 def test_existing_sweep_needs_resume_and_the_same_spec(sweeps):
-    from mpjax.errors import UserError
 
     spec, root = sweeps["spec"], sweeps["root"]
     with pytest.raises(UserError, match="--resume"):
@@ -286,7 +286,6 @@ def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
     """The window loss's static window is sized for lattices over the code's 1.2 m
     arena: a sweep over a smaller one is rejected before anything compiles, naming
     the arena ("auto" runs the separate loss there instead, tests/pi/test_pi_model)."""
-    from mpjax.errors import UserError
 
     spec = _spec(
         [{"variant": "rate", **SMALL}],
@@ -349,3 +348,30 @@ def test_decoded_positions_equal_each_configuration_alone(sweeps):
         assert decoded.shape == (2, plan.traj_cfg.n_steps, 2)
         np.testing.assert_allclose(decoded, alone, atol=1e-5)
     assert sweep.evaluation._decode_program.cache_info().misses - before <= 1
+
+
+def test_random_centres_sweep_any_cell_count_and_pad_exactly():
+    """With random centres a sweep takes cell counts that are no square (10 and 13
+    here), and the padded smaller configuration trains as it does alone (float64);
+    on the lattice the same counts are refused."""
+    configs = [{"variant": "rate", "n_hidden": 4, "n_place": n} for n in (10, 13)]
+    with pytest.raises(UserError, match="perfect square on the lattice layout"):
+        _spec(configs)
+    with jax.enable_x64(True):
+        spec = _spec(configs, steps=20, model={"place_layout": "random"})
+        plan = sweep.plan_sweep(spec, n_devices=1, dtype=jnp.float64)
+        assert plan.cfg.n_place == 13 and plan.own_hparams[0].centres.shape == (10, 2)
+        carry = sweep.init_sweep_carry(plan)
+        program = sweep.make_train_program(plan)
+        for _ in range(2):
+            carry, metrics = program(carry, plan.hparams)
+        ref_state, ref_losses = _reference_run(plan, 0, 2, jnp.float64)
+        np.testing.assert_allclose(metrics["loss"][0], ref_losses[-1, 0], rtol=1e-9)
+        got = jax.device_get(jax.tree_util.tree_map(lambda x: x[0], carry.state))
+        real = sweep.unpad_tree(got, jax.eval_shape(lambda: ref_state))
+        for a, b in zip(
+            jax.tree_util.tree_leaves(real.params),
+            jax.tree_util.tree_leaves(ref_state.params),
+            strict=True,
+        ):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
