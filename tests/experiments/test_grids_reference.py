@@ -69,7 +69,7 @@ def test_reference_weights_in_mpjax_give_the_reference_logits():
         jax.random.key(1), dataclasses.replace(traj_cfg, n_steps=T), B
     )
     start = step.batch_targets(hp, cfg, traj.position[:, 0])
-    out = model.apply(params, hp, cfg, traj.velocity, start)
+    out = jax.jit(model.apply, static_argnums=2)(params, hp, cfg, traj.velocity, start)
     got = np.asarray(out.logits)
     want = _reference_logits(
         {k: v.astype(np.float64) for k, v in w.items()},

@@ -273,7 +273,9 @@ def test_random_layout_takes_any_cell_count():
     traj_cfg = TrajectoryConfig(arena_size=2.2, n_steps=5)
     traj = sample_trajectories(jax.random.key(1), traj_cfg, 3)
     params = model.init(jax.random.key(0), cfg, hp)
-    loss, aux = loss_fn(params, hp, model.resolve(cfg, "cpu", 2.2), traj)
+    loss, aux = jax.jit(loss_fn, static_argnums=2)(
+        params, hp, model.resolve(cfg, "cpu", 2.2), traj
+    )
     assert np.isfinite(float(loss)) and aux["logits"].shape == (3, 5, 512)
     with pytest.raises(UserError, match="perfect square on the lattice"):
         model.validate_config(dataclasses.replace(cfg, place_layout="lattice"))

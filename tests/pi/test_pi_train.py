@@ -222,5 +222,6 @@ def test_ratemaps_bin_the_states_after_each_velocity_step():
     assert float(counts.sum()) == 8 * TRAJ.n_steps
     traj = sample_trajectories(jax.random.key(1), TRAJ, 8)
     start = step.batch_targets(hparams, CFG, traj.position[:, 0])
-    latent = model.apply(params, hparams, CFG, traj.velocity, start).latent
+    apply = jax.jit(model.apply, static_argnums=2)
+    latent = apply(params, hparams, CFG, traj.velocity, start).latent
     np.testing.assert_allclose(float(sums.sum()), float(latent[:, 1:].sum()), rtol=1e-4)
