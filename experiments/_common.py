@@ -113,7 +113,8 @@ def _pi_arguments(p: argparse.ArgumentParser) -> None:
         "--max-chunks",
         type=int,
         default=None,
-        help="stop after this many chunks (resumable; the report says so)",
+        help="stop after this many chunks (resumable; the report says so); 0: train "
+        "nothing, write the reports from the sweep's last checkpoint",
     )
 
 

@@ -70,6 +70,15 @@ def test_figS1_smoke_writes_report(tmp_path, capsys):
     for name in pngs:  # every figure the report embeds exists
         assert name in report
     assert "error" in capsys.readouterr().out.lower()
+    # --max-chunks 0: the same report from the checkpoint, nothing trained or saved
+    state = tmp_path / "sweep" / "state.npz"
+    before = state.stat().st_mtime_ns
+    again = tmp_path / "again"
+    args = ["--smoke", "--out", str(tmp_path / "sweep"), "--report", str(again)]
+    assert script.main([*args, "--max-chunks", "0"]) == 0
+    assert state.stat().st_mtime_ns == before
+    table = report.split("## Figures")[0].split("| jax / python |")[1]
+    assert table in (again / "report.md").read_text()
 
 
 @pytest.mark.parametrize(
@@ -79,6 +88,16 @@ def test_figS1_smoke_writes_report(tmp_path, capsys):
             "fig3_pi_variants",
             ["--smoke", "--seeds", "0"],
             "--seeds must be >= 1, got 0",
+        ),
+        (
+            "pi_study",
+            ["--smoke", "--max-chunks", "-1"],
+            "the chunks to run (--max-chunks) must be >= 0, got -1",
+        ),
+        (
+            "fig4_capacity",
+            ["--smoke", "--time-budget", "0"],
+            "the time budget (--time-budget) must be > 0 seconds, got 0.0",
         ),
         ("fig5_constraints", ["--epochs", "0"], "--epochs must be >= 1, got 0"),
         ("fig2_pc_maps", ["--frames", "5"], "--frames must be >= 12, got 5"),

@@ -104,6 +104,14 @@ def run_sweep(
     Returns:
         :class:`~mpjax.pi.sweep.rundir.SweepResult`.
     """
+    require(
+        stop_after_chunks is None or stop_after_chunks >= 0,
+        f"the chunks to run (--max-chunks) must be >= 0, got {stop_after_chunks}",
+    )
+    require(
+        time_budget_s is None or time_budget_s > 0,
+        f"the time budget (--time-budget) must be > 0 seconds, got {time_budget_s}",
+    )
     out_dir = Path(out_dir)
     settings = spec.settings
     state_path = out_dir / "state.npz"
