@@ -273,6 +273,14 @@ def with_random_centres(
     return {**tables, "model": model}
 
 
+def with_seed(tables: dict, seed: int | None) -> dict:
+    """``tables`` with the training run's seed (weights and trajectories) set; None
+    keeps the configuration's (0)."""
+    if seed is None:
+        return tables
+    return {**tables, "train": {**tables.get("train", {}), "seed": seed}}
+
+
 def size_line(size: Size) -> str:
     paper = "256 hidden / 3600 cells" if not size.shrink else "128 hidden / 900 cells"
     if size.label == "smoke":
@@ -535,7 +543,8 @@ def write_report(report: Path, size: Size, configs, results, args) -> Path:
             )
     settings = next(iter(results.values()))["settings"]
     word = {"full": "full", "CPU reduced size": "reduced", "smoke": "smoke"}
-    meta = C.provenance("grids", args, word[size.label], [("sizes", size_line(size))])
+    rows_meta = [("sizes", size_line(size)), ("training seed", str(args.seed or 0))]
+    meta = C.provenance("grids", args, word[size.label], rows_meta)
     text = C.header(f"Grid cells: control and ablations ({size.label})", meta)
     text += "\n".join(
         [
@@ -643,7 +652,16 @@ def main(argv: list[str] | None = None) -> int:
         "(default: the configuration's; Sorscher et al.'s 512); the default work "
         "folder is then its own",
     )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of every configuration's training run: initial weights and "
+        "trajectories (default 0); the default work folder is then its own",
+    )
     args = parser.parse_args(argv)
+    if args.seed is not None and args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
     if args.place_seed is not None and args.place_seed < 0:
         parser.error(f"--place-seed must be >= 0, got {args.place_seed}")
     if args.place_cells is not None and args.place_cells < 1:
@@ -671,6 +689,8 @@ def main(argv: list[str] | None = None) -> int:
         key += f"-place-seed{args.place_seed}"
     if args.place_cells is not None:
         key += f"-place-cells{args.place_cells}"
+    if args.seed is not None:
+        key += f"-seed{args.seed}"
     work = (
         Path(args.out)
         if args.out
@@ -696,6 +716,7 @@ def main(argv: list[str] | None = None) -> int:
             tables.setdefault("model", {})["unroll"] = args.unroll
             tables.setdefault("trajectory", {})["unroll"] = args.unroll
         tables = with_random_centres(tables, args.place_seed, args.place_cells)
+        tables = with_seed(tables, args.seed)
         result = run_configuration(work, name, tables, size.eval_args, seconds)
         if result is not None:
             results[name] = result

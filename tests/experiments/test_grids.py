@@ -76,6 +76,21 @@ def test_random_centre_settings_reach_only_random_configurations():
     assert grids.with_random_centres(lattice, 3, 512) == lattice
 
 
+def test_the_training_seed_reaches_every_configuration(capsys):
+    grids = _grids()
+    from mpjax.config import from_dict
+    from mpjax.pi.train import TrainSettings
+
+    for name, (_, tables) in grids.configurations(512).items():
+        seeded = grids.with_seed(grids.sized(tables, grids.SIZES["cpu"], True), 4)
+        assert from_dict(TrainSettings, seeded["train"]).seed == 4, name
+        assert grids.with_seed(tables, None) == tables
+    with pytest.raises(SystemExit) as stop:
+        grids.main(["--smoke", "--seed", "-1"])
+    assert stop.value.code == 2
+    assert "--seed must be >= 0, got -1" in capsys.readouterr().err
+
+
 def test_smoke_report(tmp_path):
     work, report = tmp_path / "work", tmp_path / "report"
     grids = _grids()
