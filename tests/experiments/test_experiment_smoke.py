@@ -96,8 +96,8 @@ def test_figS1_smoke_writes_report(tmp_path, capsys):
         ),
         (
             "fig4_capacity",
-            ["--smoke", "--time-budget", "0"],
-            "the time budget (--time-budget) must be > 0 seconds, got 0.0",
+            ["--smoke", "--time-budget", "-1"],
+            "the time budget (--time-budget) must be >= 0 seconds, got -1.0",
         ),
         ("fig5_constraints", ["--epochs", "0"], "--epochs must be >= 1, got 0"),
         ("fig2_pc_maps", ["--frames", "5"], "--frames must be >= 12, got 5"),

@@ -109,8 +109,8 @@ def run_sweep(
         f"the chunks to run (--max-chunks) must be >= 0, got {stop_after_chunks}",
     )
     require(
-        time_budget_s is None or time_budget_s > 0,
-        f"the time budget (--time-budget) must be > 0 seconds, got {time_budget_s}",
+        time_budget_s is None or time_budget_s >= 0,
+        f"the time budget (--time-budget) must be >= 0 seconds, got {time_budget_s}",
     )
     out_dir = Path(out_dir)
     settings = spec.settings
