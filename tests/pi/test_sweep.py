@@ -353,7 +353,7 @@ def test_decoded_positions_equal_each_configuration_alone(sweeps):
 def test_random_centres_sweep_any_cell_count_and_pad_exactly():
     """With random centres a sweep takes cell counts that are no square (10 and 13
     here), and the padded smaller configuration trains as it does alone (float64);
-    on the lattice the same counts are refused."""
+    a lattice spec with the same counts exits with one line."""
     configs = [{"variant": "rate", "n_hidden": 4, "n_place": n} for n in (10, 13)]
     with pytest.raises(UserError, match="perfect square on the lattice layout"):
         _spec(configs)

@@ -3,6 +3,7 @@ error, latent ratemaps and gridness, as one compiled, sharded program."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -22,6 +23,16 @@ def eval_trajectories(settings, traj_cfg):
     """The held-out trajectories shared by every configuration (fixed ``eval_seed``)."""
     key = jax.random.key(settings.eval_seed)
     return sample_trajectories(key, traj_cfg, settings.eval_trajectories)
+
+
+def _decode_batch(params, hparams, cfg, velocity, position):
+    """``(decoded [b, T, 2], latent [b, T+1, n_h])`` of a batch of trajectories
+    started at their first positions' code."""
+    start = step.batch_targets(hparams, cfg, position[:, 0])
+    out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+        params, hparams, cfg, velocity, start
+    )
+    return decode(out.logits, hparams.centres, cfg.decode_k), out.latent
 
 
 def evaluate_config(
@@ -65,13 +76,9 @@ def evaluate_config(
 
     def one_batch(inputs):
         v, p = inputs
-        start = step.batch_targets(hparams, cfg, p[:, 0])
-        out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
-            params, hparams, cfg, v, start
-        )
-        decoded = decode(out.logits, hparams.centres, cfg.decode_k)
+        decoded, latent = _decode_batch(params, hparams, cfg, v, p)
         err = jnp.linalg.norm(decoded - p[:, 1:], axis=-1)  # [b, T] metres
-        return err, out.latent
+        return err, latent
 
     err, latent = jax.lax.map(one_batch, (vel, pos))
     err = err.reshape(-1, steps)[:n]
@@ -139,11 +146,7 @@ def make_eval_program(plan: SweepPlan):
 @functools.lru_cache(maxsize=8)
 def _decode_program(cfg):
     def program(params, hparams, velocity, position):
-        start = step.batch_targets(hparams, cfg, position[:, 0])
-        out = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
-            params, hparams, cfg, velocity, start
-        )
-        return decode(out.logits, hparams.centres, cfg.decode_k)
+        return _decode_batch(params, hparams, cfg, velocity, position)[0]
 
     return jax.jit(program)
 
@@ -156,9 +159,8 @@ def decoded_positions(result, index: int, n_trajectories: int = 1):
     plan = result.plan
     params = jax.tree_util.tree_map(lambda x: x[index], result.carry.state.params)
     hparams = jax.tree_util.tree_map(lambda x: x[index], plan.hparams)
-    trajs = sample_trajectories(
-        jax.random.key(plan.spec.settings.eval_seed), plan.traj_cfg, n_trajectories
-    )
+    settings = dataclasses.replace(plan.spec.settings, eval_trajectories=n_trajectories)
+    trajs = eval_trajectories(settings, plan.traj_cfg)
     decoded = _decode_program(plan.cfg)(params, hparams, trajs.velocity, trajs.position)
     return np.asarray(trajs.position), np.asarray(decoded)
 
