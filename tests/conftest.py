@@ -16,3 +16,23 @@ import jax  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_debug_key_reuse", True)
+
+# The modules that take longest (seconds of 2-core CI time), run first so that the two
+# pytest-xdist workers finish together instead of one waiting on a late long test.
+LONGEST_FIRST = (
+    "test_pc_study.py",
+    "test_sweep.py",
+    "test_pi_fused.py",
+    "test_pc_group.py",
+    "test_fig4cd_zero_shot.py",
+    "test_quickstart.py",
+    "test_grids.py",
+    "test_pc_train.py",
+    "test_benchmark_scripts.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Longest modules first; every other test keeps pytest's order (a stable sort)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
