@@ -113,8 +113,9 @@ def _pi_arguments(p: argparse.ArgumentParser) -> None:
         "--max-chunks",
         type=int,
         default=None,
-        help="stop after this many chunks (resumable; the report says so); 0: train "
-        "nothing, write the reports from the sweep's last checkpoint",
+        help="stop after this many chunks and evaluate the step reached (resumable; "
+        "the report says so); 0: train nothing, evaluate the sweep's last checkpoint "
+        "if its step has no evaluation yet, and write the reports",
     )
 
 
@@ -345,7 +346,8 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
         evaluate_on_stop=not getattr(args, "train_only", False),
     )
     meta = pi_meta(name, args, result.steps, steps, seeds, len(unique))
-    meta.update(sweep_dir=str(out), resumed=resume)
+    last_eval = result.evals[-1][0] if result.evals else 0
+    meta.update(sweep_dir=str(out), resumed=resume, steps_evaluated=last_eval)
     return result, split_results(result), meta
 
 
@@ -354,7 +356,8 @@ def pi_meta(
 ) -> dict:
     """Report ``meta`` of a PI sweep: :func:`provenance` plus ``steps_run``,
     ``steps_planned``, ``seeds`` and ``n_configs`` (an int or a description), which
-    :func:`header` reads when it writes the report."""
+    :func:`header` reads when it writes the report (with ``steps_evaluated``, the
+    step of the last test evaluation, where :func:`run` sets it)."""
     meta = provenance(name, args, "smoke" if args.smoke else "full", [])
     meta.update(
         steps_run=steps_run,
@@ -376,13 +379,22 @@ def _pi_details(meta: dict) -> tuple[str, list[tuple[str, str]], str | None]:
         ("seeds per configuration", str(meta["seeds"])),
         ("configurations", f"{n} (one compiled sweep)" if isinstance(n, int) else n),
     ]
-    note = None
+    notes = []
     if size != "smoke" and run < planned:
-        note = (
+        notes.append(
             f"Stopped at {run:,} of {planned:,} planned steps; the same command "
             "continues the sweep."
         )
-    return size, rows, note
+    evaluated = meta.get("steps_evaluated")
+    if evaluated is not None:
+        rows.insert(1, ("test evaluation", f"at {evaluated:,} steps"))
+        if evaluated < run:
+            notes.append(
+                f"The test errors, gridness scores and ratemaps are those of the "
+                f"evaluation at {evaluated:,} steps; the training curves go on to "
+                f"{run:,}."
+            )
+    return size, rows, " ".join(notes) or None
 
 
 class ConfigResult(NamedTuple):

@@ -118,11 +118,13 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     )
     for ax, h in zip(axes[0], hidden, strict=True):
         for v in VARIANTS:
-            ys = [err.get((v, h, p), (np.nan, np.nan)) for p in cells]
+            ys = [err.get((v, h, p), C.seed_interval([])) for p in cells]
             ax.errorbar(
                 cells,
-                [y[0] for y in ys],
-                yerr=[y[1] for y in ys],
+                [y.mean for y in ys],
+                yerr=[  # the 95 % t interval's half-width (none for one seed)
+                    (y.high - y.low) / 2 if np.isfinite(y.low) else 0.0 for y in ys
+                ],
                 marker="o",
                 label=C.VARIANT_LABELS[v],
                 capsize=2,

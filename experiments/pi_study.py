@@ -138,6 +138,7 @@ def main(argv=None) -> int:
         meta = dict(metas[0])
         meta["n_configs"] = sum(m["n_configs"] for m in metas)
         meta["steps_run"] = min(m["steps_run"] for m in metas)
+        meta["steps_evaluated"] = min(m["steps_evaluated"] for m in metas)
         meta["sweep_dir"] = str(base_out)
     if args.train_only:
         print(

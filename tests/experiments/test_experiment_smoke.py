@@ -53,6 +53,20 @@ def test_one_parser_records_the_command_and_rejects_bad_flags(capsys):
         assert f"| {field} |" in head
 
 
+def test_pi_header_states_the_step_of_the_evaluation():
+    """A PI report whose last evaluation is older than its training says so."""
+    C = _harness()
+    args = C.parser("fig4_capacity", "capacity", "pi").parse_args([])
+    meta = C.pi_meta("fig4_capacity", args, 41_000, 500_000, 3, 72)
+    assert "test evaluation" not in C.header("Figure 4", meta)
+    head = C.header("Figure 4", dict(meta, steps_evaluated=10_000))
+    assert "| test evaluation | at 10,000 steps |" in head
+    assert "those of the evaluation at 10,000 steps" in head and "to 41,000" in head
+    head = C.header("Figure 4", dict(meta, steps_evaluated=41_000))
+    assert "| test evaluation | at 41,000 steps |" in head
+    assert "those of the evaluation" not in head
+
+
 def test_figS1_smoke_writes_report(tmp_path, capsys):
     sys.path.insert(0, str(ROOT))
     try:

@@ -42,7 +42,7 @@ def test_buckets_share_the_budget_by_work_and_cap_steps(
             )
         )
         reached = 120 if len(calls) == 1 else sub.steps  # the first stops early
-        meta = dict(n_configs=len(group), steps_run=reached)
+        meta = dict(n_configs=len(group), steps_run=reached, steps_evaluated=reached)
         return None, [], meta
 
     monkeypatch.setattr(C, "run", recorded_run)

@@ -282,6 +282,34 @@ def test_a_stop_without_evaluation_only_checkpoints(sweeps):
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_report_call_evaluates_the_step_reached(sweeps):
+    """A call that trains nothing (``--max-chunks 0``) after training-only calls
+    evaluates the step reached, once, and checkpoints it: a report never presents an
+    older evaluation as the last one."""
+    spec, root, full = sweeps["spec"], sweeps["root"], sweeps["full"]
+    out, state = root / "report_call", root / "report_call" / "state.npz"
+    first = sweep.run_sweep(
+        spec, out, stop_after_chunks=2, evaluate_on_stop=False, progress=False
+    )
+    assert first.steps == 20 and [s for s, _ in first.evals] == [10]
+    before = state.stat().st_mtime_ns
+    report_only = dict(resume=True, stop_after_chunks=0, progress=False)
+    report = sweep.run_sweep(spec, out, **report_only)
+    assert report.steps == 20 and [s for s, _ in report.evals] == [10, 20]
+    assert state.stat().st_mtime_ns != before
+    before = state.stat().st_mtime_ns
+    again = sweep.run_sweep(spec, out, **report_only)
+    assert [s for s, _ in again.evals] == [10, 20]
+    assert state.stat().st_mtime_ns == before  # evaluated already: nothing written
+    np.testing.assert_array_equal(
+        again.evals[1][1]["error_cm"], report.evals[1][1]["error_cm"]
+    )
+    rest = sweep.run_sweep(spec, out, resume=True, progress=False)
+    assert rest.steps == 30 and [s for s, _ in rest.evals] == [10, 20, 30]
+    for a, b in zip(_leaves(full), _leaves(rest), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_window_loss_over_a_smaller_arena_is_refused_at_planning():
     """The window loss's static window is sized for lattices over the code's 1.2 m
     arena: a sweep over a smaller one is rejected before anything compiles, naming

@@ -97,9 +97,11 @@ def run_sweep(
             reached and checkpointed, so a later call resumes.
         config_group: configurations per program call (see :func:`plan_sweep`); the
             results do not depend on it.
-        evaluate_on_stop: off: a stop at ``time_budget_s`` only checkpoints (the
-            scheduled ``eval_steps`` are still evaluated as they are reached), for a
-            call whose successor resumes the training.
+        evaluate_on_stop: a stop before ``steps`` (``time_budget_s`` or
+            ``stop_after_chunks``, 0 included) evaluates at the step reached unless
+            that step already has an evaluation, and checkpoints it; off: the stop only
+            checkpoints (the scheduled ``eval_steps`` are still evaluated as they are
+            reached), for a call whose successor resumes the training.
 
     Returns:
         :class:`~mpjax.pi.sweep.rundir.SweepResult`.
@@ -160,16 +162,17 @@ def run_sweep(
             rundir.write_ratemaps(out_dir, names, at, values)
 
     t_start = time.perf_counter()
-    out_of_time = False
+    out_of_time = stopped = False
     diverged: set[int] = set()  # configurations whose loss is no longer finite
     chunks_run, t_chunks = 0, 0.0  # t_chunks: the chunks after the first (compiles)
     for chunk in range(chunk0, total_chunks):
         if stop_after_chunks is not None and chunks_run >= stop_after_chunks:
+            stopped = True
             break
         if time_budget_s is not None and chunks_run:
             per_chunk = t_chunks / (chunks_run - 1) if chunks_run > 1 else 0.0
             if time.perf_counter() - t_start + per_chunk > time_budget_s:
-                out_of_time = True
+                out_of_time = stopped = True
                 break
         t_chunk = time.perf_counter()
         carry, metrics = call_grouped(plan, train_program, carry, plan.hparams)
@@ -190,11 +193,14 @@ def run_sweep(
         if chunks_run % settings.checkpoint_every == 0 or chunk + 1 == total_chunks:
             save()
     bar.close()
-    if out_of_time and evaluate and evaluate_on_stop and history.get("step"):
+    evaluated_stop = False
+    if stopped and evaluate and evaluate_on_stop and history.get("step"):
         last = int(history["step"][-1])
         if not any(s == last for s, _ in evals):
             evaluate_now(last)
-    if (stop_after_chunks is not None or out_of_time) and chunks_run:
+            evaluated_stop = True
+    stopped_here = (stop_after_chunks is not None or out_of_time) and chunks_run
+    if stopped_here or evaluated_stop:
         save()
     steps_done = int(history["step"][-1]) if history.get("step") else 0
     result = SweepResult(
