@@ -18,11 +18,14 @@ from mpjax.pi import model, step
 from mpjax.pi.sweep.plan import SweepPlan, config_sharding
 from mpjax.pi.sweep.program import TRACE_COUNTS
 
+_sample = jax.jit(sample_trajectories, static_argnums=(1, 2))
+
 
 def eval_trajectories(settings, traj_cfg):
-    """The held-out trajectories shared by every configuration (fixed ``eval_seed``)."""
+    """The held-out trajectories shared by every configuration (fixed ``eval_seed``;
+    one compiled sampler per size, reused by every call)."""
     key = jax.random.key(settings.eval_seed)
-    return sample_trajectories(key, traj_cfg, settings.eval_trajectories)
+    return _sample(key, traj_cfg, settings.eval_trajectories)
 
 
 def _decode_batch(params, hparams, cfg, velocity, position):
@@ -107,7 +110,7 @@ def evaluate_config(
 
 @functools.lru_cache(maxsize=8)
 def _eval_program(cfg, traj_cfg, n_trajectories, eval_seed, n_bins, mesh):
-    trajs = sample_trajectories(jax.random.key(eval_seed), traj_cfg, n_trajectories)
+    trajs = _sample(jax.random.key(eval_seed), traj_cfg, n_trajectories)
     ev = functools.partial(
         evaluate_config,
         velocity=trajs.velocity,
