@@ -469,6 +469,11 @@ def seed_interval(values) -> Interval:
     return t_interval(values)
 
 
+def half_width(iv: Interval) -> float:
+    """The 95 % t interval's half-width, for an error bar (0 for one seed)."""
+    return (iv.high - iv.low) / 2 if math.isfinite(iv.low) else 0.0
+
+
 def fmt_interval(iv: Interval, digits: int = 2) -> str:
     """``"1.23 [1.01, 1.45]"``; the mean alone for one seed; ``"n/a"`` for none."""
     return format_interval(iv, digits)

@@ -122,9 +122,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             ax.errorbar(
                 cells,
                 [y.mean for y in ys],
-                yerr=[  # the 95 % t interval's half-width (none for one seed)
-                    (y.high - y.low) / 2 if np.isfinite(y.low) else 0.0 for y in ys
-                ],
+                yerr=[C.half_width(y) for y in ys],
                 marker="o",
                 label=C.VARIANT_LABELS[v],
                 capsize=2,

@@ -11,7 +11,6 @@ place-like as alpha increases. The paper does not list its alpha values; we use
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
@@ -80,9 +79,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     ax.errorbar(
         [a for a, _ in rows],
         [e[0] for _, e in rows],
-        yerr=[  # the 95 % t interval's half-width (none for one seed)
-            (e.high - e.low) / 2 if math.isfinite(e.low) else 0.0 for _, e in rows
-        ],
+        yerr=[C.half_width(e) for _, e in rows],
         marker="o",
         capsize=2,
     )

@@ -17,8 +17,9 @@ import jax  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_debug_key_reuse", True)
 
-# The modules that take longest (seconds of 2-core CI time), run first so that the two
-# pytest-xdist workers finish together instead of one waiting on a late long test.
+# The modules that take longest on 2 cores run first: with `--dist loadscope` (the
+# README's test command) each module goes whole to one worker, so the long ones start
+# early and the two workers finish close together.
 LONGEST_FIRST = (
     "test_pc_study.py",
     "test_sweep.py",

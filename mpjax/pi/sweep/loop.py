@@ -162,7 +162,7 @@ def run_sweep(
             rundir.write_ratemaps(out_dir, names, at, values)
 
     t_start = time.perf_counter()
-    out_of_time = stopped = False
+    stopped = False  # by the time budget or the chunk count, before the last step
     diverged: set[int] = set()  # configurations whose loss is no longer finite
     chunks_run, t_chunks = 0, 0.0  # t_chunks: the chunks after the first (compiles)
     for chunk in range(chunk0, total_chunks):
@@ -172,7 +172,7 @@ def run_sweep(
         if time_budget_s is not None and chunks_run:
             per_chunk = t_chunks / (chunks_run - 1) if chunks_run > 1 else 0.0
             if time.perf_counter() - t_start + per_chunk > time_budget_s:
-                out_of_time = stopped = True
+                stopped = True
                 break
         t_chunk = time.perf_counter()
         carry, metrics = call_grouped(plan, train_program, carry, plan.hparams)
@@ -199,8 +199,7 @@ def run_sweep(
         if not any(s == last for s, _ in evals):
             evaluate_now(last)
             evaluated_stop = True
-    stopped_here = (stop_after_chunks is not None or out_of_time) and chunks_run
-    if stopped_here or evaluated_stop:
+    if (stopped and chunks_run) or evaluated_stop:
         save()
     steps_done = int(history["step"][-1]) if history.get("step") else 0
     result = SweepResult(
