@@ -78,7 +78,7 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.errorbar(
         [a for a, _ in rows],
-        [e[0] for _, e in rows],
+        [e.mean for _, e in rows],
         yerr=[C.half_width(e) for _, e in rows],
         marker="o",
         capsize=2,

@@ -54,7 +54,7 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
-def pytest_sessionfinish(session):
+def pytest_unconfigure(config):
     """A compilation cache this run made goes with it."""
-    if OWN_CACHE and not hasattr(session.config, "workerinput"):
+    if OWN_CACHE and not hasattr(config, "workerinput"):
         shutil.rmtree(os.environ["MPJAX_TEST_XLA_CACHE"], ignore_errors=True)
