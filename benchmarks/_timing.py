@@ -1,7 +1,7 @@
 """Timing shared by the benchmark scripts.
 
-Importable as ``_timing``: a script's own folder is on ``sys.path`` when it runs as
-``python benchmarks/NAME.py``.
+Imported as ``benchmarks._timing``: the scripts run as ``python -m benchmarks.NAME``
+from the repository root.
 """
 
 import statistics

@@ -7,7 +7,7 @@
 # its own time limit keeps what it printed); one whose limit is more than the budget
 # left is skipped and listed in OUT_DIR/skipped.txt. OUT_DIR/card.txt names the card.
 #   ONLY="pi_step pi_sweep"   run only these (names as below)
-#   SMOKE=1                   run each script as `python3 SCRIPT --smoke` instead (a CPU
+#   SMOKE=1                   run `python3 -m benchmarks.NAME --smoke` instead (a CPU
 #                             check of this script and of the benchmarks)
 #   WHEELS=DIR                install the wheels in DIR offline first (default .whl, if
 #                             present): MuJoCo for the simulation benchmark, which is
@@ -34,7 +34,7 @@ run() {  # run NAME LIMIT_S COMMAND...
     echo "skipped $name: ${left}s left, needs ${limit}s" | tee -a "$out/skipped.txt"
     return
   fi
-  if [[ -n ${SMOKE:-} ]]; then set -- "$1" "$2" --smoke; fi  # python3 SCRIPT --smoke
+  if [[ -n ${SMOKE:-} ]]; then set -- "$1" "$2" "$3" --smoke; fi  # python3 -m MODULE --smoke
   echo "== $name ($(date -u +%FT%TZ), limit ${limit}s): $*"
   { echo "\`$*\`"; echo; } >"$out/$name.md"
   timeout "$limit" "$@" 2>&1 | grep -Ev "$noise" | tee -a "$out/$name.md"
@@ -48,16 +48,16 @@ if compgen -G "$wheels/*.whl" >/dev/null; then
     | grep -v "^WARNING: Running" | tail -3
 fi
 
-run pi_step 150 python3 benchmarks/pi_step.py --variants brain
-run pi_sweep 150 python3 benchmarks/pi_sweep.py --sizes 64 --chunk 50 --repeats 2 \
+run pi_step 150 python3 -m benchmarks.pi_step --variants brain
+run pi_sweep 150 python3 -m benchmarks.pi_sweep --sizes 64 --chunk 50 --repeats 2 \
   --decoder-dtype bfloat16
-run pi_study 240 python3 benchmarks/pi_sweep.py --sizes none --study --chunk 50 \
+run pi_study 240 python3 -m benchmarks.pi_sweep --sizes none --study --chunk 50 \
   --repeats 2 --decoder-dtype bfloat16
-run pc_train 120 python3 benchmarks/pc_train.py
-run nn_resnet 90 python3 benchmarks/nn_resnet.py
-run metrics 60 python3 benchmarks/metrics.py
+run pc_train 120 python3 -m benchmarks.pc_train
+run nn_resnet 90 python3 -m benchmarks.nn_resnet
+run metrics 60 python3 -m benchmarks.metrics
 if python3 -c "import mujoco.mjx" >/dev/null 2>&1; then
-  run sim 120 python3 benchmarks/sim.py --batches 4096 --rows walk,camera --no-gl
+  run sim 120 python3 -m benchmarks.sim --batches 4096 --rows walk,camera --no-gl
 else
   echo "skipped sim: no MuJoCo (import mujoco.mjx failed)" | tee -a "$out/skipped.txt"
 fi

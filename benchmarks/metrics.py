@@ -1,8 +1,8 @@
 """Benchmark: T(k), C(k), H(k), LCMC(k) for all k = 5..100 (step 5) vs sklearn.
 
-    python benchmarks/metrics.py                # n = 10,000, 256-d latents
-    python benchmarks/metrics.py --n 20000      # memory check at n = 20,000
-    python benchmarks/metrics.py --smoke        # seconds on CPU
+    python -m benchmarks.metrics                # n = 10,000, 256-d latents
+    python -m benchmarks.metrics --n 20000      # memory check at n = 20,000
+    python -m benchmarks.metrics --smoke        # seconds on CPU
 
 Prints a markdown table: device, compile time apart from steady state (median of
 repeats after ``block_until_ready``; wall and process CPU seconds, the latter telling
@@ -15,14 +15,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-from _timing import device_line
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from benchmarks._timing import device_line
 
 
 def make_data(n: int, dim: int, seed: int = 0):
@@ -79,7 +76,7 @@ def temp_memory_bytes(n, dim, ks, method, block_size):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog="benchmarks/metrics.py", description=__doc__.splitlines()[0]
+        prog="python -m benchmarks.metrics", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--dim", type=int, default=256)

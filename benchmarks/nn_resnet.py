@@ -4,14 +4,15 @@ The predictive coder's convolutional part (``mpjax.nn.resnet``, default config: 
 + two stages, 64 x 64 RGB -> 8 x 8 x 128 -> 64 x 64) on the paper's batch of 16
 windows x 10 frames = 160 frames: one step = forward (BatchNorm in train mode),
 reconstruction MSE, backward and an SGD update. The baseline is the PyTorch reference
-of the same architecture (``mpjax.nn.torch_reference``) loaded with the same weights,
-in the same run on the same device.
+of the same architecture (``benchmarks/_torch_reference.py``) loaded with the same
+weights, in the same run on the same device.
 
-    python benchmarks/nn_resnet.py                       # 160 frames, 64 x 64, float32
-    python benchmarks/nn_resnet.py --num-stages 4        # full ResNet-18 trunk
-    python benchmarks/nn_resnet.py --dtype bfloat16      # bf16 activations (both sides)
-    python benchmarks/nn_resnet.py --torch-compile       # + torch.compile baseline row
-    python benchmarks/nn_resnet.py --smoke               # seconds on CPU
+    python -m benchmarks.nn_resnet                       # 160 frames, 64 x 64, float32
+    python -m benchmarks.nn_resnet --num-stages 4        # full ResNet-18 trunk
+    python -m benchmarks.nn_resnet --dtype bfloat16      # bf16 activations (both sides)
+    python -m benchmarks.nn_resnet --torch-compile       # + torch.compile baseline row
+    python -m benchmarks.nn_resnet --candidates all      # + the fast-path programs
+    python -m benchmarks.nn_resnet --smoke               # seconds on CPU
 
 Prints a markdown table: device, dtype, batch, compile time apart from steady state
 (median of ``--repeats`` after ``block_until_ready`` / ``torch.cuda.synchronize``),
@@ -26,17 +27,21 @@ import dataclasses
 import functools
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-from _timing import compiled_memory_mib, device_line, median_time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from benchmarks._timing import compiled_memory_mib, device_line, median_time
+
+# ResNetConfig fields of each candidate program (as benchmarks/pc_train.py)
+CANDIDATES = {
+    "subpixel": {"conv_transpose_method": "subpixel"},
+    "bn-one-pass": {"bn_statistics": "one_pass"},
+}
 
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(
-        prog="benchmarks/nn_resnet.py", description=__doc__.split("\n\n")[0]
+        prog="python -m benchmarks.nn_resnet", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run")
     parser.add_argument("--batch", type=int, default=160, help="frames per step")
@@ -45,6 +50,12 @@ def parse_args(argv=None):
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    parser.add_argument(
+        "--candidates",
+        default="",
+        help="comma-separated ResNetConfig fast paths timed beside the default, as in "
+        "benchmarks/pc_train.py (subpixel, bn-one-pass; 'all': each and both)",
+    )
     parser.add_argument(
         "--torch-compile",
         action="store_true",
@@ -56,6 +67,12 @@ def parse_args(argv=None):
         help="PyTorch baseline in channels_last memory format",
     )
     args = parser.parse_args(argv)
+    names = [n for n in args.candidates.split(",") if n]
+    names = list(CANDIDATES) if names == ["all"] else names
+    unknown = [n for n in names if n not in CANDIDATES]
+    if unknown:
+        parser.error(f"unknown candidates {unknown} (known: {', '.join(CANDIDATES)})")
+    args.candidates = names
     if args.smoke:
         args.batch, args.size, args.repeats = 4, 16, 2
     if args.batch < 2:
@@ -133,7 +150,8 @@ def bench_torch(
 ):
     import torch
 
-    from mpjax.nn import torch_compat, torch_reference
+    from benchmarks import _torch_reference as torch_reference
+    from mpjax.nn import torch_compat
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
     enc = torch_reference.ResNetEncoder(cfg)
@@ -203,6 +221,16 @@ def main(argv=None) -> int:
     images = rng.uniform(0, 1, (args.batch, args.size, args.size, 3)).astype(np.float32)
     ours = bench_jax(cfg, images, args.dtype, args.repeats)
     rows = [("mpjax (jit)", ours)]
+    programs = [(name,) for name in args.candidates]
+    if len(args.candidates) > 1:
+        programs.append(tuple(args.candidates))
+    fast_rows = []
+    for names in programs:
+        fast = cfg
+        for name in names:
+            fast = dataclasses.replace(fast, **CANDIDATES[name])
+        result = bench_jax(fast, images, args.dtype, args.repeats)
+        fast_rows.append((f"mpjax (jit, {' + '.join(names)})", result))
     if not args.no_torch:
         try:
             import torch  # noqa: F401
@@ -235,6 +263,7 @@ def main(argv=None) -> int:
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     base = rows[1][1]["step_s"] if len(rows) > 1 else None  # the eager baseline
+    rows[1:1] = fast_rows
     for name, r in rows:
         mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
         speed = "n/a" if base is None else f"{base / r['step_s']:.2f}x"

@@ -6,23 +6,26 @@ cells), ``L_img + lambda KL`` against the oracle place code of the window's true
 displacement, backward, SGD with Nesterov momentum + weight decay + OneCycle. The JAX
 side is exactly ``mpjax.pc.train.make_train_step`` (oracle constraint, so the target is
 computed inside the step from the batch positions). The baseline is a PyTorch model of
-the same architecture (``mpjax.nn.torch_reference`` encoder/decoder loaded with the same
-weights, plus the same map attention and position head written below) doing the same
-work, in the same run on the same device. Data: random frames/velocities, fixed across
-steps (host->device transfer excluded on both sides).
+the same architecture (``benchmarks/_torch_reference.py`` encoder/decoder loaded with
+the same weights, plus the same map attention and position head written below) doing
+the same work, in the same run on the same device. Data: random frames/velocities,
+fixed across steps (host->device transfer excluded on both sides). The JAX model reads
+standardised frames (``mpjax.pc.pixels``, the statistics of the random frames) with a
+linear image output, the PyTorch one ``[0, 1]`` frames with a sigmoid output: one
+elementwise op apart.
 
-    python benchmarks/pc_train.py                    # batch 16 x 10 frames of 64 x 64
-    python benchmarks/pc_train.py --dtype bfloat16   # bf16 activations (both sides)
-    python benchmarks/pc_train.py --profile DIR      # + a jax.profiler trace
-    python benchmarks/pc_train.py --models 8         # + groups of 1, 2 and 8 models
-    python benchmarks/pc_train.py --smoke            # seconds on CPU
+    python -m benchmarks.pc_train                    # batch 16 x 10 frames of 64 x 64
+    python -m benchmarks.pc_train --dtype bfloat16   # bf16 activations (both sides)
+    python -m benchmarks.pc_train --profile DIR      # + a jax.profiler trace
+    python -m benchmarks.pc_train --compare-candidates  # + every encoder fast path
+    python -m benchmarks.pc_train --smoke            # seconds on CPU
 
-``--models N`` also times ``mpjax.pc.group``'s program (one ``jit(vmap)`` of
-``--chunk`` steps per model, batches gathered on the device) for groups of 1, 2 and
-``N`` models (the PC study's groups have 8, 2, 2, 2 and 1), in model-steps/s, and
-projects the whole PC study at paper sizes (64 robots x 2000 frames per scene, 200
-epochs; EDEN 50) from those rates: each group at the rate of the largest measured size
-not above it, one group after another.
+``--candidates subpixel,bn-one-pass`` (``--compare-candidates``: all of them) adds a JAX
+row per candidate program of the ResNet encoder/decoder (:data:`CANDIDATES`, static
+fields of ``mpjax.nn.resnet.ResNetConfig``; same params, same values) and one with
+all the named candidates together, timed in the same run as the default program, each
+with its first-step loss (the candidates compute the same step, so the losses agree to
+float32 rounding).
 
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
 removes the per-step dispatch; on CPU it is several times slower per step than the
@@ -31,8 +34,9 @@ jax-ml/jax#12868), so ``--smoke`` leaves it out unless ``--chunk`` is given.
 
 Prints a markdown table: device, dtype, batch, compile time apart from the steady state
 (median of ``--repeats`` steps after ``block_until_ready`` / ``cuda.synchronize``),
-ms/step, steps/s, memory (XLA's temp + argument bytes of the compiled step; PyTorch's
-peak allocation) and the speed-up over PyTorch.
+ms/step, steps/s, XLA's cost-analysis FLOPs of one compiled step and the achieved
+TFLOP/s, memory (XLA's temp + argument bytes of the compiled step; PyTorch's peak
+allocation) and the speed-ups over PyTorch and over the default JAX program.
 """
 
 from __future__ import annotations
@@ -42,18 +46,28 @@ import dataclasses
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-from _timing import compiled_memory_mib, device_line, median_time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from benchmarks._timing import compiled_memory_mib, device_line, median_time
+
+# Candidate programs of the ResNet encoder/decoder: ResNetConfig fields they replace.
+CANDIDATES = {
+    "subpixel": {"conv_transpose_method": "subpixel"},
+    "bn-one-pass": {"bn_statistics": "one_pass"},
+}
 
 
-def parse_args(argv=None):
+def parse_args(
+    argv=None, prog="python -m benchmarks.pc_train", description=None, extra=None
+):
+    """The benchmark's flags; ``extra(parser)`` adds another script's own (the
+    profile script shares the step's sizes and candidates)."""
     p = argparse.ArgumentParser(
-        prog="benchmarks/pc_train.py", description=__doc__.split("\n\n")[0]
+        prog=prog, description=description or __doc__.split("\n\n")[0]
     )
+    if extra is not None:
+        extra(p)
     p.add_argument("--smoke", action="store_true", help="tiny CPU run")
     p.add_argument("--batch", type=int, default=16, help="windows per step")
     p.add_argument("--seq", type=int, default=10, help="frames per window")
@@ -63,6 +77,27 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-torch", action="store_true", help="skip the baseline")
     p.add_argument(
+        "--torch-compile",
+        action="store_true",
+        help="also time torch.compile of the PyTorch model (an extra baseline row)",
+    )
+    p.add_argument(
+        "--torch-channels-last",
+        action="store_true",
+        help="PyTorch baseline convolutions in channels_last memory format",
+    )
+    p.add_argument(
+        "--candidates",
+        default="",
+        help=f"comma-separated encoder fast paths to time beside the default "
+        f"({', '.join(CANDIDATES)}; 'all': every one)",
+    )
+    p.add_argument(
+        "--compare-candidates",
+        action="store_true",
+        help="same as --candidates all",
+    )
+    p.add_argument(
         "--profile", metavar="DIR", help="also write a jax.profiler trace of 3 steps"
     )
     p.add_argument(
@@ -71,17 +106,16 @@ def parse_args(argv=None):
         default=None,
         help="also time a lax.scan of this many steps per call (default 10; 0: off)",
     )
-    p.add_argument(
-        "--models",
-        type=int,
-        default=0,
-        help="also time groups of 1, 2 and N models in one program (0: off)",
-    )
     args = p.parse_args(argv)
+    names = [n for n in args.candidates.split(",") if n]
+    if args.compare_candidates or names == ["all"]:
+        names = list(CANDIDATES)
+    unknown = [n for n in names if n not in CANDIDATES]
+    if unknown:
+        p.error(f"unknown candidates {unknown} (known: {', '.join(CANDIDATES)}, all)")
+    args.candidates = names
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
-    if args.models < 0:
-        p.error(f"--models must be >= 0, got {args.models}")
     if args.chunk is None:
         args.chunk = 0 if args.smoke else 10
     if args.batch < 2:
@@ -110,7 +144,9 @@ def make_batch(args, seed=0):
     }
 
 
-def train_config(args):
+def train_config(args, candidates=()):
+    """The benchmark's ``TrainConfig``; ``candidates`` (names of :data:`CANDIDATES`)
+    replace fields of the encoder's ``ResNetConfig``."""
     from mpjax.pc import constraint, model, train
 
     pc = model.PCConfig(
@@ -125,6 +161,13 @@ def train_config(args):
             seq_len=args.seq,
             compute_dtype=args.dtype,
         )
+    # standardised frames (the default units): make_batch's uniform 0..255 pixels
+    std = math.sqrt((256**2 - 1) / 12)
+    pc = dataclasses.replace(pc, pixel_mean=(127.5,) * 3, pixel_std=(std,) * 3)
+    encoder = pc.encoder
+    for name in candidates:
+        encoder = dataclasses.replace(encoder, **CANDIDATES[name])
+    pc = dataclasses.replace(pc, encoder=encoder)
     return train.TrainConfig(
         model=pc,
         constraint=constraint.ConstraintConfig(kind="oracle", n_place=args.n_place),
@@ -135,25 +178,67 @@ def train_config(args):
     )
 
 
-def bench_jax(args, batch):
+def compiled_flops(compiled) -> float:
+    """XLA's cost-analysis FLOPs of one call of a compiled program (NaN where the
+    backend reports none)."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return float("nan")
+    if isinstance(cost, (list, tuple)):  # older jax: one dict per program
+        cost = cost[0] if cost else {}
+    return float((cost or {}).get("flops", float("nan")))
+
+
+def build_step(args, batch, candidates=()):
+    """The jitted PC train step of ``mpjax.pc.train.make_train_step`` at the
+    benchmark's config, compiled, with its inputs.
+
+    Returns:
+        ``dict(compiled, jitted, state, batch, source, hparams, setup, cfg,
+        compile_s)``; ``batch`` is on the device and ``state`` is donated by a call.
+    """
     import jax
 
     from mpjax.pc import step as step_lib
     from mpjax.pc import train
 
-    cfg = train_config(args)
+    cfg = train_config(args, candidates)
     cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
     setup = step_lib.Setup(cfg, 10_000, pi_cfg, place_cfg)
     hparams = train.hparams_from_config(cfg)
     state = train.make_init(cfg.model, cfg.optimizer)(
         jax.random.key(0, impl="rbg"), hparams
     )
-    weights = jax.tree.map(np.asarray, (state.params, state.model_state))
     step = train.make_train_step(setup)
     device_batch = jax.device_put(batch)
     start = time.perf_counter()
     compiled = step.lower(state, device_batch, source, hparams).compile()
-    compile_s = time.perf_counter() - start
+    return {
+        "compiled": compiled,
+        "jitted": step,
+        "state": state,
+        "batch": device_batch,
+        "source": source,
+        "hparams": hparams,
+        "setup": setup,
+        "cfg": cfg,
+        "compile_s": time.perf_counter() - start,
+    }
+
+
+def bench_jax(args, batch, candidates=(), extras=True):
+    """Times the JAX step; ``extras``: also the ``--chunk`` scan and the
+    ``--profile`` trace (the default program only)."""
+    import jax
+
+    from mpjax.pc import step as step_lib
+
+    built = build_step(args, batch, candidates)
+    compiled, state = built["compiled"], built["state"]
+    device_batch, source, hparams = built["batch"], built["source"], built["hparams"]
+    setup, cfg, compile_s = built["setup"], built["cfg"], built["compile_s"]
+    weights = jax.tree.map(np.asarray, (state.params, state.model_state))
     carry = {"state": state}
 
     def run():
@@ -161,15 +246,18 @@ def bench_jax(args, batch):
             carry["state"], device_batch, source, hparams
         )
         jax.block_until_ready(metrics["loss"])
+        return metrics
 
-    run()
+    first_loss = float(run()["loss"])
     steady = median_time(run, args.repeats)
-    if args.profile:
+    flops = compiled_flops(compiled)
+    if args.profile and extras:
         with jax.profiler.trace(args.profile):
             for _ in range(3):
                 run()
-    chunk = {"compile_s": float("nan"), "step_s": float("nan")}
-    if args.chunk > 1:
+    # a scan of the same step: XLA's cost analysis counts a loop body once
+    chunk = {"compile_s": float("nan"), "step_s": float("nan"), "flops": flops}
+    if args.chunk > 1 and extras:
         chunk_fn = step_lib.make_train_chunk(setup)
         stacked = jax.device_put(
             {k: np.stack([v] * args.chunk) for k, v in batch.items()}
@@ -193,6 +281,8 @@ def bench_jax(args, batch):
     return {
         "compile_s": compile_s,
         "step_s": steady,
+        "flops": flops,
+        "first_loss": first_loss,
         "memory_mib": memory,
         "device": str(jax.devices()[0].device_kind),
         "weights": weights,
@@ -205,105 +295,22 @@ def bench_jax(args, batch):
     }
 
 
-def group_sizes(n_models: int) -> list[int]:
-    """The group sizes ``--models N`` times: 1, 2 and N."""
-    return sorted({1, min(2, n_models), n_models})
+def candidate_programs(names: list[str]) -> list[tuple[str, ...]]:
+    """The candidate programs to time: each named candidate alone, then all of them
+    together when there are several."""
+    programs = [(name,) for name in names]
+    if len(names) > 1:
+        programs.append(tuple(names))
+    return programs
 
 
-def bench_group(args, n_models: int, chunk: int):
-    """model-steps/s of ``n_models`` oracle-KL models (lambdas 0.1, 0.2, ..., seeds
-    0..) trained as one :mod:`mpjax.pc.group` program, ``chunk`` steps per call."""
-    import jax
-
-    from mpjax.pc import group, train
-    from mpjax.pc import step as step_lib
-
-    cfg = train_config(args)
-    cfg, source, _, place_cfg = train.prepare_source(cfg)
-    gsetup = group.GroupSetup(
-        step_lib.Setup(cfg, 10_000, None, place_cfg), has_oracle=True
-    )
-    mesh = group.make_mesh()
-    n_total = group.padded_count(n_models, mesh)
-    init = train.make_init(cfg.model, cfg.optimizer)
-    configs = [
-        dataclasses.replace(cfg, seed=i, lambda_geo=0.1 * (i + 1))
-        for i in range(n_models)
-    ]
-    states = group.stack_trees(
-        [
-            jax.device_get(
-                init(jax.random.key(c.seed, impl="rbg"), train.hparams_from_config(c))
-            )
-            for c in configs
-        ],
-        n_total,
-    )
-    hparams = group.stack_trees([group.model_hparams(c) for c in configs], n_total)
-    sources = group.GroupSource(None, group.stack_trees([source] * n_models, n_total))
-    robots, frames_per_robot = 4, 8 * args.seq
-    rng = np.random.default_rng(1)
-    episode = make_batch(
-        argparse.Namespace(batch=robots, seq=frames_per_robot, size=args.size)
-    )
-    data = group.WindowData(*(episode[k] for k in group.WindowData._fields))
-    shape = (n_total, chunk, args.batch)
-    robot = rng.integers(0, robots, shape).astype(np.int32)
-    start = rng.integers(0, frames_per_robot - args.seq + 1, shape).astype(np.int32)
-    inputs = list(
-        group.place_inputs(mesh, states, robot, start, data, sources, hparams)
-    )
-    program = group.make_group_chunk(gsetup, mesh)
-    begin = time.perf_counter()
-    compiled = program.lower(*inputs).compile()
-    compile_s = time.perf_counter() - begin
-    carry = {"states": inputs[0]}
-
-    def run():
-        carry["states"], metrics = compiled(carry["states"], *inputs[1:])
-        jax.block_until_ready(metrics["loss"])
-
-    run()
-    call_s = median_time(run, max(1, args.repeats // 2))
-    return {
-        "models": n_models,
-        "compile_s": compile_s,
-        "model_steps_per_s": n_models * chunk / call_s,
-        "memory_mib": compiled_memory_mib(compiled),
-        "device": str(jax.devices()[0].device_kind),
-    }
-
-
-def paper_study_steps() -> list[tuple[int, int]]:
-    """``(models, steps per model)`` of each group of the PC study at paper sizes:
-    64 robots x 2000 frames, 10 % held-out robots, windows of 10, batch 16, 200
-    epochs (EDEN: 50)."""
-    from mpjax.pc import study
-
-    train_robots = 64 - math.ceil(0.1 * 64)
-    per_epoch = train_robots * (2000 // 10) // 16
-    out = []
-    for models in study.groups(study.paper_union()).values():
-        epochs = 50 if models[0].recipe == "real" else 200
-        out.append((len(models), per_epoch * epochs))
-    return out
-
-
-def projected_hours(rates: dict[int, float]) -> float:
-    """The PC study's training hours at the measured ``{group size: model-steps/s}``
-    (a group at the rate of the largest measured size not above it)."""
-    seconds = 0.0
-    for models, steps in paper_study_steps():
-        size = max(s for s in rates if s <= models)
-        seconds += models * steps / rates[size]
-    return seconds / 3600
-
-
-def bench_torch(args, batch, weights, cfg):
+def bench_torch(args, batch, weights, cfg, compile_model=False):
+    """Times the PyTorch model's step (eager, or ``torch.compile`` of the model)."""
     import torch
     from torch import nn
 
-    from mpjax.nn import torch_compat, torch_reference
+    from benchmarks import _torch_reference as torch_reference
+    from mpjax.nn import torch_compat
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
     mcfg = cfg.model
@@ -354,7 +361,7 @@ def bench_torch(args, batch, weights, cfg):
 
         def forward(self, x):  # [B, T, 3, H, W]
             b, t = x.shape[:2]
-            z = self.encoder(x.flatten(0, 1))  # [B T, C, h, w]
+            z = self.encoder(x.flatten(0, 1).contiguous(memory_format=memory_format))
             f = z.reshape(b, t, c, h * w).transpose(2, 3)  # [B, T, P, C]
             for block in self.blocks:
                 f = block(f)
@@ -385,7 +392,13 @@ def bench_torch(args, batch, weights, cfg):
     model.decoder.load_state_dict(
         {k: torch.from_numpy(np.array(v)) for k, v in sd.items()}, strict=False
     )
+    memory_format = (
+        torch.channels_last if args.torch_channels_last else torch.contiguous_format
+    )
     model = model.to(device).train()
+    model.encoder.to(memory_format=memory_format)
+    model.decoder.to(memory_format=memory_format)
+    forward = torch.compile(model) if compile_model else model
     opt = torch.optim.SGD(
         model.parameters(), lr=0.1, momentum=0.9, nesterov=True, weight_decay=5e-6
     )
@@ -423,7 +436,7 @@ def bench_torch(args, batch, weights, cfg):
         opt.zero_grad(set_to_none=True)
         x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
-            image, logits = model(x)
+            image, logits = forward(x)
         l_img = ((image.float() - x[:, 1:]) ** 2).mean((2, 3, 4)).sum(1).mean()
         log_p = oracle_log_prob()
         log_q = logits.float().log_softmax(-1)
@@ -451,14 +464,30 @@ def main(argv=None):
     args = parse_args(argv)
     batch = make_batch(args)
     jax_res = bench_jax(args, batch)
-    torch_res = None
+    rows = [("mpjax (JAX)", jax_res)]
+    if args.chunk > 1:
+        rows.append((f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"]))
+    for names in candidate_programs(args.candidates):
+        label = " + ".join(names)
+        rows.append((f"mpjax (JAX, {label})", bench_jax(args, batch, names, False)))
+    torch_rows = []
     if not args.no_torch:
         try:
             import torch  # noqa: F401
         except ImportError:
             print("(torch not installed: PyTorch baseline skipped)")
         else:
-            torch_res = bench_torch(args, batch, jax_res["weights"], jax_res["cfg"])
+            layout = ", channels_last" if args.torch_channels_last else ""
+            forms = [(f"PyTorch reference (eager{layout})", False)]
+            if args.torch_compile:
+                forms.append((f"PyTorch reference (torch.compile{layout})", True))
+            for name, compile_model in forms:
+                result = bench_torch(
+                    args, batch, jax_res["weights"], jax_res["cfg"], compile_model
+                )
+                # the same model and step: XLA's count of the JAX program
+                result["flops"] = jax_res["flops"]
+                torch_rows.append((name, result))
     frames = args.batch * args.seq
     print(
         f"\nPC train step on {device_line()}: batch {args.batch} x {args.seq} frames "
@@ -466,56 +495,39 @@ def main(argv=None):
         f"{' (smoke)' if args.smoke else ''}\n"
     )
     print(
-        "| impl | device | compile s | ms/step | steps/s | frames/s | peak MiB |"
-        " speed-up |"
+        "| impl | device | compile s | ms/step | steps/s | frames/s | GFLOP/step "
+        "| TFLOP/s | peak MiB | vs PyTorch | vs mpjax default | first-step loss |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    best_torch = min((r["step_s"] for _, r in torch_rows), default=None)
 
-    def row(name, r, base):
+    def row(name, r):
         mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
-        speed = "" if base is None else f"{base['step_s'] / r['step_s']:.2f}x"
+        vs_torch = "" if best_torch is None else f"{best_torch / r['step_s']:.2f}x"
+        vs_default = f"{jax_res['step_s'] / r['step_s']:.2f}x"
+        loss = f"{r['first_loss']:.6f}" if "first_loss" in r else ""
         print(
             f"| {name} | {r['device']} | {r['compile_s']:.1f} "
-            f"| {1e3 * r['step_s']:.1f} | {1 / r['step_s']:.1f} "
-            f"| {frames / r['step_s']:.0f} | {mem} | {speed} |"
+            f"| {1e3 * r['step_s']:.2f} | {1 / r['step_s']:.1f} "
+            f"| {frames / r['step_s']:.0f} | {r['flops'] / 1e9:.2f} "
+            f"| {r['flops'] / r['step_s'] / 1e12:.2f} | {mem} | {vs_torch} "
+            f"| {vs_default} | {loss} |"
         )
 
-    row("mpjax (JAX)", jax_res, torch_res)
-    if args.chunk > 1:
-        row(f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"], torch_res)
-    if torch_res is not None:
-        row("PyTorch reference", torch_res, None)
+    for name, r in rows + torch_rows:
+        row(name, r)
     print(
-        "\ncompile = lower + compile (JAX), first-step excess (PyTorch eager); "
-        f"steady state = median of {args.repeats} steps; MiB: XLA's temp + argument "
-        "bytes of the compiled step (JAX), peak allocated (PyTorch)."
+        "\ncompile = lower + compile (JAX), first-step excess (PyTorch); "
+        f"steady state = median of {args.repeats} steps; GFLOP/step: XLA's cost "
+        "analysis of the compiled step (the scan and PyTorch rows: the JAX default "
+        "program's count, the same step); vs PyTorch: against the fastest PyTorch "
+        "row; MiB: XLA's temp + argument bytes of the compiled step (JAX), peak "
+        "allocated (PyTorch); "
+        "first-step loss: the loss of the first step at the initial weights "
+        "(the JAX programs compute the same step)."
     )
     if args.profile:
         print(f"jax.profiler trace of 3 JAX steps: {args.profile}")
-    if args.models:
-        chunk = max(args.chunk, 2)
-        groups = [bench_group(args, n, chunk) for n in group_sizes(args.models)]
-        one = groups[0]["model_steps_per_s"]
-        print(
-            f"\nPC models in one program (mpjax.pc.group), {chunk} steps per call, "
-            "oracle KL constraint, same batch shape\n"
-        )
-        print("| models | device | compile s | model-steps/s | vs 1 model | MiB |")
-        print("|---|---|---|---|---|---|")
-        for g in groups:
-            mem = "n/a" if g["memory_mib"] is None else f"{g['memory_mib']:.0f}"
-            print(
-                f"| {g['models']} | {g['device']} | {g['compile_s']:.1f} | "
-                f"{g['model_steps_per_s']:.1f} | {g['model_steps_per_s'] / one:.2f}x | "
-                f"{mem} |"
-            )
-        rates = {g["models"]: g["model_steps_per_s"] for g in groups}
-        plan = ", ".join(f"{m} x {s:,}" for m, s in paper_study_steps())
-        print(
-            f"\nprojected PC study training at paper sizes (groups of models x steps: "
-            f"{plan}): {projected_hours(rates):.2f} h at these rates"
-            f"{' (smoke sizes: not the paper model)' if args.smoke else ''}"
-        )
     return 0
 
 

@@ -1,9 +1,9 @@
 """Benchmark: the PI training step (the library's default, fused path) vs PyTorch.
 
-    python benchmarks/pi_step.py                  # 256 hidden, 3600 cells, batch 200
-    python benchmarks/pi_step.py --variants rate,spike,spike-lt,spike-am,brain
-    python benchmarks/pi_step.py --profile /tmp/pi_trace   # + a jax.profiler trace
-    python benchmarks/pi_step.py --smoke          # seconds on CPU
+    python -m benchmarks.pi_step                  # 256 hidden, 3600 cells, batch 200
+    python -m benchmarks.pi_step --variants rate,spike,spike-lt,spike-am,brain
+    python -m benchmarks.pi_step --profile /tmp/pi_trace   # + a jax.profiler trace
+    python -m benchmarks.pi_step --smoke          # seconds on CPU
 
 Each JAX row jits a chunk of ``--chunk`` training steps of ``mpjax.pi.step``
 (trajectory sampling on device, place code, forward, backward, Adam; state donated).
@@ -25,11 +25,8 @@ import math
 import statistics
 import sys
 import time
-from pathlib import Path
 
-from _timing import compile_timed, device_line, median_time
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from benchmarks._timing import compile_timed, device_line, median_time
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
 DTYPES = ("float32", "bfloat16")
@@ -284,7 +281,7 @@ def parse_args(parser, argv):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog="benchmarks/pi_step.py", description=__doc__.split("\n\n")[0]
+        prog="python -m benchmarks.pi_step", description=__doc__.split("\n\n")[0]
     )
     args = parse_args(parser, argv)
 

@@ -1,9 +1,9 @@
 """Benchmark: a PI sweep as one vmapped program vs the same configurations one by one.
 
-    python benchmarks/pi_sweep.py                  # 1, 8, 32, 64 configs at 256 / 3600
-    python benchmarks/pi_sweep.py --sizes 64 --decoder-dtype bfloat16 --no-sequential
-    python benchmarks/pi_sweep.py --sizes none --study   # the PI study's programs
-    python benchmarks/pi_sweep.py --smoke          # seconds on CPU
+    python -m benchmarks.pi_sweep                  # 1, 8, 32, 64 configs at 256 / 3600
+    python -m benchmarks.pi_sweep --sizes 64 --decoder-dtype bfloat16 --no-sequential
+    python -m benchmarks.pi_sweep --sizes none --study   # the PI study's programs
+    python -m benchmarks.pi_sweep --smoke          # seconds on CPU
 
 For each sweep size, on ONE device: the ``mpjax.pi.sweep`` program (one call per chunk
 for all configurations; trajectories and place-code targets drawn once per (seed,
@@ -21,11 +21,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
-from _timing import compile_timed, device_line, median_time
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+from benchmarks._timing import compile_timed, device_line, median_time
 
 STUDY_SEEDS = 3
 STUDY_STEPS = 500_000
@@ -99,7 +96,7 @@ def step_flops(n_hidden: int, n_place: int, batch: int, steps: int) -> float:
 
 def sweep_spec(configs: list[dict], args):
     """The sweep spec of ``configs`` with the benchmark's settings (one chunk)."""
-    from mpjax.pi.sweep_spec import build_spec
+    from mpjax.pi.sweep.spec import build_spec
 
     return build_spec(
         {
@@ -244,7 +241,7 @@ def print_study(args) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
-        prog="benchmarks/pi_sweep.py", description=__doc__.split("\n\n")[0]
+        prog="python -m benchmarks.pi_sweep", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--smoke", action="store_true", help="tiny CPU sizes")
     p.add_argument("--sizes", default=None, help="sweep sizes (default 1,8,32,64)")

@@ -1,10 +1,10 @@
 """Throughput of the MJX quadruped and the ray-cast camera vs batch size, with MuJoCo C
 physics and MuJoCo's OpenGL renderer as baselines measured in the same run.
 
-    python benchmarks/sim.py                 # full: batch 1..4096 (GPU)
-    python benchmarks/sim.py --scene eden    # one of the paper scenes instead
-    python benchmarks/sim.py --smoke         # CPU check: batch 1, the camera row
-    python benchmarks/sim.py --smoke --rows physics,camera,walk   # every row (minutes:
+    python -m benchmarks.sim                 # full: batch 1..4096 (GPU)
+    python -m benchmarks.sim --scene eden    # one of the paper scenes instead
+    python -m benchmarks.sim --smoke         # CPU check: batch 1, the camera row
+    python -m benchmarks.sim --smoke --rows physics,camera,walk   # every row (minutes:
                                              # MJX compiles dominate on a CPU)
 
 Rows (all after ``block_until_ready``; compile = first call minus a steady call;
@@ -26,11 +26,8 @@ import functools
 import statistics
 import sys
 import time
-from pathlib import Path
 
-from _timing import device_line
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._timing import device_line
 
 BENCH_SCENE = "\n".join(
     [
@@ -116,7 +113,7 @@ def _measure(rows, name, batch, fn, args, repeats, steps=None, frames=None):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog="benchmarks/sim.py", description=__doc__.splitlines()[0]
+        prog="python -m benchmarks.sim", description=__doc__.splitlines()[0]
     )
     parser.add_argument(
         "--smoke",
@@ -177,7 +174,7 @@ def main(argv=None) -> int:
             f"--resolution {args.resolution} not in [8, 512]",
         )
     except (UserError, ValueError) as err:
-        print(f"benchmarks/sim.py: error: {err}", file=sys.stderr)
+        print(f"python -m benchmarks.sim: error: {err}", file=sys.stderr)
         return 2
 
     import jax

@@ -54,13 +54,15 @@ class _Parser(argparse.ArgumentParser):
     ``<name>: error: <message>`` and exit status 2."""
 
     def __init__(self, name: str, **kwargs):
-        super().__init__(prog=f"experiments/{name}.py", **kwargs)
+        super().__init__(prog=f"python -m experiments.{name}", **kwargs)
         self.script = name
 
     def parse_args(self, args=None, namespace=None):
         argv = list(sys.argv[1:] if args is None else args)
         parsed = super().parse_args(argv, namespace)
-        parsed.command = shlex.join(["python", self.prog, *argv])
+        parsed.command = shlex.join(
+            ["python", "-m", f"experiments.{self.script}", *argv]
+        )
         return parsed
 
     def error(self, message):
@@ -146,7 +148,7 @@ def _pc_arguments(p: argparse.ArgumentParser) -> None:
         dest="from_study",
         default=None,
         metavar="STUDY_DIR",
-        help="report from an experiments/pc_study.py work directory (its evaluated "
+        help="report from an experiments.pc_study work directory (its evaluated "
         "models, datasets and PIs), training nothing; give the study's size flags",
     )
 
@@ -154,7 +156,7 @@ def _pc_arguments(p: argparse.ArgumentParser) -> None:
 def work_dir(name: str, args) -> Path:
     """``--out``, else ``runs/<name>`` (``runs/<name>-smoke`` with ``--smoke``); with
     ``--from STUDY_DIR``, the study's links in this script's layout
-    (``STUDY_DIR/<name>/``, written by ``experiments/pc_study.py``)."""
+    (``STUDY_DIR/<name>/``, written by ``python -m experiments.pc_study``)."""
     study = getattr(args, "from_study", None)
     if study:
         require(
@@ -165,7 +167,7 @@ def work_dir(name: str, args) -> Path:
         require(
             folder.is_dir(),
             f"--from {study}: the study has no evaluated models of {name} yet "
-            "(finish experiments/pc_study.py first)",
+            "(finish python -m experiments.pc_study first)",
         )
         return folder
     if args.out:
@@ -193,7 +195,7 @@ def provenance(name: str, args, size: str, details: list[tuple[str, str]]) -> di
     import jax
 
     command = getattr(args, "command", None) or shlex.join(
-        ["python", f"experiments/{name}.py", *sys.argv[1:]]
+        ["python", "-m", f"experiments.{name}", *sys.argv[1:]]
     )
     return {
         "name": name,
@@ -301,7 +303,7 @@ def run(name: str, configs: list[dict], args, eval_steps=()) -> tuple[Any, list,
     The sweep directory is :func:`work_dir`; an existing sweep there is resumed.
     """
     from mpjax.pi import sweep
-    from mpjax.pi.sweep_spec import build_spec
+    from mpjax.pi.sweep.spec import build_spec
 
     steps, seeds, chunk, settings = sizes(
         args.smoke, args.steps, args.seeds, args.chunk_steps
@@ -496,19 +498,15 @@ def reduction(ours: float, baseline: float) -> float:
 
 
 def save_figure(fig, path: Path) -> str:
-    """Save a matplotlib figure atomically as PNG; returns the file name for
-    markdown."""
-    import io as _io
+    """Save a figure atomically as PNG in the report style (:mod:`experiments._style`)
+    and close it if pyplot made it; returns the file name for markdown."""
+    from experiments import _style
 
-    from mpjax.io import atomic_write_bytes
-
-    buffer = _io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buffer.getvalue())
+    name = _style.save(fig, path)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
-    return path.name
+    return name
 
 
 def pyplot():
@@ -518,6 +516,114 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+FIGURE_DATA = "figure_data.npz"
+
+
+def store_figure_data(
+    out_dir: Path,
+    results: list[ConfigResult],
+    ratemap_units: int = 0,
+    trajectories: bool = False,
+) -> Path:
+    """``out_dir/figure_data.npz``: what a report's figures are drawn from, so that
+    :func:`load_figure_data` can redraw them without training: per configuration its
+    config, training history (``error_cm``, ``loss_mean``) and, per evaluation, the
+    test error and every unit's hex / square gridness; with ``ratemap_units``, the
+    ratemaps of seed 0's most hexagonal units; with ``trajectories``, seed 0's
+    decoded held-out trajectory (:func:`reconstruct`) and the arena size."""
+    import json
+
+    from mpjax.io import atomic_save_npz
+
+    arrays, index = {}, []
+    for i, r in enumerate(results):
+        index.append({"name": r.name, "config": r.config})
+        arrays[f"{i}/step"] = np.asarray(r.step)
+        for key in ("error_cm", "loss_mean"):
+            if key in r.history:
+                arrays[f"{i}/history/{key}"] = np.asarray(r.history[key], np.float32)
+        arrays[f"{i}/eval_steps"] = np.asarray([s for s, _ in r.evals], np.int64)
+        for s, values in r.evals:
+            for key in ("error_cm", "hex", "square"):
+                arrays[f"{i}/eval/{s}/{key}"] = np.asarray(values[key], np.float32)
+            if ratemap_units and r.config.get("seed", 0) == 0:
+                units = top_units(values, ratemap_units)
+                arrays[f"{i}/eval/{s}/ratemap_units"] = units
+                arrays[f"{i}/eval/{s}/ratemaps"] = np.asarray(
+                    values["ratemaps"], np.float32
+                )[units]
+                arrays[f"{i}/eval/{s}/ratemap_shape"] = np.asarray(
+                    np.shape(values["ratemaps"])
+                )
+        last = r.evals[-1][1] if r.evals else {}
+        if not (trajectories and r.config.get("seed", 0) == 0):
+            continue
+        if "trajectory_true" in last:  # kept by an earlier store
+            true, decoded = last["trajectory_true"], last["trajectory_decoded"]
+            arena = last["arena_size"]
+        elif r.sweep is not None:
+            true, decoded = reconstruct(r, 1)
+            arena = r.sweep.plan.traj_cfg.arena_size
+        else:
+            continue
+        arrays[f"{i}/trajectory_true"] = np.asarray(true, np.float32)
+        arrays[f"{i}/trajectory_decoded"] = np.asarray(decoded, np.float32)
+        arrays[f"{i}/arena_size"] = np.asarray(arena, np.float64)
+    arrays["index"] = np.asarray(json.dumps(index, default=lambda v: v.item()))
+    return atomic_save_npz(Path(out_dir) / FIGURE_DATA, **arrays)
+
+
+def load_figure_data(out_dir: Path) -> list[ConfigResult]:
+    """The :class:`ConfigResult` s that :func:`store_figure_data` kept (no sweep):
+    the evaluations' ``ratemaps`` are NaN but for the stored units, and a stored
+    trajectory is in the last evaluation's values (``trajectory_true``,
+    ``trajectory_decoded``, ``arena_size``)."""
+    import json
+
+    from mpjax.errors import UserError
+    from mpjax.io import load_npz
+
+    path = Path(out_dir) / FIGURE_DATA
+    if not path.is_file():
+        raise UserError(
+            f"{out_dir}: no {FIGURE_DATA} (the report keeps no results to redraw from)"
+        )
+    data = load_npz(path)
+    out = []
+    for i, entry in enumerate(json.loads(str(data["index"]))):
+        history = {
+            k.rsplit("/", 1)[1]: v
+            for k, v in data.items()
+            if k.startswith(f"{i}/history/")
+        }
+        evals = []
+        for s in data[f"{i}/eval_steps"].tolist():
+            prefix = f"{i}/eval/{s}/"
+            values = {k: data[prefix + k] for k in ("error_cm", "hex", "square")}
+            if prefix + "ratemaps" in data:
+                maps = np.full(tuple(data[prefix + "ratemap_shape"]), np.nan)
+                maps[data[prefix + "ratemap_units"]] = data[prefix + "ratemaps"]
+                values["ratemaps"] = maps
+            evals.append((s, values))
+        if f"{i}/trajectory_true" in data and evals:
+            evals[-1][1].update(
+                trajectory_true=data[f"{i}/trajectory_true"],
+                trajectory_decoded=data[f"{i}/trajectory_decoded"],
+                arena_size=float(data[f"{i}/arena_size"]),
+            )
+        out.append(
+            ConfigResult(
+                index=i,
+                name=entry["name"],
+                config=entry["config"],
+                step=data[f"{i}/step"],
+                history=history,
+                evals=evals,
+            )
+        )
+    return out
 
 
 def top_units(values: dict, k: int = 16) -> np.ndarray:
@@ -538,6 +644,8 @@ def plot_ratemaps(ax_grid, values: dict, k: int, title: str | None = None):
     for j, ax in enumerate(np.ravel(ax_grid)):
         ax.set_xticks([])
         ax.set_yticks([])
+        for spine in ax.spines.values():
+            spine.set_visible(False)
         if j >= len(units):
             ax.axis("off")
             continue
@@ -546,7 +654,9 @@ def plot_ratemaps(ax_grid, values: dict, k: int, title: str | None = None):
         h = values["hex"][u]
         ax.set_title(f"{h:.2f}" if np.isfinite(h) else "", fontsize=6, pad=1)
     if title is not None:
-        np.ravel(ax_grid)[0].set_ylabel(title, fontsize=7)
+        np.ravel(ax_grid)[0].set_ylabel(
+            title, fontsize=7, rotation=0, ha="right", va="center"
+        )
 
 
 def gridness_summary(values: dict) -> dict:
@@ -586,7 +696,9 @@ def reconstruct(r: ConfigResult, n_trajectories: int = 1):
     return sweep.decoded_positions(r.sweep, r.index, n_trajectories)
 
 
-def main(name: str, doc: str, configs, report, argv=None, eval_steps=None) -> int:
+def main(
+    name: str, doc: str, configs, report, argv=None, eval_steps=None, redraw=None
+) -> int:
     """The command line of a PI experiment script: parse, run (or resume) its sweep,
     write its report and print the report's text above the figures.
 
@@ -596,8 +708,24 @@ def main(name: str, doc: str, configs, report, argv=None, eval_steps=None) -> in
         report: ``(results, meta, out_dir) -> str`` writing the report.
         eval_steps: optional ``steps -> list[int]`` of evaluation steps (rounded up to
             whole chunks).
+        redraw: optional ``(report_dir) -> list[str]``: ``--redraw REPORT_DIR``
+            redraws that report's figures from its stored figure data, training
+            nothing.
     """
-    args = parser(name, doc.splitlines()[0]).parse_args(argv)
+    p = parser(name, doc.splitlines()[0])
+    if redraw is not None:
+        p.add_argument(
+            "--redraw",
+            default=None,
+            metavar="REPORT_DIR",
+            help="redraw the figures of REPORT_DIR from its figure_data.npz (no "
+            "training)",
+        )
+    args = p.parse_args(argv)
+    if getattr(args, "redraw", None):
+        for figure_name in redraw(Path(args.redraw)):
+            print(Path(args.redraw) / figure_name)
+        return 0
     wanted = ()
     if eval_steps is not None:
         steps, _, chunk, _ = sizes(args.smoke, args.steps, args.seeds, args.chunk_steps)

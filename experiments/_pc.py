@@ -275,7 +275,7 @@ def run_pc(
         return None
     require(
         not evaluated_only or (out / "eval.json").is_file(),
-        f"--from: no evaluated model in {out} (run experiments/pc_study.py with "
+        f"--from: no evaluated model in {out} (run python -m experiments.pc_study with "
         "--seeds covering this seed, then re-run this command)",
     )
     cfg = fit.train_config(

@@ -9,8 +9,8 @@ brain-inspired PI constraint (KL, lambda = 0.2; the frozen PI pretrained by
 constraint reduces position error by 14.1 % / 5.1 % / 16.0 % and next-image error by up
 to 41.8 % (aliased); H(k) and LCMC(k) improve in every scene.
 
-    python experiments/fig2_pc_maps.py            # full (GPU): 200 epochs per model
-    python experiments/fig2_pc_maps.py --smoke    # CPU pipeline check, aliased only
+    python -m experiments.fig2_pc_maps            # full (GPU): 200 epochs per model
+    python -m experiments.fig2_pc_maps --smoke    # CPU pipeline check, aliased only
 """
 
 from __future__ import annotations
@@ -18,15 +18,30 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments import _pc as P  # noqa: E402
-from mpjax.pc import summary as S  # noqa: E402
+from experiments import _common as C
+from experiments import _pc as P
+from mpjax.pc import summary as S
 
 NAME = "fig2_pc_maps"
 SCENES = ("aliased", "dynamic_indoor", "forest_cave_river")
 PAPER_POSITION = {"aliased": -14.1, "dynamic_indoor": -5.1, "forest_cave_river": -16.0}
+
+
+def figures(report: Path, panels: list) -> None:
+    """``neighborhood.png`` (H(k), LCMC(k) per scene) and ``errors.png`` (position and
+    next-image errors per scene, with their change from plain PC) of ``panels``
+    ``[(scene, [(label, {seed: summary})])]``: means over seeds with 95 % t bands and
+    error bars, each seed a faint point."""
+    S.curves_figure(report / "neighborhood.png", panels)
+    S.grouped_bar_figure(
+        report / "errors.png",
+        panels,
+        [
+            ("position_error_m", "position error (m)"),
+            ("next_image_error", "next-image error"),
+        ],
+        baseline=S.LABELS["none"],
+    )
 
 
 def main(argv=None):
@@ -57,7 +72,7 @@ def main(argv=None):
             (S.LABELS["none"], base),
             (S.LABELS["brain-pi"], results[f"{scene}/pc_brain"]),
         ]
-        panels.append((scene, [(label, S.mean_summary(r)) for label, r in rows]))
+        panels.append((scene, rows))
         paper = PAPER_POSITION.get(scene)
         body += [
             f"## {scene}\n",
@@ -69,15 +84,7 @@ def main(argv=None):
             "",
         ]
     report.mkdir(parents=True, exist_ok=True)
-    S.curves_figure(report / "neighborhood.png", panels)
-    S.bar_figure(
-        report / "errors.png",
-        [(f"{scene}\n{label}", s) for scene, rows in panels for label, s in rows],
-        [
-            ("position_error_m", "position error (m)"),
-            ("next_image_error", "next-image error"),
-        ],
-    )
+    figures(report, panels)
     intro = (
         f"PC vs PC + brain-inspired PI (KL, lambda 0.2) in {len(scenes)} scene(s); "
         f"{sz.robots} robots x {sz.frames} frames at {sz.resolution} px per scene, "

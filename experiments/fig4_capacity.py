@@ -5,8 +5,8 @@ brain-inspired PI has the lowest error everywhere; at 128 hidden / 3600 cells it
 reduces test error by 86.6 % vs spike-based and by 90.0 % vs rate-based; the rate-based
 PI degrades at high resolution.
 
-    python experiments/fig4_capacity.py            # full (GPU): 24 configs x 3 seeds
-    python experiments/fig4_capacity.py --smoke    # CPU pipeline check
+    python -m experiments.fig4_capacity            # full (GPU): 24 configs x 3 seeds
+    python -m experiments.fig4_capacity --smoke    # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from experiments import _common as C  # noqa: E402
+from experiments import _common as C
+from experiments import _style as style
 
 NAME = "fig4_capacity"
 VARIANTS = ("rate", "spike", "brain")
@@ -39,9 +38,9 @@ def configs() -> list[dict]:
     ]
 
 
-def report(results: list, meta: dict, out_dir: Path) -> str:
-    plt = C.pyplot()
-    out_dir.mkdir(parents=True, exist_ok=True)
+def error_table(results: list):
+    """``(hidden sizes, cell counts, {(variant, hidden, cells): Interval})`` of the
+    final test errors over seeds."""
     hidden = sorted({r.config["n_hidden"] for r in results}, reverse=True)
     cells = sorted({r.config["n_place"] for r in results})
     err = {}
@@ -51,6 +50,12 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
                 rs = C.select(results, variant=v, n_hidden=h, n_place=p)
                 if rs:
                     err[v, h, p] = C.seed_interval([C.final_error(r) for r in rs])
+    return hidden, cells, err
+
+
+def report(results: list, meta: dict, out_dir: Path) -> str:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    hidden, cells, err = error_table(results)
     lines = [C.header("Figure 4a-b: capacity (hidden size x place cells)", meta)]
     lines += [
         "## Test error (cm, mean [95 % t interval] over seeds)",
@@ -112,97 +117,22 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
             )
     lines.append("")
 
-    # error grid figure
-    fig, axes = plt.subplots(
-        1, len(hidden), figsize=(5 * len(hidden), 3.5), squeeze=False
-    )
-    for ax, h in zip(axes[0], hidden, strict=True):
-        for v in VARIANTS:
-            ys = [err.get((v, h, p), C.seed_interval([])) for p in cells]
-            ax.errorbar(
-                cells,
-                [y.mean for y in ys],
-                yerr=[C.half_width(y) for y in ys],
-                marker="o",
-                label=C.VARIANT_LABELS[v],
-                capsize=2,
-            )
-        ax.set(
-            xscale="log",
-            xlabel="place cells",
-            ylabel="test error (cm)",
-            title=f"{h} hidden",
-        )
-        ax.set_xticks(cells, [str(p) for p in cells])
-        ax.minorticks_off()
-    axes[0, 0].legend(fontsize=7)
-    grid = C.save_figure(fig, out_dir / "error_grid.png")
-
-    # convergence per configuration
-    fig, axes = plt.subplots(
-        len(hidden),
-        len(cells),
-        figsize=(3.2 * len(cells), 2.6 * len(hidden)),
-        squeeze=False,
-    )
-    for i, h in enumerate(hidden):
-        for j, p in enumerate(cells):
-            ax = axes[i, j]
-            for v in VARIANTS:
-                rs = C.select(results, variant=v, n_hidden=h, n_place=p)
-                if rs:
-                    curve = np.stack([r.history["error_cm"] for r in rs]).mean(0)
-                    ax.plot(rs[0].step, curve, label=C.VARIANT_LABELS[v])
-            ax.set_title(f"{h} hidden / {p} cells", fontsize=8)
-            ax.tick_params(labelsize=6)
-    axes[0, 0].legend(fontsize=6)
-    axes[-1, 0].set(xlabel="step", ylabel="train error (cm)")
-    conv = C.save_figure(fig, out_dir / "convergence.png")
-
+    C.store_figure_data(out_dir, results, trajectories=True)
+    names = figures(C.load_figure_data(out_dir), out_dir)
     lines += [
         "## Figures",
         "",
-        f"Error grid (paper Fig. 4a left): ![grid]({grid})",
+        "Error grid (paper Fig. 4a left; mean over seeds [95 % t interval]): "
+        f"![grid]({names['grid']})",
         "",
-        f"Convergence (paper Fig. 4a right): ![convergence]({conv})",
+        "Convergence (paper Fig. 4a right; mean over seeds, 95 % t band): "
+        f"![convergence]({names['convergence']})",
         "",
     ]
-    if results and results[0].sweep is not None:
-        fig, axes = plt.subplots(
-            len(hidden),
-            len(cells),
-            figsize=(3 * len(cells), 3 * len(hidden)),
-            squeeze=False,
-        )
-        for i, h in enumerate(hidden):
-            for j, p in enumerate(cells):
-                ax = axes[i, j]
-                drawn_truth = False
-                for v in VARIANTS:
-                    rs = C.select(results, variant=v, n_hidden=h, n_place=p, seed=0)
-                    if not rs:
-                        continue
-                    true, decoded = C.reconstruct(rs[0], 1)
-                    if not drawn_truth:
-                        ax.plot(true[0, :, 0], true[0, :, 1], "k-", lw=2, label="true")
-                        drawn_truth = True
-                    ax.plot(
-                        decoded[0, :, 0],
-                        decoded[0, :, 1],
-                        ".-",
-                        lw=1,
-                        label=C.VARIANT_LABELS[v],
-                    )
-                half = results[0].sweep.plan.traj_cfg.arena_size / 2
-                ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal")
-                ax.set_title(f"{h} hidden / {p} cells", fontsize=8)
-                ax.set_xticks([])
-                ax.set_yticks([])
-        axes[0, 0].legend(fontsize=6)
-        traj = C.save_figure(fig, out_dir / "trajectories.png")
+    if "trajectories" in names:
         lines += [
             "Reconstructed held-out trajectory (seed 0; paper Fig. 4b): "
-            f"![trajectories]({traj})",
+            f"![trajectories]({names['trajectories']})",
             "",
         ]
     text = "\n".join(lines)
@@ -210,8 +140,132 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     return text
 
 
+def error_grid(err: dict, hidden, cells, out_dir: Path) -> str:
+    """``error_grid.png``: a heatmap per hidden size (variants x place cells), the
+    mean test error and its 95 % t interval written in every cell; ``err`` maps
+    ``(variant, hidden, cells)`` to an interval."""
+    fig, axes = style.figure(len(hidden), 1, panel_height=1.55)
+    finite = [iv.mean for iv in err.values() if np.isfinite(iv.mean)]
+    low, high = (min(finite), max(finite)) if finite else (None, None)
+    variants = [v for v in VARIANTS if any(k[0] == v for k in err)]
+    for ax, h in zip(axes[:, 0], hidden, strict=True):
+        image = style.heatmap(
+            ax,
+            [
+                [err.get((v, h, p), C.seed_interval([])) for p in cells]
+                for v in variants
+            ],
+            [C.VARIANT_LABELS[v] for v in variants],
+            [f"{p} cells" for p in cells],
+            vmin=low,
+            vmax=high,
+        )
+        ax.set_title(f"{h} hidden", fontsize=style.FONT_SIZE + 1)
+    bar = fig.colorbar(image, ax=axes[:, 0], shrink=0.8, aspect=25)
+    bar.set_label("test error (cm)", fontsize=style.FONT_SIZE)
+    bar.ax.tick_params(labelsize=style.FONT_SIZE - 1)
+    return C.save_figure(fig, out_dir / "error_grid.png")
+
+
+def figures(results: list, out_dir: Path) -> dict[str, str]:
+    """Draw the report's figures from ``results`` (a sweep's or
+    :func:`experiments._common.load_figure_data`'s) into ``out_dir``; returns
+    ``{figure: file name}``."""
+    C.pyplot()
+    hidden, cells, err = error_table(results)
+    names = {"grid": error_grid(err, hidden, cells, out_dir)}
+
+    # convergence per configuration, mean over seeds with a 95 % t band
+    fig, axes = style.figure(
+        len(hidden), len(cells), panel_height=1.7, sharex=True, sharey=True
+    )
+    handles = {}
+    for i, h in enumerate(hidden):
+        for j, p in enumerate(cells):
+            ax = axes[i, j]
+            for v in VARIANTS:
+                rs = C.select(results, variant=v, n_hidden=h, n_place=p)
+                if rs:
+                    curves = np.stack([r.history["error_cm"] for r in rs])
+                    handles[v] = style.step_curves(
+                        ax, rs[0].step, curves, style.PI_COLORS[v]
+                    )
+            ax.set_title(f"{h} hidden / {p} cells", fontsize=style.FONT_SIZE)
+            style.log_axis(ax, "y")
+    for ax in axes[-1]:
+        ax.set(xlabel="step")
+    for ax in axes[:, 0]:
+        ax.set(ylabel="train error (cm)")
+    style.legend(fig, list(handles.values()), [C.VARIANT_LABELS[v] for v in handles])
+    names["convergence"] = C.save_figure(fig, out_dir / "convergence.png")
+
+    # reconstructed held-out trajectories of seed 0
+    drawn = False
+    fig, axes = style.figure(len(hidden), len(cells), panel_height=1.75)
+    handles = {}
+    for i, h in enumerate(hidden):
+        for j, p in enumerate(cells):
+            ax = axes[i, j]
+            truth, half = False, None
+            for v in VARIANTS:
+                rs = C.select(results, variant=v, n_hidden=h, n_place=p, seed=0)
+                traced = _trajectory(rs[0]) if rs else None
+                if traced is None:
+                    continue
+                true, decoded, half = traced
+                drawn = True
+                if not truth:
+                    (handles["true"],) = ax.plot(
+                        true[0, :, 0], true[0, :, 1], "k-", lw=2
+                    )
+                    truth = True
+                (handles[v],) = ax.plot(
+                    decoded[0, :, 0],
+                    decoded[0, :, 1],
+                    ".-",
+                    lw=1,
+                    ms=3,
+                    color=style.PI_COLORS[v],
+                )
+            if half is not None:
+                ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal")
+            ax.set_title(f"{h} hidden / {p} cells", fontsize=style.FONT_SIZE - 1)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.spines[["top", "right"]].set_visible(True)  # the arena's walls
+    if drawn:
+        style.legend(
+            fig,
+            list(handles.values()),
+            [C.VARIANT_LABELS.get(k, k) for k in handles],
+            ncol=4,
+        )
+        names["trajectories"] = C.save_figure(fig, out_dir / "trajectories.png")
+    else:
+        C.pyplot().close(fig)
+    return names
+
+
+def _trajectory(r):
+    """``(true [1, T+1, 2], decoded [1, T, 2], arena half-size)`` in metres of
+    configuration ``r``: stored or reconstructed from its sweep; None if neither."""
+    values = r.evals[-1][1] if r.evals else {}
+    if "trajectory_true" in values:
+        half = values["arena_size"] / 2
+        return values["trajectory_true"], values["trajectory_decoded"], half
+    if r.sweep is None:
+        return None
+    true, decoded = C.reconstruct(r, 1)
+    return true, decoded, r.sweep.plan.traj_cfg.arena_size / 2
+
+
+def redraw(out_dir: Path) -> list[str]:
+    """Redraw the figures of the report in ``out_dir`` from its figure data."""
+    return list(figures(C.load_figure_data(out_dir), Path(out_dir)).values())
+
+
 def main(argv=None) -> int:
-    return C.main(NAME, __doc__, configs, report, argv)
+    return C.main(NAME, __doc__, configs, report, argv, redraw=redraw)
 
 
 if __name__ == "__main__":

@@ -3,16 +3,16 @@
 For each simulated scene's robot dataset and each PI (brain-inspired, rate-based and
 spike-based, each pretrained on the paper's rodent walk and on a walk matched to the
 robot's measured speeds and turn rates), the PI is fed the velocity stream the PC
-constraint feeds it (:mod:`mpjax.pc.zero_shot`: egocentric frame of the window's first
+constraint feeds it (:mod:`mpjax.pi.zero_shot`: egocentric frame of the window's first
 frame, ``pos_1 = (0, 0)``) and decoded at every step. Reported per scene and PI: the
 decoded error (cm) against the true displacement per step since the start, 1..2T
 (T = 20, the pretraining length), mean over windows with a 95 % percentile-bootstrap
 interval, beside the error of the constant start estimate; reconstructed vs true
 paths; the robot's speed and turn-rate histograms beside the pretraining walks'.
 
-    python experiments/fig4cd_zero_shot.py            # study size (GPU): 256 / 3600
-    python experiments/fig4cd_zero_shot.py --reduced  # CPU reduced size (< 20 min)
-    python experiments/fig4cd_zero_shot.py --smoke    # CPU pipeline check
+    python -m experiments.fig4cd_zero_shot            # study size (GPU): 256 / 3600
+    python -m experiments.fig4cd_zero_shot --reduced  # CPU reduced size (< 20 min)
+    python -m experiments.fig4cd_zero_shot --smoke    # CPU pipeline check
 
 Existing runs and datasets: ``--pi brain=RUN_DIR``, ``--pi-matched brain=RUN_DIR``,
 ``--data aliased=DATA_DIR`` (repeatable); missing ones are trained or generated under
@@ -28,6 +28,7 @@ import json
 import platform
 import sys
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -53,6 +54,25 @@ class Sizes:
     resamples: int
 
 
+class ZeroShotRun(NamedTuple):
+    """What :func:`write_report` writes up: one evaluated run of this script."""
+
+    report: Path  # the report directory
+    args: argparse.Namespace  # the parsed command line
+    sizes: Sizes
+    size_key: str  # "study", "reduced" or "smoke"
+    started: datetime.datetime  # UTC
+    scenes: list[str]
+    pis: dict[str, Path]  # PI name ("<variant> (paper walk)" ...) -> run directory
+    results: dict[str, dict]  # scene -> PI name -> mpjax.pi.zero_shot.evaluate
+    summaries: dict[str, dict]  # scene -> PI name -> mpjax.pi.zero_shot.summary
+    motion_stats: dict[str, dict]  # "robot" and each walk -> motion statistics
+    match_record: dict | None  # matched_trajectory's record (None: --no-match)
+    arena: dict[str, float]  # PI name -> its arena side (metres)
+    kinematics: tuple[Any, dict]  # (robot kinematics, {walk: pretraining kinematics})
+    made: dict[str, int]  # datasets and PIs generated / trained / reused
+
+
 SIZES = {
     "study": Sizes("study size", 256, 3600, 500_000, 200, 1000, 64, 2000, 40, 1000),
     "reduced": Sizes("CPU reduced size", 64, 400, 3000, 64, 500, 32, 400, 40, 1000),
@@ -62,7 +82,7 @@ SIZES = {
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        prog=f"experiments/{NAME}.py", description=__doc__.splitlines()[0]
+        prog=f"python -m experiments.{NAME}", description=__doc__.splitlines()[0]
     )
     size = p.add_mutually_exclusive_group()
     size.add_argument("--smoke", action="store_true", help="tiny CPU pipeline check")
@@ -121,8 +141,8 @@ def ensure_dataset(scene: str, path: Path, sz: Sizes, seed: int, progress: bool)
 def ensure_pi(path: Path, variant: str, sz: Sizes, trajectory, args, record=None):
     """``(run_dir, trained)``: a PI pretrained for ``sz.pi_steps`` (trained or resumed
     when short)."""
-    from mpjax.pc.zero_shot import record_motion_match
     from mpjax.pi.model import PIConfig
+    from mpjax.pi.motion_match import record_motion_match
     from mpjax.pi.train import RunConfig, TrainSettings, read_metrics, train_run
 
     steps = args.pi_steps or sz.pi_steps
@@ -301,7 +321,9 @@ def main(argv=None) -> int:
 
     from mpjax.motion import match
     from mpjax.motion.trajectory import TrajectoryConfig
-    from mpjax.pc import zero_shot as Z
+    from mpjax.pi import zero_shot as Z
+    from mpjax.pi.motion_match import dataset_kinematics, matched_trajectory
+    from mpjax.sim.dataset import gather_windows, read_motion, window_index
 
     settings = Z.ZeroShotSettings(
         steps=sz.window_steps,
@@ -315,8 +337,8 @@ def main(argv=None) -> int:
     settings.validate()
     # bad input first, before any generation or training
     for path in data.values():
-        motion, _ = Z.read_motion(path)
-        Z.window_index(*motion["velocity"].shape[:2], sz.window_steps)
+        motion, _ = read_motion(path)
+        window_index(*motion["velocity"].shape[:2], sz.window_steps)
     for path in (*given.values(), *given_matched.values()):
         Z.load_pi(path, settings)
     require(
@@ -353,7 +375,7 @@ def main(argv=None) -> int:
         )
     matched_cfg, record = None, None
     if not args.no_match:
-        matched_cfg, record = Z.matched_trajectory(
+        matched_cfg, record = matched_trajectory(
             paper, [data[s] for s in scenes], args.velocity_scale
         )
         for v in variants:
@@ -373,8 +395,8 @@ def main(argv=None) -> int:
         source, pi_cfg, run = Z.load_pi(run_dir, settings)
         arena[name] = run.trajectory.arena_size
         for scene in scenes:
-            motion, _ = Z.read_motion(data[scene])
-            index = Z.window_index(
+            motion, _ = read_motion(data[scene])
+            index = window_index(
                 *motion["velocity"].shape[:2],
                 settings.steps,
                 settings.stride,
@@ -382,7 +404,7 @@ def main(argv=None) -> int:
                 settings.seed,
             )
             windows = turning_first(
-                Z.gather_windows(motion, index, settings.steps),
+                gather_windows(motion, index, settings.steps),
                 settings.n_plot,
                 min(20, settings.steps),
             )
@@ -392,7 +414,7 @@ def main(argv=None) -> int:
             summaries.setdefault(scene, {})[name] = {**summary, "run": str(run_dir)}
 
     # motion statistics: robot (pooled) beside the pretraining walks
-    robot_kin, robot_dt = Z.dataset_kinematics(
+    robot_kin, robot_dt = dataset_kinematics(
         [data[s] for s in scenes], args.velocity_scale
     )
     walks = {"paper walk": paper}
@@ -407,74 +429,58 @@ def main(argv=None) -> int:
         dt = np.full(np.shape(kin.speed), walks[name].dt)
         stats[name] = dataclasses.asdict(match.motion_stats(kin, dt))
 
-    text = write_report(
-        report,
-        args,
-        sz,
-        key,
-        started,
-        scenes,
-        pis,
-        results,
-        summaries,
-        stats,
-        walks,
-        record,
-        arena,
-        (robot_kin, pre_kin),
-        made,
+    run = ZeroShotRun(
+        report=report,
+        args=args,
+        sizes=sz,
+        size_key=key,
+        started=started,
+        scenes=scenes,
+        pis=pis,
+        results=results,
+        summaries=summaries,
+        motion_stats=stats,
+        match_record=record,
+        arena=arena,
+        kinematics=(robot_kin, pre_kin),
+        made=made,
     )
+    text = write_report(run)
     print(text.split("## Figures")[0])
     return 0
 
 
-def write_report(
-    report,
-    args,
-    sz,
-    key,
-    started,
-    scenes,
-    pis,
-    results,
-    summaries,
-    stats,
-    walks,
-    record,
-    arena,
-    kinematics,
-    made,
-) -> str:
+def write_report(run: ZeroShotRun) -> str:
+    """Write ``report.md``, its figures and ``results.json`` into ``run.report``;
+    returns the report's text."""
     import jax
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+    from mpjax.io import atomic_write_figure, atomic_write_json, atomic_write_text
 
+    report, args, sz, scenes = run.report, run.args, run.sizes, run.scenes
+    results, summaries, record = run.results, run.summaries, run.match_record
     report.mkdir(parents=True, exist_ok=True)
-    names = list(pis)
+    names = list(run.pis)
 
     def save(fig, file):
-        import io
-
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+        atomic_write_figure(report / file, fig)
         plt.close(fig)
-        atomic_write_bytes(report / file, buffer.getvalue())
         return file
 
-    elapsed = (datetime.datetime.now(datetime.UTC) - started).total_seconds()
+    elapsed = (datetime.datetime.now(datetime.UTC) - run.started).total_seconds()
     steps = sz.window_steps
-    half = min(arena.values()) / 2 / args.velocity_scale
+    half = min(run.arena.values()) / 2 / args.velocity_scale
     curves = save(curves_figure(plt, results, scenes, names, steps), "error_curves.png")
     paths = save(paths_figure(plt, results, scenes, names, half), "trajectories.png")
-    motion = save(motion_figure(plt, *kinematics), "motion.png")
-    command = " ".join(["python", f"experiments/{NAME}.py", *sys.argv[1:]])
+    motion = save(motion_figure(plt, *run.kinematics), "motion.png")
+    command = " ".join(["python", "-m", f"experiments.{NAME}", *sys.argv[1:]])
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
     lines = []
-    if key == "smoke":
+    if run.size_key == "smoke":
         lines += [
             "> **SMOKE RUN: tiny PIs and data, a pipeline check, NOT a result.**",
             "",
@@ -486,9 +492,9 @@ def write_report(
         "| --- | --- |",
         f"| command | `{command}` |",
         f"| device | {device} |",
-        f"| date | {started.strftime('%Y-%m-%d %H:%M UTC')} |",
+        f"| date | {run.started.strftime('%Y-%m-%d %H:%M UTC')} |",
         f"| wall time | {elapsed / 60:.1f} min ("
-        + ", ".join(f"{k} {n}" for k, n in made.items())
+        + ", ".join(f"{k} {n}" for k, n in run.made.items())
         + ") |",
         f"| jax / python | {jax.__version__} / {platform.python_version()} |",
         f"| PIs | hidden {sz.hidden}, {sz.place} place cells, "
@@ -500,8 +506,8 @@ def write_report(
         "resamples) |",
         "",
     ]
-    if key != "study":
-        study = "python experiments/fig4cd_zero_shot.py"
+    if run.size_key != "study":
+        study = "python -m experiments.fig4cd_zero_shot"
         lines += [
             f"Study size (GPU, not run here): `{study}` (hidden 256, 3600 place "
             "cells, 500,000 pretraining steps per PI, 64 robots x 2,000 frames per "
@@ -608,7 +614,7 @@ def write_report(
         "(rad/s) | turn robust sd | turn sd |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, s in stats.items():
+    for name, s in run.motion_stats.items():
         lines.append(
             f"| {name} | {s['dt']:.3f} | {s['speed_mean']:.3f} | {s['speed_p05']:.2f}"
             f" - {s['speed_p50']:.2f} - {s['speed_p95']:.2f} | {s['turn_median']:.2f} "
@@ -642,7 +648,7 @@ def write_report(
         report / "results.json",
         {
             "summaries": summaries,
-            "motion": stats,
+            "motion": run.motion_stats,
             "motion_match": record,
             "choice": verdict,
         },

@@ -6,8 +6,8 @@ The PI constraints use KL with lambda = 0.2 on frozen PIs pretrained by
 ``mpjax pi train`` (rate: lr 1e-4 / wd 1e-4; brain: 1e-3 / 1e-3, paper Supp. Table 4).
 Paper: every source helps as a scaffold, the brain-inspired prior most consistently.
 
-    python experiments/fig5_constraints.py            # full (GPU)
-    python experiments/fig5_constraints.py --smoke    # CPU pipeline check
+    python -m experiments.fig5_constraints            # full (GPU)
+    python -m experiments.fig5_constraints --smoke    # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -15,14 +15,32 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments import _pc as P  # noqa: E402
-from mpjax.pc import summary as S  # noqa: E402
+from experiments import _common as C
+from experiments import _pc as P
+from mpjax.pc import summary as S
 
 NAME = "fig5_constraints"
 SOURCES = ("none", "velocity", "rate-pi", "brain-pi", "oracle")
+
+
+def figures(report: Path, scene: str, rows: list) -> None:
+    """``neighborhood.png`` (H(k), LCMC(k)) and ``metrics.png`` (four metrics and
+    their percentage change from plain PC, paired by seed) of ``rows``
+    ``[(label, {seed: summary})]``: means over seeds with 95 % t bands and error
+    bars, each seed a faint point."""
+    S.curves_figure(report / "neighborhood.png", [(scene, rows)])
+    labels = [label for label, _ in rows]
+    S.bar_figure(
+        report / "metrics.png",
+        rows,
+        [
+            ("H_mean", "H(k) mean"),
+            ("LCMC_mean", "LCMC(k) mean"),
+            ("position_error_m", "position error (m)"),
+            ("next_image_error", "next-image error"),
+        ],
+        baseline=S.LABELS["none"] if S.LABELS["none"] in labels else None,
+    )
 
 
 def main(argv=None):
@@ -48,19 +66,8 @@ def main(argv=None):
     runs = {s: (data, dict(constraint=s, pi=pis.get(s))) for s in sources}
     results = P.run_seeds(args, work, sz, runs)
     rows = [(S.LABELS[source], results[source]) for source in sources]
-    means = [(label, S.mean_summary(per_seed)) for label, per_seed in rows]
     report.mkdir(parents=True, exist_ok=True)
-    S.curves_figure(report / "neighborhood.png", [(args.scene, means)])
-    S.bar_figure(
-        report / "metrics.png",
-        means,
-        [
-            ("H_mean", "H(k) mean"),
-            ("LCMC_mean", "LCMC(k) mean"),
-            ("position_error_m", "position error (m)"),
-            ("next_image_error", "next-image error"),
-        ],
-    )
+    figures(report, args.scene, rows)
     baseline = rows[0][1] if sources[0] == "none" else None
     body = (
         f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "

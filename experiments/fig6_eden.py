@@ -19,8 +19,8 @@ and the robot navigates there with the dataset's waypoint follower for
 truly nearest to its query position. Paper (physical robot, 10 trials): 9/10 with the
 constraint vs 4/10 without, every failure choosing the second-closest landmark.
 
-    python experiments/fig6_eden.py            # full (GPU)
-    python experiments/fig6_eden.py --smoke    # CPU pipeline check
+    python -m experiments.fig6_eden            # full (GPU)
+    python -m experiments.fig6_eden --smoke    # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -28,13 +28,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from experiments import _common as C  # noqa: E402
-from experiments import _pc as P  # noqa: E402
-from mpjax.pc import summary as S  # noqa: E402
+from experiments import _common as C
+from experiments import _pc as P
+from mpjax.pc import summary as S
 
 NAME = "fig6_eden"
 LANDMARKS = ("bridge", "pond", "gravel", "vegetation")
@@ -203,14 +201,13 @@ def rollout_figure(path: Path, scene, records: dict, n_show: int = 6) -> None:
     """Fig. 6e-f: representative rollouts (the same trials for every model, those
     where the models' outcomes differ first) over the scene's top-down map; green =
     success, red = failure, thick = query walk."""
-    import io
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes
+    from mpjax.io import atomic_write_figure
 
     marks = np.asarray([scene.landmarks[n] for n in LANDMARKS])
     picture = scene.map_image(min(scene.occupancy.resolution, 0.05))
@@ -252,10 +249,8 @@ def rollout_figure(path: Path, scene, records: dict, n_show: int = 6) -> None:
             xlabel="x (m)",
             ylabel="y (m)",
         )
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_figure(path, fig)
     plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
 
 
 def main(argv=None):

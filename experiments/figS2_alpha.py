@@ -5,8 +5,8 @@ a broad range of alpha, and spatial responses change smoothly from grid-like to
 place-like as alpha increases. The paper does not list its alpha values; we use
 0.1 .. 0.9 (our default alpha is 0.5).
 
-    python experiments/figS2_alpha.py            # full (GPU)
-    python experiments/figS2_alpha.py --smoke    # CPU pipeline check
+    python -m experiments.figS2_alpha            # full (GPU)
+    python -m experiments.figS2_alpha --smoke    # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
+from experiments import _common as C
+from experiments import _style as style
 
 NAME = "figS2_alpha"
 ALPHAS = (0.1, 0.3, 0.5, 0.7, 0.8, 0.9)
@@ -30,7 +29,6 @@ def configs() -> list[dict]:
 
 
 def report(results: list, meta: dict, out_dir: Path) -> str:
-    plt = C.pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     lines = [
         C.header(
@@ -75,29 +73,16 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
         "go smoothly from grid-like to place-like as alpha increases.",
         "",
     ]
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.errorbar(
-        [a for a, _ in rows],
-        [e.mean for _, e in rows],
-        yerr=[C.half_width(e) for _, e in rows],
-        marker="o",
-        capsize=2,
-    )
-    ax.set(xlabel="alpha", ylabel="test error (cm)")
-    err_png = C.save_figure(fig, out_dir / "error_vs_alpha.png")
-    fig, axes = plt.subplots(len(rows), 8, figsize=(8, 1.1 * len(rows)), squeeze=False)
-    for row, (a, _) in zip(axes, rows, strict=True):
-        rs = C.select(results, alpha=a, seed=0)
-        if rs and rs[0].evals:
-            C.plot_ratemaps(row, rs[0].evals[-1][1], 8, f"alpha {a:g}")
-    maps = C.save_figure(fig, out_dir / "ratemaps.png")
+    C.store_figure_data(out_dir, results, ratemap_units=8)
+    names = figures(C.load_figure_data(out_dir), out_dir)
     lines += [
         "## Figures",
         "",
-        f"Error vs alpha (Supp. Fig. 2a): ![error]({err_png})",
+        "Error vs alpha (Supp. Fig. 2a; mean over seeds, 95 % t interval, each seed): "
+        f"![error]({names['error']})",
         "",
         "Ratemaps of the 8 most hexagonal units per alpha, seed 0 (Supp. Fig. 2b): "
-        f"![ratemaps]({maps})",
+        f"![ratemaps]({names['ratemaps']})",
         "",
     ]
     text = "\n".join(lines)
@@ -105,8 +90,59 @@ def report(results: list, meta: dict, out_dir: Path) -> str:
     return text
 
 
+def error_figure(rows, out_dir: Path, seeds=None) -> str:
+    """``error_vs_alpha.png``: the test error per alpha, mean over seeds with its
+    95 % t interval; ``rows`` is ``[(alpha, interval)]``, ``seeds`` optionally
+    ``[(alpha, [error per seed])]`` drawn as faint points (at most five seeds)."""
+    fig, axes = style.figure(1, 1, width=4.6, panel_height=2.7)
+    ax = axes[0, 0]
+    ax.errorbar(
+        [a for a, _ in rows],
+        [e.mean for _, e in rows],
+        yerr=[C.half_width(e) for _, e in rows],
+        marker="o",
+        color=style.PI_COLORS["brain"],
+        capsize=2.5,
+        ms=4.5,
+        label="brain-inspired",
+    )
+    for a, values in seeds or ():
+        if len(values) <= style.SEED_POINTS:
+            ax.plot([a] * len(values), values, "o", color="black", alpha=0.3, ms=2.5)
+    ax.set(xlabel="alpha", ylabel="test error (cm)")
+    return C.save_figure(fig, out_dir / "error_vs_alpha.png")
+
+
+def figures(results: list, out_dir: Path) -> dict[str, str]:
+    """Draw the report's figures from ``results`` (a sweep's or
+    :func:`experiments._common.load_figure_data`'s) into ``out_dir``; returns
+    ``{figure: file name}``."""
+    C.pyplot()
+    alphas = [a for a in ALPHAS if C.select(results, alpha=a)]
+    errors = [
+        (a, [C.final_error(r) for r in C.select(results, alpha=a)]) for a in alphas
+    ]
+    names = {
+        "error": error_figure(
+            [(a, C.seed_interval(e)) for a, e in errors], out_dir, errors
+        )
+    }
+    fig, axes = style.figure(len(alphas), 8, width=5.6, panel_height=0.68)
+    for row, a in zip(axes, alphas, strict=True):
+        rs = C.select(results, alpha=a, seed=0)
+        if rs and rs[0].evals:
+            C.plot_ratemaps(row, rs[0].evals[-1][1], 8, f"alpha {a:g}")
+    names["ratemaps"] = C.save_figure(fig, out_dir / "ratemaps.png")
+    return names
+
+
+def redraw(out_dir: Path) -> list[str]:
+    """Redraw the figures of the report in ``out_dir`` from its figure data."""
+    return list(figures(C.load_figure_data(out_dir), Path(out_dir)).values())
+
+
 def main(argv=None) -> int:
-    return C.main(NAME, __doc__, configs, report, argv)
+    return C.main(NAME, __doc__, configs, report, argv, redraw=redraw)
 
 
 if __name__ == "__main__":

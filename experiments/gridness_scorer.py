@@ -13,16 +13,13 @@ centre and near a corner.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import scipy.ndimage
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from mpjax.metrics import gridness  # noqa: E402
+from experiments import _common as C
+from mpjax.metrics import gridness
 
 N_BINS = 32
 SIZES = {"full": 300, "smoke": 20}

@@ -52,16 +52,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from mpjax.io import atomic_save_npz, atomic_write_json  # noqa: E402
-from mpjax.metrics.gridness import GridScoreConfig  # noqa: E402
-from mpjax.motion.place_cells import encode  # noqa: E402
-from mpjax.motion.trajectory import sample_trajectories  # noqa: E402
-from mpjax.pi import model  # noqa: E402
-from mpjax.pi.evaluate import RATEMAP_STATES, gridness_summary  # noqa: E402
-from mpjax.pi.train import load_run_full  # noqa: E402
+from experiments import _common as C
+from mpjax.io import atomic_save_npz, atomic_write_json
+from mpjax.metrics.gridness import GridScoreConfig
+from mpjax.motion.place_cells import encode
+from mpjax.motion.trajectory import sample_trajectories
+from mpjax.pi import model
+from mpjax.pi.evaluate import RATEMAP_STATES, gridness_summary
+from mpjax.pi.train import load_run_full
 
 CLI = "import sys; from mpjax.cli import main; sys.exit(main(sys.argv[1:]))"
 TOP_UNITS = 64

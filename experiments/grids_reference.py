@@ -9,13 +9,13 @@ and trained with ``main.py``'s defaults (4096 ReLU units, 512 random place cells
 evaluated exactly as an mpjax run (:func:`mpjax.pi.evaluate.evaluate_params`: test
 error, ratemaps of ``g_2 .. g_{T+1}``, disc-support gridness), with the reference's 512
 centres as the real cells of a padded 529-cell code. So a difference between this run
-and ``experiments/grids.py --only control-rate-reference`` is in the training, not in
-the measurement.
+and ``python -m experiments.grids --only control-rate-reference`` is in the training,
+not in the measurement.
 
-    python experiments/grids_reference.py --reference-code PATH               # GPU
-    python experiments/grids_reference.py --reference-code PATH --time-budget 500
-    python experiments/grids_reference.py --reference-code PATH --cpu    # 512 units
-    python experiments/grids_reference.py --reference-code PATH --smoke       # CPU
+    python -m experiments.grids_reference --reference-code PATH               # GPU
+    python -m experiments.grids_reference --reference-code PATH --time-budget 500
+    python -m experiments.grids_reference --reference-code PATH --cpu    # 512 units
+    python -m experiments.grids_reference --reference-code PATH --smoke       # CPU
 
 ``--trainer mpjax --centres-seed N`` trains mpjax on 512 centres drawn as the reference
 draws them but with NumPy seed ``N``: whether grids need the reference's own sample.
@@ -39,23 +39,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments.grids import configurations, weight_stats  # noqa: E402
-from mpjax.errors import UserError, require  # noqa: E402
-from mpjax.io import (  # noqa: E402
+from experiments import _common as C
+from experiments.grids import configurations, weight_stats
+from mpjax.errors import UserError, require
+from mpjax.io import (
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     load_checkpoint,
     save_checkpoint,
 )
-from mpjax.motion import TrajectoryConfig  # noqa: E402
-from mpjax.pi import model  # noqa: E402
-from mpjax.pi.evaluate import EvalSettings, evaluate_params  # noqa: E402
-from mpjax.pi.step import init_train_state, make_train_chunk  # noqa: E402
-from mpjax.pi.train import run_keys  # noqa: E402
+from mpjax.motion import TrajectoryConfig
+from mpjax.pi import model
+from mpjax.pi.evaluate import EvalSettings, evaluate_params
+from mpjax.pi.step import init_train_state, make_train_chunk
+from mpjax.pi.train import run_keys
 
 NAME = "grids_reference"
 N_PLACE = 512  # the reference's place cells; mpjax pads them to 23 x 23 = 529 slots
@@ -340,7 +338,10 @@ def report(out: Path, meta: dict, result: dict, trained: dict, size: dict) -> No
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.grids_reference",
+        description=__doc__.split("\n\n")[0],
+    )
     parser.add_argument(
         "--reference-code",
         type=Path,

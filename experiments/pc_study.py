@@ -1,48 +1,44 @@
 """The paper's PC study: every predictive-coding model of Figs. 2, 5, 6, S3-S4 and Supp.
-Tables S1-S2, from shared data, many models per compiled program.
+Tables S1-S2, from shared data, one model after another.
 
 The union of the figures' models (scene x constraint source x geo loss x lambda x seed,
 deduplicated: 15 models per seed) lives in one work directory. Each scene's dataset is
 generated once (``data_<scene>/``); the brain and rate PIs are pretrained once
 (``pi_brain/``, ``pi_rate/``) or taken from ``--pi-dir`` / ``--pi-brain`` /
-``--pi-rate``. The models of one scene and input stream form a group; over several GPUs
-a group trains as one program sharded over them (:mod:`mpjax.pc.group`: sources,
-formulations, lambdas and seeds as data), on one device or a CPU its models train one
-after another (``--program auto``; benchmarks/RESULTS.md: on one H200 a group of 8 runs
-at 0.82x one model), to ``--time-budget`` seconds; every chunk is checkpointed
+``--pi-rate``. The models of one scene and input stream form a group; the models train
+one after another on one device, to ``--time-budget`` seconds; checkpoints are written
 atomically and a re-run of the same command resumes exactly (the compiled programs come
-back from JAX's compilation cache in ``WORK/jax_cache/``). Finished models are ordinary
-PC run directories (``runs/NAME/``), evaluated (``eval.json``) once every group is done;
+back from JAX's compilation cache in ``WORK/jax_cache/``). Every model is an ordinary PC
+run directory (``runs/NAME/``), evaluated (``eval.json``) as soon as it has trained;
 the report lists models x epochs done, the loss balance (``L_img``, ``lambda L_geo`` and
 their ratio, last epoch), the quality of each PI prior (its zero-shot error on each
 scene's dataset, ``WORK/zero_shot.json``) and each figure's results table.
 ``WORK/<figure>/`` then holds each figure script's layout as links into the study, every
-seed in ``seed_<s>/``, so that ``python experiments/fig5_constraints.py --from WORK``
+seed in ``seed_<s>/``, so that ``python -m experiments.fig5_constraints --from WORK``
 (with the study's size flags, and ``--seeds N`` for N of its seeds) writes its report
 training nothing. With several seeds every results table gives means over seeds with
 95 % t intervals, changes versus plain PC as mean per-seed paired differences.
 
-    python experiments/pc_study.py                      # full (GPU)
-    python experiments/pc_study.py --time-budget 540    # one ten-minute job; re-run
-    python experiments/pc_study.py --smoke              # the whole union, tiny, CPU
+    python -m experiments.pc_study                      # full (GPU)
+    python -m experiments.pc_study --time-budget 540    # one ten-minute job; re-run
+    python -m experiments.pc_study --smoke              # the whole union, tiny, CPU
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import dataclasses
-import hashlib
 import json
 import math
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments import _pc as P  # noqa: E402
-from mpjax.errors import require  # noqa: E402
+from experiments import _common as C
+from experiments import _jobs as J
+from experiments import _pc as P
+from mpjax.errors import require
 
 NAME = "pc_study"
 
@@ -80,16 +76,29 @@ def _parser():
         help="KL(p || p_hat) (forward, default) or KL(p_hat || p) as the paper writes "
         "it (collapses the position head under the SGD recipe)",
     )
-    p.add_argument("--chunk-steps", type=int, default=50, help="steps per call (50)")
-    p.add_argument("--devices", type=int, default=None, help="devices to shard over")
     p.add_argument(
-        "--program",
-        default="auto",
-        choices=("auto", "group", "sequential"),
-        help="group: each group's models as one compiled program; sequential: one "
-        "model after another, one step per call (auto: sequential on one device, "
-        "where it is the faster, and on CPU, where XLA runs convolutions inside "
-        "compiled loops many times slower; group over several GPUs)",
+        "--pixels",
+        default="standardised",
+        choices=("standardised", "unit"),
+        help="frames standardised per channel with a linear image output (the "
+        "reference's recipe, default) or [0, 1] with a sigmoid output",
+    )
+    p.add_argument(
+        "--list", action="store_true", help="print the ids of the missing jobs and exit"
+    )
+    p.add_argument("--job", default=None, help="run exactly this job id")
+    p.add_argument(
+        "--next",
+        type=int,
+        default=None,
+        help="run the N next missing jobs in priority order",
+    )
+    p.add_argument(
+        "--from-records",
+        default=None,
+        help="write the report of the job records in this folder and exit "
+        "(several comma-separated folders, one recipe each: one report of all, in "
+        "--report)",
     )
     p.add_argument(
         "--train-only",
@@ -106,10 +115,72 @@ def study_specs(args):
     require(args.seeds >= 1, f"--seeds must be >= 1, got {args.seeds}")
     seeds = [args.seed + i for i in range(args.seeds)]
     if args.models is None:
-        return study.paper_union(seeds)
+        return sorted(study.paper_union(seeds), key=J.priority)
     entries = [t for t in args.models.split(",") if t.strip()]
     require(entries, "--models lists no model")
-    return study.dedupe(study.parse_model(t, s) for s in seeds for t in entries)
+    specs = study.dedupe(study.parse_model(t, s) for s in seeds for t in entries)
+    return sorted(specs, key=J.priority)
+
+
+def records_dir(args, sz) -> Path:
+    """``--report``, else ``runs/pc_study-smoke/report`` for a smoke run, else
+    ``experiments/reports/pc_study/<recipe>-<size>/``: one folder of job records per
+    recipe and size."""
+    if args.report or args.smoke:
+        return C.report_dir(NAME, args)
+    return C.REPORTS / NAME / f"{J.recipe_tag(args)}-{J.size_tag(sz)}"
+
+
+def selected(specs, args, sz, folder: Path) -> list:
+    """The models this call runs: ``--job`` (exactly one), ``--next N`` (the first N
+    without a record, in priority order) or all."""
+    if args.job is not None:
+        chosen = [m for m in specs if J.job_id(args, sz, m.name) == args.job]
+        require(chosen, f"--job {args.job}: no such job in this study (see --list)")
+        return chosen
+    if args.next is not None:
+        require(args.next >= 1, f"--next must be >= 1, got {args.next}")
+        return missing(specs, args, sz, folder)[: args.next]
+    return specs
+
+
+def missing(specs, args, sz, folder: Path) -> list:
+    """The models without a job record in ``folder``, in priority order."""
+    done = {p.stem for p in (folder / J.JOBS).glob("*.json")}
+    return [m for m in specs if J.job_id(args, sz, m.name) not in done]
+
+
+def job_record(args, sz, m, summary: dict, run: Path, inputs: dict, seconds) -> dict:
+    """The small record a job leaves (:mod:`experiments._jobs`)."""
+    import jax
+
+    rows = epoch_rows(run)
+    last = rows[-1] if rows else {}
+    walls = [float(r["wall_s"]) for r in rows]
+    starts = [0.0, *walls[:-1]]
+    # a resumed call restarts the clock
+    train_s = sum(w - a if w > a else w for a, w in zip(starts, walls, strict=True))
+    keep = ("train_img_term", "train_geo_term", "geo_img_ratio", "val_head_error")
+    meta = C.provenance(NAME, args, "", [])
+    return {
+        "id": J.job_id(args, sz, m.name),
+        "recipe": {
+            "version": J.recipe_tag(args),
+            "pixels": args.pixels,
+            "kl_direction": args.kl_direction,
+            "geo_reduction": args.geo_reduction,
+        },
+        "size": dataclasses.asdict(sz),
+        "model": m._asdict() | {"name": m.name},
+        "metrics": {k: v for k, v in summary.items() if k not in ("run", "data")},
+        "loss_balance": {k: float(last[k]) for k in keep if last.get(k)},
+        "head": "-" if m.source in ("none", "velocity") else head_state(rows),
+        "inputs": inputs,
+        "timing": {"train_s": train_s, **seconds},
+        "device": jax.devices()[0].device_kind,
+        "command": meta["command"],
+        "date": meta["date"],
+    }
 
 
 def existing_pis(args, variants) -> dict[str, Path]:
@@ -150,7 +221,6 @@ def pi_shape(pis: dict[str, Path]) -> tuple[int, int] | None:
 def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
     """``{group key: [Member]}`` with every model's training config."""
     from mpjax.pc import fit, study
-    from mpjax.pc.group_train import Member
 
     out = {}
     for key, models in study.groups(specs).items():
@@ -178,11 +248,11 @@ def member_configs(specs, data: dict, pis: dict, shape, sz, sz_real, args):
                 )
             cfg = dataclasses.replace(
                 cfg,
-                model=model,
+                model=dataclasses.replace(model, pixels=args.pixels),
                 geo_reduction=args.geo_reduction,
                 kl_direction=args.kl_direction,
             )
-            members.append(Member(m.name, cfg))
+            members.append(study.Member(m.name, cfg))
         out[key] = members
     return out
 
@@ -250,14 +320,6 @@ def seed_rows(models, scene: str, seeds, evals: dict) -> list[tuple[str, dict]]:
 
 
 ZERO_SHOT = "zero_shot.json"
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _window_errors(source, pi_cfg, run, motion: dict, settings) -> dict:
@@ -337,10 +399,10 @@ def prior_quality(work: Path, data, pis, groups, scene_of, args, log) -> dict:
             )
             key = {
                 "run": str(run_dir),
-                "run_config_sha256": _sha256(Path(run_dir) / "config.json"),
-                "checkpoint_sha256": _sha256(Path(run_dir) / "checkpoint.npz"),
+                "run_config_sha256": J.sha256(Path(run_dir) / "config.json"),
+                "checkpoint_sha256": J.sha256(Path(run_dir) / "checkpoint.npz"),
                 "data": str(data_dir),
-                "data_meta_sha256": _sha256(Path(data_dir) / "meta.json"),
+                "data_meta_sha256": J.sha256(Path(data_dir) / "meta.json"),
                 "settings": dataclasses.asdict(settings),
             }
             entry = cached.get((scene, variant))
@@ -442,26 +504,18 @@ def head_state(rows: list[dict]) -> str:
     return "stuck" if max(geo) - min(geo) <= 1e-4 * max(abs(geo[0]), 1.0) else "learns"
 
 
-def statuses(work: Path, key: str, members, sequential: bool) -> list[dict]:
-    """The training status of each model of group ``key``
-    (:func:`mpjax.pc.group_train.group_status` / :func:`mpjax.pc.train.run_status`)."""
-    from mpjax.pc.group_train import group_status
+def statuses(work: Path, members) -> list[dict]:
+    """The training status of each model (:func:`mpjax.pc.train.run_status`)."""
     from mpjax.pc.train import run_status
 
-    if sequential:
-        return [run_status(work / "runs" / m.name) for m in members]
-    return [group_status(work / "groups" / key)] * len(members)
+    return [run_status(work / "runs" / m.name) for m in members]
 
 
-def progress_line(
-    work: Path, groups: dict, started: float, budget, sequential: bool
-) -> str:
+def progress_line(work: Path, groups: dict, started: float, budget) -> str:
     """``models x epochs done`` over the study, and the time left of this call."""
     done = total = 0
-    for key, members in groups.items():
-        for m, status in zip(
-            members, statuses(work, key, members, sequential), strict=True
-        ):
+    for members in groups.values():
+        for m, status in zip(members, statuses(work, members), strict=True):
             epochs = status["epochs"] or m.cfg.epochs
             done += min(status["epochs_done"], epochs)
             total += epochs
@@ -479,94 +533,209 @@ def _finite_training(run: Path) -> bool:
     return not rows or math.isfinite(float(rows[-1]["train_loss"]))
 
 
-def report(
-    args, specs, groups, work, evals, sz, prior: dict, sequential, diverged=()
-) -> Path:
-    """The study's report: status, loss balance and each figure's results."""
+def flat(summary: dict) -> dict:
+    """An eval summary with its nested scores as top-level keys for the tables:
+    ``all_<key>`` (all-steps protocol), ``pixels_<key>`` / ``untrained_<key>``
+    (baselines)."""
+    out = dict(summary)
+    for key, value in (summary.get("all_steps") or {}).items():
+        out[f"all_{key}"] = value
+    for name, scores in (summary.get("baselines") or {}).items():
+        for key, value in scores.items():
+            out[f"{name}_{key}"] = value
+    return out
+
+
+def _metric(key, label, higher, digits):
+    from mpjax.pc.summary import Metric
+
+    return Metric(key, label, higher, digits)
+
+
+def records_report(args, specs, records: list, folder: Path, extra=()) -> Path:
+    """``folder/report.md`` from the job records (:func:`records_lines`), with the
+    figures of Fig. 5's scenes (:func:`records_figures`)."""
+    meta = P.meta(NAME, args, P.sizes(args))
+    title = "PC study: every predictive-coding model of the paper"
+    lines = records_lines(args, specs, records, extra)
+    lines += records_figures(specs, records, folder)
+    return C.write_report(folder, C.header(title, meta) + "\n".join(lines) + "\n")
+
+
+def records_figures(specs, records: list, folder: Path) -> list[str]:
+    """``fig5_<scene>_neighborhood.png`` (H(k), LCMC(k) with 95 % t bands) and
+    ``fig5_<scene>_metrics.png`` (bars with 95 % t error bars, and the paired
+    change from plain PC) of the records' Fig. 5 models; the report's lines."""
     from mpjax.pc import study
     from mpjax.pc import summary as S
 
-    how = (
-        "models trained one after another, one step per call"
-        if sequential
-        else "one compiled program each"
-    )
-    lines = [f"## Groups ({how})\n"]
-    lines += ["| group | models | steps done | finished |", "|---|---|---|---|"]
-    for key, members in groups.items():
-        sts = statuses(work, key, members, sequential)
-        if not sequential:
-            sts = sts[:1]
-        step = sum(st["step"] for st in sts)
-        totals = [st["total_steps"] for st in sts]
-        total = "?" if None in totals else sum(totals)
-        done = all(st["done"] for st in sts)
-        lines.append(
-            f"| {key} | {len(members)} | {step}/{total} | {'yes' if done else 'no'} |"
+    evals = {r["model"]["name"]: flat(r["metrics"]) for r in records}
+    seeds = sorted({m.seed for m in specs} | {r["model"]["seed"] for r in records})
+    models = study.figure_models(seeds[0])["fig5_constraints"]
+    lines = []
+    for scene in study.scenes(models):
+        rows = seed_rows(models, scene, seeds, evals)
+        if not rows:
+            continue
+        base = rows[0][0] if rows[0][0].endswith("-none") else None
+        colors = {
+            m.name.rsplit("-s", 1)[0]: S.PC_COLORS[m.source]
+            for m in models
+            if m.source in S.PC_COLORS
+        }
+        S.curves_figure(
+            folder / f"fig5_{scene}_neighborhood.png", [(scene, rows)], colors
         )
+        S.bar_figure(
+            folder / f"fig5_{scene}_metrics.png",
+            rows,
+            [
+                ("H_mean", "H(k) mean"),
+                ("LCMC_mean", "LCMC(k) mean"),
+                ("position_error_m", "position error (m)"),
+                ("next_image_error_std", "next-image error (std.)"),
+            ],
+            baseline=base,
+            colors=colors,
+        )
+        lines += [
+            "",
+            f"![Fig. 5, {scene}: H(k) and LCMC(k)](fig5_{scene}_neighborhood.png)",
+            "",
+            f"![Fig. 5, {scene}: metrics and change vs PC](fig5_{scene}_metrics.png)",
+        ]
+    return lines
+
+
+def records_lines(args, specs, records: list, extra=()) -> list[str]:
+    """The report's sections from the job records: the jobs (card, date, time), the
+    loss balance, each figure's results, the baselines, the all-steps scores, and the
+    jobs of ``specs`` still missing."""
+    from mpjax.pc import study
+    from mpjax.pc import summary as S
+
+    evals = {r["model"]["name"]: flat(r["metrics"]) for r in records}
+    cards = sorted({r["device"] for r in records})
+    lines = ["## Jobs (one record each in jobs/)\n"]
+    lines += [
+        f"{len(records)} jobs ran on {', '.join(cards)}; each record holds its "
+        "command and date. The header's device is where this report was written.\n"
+    ]
+    lines += [
+        "| job | card | date | train (s) | eval (s) | head |",
+        "|---|---|---|---:|---:|---|",
+    ]
+
+    def seconds(value):
+        return "-" if value is None else f"{value:.0f}"
+
+    for r in records:
+        t = r["timing"]
+        lines.append(
+            f"| {r['id']} | {r['device']} | {r['date']} | {seconds(t['train_s'])} | "
+            f"{seconds(t.get('eval_s'))} | {r['head']} |"
+        )
+    todo = [J.job_id(args, P.sizes(args), m.name) for m in specs]
+    todo = [j for j in todo if j not in {r["id"] for r in records}]
+    lines += ["", f"Missing jobs ({len(todo)}): " + (", ".join(todo) or "none") + "."]
     lines += [
         "",
         "## Loss balance (last epoch, training batches)\n",
-        "L_img: the batch mean of the summed per-frame MSE; lambda L_geo: the weighted "
-        f"constraint (place term reduced by {args.geo_reduction} over the cells; "
-        f"KL direction {args.kl_direction}).\n",
-        "Position head: the validation error (m) of the displacement decoded from "
-        "the head's place code, and whether the validation L_geo still moved after "
-        "epoch 1 ('stuck': constant, a collapsed head whose constraint does "
-        "nothing).\n",
-        "| model | L_img | lambda L_geo | ratio | head error (m) | head |",
-        "|---|---|---|---|---|---|",
+        "| model | L_img | lambda L_geo | ratio | head error (m) |",
+        "|---|---|---|---|---|",
     ]
-    for m in specs:
-        rows = epoch_rows(work / "runs" / m.name)
-        if not rows:
-            lines.append(f"| {m.name} | - | - | - | - | - |")
-            continue
-        row = rows[-1]
-        img, geo = float(row["train_img_term"]), float(row["train_geo_term"])
-        head = "-" if m.source in ("none", "velocity") else head_state(rows)
-        error = "-" if head == "-" else f"{float(row['val_head_error']):.3f}"
+    for r in records:
+        b = r["loss_balance"]
+        head = b.get("val_head_error") if r["head"] != "-" else None
         lines.append(
-            f"| {m.name} | {img:.4g} | {geo:.4g} | {float(row['geo_img_ratio']):.3g} "
-            f"| {error} | {head} |"
+            f"| {r['model']['name']} | {b.get('train_img_term', float('nan')):.4g} | "
+            f"{b.get('train_geo_term', float('nan')):.4g} | "
+            f"{b.get('geo_img_ratio', float('nan')):.3g} | "
+            f"{'-' if head is None else f'{head:.3f}'} |"
         )
-    if diverged:
+    lines += list(extra)
+    seeds = sorted({m.seed for m in specs} | {r["model"]["seed"] for r in records})
+    metrics = (
+        *S.SEED_METRICS,
+        _metric("next_image_error_std", "next-image error (std. units)", False, 4),
+    )
+    lines += [
+        "",
+        "Scoring: the last-step protocol (mpjax.pc.latents: the last output of every "
+        "stride-1 held-out window, paired with its last frame's position), the "
+        "reference predictive coder's; next-image errors in [0, 1] and in the "
+        "dataset's standardised pixel units. Changes relative to the scene's plain PC "
+        f"of the same seed. {S.seeds_note(len(seeds))}",
+    ]
+    baseline_metrics = [
+        _metric(f"{name}_{key}", f"{label}: {what}", higher, 4)
+        for name, label in (("pixels", "raw frames"), ("untrained", "untrained model"))
+        for key, what, higher in (
+            ("H_mean", "H", True),
+            ("LCMC_mean", "LCMC", True),
+            ("position_error_m", "probe (m)", False),
+        )
+    ]
+    all_metrics = [
+        _metric("all_H_mean", "all steps: H", True, 4),
+        _metric("all_LCMC_mean", "all steps: LCMC", True, 4),
+        _metric("all_step_variance_share", "step-index variance share", False, 3),
+        _metric("position_baseline_m", "probe: mean position (m)", False, 4),
+    ]
+    for fig, models in study.figure_models(seeds[0]).items():
+        for scene in study.scenes(models):
+            rows = seed_rows(models, scene, seeds, evals)
+            if not rows:
+                continue
+            base = rows[0][1] if rows[0][0].endswith("-none") else None
+            lines += ["", f"## {fig}: {scene}\n", S.seed_table(rows, base, metrics)]
+            if fig == "fig5_constraints":
+                lines += [
+                    "",
+                    f"### {scene}: baselines on the same held-out frames\n",
+                    S.seed_table(rows, None, baseline_metrics),
+                    "",
+                    f"### {scene}: the all-steps protocol\n",
+                    S.seed_table(rows, base, all_metrics),
+                ]
+    return lines
+
+
+def recipes_report(args, specs, folders: list[Path]) -> Path:
+    """``--report``/report.md: the records of several folders (one recipe each), one
+    section per recipe, in the order given."""
+    require(args.report, "--from-records with several folders needs --report OUT")
+    lines = []
+    for folder in folders:
+        records = J.load_records(folder)
+        require(records, f"--from-records: no job records in {folder / J.JOBS}")
+        recipe = records[0]["recipe"]
+        given = argparse.Namespace(**{**vars(args), "pixels": recipe["pixels"]})
         lines += [
             "",
-            "## Diverged (non-finite training loss; not evaluated)\n",
-            *(f"- {name}" for name in diverged),
-        ]
-    lines += ["", *prior_table(prior)]
-    if evals:
-        seeds = sorted({m.seed for m in specs})
-        lines += [
+            f"# Recipe {recipe['version']} ({recipe['pixels']} pixels): {folder}",
             "",
-            "Figure tables: changes relative to the scene's first model (plain PC) of "
-            f"the same seed. {S.seeds_note(len(seeds))}",
+            *records_lines(given, specs, records),
         ]
-        for fig, models in study.figure_models(seeds[0]).items():
-            for scene in study.scenes(models):
-                rows = seed_rows(models, scene, seeds, evals)
-                if rows:
-                    table = S.seed_table(rows, rows[0][1])
-                    lines += ["", f"## {fig}: {scene}\n", table]
-    else:
-        lines += ["", "Evaluation: not yet (training unfinished or --train-only)."]
-    meta = P.meta(NAME, args, sz)
-    title = "PC study: every predictive-coding model of the paper"
+    meta = P.meta(NAME, args, P.sizes(args))
+    title = "PC study: the recipes side by side"
     return C.write_report(
-        C.report_dir(NAME, args), C.header(title, meta) + "\n".join(lines) + "\n"
+        Path(args.report), C.header(title, meta) + "\n".join(lines) + "\n"
     )
 
 
 def check_losses(path: Path, args) -> None:
     """Refuse to continue a study whose models were trained with another ``L_geo``
-    reduction or KL direction (a study recorded before the choice existed used
-    ``sum`` / ``paper``)."""
+    reduction, KL direction or pixel units (a study recorded before the choice existed
+    used ``sum`` / ``paper`` / ``unit``)."""
     if not path.is_file():
         return
     old = json.loads(path.read_text())
-    for key, before in (("geo_reduction", "sum"), ("kl_direction", "paper")):
+    for key, before in (
+        ("geo_reduction", "sum"),
+        ("kl_direction", "paper"),
+        ("pixels", "unit"),
+    ):
         was, now = old.get(key, before), getattr(args, key)
         flag = "--" + key.replace("_", "-")
         require(
@@ -581,18 +750,35 @@ def main(argv=None) -> int:
     from mpjax.pc import fit
     from mpjax.pc import study as study_lib
     from mpjax.pc import train as train_lib
-    from mpjax.pc.group_train import group_status, train_group
 
     args = _parser().parse_args(argv)
     started = time.time()
     budget = args.time_budget
     require(budget is None or budget >= 0, f"--time-budget must be >= 0, got {budget}")
-    require(
-        args.chunk_steps >= 1, f"--chunk-steps must be >= 1, got {args.chunk_steps}"
-    )
     require(args.from_study is None, "--from is for the figure scripts")
     specs = study_specs(args)  # every check before anything is written
-    sz, sz_real = P.sizes(args), P.sizes(args, real=True)
+    sz = P.sizes(args)
+    folder = records_dir(args, sz)
+    if args.from_records is not None and "," in args.from_records:
+        folders = [Path(f) for f in args.from_records.split(",") if f.strip()]
+        path = recipes_report(args, specs, folders)
+        print(f"pc study: {len(folders)} record folders; report {path}")
+        return 0
+    if args.from_records is not None:
+        folder = Path(args.from_records)
+        records = J.load_records(folder)
+        require(
+            records, f"--from-records {folder}: no job records in {folder / J.JOBS}"
+        )
+        path = records_report(args, specs, records, folder)
+        print(f"pc study: {len(records)} job records; report {path}")
+        return 0
+    if args.list:
+        for m in missing(specs, args, sz, folder):
+            print(J.job_id(args, sz, m.name))
+        return 0
+    specs = selected(specs, args, sz, folder)
+    sz_real = P.sizes(args, real=True)
     variants = study_lib.pi_variants(specs)
     given = existing_pis(args, variants)
     pi_shape(given)
@@ -602,11 +788,12 @@ def main(argv=None) -> int:
     progress = not args.no_progress
     import jax
 
-    # the compiled group programs outlive the call: a re-run loads them from disk
+    # the compiled programs outlive the call: a re-run loads them from disk
     jax.config.update("jax_compilation_cache_dir", str(work / "jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     log = print if progress else (lambda *a, **k: None)
 
+    t0 = time.time()
     data = {
         s: P.ensure_dataset(s, work, sz, args.seed, progress)
         for s in study_lib.scenes(specs)
@@ -615,6 +802,7 @@ def main(argv=None) -> int:
         v: P.ensure_pi(v, work, sz, args.smoke, progress, given.get(v))
         for v in variants
     }
+    inputs_s = time.time() - t0
     shape = pi_shape(pis)
     atomic_write_json(
         work / "study.json",
@@ -624,88 +812,90 @@ def main(argv=None) -> int:
             "seed": args.seed,
             "geo_reduction": args.geo_reduction,
             "kl_direction": args.kl_direction,
+            "pixels": args.pixels,
         },
     )
     groups = member_configs(specs, data, pis, shape, sz, sz_real, args)
     scene_of = {m.name: m.scene for m in specs}
+    spec_of = {m.name: m for m in specs}
     prior = prior_quality(work, data, pis, groups, scene_of, args, log)
-    devices = args.devices or len(jax.devices())
-    sequential = args.program == "sequential" or (
-        args.program == "auto" and (jax.default_backend() == "cpu" or devices == 1)
-    )
-    trained = False  # the call's first chunk runs whatever the budget
-    for key, members in groups.items():
-        if trained and deadline is not None and time.time() >= deadline:
-            break
-        scene = scene_of[members[0].name]
-        if sequential:
-            for m in members:
-                run = work / "runs" / m.name
-                if train_lib.is_finished(run):
-                    continue
-                if trained and deadline is not None and time.time() >= deadline:
-                    break
+    hashes = {
+        "dataset": {s: J.dataset_hash(p) for s, p in data.items()},
+        "pi": {v: J.sha256(Path(p) / "checkpoint.npz") for v, p in pis.items()},
+    }
+
+    def inputs(m):
+        variant = m.cfg.constraint.kind.split("-")[0]
+        scene = scene_of[m.name]
+        return {
+            "dataset": {scene: hashes["dataset"][scene]},
+            "pi": {variant: hashes["pi"][variant]} if variant in hashes["pi"] else {},
+        }
+
+    evaluated = {}
+    worked = False  # the call's first model runs whatever the budget
+    for members in groups.values():
+        for m in members:
+            run = work / "runs" / m.name
+            if worked and deadline is not None and time.time() >= deadline:
+                break
+            if not train_lib.is_finished(run):
                 log(f"pc study: {m.name}")
                 train_lib.train(
-                    m.cfg, data[scene], run, progress=progress, deadline=deadline
-                )
-                trained = True
-            print(progress_line(work, groups, started, budget, sequential))
-            continue
-        before = group_status(work / "groups" / key)
-        summary = train_group(
-            members,
-            data[scene],
-            work / "groups" / key,
-            work / "runs",
-            deadline=deadline,
-            chunk_steps=args.chunk_steps,
-            n_devices=args.devices,
-            log=log,
-        )
-        trained = trained or summary["step"] > before["step"]
-        print(progress_line(work, groups, started, budget, sequential))
-    finished = all(
-        st["done"]
-        for k, ms in groups.items()
-        for st in statuses(work, k, ms, sequential)
-    )
-    evals = {}
+                    m.cfg, data[scene_of[m.name]], run, progress=progress,
+                    deadline=deadline,
+                )  # fmt: skip
+                worked = True
+            if args.train_only or not train_lib.is_finished(run):
+                continue
+            if not _finite_training(run):
+                continue
+            if deadline is not None and time.time() >= deadline and worked:
+                break
+            job = folder / J.JOBS / f"{J.job_id(args, sz, m.name)}.json"
+            summary_path = run / "eval.json"
+            if (
+                job.is_file()
+                and summary_path.is_file()
+                and job.stat().st_mtime >= summary_path.stat().st_mtime
+            ):
+                continue  # recorded, and not evaluated since
+            t_eval = time.time()
+            ecfg = fit.eval_config(
+                m.cfg, args.smoke, scene_of[m.name] == "eden", cpu=sz.scale == "cpu"
+            )
+            reused = fit.current_evaluation(run, ecfg) is not None
+            (summary,) = fit.evaluate_all(
+                [run], [data[scene_of[m.name]]], [ecfg], progress=progress
+            )
+            evaluated[m.name] = summary
+            # an evaluation of an earlier call was not timed in this one
+            eval_s = None if reused else time.time() - t_eval
+            seconds = {"eval_s": eval_s, "inputs_s": inputs_s}
+            record = job_record(
+                args, sz, spec_of[m.name], summary, run, inputs(m), seconds
+            )
+            J.write_record(folder, record)
+            worked = True
+        print(progress_line(work, groups, started, budget))
     diverged = [
         m.name
         for ms in groups.values()
         for m in ms
         if not _finite_training(work / "runs" / m.name)
     ]
-    if finished and not args.train_only:
-        for members in groups.values():  # a group's runs share a dataset and shape
-            if deadline is not None and time.time() >= deadline:
-                break
-            members = [m for m in members if m.name not in diverged]
-            if not members:
-                continue
-            ecfgs = [
-                fit.eval_config(
-                    m.cfg, args.smoke, scene_of[m.name] == "eden", cpu=sz.scale == "cpu"
-                )
-                for m in members
-            ]
-            reported = fit.evaluate_all(
-                [work / "runs" / m.name for m in members],
-                [data[scene_of[m.name]] for m in members],
-                ecfgs,
-                progress=progress,
-            )
-            evals.update({m.name: r for m, r in zip(members, reported, strict=True)})
-    if evals:
-        write_figure_dirs(work, specs, evals, data, pis, args.seed)
-    path = report(args, specs, groups, work, evals, sz, prior, sequential, diverged)
-    print(progress_line(work, groups, started, budget, sequential))
-    done = finished and len(evals) + len(diverged) == len(specs)
-    state = "done" if done else "resumable"
-    print(
-        f"pc study ({state}): {len(specs)} models, {len(groups)} groups; report {path}"
-    )
+    if evaluated:
+        write_figure_dirs(work, specs, evaluated, data, pis, args.seed)
+    extra = ["", *prior_table(prior)]
+    if diverged:
+        extra += ["", "## Diverged (non-finite training loss; not evaluated)\n"]
+        extra += [f"- {name}" for name in diverged]
+    records = J.load_records(folder)
+    path = records_report(args, study_specs(args), records, folder, extra)
+    print(progress_line(work, groups, started, budget))
+    left = missing(study_specs(args), args, sz, folder)
+    state = "done" if not left else f"{len(left)} jobs left"
+    print(f"pc study ({state}): {len(records)} job records; report {path}")
     return 0
 
 

@@ -6,9 +6,9 @@ jitted, vmapped, sharded program, evaluated at the Supp. Fig. 1 checkpoints; the
 figure's report is written from its subset of the results, exactly as the single
 scripts would. Re-running the same command resumes.
 
-    python experiments/pi_study.py                 # full (GPU)
-    python experiments/pi_study.py --steps 50000   # as far as the GPU time allows
-    python experiments/pi_study.py --smoke         # CPU pipeline check
+    python -m experiments.pi_study                 # full (GPU)
+    python -m experiments.pi_study --steps 50000   # as far as the GPU time allows
+    python -m experiments.pi_study --smoke         # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -16,16 +16,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments import (  # noqa: E402
+from experiments import _common as C
+from experiments import (
     fig3_pi_variants,
     fig4_capacity,
     figS1_convergence,
     figS2_alpha,
 )
-from mpjax.pi.sweep_spec import PROGRAM_GROUPINGS, program_groups  # noqa: E402
+from mpjax.pi.sweep.spec import PROGRAM_GROUPINGS, program_groups
 
 NAME = "pi_study"
 EXPERIMENTS = (fig3_pi_variants, fig4_capacity, figS1_convergence, figS2_alpha)

@@ -9,8 +9,8 @@ error PC 0.0497 vs 0.0512 / 0.0429 / 0.0427 and 0.0453 / 0.0427 / 0.0480. Next-i
 errors are averaged over the final 10 epochs and position errors over the final 20, as
 in the paper (scaled down for shorter runs, :mod:`mpjax.pc.fit`).
 
-    python experiments/tableS1_S2_losses_lambda.py            # full (GPU)
-    python experiments/tableS1_S2_losses_lambda.py --smoke    # CPU pipeline check
+    python -m experiments.tableS1_S2_losses_lambda            # full (GPU)
+    python -m experiments.tableS1_S2_losses_lambda --smoke    # CPU pipeline check
 """
 
 from __future__ import annotations
@@ -18,11 +18,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from experiments import _common as C  # noqa: E402
-from experiments import _pc as P  # noqa: E402
-from mpjax.pc import summary as S  # noqa: E402
+from experiments import _common as C
+from experiments import _pc as P
+from mpjax.pc import summary as S
 
 NAME = "tableS1_S2_losses_lambda"
 PAPER_S1 = {
@@ -40,6 +38,19 @@ TABLE_METRICS = (
     S.Metric("H_mean", "H(k) mean", True, 4),
     S.Metric("LCMC_mean", "LCMC(k) mean", True, 4),
 )
+
+
+def figures(report: Path, s1: list, s2: list) -> None:
+    """``figS3_S4.png``: H(k) and LCMC(k) of the loss formulations (``s1``) and
+    constraint strengths (``s2``), rows ``(label, {seed: summary}, paper)``: means
+    over seeds with 95 % t bands, each seed a faint point."""
+    S.curves_figure(
+        report / "figS3_S4.png",
+        [
+            ("loss formulation (Fig. S3)", [(label, r) for label, r, _ in s1]),
+            ("lambda (Fig. S4)", [(label, r) for label, r, _ in s2]),
+        ],
+    )
 
 
 def main(argv=None):
@@ -85,14 +96,8 @@ def main(argv=None):
             paper=paper,
         )
 
-    def means(rows):
-        return [(label, S.mean_summary(per_seed)) for label, per_seed, _ in rows]
-
     report.mkdir(parents=True, exist_ok=True)
-    S.curves_figure(
-        report / "figS3_S4.png",
-        [("loss formulation (Fig. S3)", means(s1)), ("lambda (Fig. S4)", means(s2))],
-    )
+    figures(report, s1, s2)
     body = (
         f"Scene {args.scene}: {sz.robots} robots x {sz.frames} frames at "
         f"{sz.resolution} px; {sz.epochs} epochs per model; brain PI pretrained "

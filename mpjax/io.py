@@ -1,11 +1,16 @@
 """Host-side I/O that never leaves a half-written file (temp file + rename).
 
-Checkpoints are ``.npz`` files holding a pytree's leaves under their tree paths
-(``params/encoder/w``), restored against a template pytree of the same structure.
+Text, JSON, CSV tables, PNG figures (``atomic_write_*``) and ``.npz`` arrays
+(:func:`atomic_save_npz`) are written atomically; :func:`read_json` and
+:func:`load_npz` read back, a missing or corrupt file being a
+:class:`~mpjax.errors.UserError`. Checkpoints are ``.npz`` files holding a pytree's
+leaves under their tree paths (``params/encoder/w``), restored against a template
+pytree of the same structure.
 """
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import os
@@ -55,6 +60,46 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
         raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
     return atomic_write_text(path, json.dumps(obj, indent=2, default=default) + "\n")
+
+
+def atomic_write_csv(
+    path: str | os.PathLike, fields: list[str] | tuple[str, ...], rows
+) -> Path:
+    """Write ``rows`` (dicts) as a CSV table with header ``fields`` to ``path``
+    atomically: a row's value per field in that order, ``""`` for a field it lacks,
+    its other keys left out."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(fields), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return atomic_write_text(path, buffer.getvalue())
+
+
+def atomic_write_figure(
+    path: str | os.PathLike, fig, dpi: int = 110, bbox_inches: str | None = "tight"
+) -> Path:
+    """Render the matplotlib figure ``fig`` as PNG (``dpi``, ``bbox_inches`` as
+    ``savefig`` takes them; None: the figure's own size) and write it to ``path``
+    atomically. The figure stays open: a pyplot figure is the caller's to close."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches=bbox_inches)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def read_json(path: str | os.PathLike, missing: str | None = None) -> Any:
+    """The JSON value stored in ``path``.
+
+    Raises:
+        UserError: the file is missing (the message is ``missing``, by default
+            ``file not found: PATH``) or is not UTF-8 JSON (``corrupt PATH: ...``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(missing or f"file not found: {path}")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise UserError(f"corrupt {path}: {err}") from None
 
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: Any) -> Path:

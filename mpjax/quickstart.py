@@ -94,14 +94,12 @@ def pi_stage(out: Path, smoke: bool = False, progress: bool = True, log=print) -
 
 
 def _plot_comparison(out: Path, results: dict) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes
+    from mpjax.io import atomic_write_figure
     from mpjax.pi.train import read_metrics
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
@@ -117,10 +115,8 @@ def _plot_comparison(out: Path, results: dict) -> None:
         ax.set_xlabel("training step")
         ax.legend()
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
+    atomic_write_figure(out / "pi_comparison.png", fig, bbox_inches=None)
     plt.close(fig)
-    atomic_write_bytes(out / "pi_comparison.png", buffer.getvalue())
 
 
 def format_table(results: dict) -> str:

@@ -1,7 +1,7 @@
 """Every benchmark script runs at its `--smoke` size on CPU and prints its table; bad
 flags are one-line parser errors (exit 2); `gpu.sh` runs a script in smoke mode.
 
-Each script runs as a user runs it (`python benchmarks/NAME.py --smoke`), in its own
+Each script runs as a user runs it (`python -m benchmarks.NAME --smoke`), in its own
 process with XLA's backend optimisation off, which halves the CPU compiles.
 """
 
@@ -36,12 +36,12 @@ def _has(module: str) -> bool:
 
 
 SMOKE = [
-    ("pi_step.py", ["--no-torch"], "| mpjax brain (fused gradient, decoder float32) |"),
-    ("pi_sweep.py", [], "| 2 | one after another |"),
-    ("pc_train.py", ["--no-torch"], "| mpjax (JAX) |"),
-    ("nn_resnet.py", ["--no-torch"], "| mpjax (jit) |"),
+    ("pi_step", ["--no-torch"], "| mpjax brain (fused gradient, decoder float32) |"),
+    ("pi_sweep", [], "| 2 | one after another |"),
+    ("pc_train", ["--no-torch"], "| mpjax (JAX) |"),
+    ("nn_resnet", ["--no-torch"], "| mpjax (jit) |"),
     pytest.param(
-        "sim.py",
+        "sim",
         ["--no-gl"],
         "| camera (mjx.ray) | 1 |",
         marks=pytest.mark.skipif(not _has("mujoco"), reason="needs MuJoCo"),
@@ -51,7 +51,7 @@ SMOKE = [
 
 @pytest.mark.parametrize("script, extra, row", SMOKE)
 def test_smoke_run_prints_its_table(script, extra, row):
-    result = _run(sys.executable, f"benchmarks/{script}", "--smoke", *extra)
+    result = _run(sys.executable, "-m", f"benchmarks.{script}", "--smoke", *extra)
     assert result.returncode == 0, result.stderr[-3000:]
     assert row in result.stdout
     assert "(cpu), jax " in result.stdout  # the device line
@@ -60,21 +60,20 @@ def test_smoke_run_prints_its_table(script, extra, row):
 @pytest.mark.parametrize(
     "script, argv",
     [
-        ("pi_step.py", ["--variants", "rate,nope"]),
-        ("pi_sweep.py", ["--cells", "35"]),
-        ("pc_train.py", ["--batch", "1"]),
+        ("pi_step", ["--variants", "rate,nope"]),
+        ("pi_sweep", ["--cells", "35"]),
+        ("pc_train", ["--batch", "1"]),
     ],
 )
 def test_bad_flags_are_one_line_errors(script, argv):
-    result = _run(sys.executable, f"benchmarks/{script}", *argv, timeout=60)
+    result = _run(sys.executable, "-m", f"benchmarks.{script}", *argv, timeout=60)
     assert result.returncode == 2
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"benchmarks/{script}: error: ")
+    assert last.startswith(f"python -m benchmarks.{script}: error: ")
 
 
-def test_the_study_is_31_configurations_in_8_programs_of_3_seeds(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    pi_sweep = importlib.import_module("pi_sweep")
+def test_the_study_is_31_configurations_in_8_programs_of_3_seeds():
+    pi_sweep = importlib.import_module("benchmarks.pi_sweep")
     programs = pi_sweep.study_programs(smoke=False)
     assert len(pi_sweep.study_configs()) == 31
     assert sorted(programs) == [
@@ -91,7 +90,7 @@ def test_gpu_script_runs_a_benchmark_and_skips_what_the_budget_cannot(tmp_path):
     result = _run("bash", "benchmarks/gpu.sh", str(tmp_path), "100", env=env)
     assert result.returncode == 0, result.stderr[-3000:]
     log = (tmp_path / "metrics.md").read_text()
-    assert log.startswith("`python3 benchmarks/metrics.py --smoke`")
+    assert log.startswith("`python3 -m benchmarks.metrics --smoke`")
     assert "| mpjax `count`" in log and "(cpu), jax " in log
     skipped = (tmp_path / "skipped.txt").read_text()
     assert "skipped pi_study:" in skipped  # its 240 s limit is over the budget

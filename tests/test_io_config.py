@@ -29,6 +29,56 @@ def test_failed_write_keeps_old_file(tmp_path):
     assert os.listdir(tmp_path) == ["a.json"]
 
 
+def test_csv_table_fills_missing_fields_and_drops_others(tmp_path):
+    import csv
+
+    target = tmp_path / "metrics.csv"
+    rows = [{"step": 1, "loss": 0.5, "extra": "x"}, {"step": 2}]
+    io.atomic_write_csv(target, ("step", "loss"), rows)
+    assert target.read_bytes() == b"step,loss\r\n1,0.5\r\n2,\r\n"
+    with open(target, newline="") as f:
+        assert list(csv.DictReader(f)) == [
+            {"step": "1", "loss": "0.5"},
+            {"step": "2", "loss": ""},
+        ]
+
+
+def test_figure_is_the_png_savefig_renders(tmp_path):
+    import io as bytes_io
+
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2, 1.5))
+    fig.subplots().plot([0, 1, 4])
+    for options in ({"dpi": 110, "bbox_inches": "tight"}, {"dpi": 60}):
+        buffer = bytes_io.BytesIO()
+        fig.savefig(buffer, format="png", **options)
+        path = io.atomic_write_figure(
+            tmp_path / "fig.png",
+            fig,
+            options["dpi"],
+            options.get("bbox_inches"),
+        )
+        assert path.read_bytes() == buffer.getvalue()
+    assert os.listdir(tmp_path) == ["fig.png"]
+
+
+def test_read_json_names_a_missing_or_corrupt_file(tmp_path):
+    target = tmp_path / "config.json"
+    with pytest.raises(UserError, match="no config.json in RUN"):
+        io.read_json(target, "no config.json in RUN")
+    with pytest.raises(UserError, match="file not found"):
+        io.read_json(target)
+    target.write_text("{not json")
+    with pytest.raises(UserError, match="corrupt .*config.json"):
+        io.read_json(target)
+    target.write_bytes(b"\xff\xfe")
+    with pytest.raises(UserError, match="corrupt"):
+        io.read_json(target)
+    io.atomic_write_json(target, {"a": [1, 2]})
+    assert io.read_json(target) == {"a": [1, 2]}
+
+
 def test_checkpoint_round_trip_with_keys_and_namedtuples(tmp_path):
     from mpjax import optim
 

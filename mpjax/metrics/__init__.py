@@ -9,7 +9,6 @@ Paper, Methods "Metrics" and "Downstream tasks":
   package attribute ``gridness`` is the module).
 - :mod:`~mpjax.metrics.probe`: absolute-position probe (conv-pool + two linear layers),
   held-out error, fraction within a radius, error heatmap.
-- :mod:`~mpjax.metrics.prediction`: next-image MSE from ``t >= 2``.
 - :mod:`~mpjax.metrics.landmarks`: memory-bank landmark identification, offline and
   as the scoring of online trials (rollouts from :mod:`mpjax.sim.online`).
 """

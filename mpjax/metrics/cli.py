@@ -77,14 +77,12 @@ def load_array(spec: str, what: str) -> np.ndarray:
 
 
 def _plot(path: Path, ks, scores, title: str) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes
+    from mpjax.io import atomic_write_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for ax, key, label in (
@@ -98,10 +96,8 @@ def _plot(path: Path, ks, scores, title: str) -> None:
     axes[1].axhline(0.0, color="grey", lw=0.8, ls="--")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120)
+    atomic_write_figure(path, fig, dpi=120, bbox_inches=None)
     plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
 
 
 def run_neighborhood(args) -> int:
@@ -195,14 +191,12 @@ def parse_bounds(text: str | None, positions: np.ndarray):
 
 
 def _plot_maps(path: Path, maps, hexagonal, square, order) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes
+    from mpjax.io import atomic_write_figure
 
     cols = min(8, len(order))
     rows = -(-len(order) // cols)
@@ -216,10 +210,8 @@ def _plot_maps(path: Path, maps, hexagonal, square, order) -> None:
         ax.set_title(f"{u}: {hexagonal[u]:.2f}/{square[u]:.2f}", fontsize=7)
     fig.suptitle("unit: hexagonal/square grid score", fontsize=8)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
+    atomic_write_figure(path, fig, dpi=110, bbox_inches=None)
     plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
 
 
 def run_gridness(args) -> int:

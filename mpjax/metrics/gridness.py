@@ -3,7 +3,9 @@
 The standard method (Sargolini et al. 2006; Banino et al. 2018, ``GridScorer`` of
 deepmind/grid-cells; Sorscher et al. 2019):
 
-1. :func:`ratemaps`: mean activation of each unit per spatial bin (``NaN`` = unvisited).
+1. :func:`ratemaps`: mean activation of each unit per spatial bin (``NaN`` = unvisited);
+   :mod:`mpjax.metrics.ratemap` accumulates them chunk by chunk and counts the samples
+   each bin averages.
 2. :func:`autocorrelogram`: NaN-aware spatial autocorrelogram ("SAC"), the Pearson
    correlation of the map with itself shifted by every lag, over the visited overlap;
    ``[2 n_bins - 1, 2 n_bins - 1]``, zero lag at the centre.
@@ -37,6 +39,7 @@ import numpy as np
 from jax.scipy.ndimage import map_coordinates
 
 from mpjax.errors import UserError, require
+from mpjax.metrics.ratemap import binned_sums, maps_from_sums
 
 CORR_ANGLES = (30, 45, 60, 90, 120, 135, 150)  # degrees
 SUPPORTS = ("disc", "box")
@@ -63,13 +66,6 @@ class GridScoreConfig:
             self.support in SUPPORTS,
             f"support must be one of {SUPPORTS}, got {self.support!r}",
         )
-
-
-def _bin_index(coord, low, high, n_bins):
-    """Bin of each coordinate (``[N]`` int32) and whether it lies in ``[low, high]``."""
-    inside = (coord >= low) & (coord <= high)
-    idx = jnp.floor((coord - low) / (high - low) * n_bins).astype(jnp.int32)
-    return jnp.clip(idx, 0, n_bins - 1), inside  # the upper edge joins the last bin
 
 
 def ratemaps(positions, activations, bounds, n_bins: int = 20):
@@ -118,21 +114,8 @@ def _ratemaps(
         f"bounds must be (xmin, xmax, ymin, ymax) with min < max, got {bounds}",
     )
     require(n_bins >= 1, f"n_bins must be >= 1, got {n_bins}")
-    dtype = jnp.result_type(float)
-    positions = jnp.asarray(positions, dtype)
-    activations = jnp.asarray(activations, dtype)
-    xmin, xmax, ymin, ymax = bounds
-    ix, in_x = _bin_index(positions[:, 0], xmin, xmax, n_bins)
-    iy, in_y = _bin_index(positions[:, 1], ymin, ymax, n_bins)
-    bin_id = ix * n_bins + iy  # [N]
-    keep = (in_x & in_y)[:, None] & jnp.isfinite(activations)  # [N, U]
-    values = jnp.where(keep, activations, 0.0)
-    total = jax.ops.segment_sum(values, bin_id, num_segments=n_bins * n_bins)
-    count = jax.ops.segment_sum(
-        keep.astype(dtype), bin_id, num_segments=n_bins * n_bins
-    )
-    mean = jnp.where(count > 0, total / jnp.maximum(count, 1.0), jnp.nan)  # [B, U]
-    return mean.T.reshape(activations.shape[1], n_bins, n_bins)
+    sums = binned_sums(positions, activations, bounds, n_bins)
+    return maps_from_sums(sums, n_bins)
 
 
 def _lagged_products(a, b, size):

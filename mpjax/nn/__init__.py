@@ -14,7 +14,6 @@ padding, window) are Python ints/strings.
 - :mod:`mpjax.nn.pool`  max, average, global-average and adaptive-average pooling.
 - :mod:`mpjax.nn.norm`  BatchNorm (running statistics, optional cross-device sync) and
   LayerNorm.
-- :mod:`mpjax.nn.dropout`  inverted dropout.
 - :mod:`mpjax.nn.shapes`  ``channels_last`` broadcasting and int-or-pair arguments.
 - :mod:`mpjax.nn.resnet`  BasicBlock, ResNet-18 family encoder (``ResNetConfig``) and
   its mirrored transposed-convolution decoder.
@@ -22,15 +21,14 @@ padding, window) are Python ints/strings.
   sequence ``[T, D]`` (vmap over the batch), causal mask, positional encodings.
 - :mod:`mpjax.nn.torch_compat`  conversion to/from PyTorch ``state_dict`` arrays (NumPy
   only; torch is not imported).
-- :mod:`mpjax.nn.torch_reference`  PyTorch modules of the same architectures (imports
-  torch; tests and benchmarks only, not imported here).
+PyTorch modules of the same architectures, for tests and benchmarks, live outside the
+library in ``benchmarks/_torch_reference.py``.
 """
 
 from mpjax.nn import (
     attention,
     conv,
     dense,
-    dropout,
     initializers,
     norm,
     pool,
@@ -43,7 +41,6 @@ __all__ = [
     "attention",
     "conv",
     "dense",
-    "dropout",
     "initializers",
     "norm",
     "pool",

@@ -55,6 +55,13 @@ class ResNetConfig:
         zero_init_residual: start each block's last BN scale at 0 (torchvision option).
         bn_momentum: PyTorch BatchNorm momentum.
         bn_eps: BatchNorm epsilon.
+        conv_transpose_method: how the decoder's transposed convs run
+            (:func:`mpjax.nn.conv.conv_transpose2d`): ``"dilated"`` (a conv of the
+            stride-dilated input) or ``"subpixel"`` (a stride-1 conv to ``s x s``
+            phases + depth-to-space). Same params and values; a program choice.
+        bn_statistics: train-mode BatchNorm variance (:func:`mpjax.nn.norm.batch_norm`):
+            ``"two_pass"`` or ``"one_pass"``. A program choice, values equal up to
+            float32 rounding.
     """
 
     stages: tuple[int, ...] = (2, 2, 2, 2)
@@ -66,6 +73,8 @@ class ResNetConfig:
     zero_init_residual: bool = False
     bn_momentum: float = 0.1
     bn_eps: float = 1e-5
+    conv_transpose_method: str = "dilated"
+    bn_statistics: str = "two_pass"
 
     def __post_init__(self):
         require(
@@ -94,6 +103,16 @@ class ResNetConfig:
             f"bn_momentum must be in [0, 1], got {self.bn_momentum}",
         )
         require(self.bn_eps > 0, f"bn_eps must be > 0, got {self.bn_eps}")
+        require(
+            self.conv_transpose_method in conv.CONV_TRANSPOSE_METHODS,
+            f"conv_transpose_method must be one of {conv.CONV_TRANSPOSE_METHODS}, "
+            f"got {self.conv_transpose_method!r}",
+        )
+        require(
+            self.bn_statistics in norm.BN_STATISTICS,
+            f"bn_statistics must be one of {norm.BN_STATISTICS}, "
+            f"got {self.bn_statistics!r}",
+        )
 
     @property
     def latent_channels(self) -> int:
@@ -144,7 +163,25 @@ def _bn_init(channels: int, zero_scale: bool = False):
 
 def _bn(params, state, x, cfg: ResNetConfig, train: bool):
     return norm.batch_norm(
-        params, state, x, train, momentum=cfg.bn_momentum, eps=cfg.bn_eps
+        params,
+        state,
+        x,
+        train,
+        momentum=cfg.bn_momentum,
+        eps=cfg.bn_eps,
+        statistics=cfg.bn_statistics,
+    )
+
+
+def _tconv(params, x, cfg: ResNetConfig, padding: int):
+    """A stride-2 transposed conv with ``output_padding=1`` (``H -> 2H``)."""
+    return conv.conv_transpose2d(
+        params,
+        x,
+        stride=2,
+        padding=padding,
+        output_padding=1,
+        method=cfg.conv_transpose_method,
     )
 
 
@@ -358,17 +395,13 @@ def up_block_apply(
     h, new_state["bn1"] = _bn(params["bn1"], state["bn1"], h, cfg, train)
     h = jax.nn.relu(h)
     if stride == 2:
-        h = conv.conv_transpose2d(
-            params["conv2"], h, stride=2, padding=1, output_padding=1
-        )
+        h = _tconv(params["conv2"], h, cfg, padding=1)
     else:
         h = conv.conv2d(params["conv2"], h, stride=1, padding=1)
     h, new_state["bn2"] = _bn(params["bn2"], state["bn2"], h, cfg, train)
     if "upsample" in params:
         if stride == 2:
-            shortcut = conv.conv_transpose2d(
-                params["upsample"]["conv"], x, stride=2, padding=0, output_padding=1
-            )
+            shortcut = _tconv(params["upsample"]["conv"], x, cfg, padding=0)
         else:
             shortcut = conv.conv2d(params["upsample"]["conv"], x, stride=1, padding=0)
         shortcut, bn_state = _bn(
@@ -457,15 +490,11 @@ def decoder_apply(
         )
         new_state.setdefault(name, {})[str(block)] = block_state
     if cfg.stem == "imagenet":
-        h = conv.conv_transpose2d(
-            params["unpool"]["conv"], h, stride=2, padding=1, output_padding=1
-        )
+        h = _tconv(params["unpool"]["conv"], h, cfg, padding=1)
         h, bn_state = _bn(params["unpool"]["bn"], state["unpool"]["bn"], h, cfg, train)
         new_state["unpool"] = {"bn": bn_state}
         h = jax.nn.relu(h)
-        h = conv.conv_transpose2d(
-            params["head"], h, stride=2, padding=3, output_padding=1
-        )
+        h = _tconv(params["head"], h, cfg, padding=3)
     else:
         h = conv.conv2d(params["head"], h, stride=1, padding=1)
     return (h if logits else jax.nn.sigmoid(h)), new_state

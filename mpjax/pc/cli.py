@@ -1,9 +1,9 @@
 """``mpjax pc train`` and ``mpjax pc eval``.
 
-Configuration precedence (later wins): defaults of :class:`mpjax.pc.step.TrainConfig`
+Configuration precedence (later wins): defaults of :class:`mpjax.pc.config.TrainConfig`
 -> ``--recipe`` -> ``--smoke`` -> ``--config FILE.toml`` (top-level keys are
 ``TrainConfig`` fields; tables ``[model]``, ``[model.encoder]``, ``[constraint]``) ->
-explicit flags.
+explicit flags (:func:`mpjax.pc.config.build`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ def register(subparsers) -> None:
     tr.add_argument(
         "--constraint",
         default=None,
-        help="none | velocity | rate-pi | brain-pi | oracle (default none)",
+        help="none | velocity | rate-pi | brain-pi | oracle | oracle-absolute "
+        "(default none)",
     )
     tr.add_argument("--pi", default=None, help="PI run directory (rate-pi / brain-pi)")
     tr.add_argument("--geo-loss", default=None, help="kl | mse | mse-grid (default kl)")
@@ -74,42 +75,31 @@ def register(subparsers) -> None:
 
 
 def build_config(args: argparse.Namespace):
-    """The :class:`~mpjax.pc.step.TrainConfig` of ``mpjax pc train`` arguments."""
-    from mpjax import config as config_lib
-    from mpjax.pc import step
+    """The :class:`~mpjax.pc.config.TrainConfig` of ``mpjax pc train`` arguments
+    (:func:`mpjax.pc.config.build`, the builder the experiments use)."""
+    from mpjax.pc import config
 
-    cfg = step.recipe_config(args.recipe)
-    if args.smoke:
-        cfg = step.smoke_config(cfg)
-    if args.config:
-        cfg = config_lib.from_dict(
-            step.TrainConfig, config_lib.read_toml(args.config), base=cfg
-        )
-    flat = {
-        "geo_loss": args.geo_loss,
-        "lambda_geo": args.lambda_geo,
-        "epochs": args.epochs,
-        "max_steps": args.max_steps,
-        "batch_size": args.batch_size,
-        "seed": args.seed,
-    }
-    cfg = dataclasses.replace(cfg, **{k: v for k, v in flat.items() if v is not None})
-    ccfg = cfg.constraint
-    if args.constraint is not None:
-        ccfg = dataclasses.replace(ccfg, kind=args.constraint)
-    if args.pi is not None:
-        ccfg = dataclasses.replace(ccfg, pi_run=args.pi)
-    if args.velocity_scale is not None:
-        ccfg = dataclasses.replace(ccfg, velocity_scale=args.velocity_scale)
-    cfg = dataclasses.replace(cfg, constraint=ccfg)
-    cfg.validate()
-    return cfg
+    return config.build(
+        args.data,
+        recipe=args.recipe,
+        smoke=args.smoke,
+        toml=args.config,
+        constraint=args.constraint,
+        pi=args.pi,
+        velocity_scale=args.velocity_scale,
+        geo_loss=args.geo_loss,
+        lambda_geo=args.lambda_geo,
+        epochs=args.epochs,
+        max_steps=args.max_steps,
+        batch_size=args.batch_size,
+        seed=args.seed,
+    )
 
 
 def _train(args) -> int:
     from mpjax.pc import train as train_lib
 
-    cfg = train_lib.match_resolution(build_config(args), args.data, args.smoke)
+    cfg = build_config(args)
 
     summary = train_lib.train(
         cfg,

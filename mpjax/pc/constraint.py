@@ -13,17 +13,16 @@
   document (and check) which run is loaded.
 * ``"oracle"``: the place code of the TRUE displacement from the window start (an upper
   bound on what a PI can supply).
+* ``"oracle-absolute"``: a diagnostic, not the paper's constraint: the place code of
+  the TRUE absolute position, the scene's bounds (``ConstraintConfig.bounds``, from the
+  dataset's meta) mapped onto the place cells' arena. H(k), LCMC(k) and the probe score
+  absolute position, so if this target does not sharply improve them the measuring
+  chain is suspect.
 
-Velocities from the robot: ``velocity[t] = [v_fwd, v_lat, yaw_rate]`` (body frame,
-m/s and rad/s) sampled at frame ``t`` drives the interval ``t -> t+1`` of length
-``dt_t = time[t+1] - time[t]``. The heading is integrated from 0 at the window start,
-``psi_{t+1} = psi_t + yaw_rate_t dt_t``, and the displacement of the interval is
-``R(psi_t + yaw_rate_t dt_t / 2) [v_fwd_t, v_lat_t] dt_t`` (midpoint rule), in the
-egocentric frame of the window's first frame (x = forward at frame 1). It is multiplied
-by ``ConstraintConfig.velocity_scale`` (dimensionless) to convert robot metres into the
-PI's arena units (the PI was pretrained in a 1.2 m square arena with per-step
-displacements in metres; ``velocity_scale = 1`` keeps metres). The oracle uses the
-same frame and scale: ``scale * R(-heading_1) (position_t - position_1)``.
+Velocities become PI inputs and the oracle's true displacements by
+:mod:`mpjax.motion.displacement` (midpoint rule, egocentric frame of the window's first
+frame), times ``ConstraintConfig.velocity_scale`` (robot metres -> the PI's arena units;
+the PI was pretrained in a 1.2 m square arena with per-step displacements in metres).
 """
 
 from __future__ import annotations
@@ -36,13 +35,15 @@ import jax.numpy as jnp
 
 from mpjax import motion
 from mpjax.errors import require
+from mpjax.motion.displacement import ego_displacements, true_displacements
 from mpjax.pc.losses import GeoTarget, log_prob_from_code
-from mpjax.pi import load_run
 from mpjax.pi import model as pi_model
+from mpjax.pi.train import PISource, load_frozen_pi
 
-CONSTRAINTS = ("none", "velocity", "rate-pi", "brain-pi", "oracle")
+CONSTRAINTS = ("none", "velocity", "rate-pi", "brain-pi", "oracle", "oracle-absolute")
 PI_CONSTRAINTS = ("rate-pi", "brain-pi")
-GEO_CONSTRAINTS = ("rate-pi", "brain-pi", "oracle")
+ORACLES = ("oracle", "oracle-absolute")
+GEO_CONSTRAINTS = ("rate-pi", "brain-pi", "oracle", "oracle-absolute")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,8 @@ class ConstraintConfig:
         origin: ``pos_1`` in PI arena coordinates (m); the paper uses ``(0, 0)``.
         n_place: place-cell count of the oracle when no PI run is given.
         n_latent: width of the latent target (``n_g``); zeros for the oracle.
+        bounds: ``(x_min, x_max, y_min, y_max)`` of the scene (m), for
+            ``oracle-absolute`` (training takes them from the dataset's meta).
     """
 
     kind: str = "none"
@@ -64,6 +67,7 @@ class ConstraintConfig:
     origin: tuple[float, float] = (0.0, 0.0)
     n_place: int = 3600
     n_latent: int = 256
+    bounds: tuple[float, ...] = ()
 
     def validate(self) -> None:
         require(
@@ -74,6 +78,10 @@ class ConstraintConfig:
             self.velocity_scale > 0,
             f"velocity_scale must be > 0, got {self.velocity_scale}",
         )
+        require(
+            len(self.bounds) in (0, 4),
+            f"bounds must be (x_min, x_max, y_min, y_max), got {self.bounds!r}",
+        )
         if self.kind in PI_CONSTRAINTS:
             require(
                 self.pi_run is not None,
@@ -81,69 +89,10 @@ class ConstraintConfig:
             )
 
 
-class PISource(NamedTuple):
-    """A frozen PI module: its params and hparams (array pytrees) and static cfg."""
-
-    params: Any
-    hparams: Any
-    start_code: jax.Array  # [n_p] place code of pos_1
-
-
 class OracleSource(NamedTuple):
     """Place-cell centres and encoder settings for the oracle."""
 
     centres: jax.Array  # [n_p, 2] (m)
-
-
-def rotation(angle: jax.Array) -> jax.Array:
-    """``[2, 2]`` rotation matrix by ``angle`` (rad), counter-clockwise."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
-
-
-def ego_displacements(
-    velocity: jax.Array, time: jax.Array, scale: float | jax.Array = 1.0
-) -> jax.Array:
-    """Per-step displacements of one window in the first frame's egocentric frame.
-
-    Args:
-        velocity: ``[T, 3]`` body frame ``[v_fwd, v_lat, yaw_rate]`` (m/s, m/s, rad/s).
-        time: ``[T]`` frame times (s).
-        scale: robot metres -> PI arena units.
-
-    Returns:
-        ``[T-1, 2]`` displacement of each interval ``t -> t+1`` (PI units), see the
-        module docstring for the integration rule.
-    """
-    dt = time[1:] - time[:-1]  # [T-1]
-    yaw = velocity[:-1, 2] * dt  # [T-1] heading change of each interval
-    heading = jnp.concatenate([jnp.zeros((1,), yaw.dtype), jnp.cumsum(yaw)[:-1]])
-    mid = heading + 0.5 * yaw  # [T-1]
-    body = velocity[:-1, :2] * dt[:, None]  # [T-1, 2]
-    cos, sin = jnp.cos(mid), jnp.sin(mid)
-    world = jnp.stack(
-        [cos * body[:, 0] - sin * body[:, 1], sin * body[:, 0] + cos * body[:, 1]],
-        axis=-1,
-    )
-    return world * scale
-
-
-def true_displacements(
-    position: jax.Array, heading: jax.Array, scale: float | jax.Array = 1.0
-) -> jax.Array:
-    """True positions of frames ``2..T`` relative to frame 1, in its egocentric frame.
-
-    Args:
-        position: ``[T, 2]`` world positions (m).
-        heading: ``[T]`` world headings (rad).
-        scale: robot metres -> PI arena units.
-
-    Returns:
-        ``[T-1, 2]`` ``scale * R(-heading_1) (position_t - position_1)``.
-    """
-    rel = position[1:] - position[:1]  # [T-1, 2]
-    rot = rotation(-heading[0])  # [2, 2]
-    return jnp.einsum("ij,tj->ti", rot, rel) * scale
 
 
 def pi_target(
@@ -208,18 +157,42 @@ def oracle_target(
     return GeoTarget(log_prob_from_code(code), latent)
 
 
-def load_pi_source(cfg: ConstraintConfig):
-    """Load the frozen PI of ``cfg.pi_run`` on the host.
+def absolute_target(
+    source: OracleSource,
+    place_cfg: Any,
+    cfg: ConstraintConfig,
+    position: jax.Array,
+) -> GeoTarget:
+    """Absolute-position oracle targets for one window: the place code of each frame's
+    world position, the scene's ``cfg.bounds`` mapped onto the square arena of the
+    place cells (centred, its longer side spanning ``place_cfg.arena_size``).
+
+    Args:
+        source: place-cell centres (arena units, centred on 0).
+        place_cfg: ``mpjax.motion.PlaceCellConfig``.
+        cfg: this constraint's config (``bounds`` set).
+        position: ``[T, 2]`` world positions (m).
 
     Returns:
-        ``(PISource, pi_cfg, place_cfg_or_None)``.
+        :class:`GeoTarget` with ``log_prob [T-1, n_p]`` for frames ``2..T`` and zero
+        latents.
     """
-    pi_cfg, hparams, params = load_run(cfg.pi_run)
-    centres = jnp.asarray(hparams.centres)
-    place_cfg = pi_cfg.place_cell_config()
-    start = jnp.asarray(cfg.origin, centres.dtype)  # [2]
-    start_code = motion.encode(start, centres, place_cfg)  # [n_p]
-    return PISource(params, hparams, start_code), pi_cfg, place_cfg
+    x0, x1, y0, y1 = cfg.bounds
+    centre = jnp.asarray([(x0 + x1) / 2, (y0 + y1) / 2], position.dtype)
+    scale = place_cfg.arena_size / max(x1 - x0, y1 - y0)
+    rel = (position[1:] - centre[None, :]) * scale
+    code = jax.vmap(lambda p: motion.encode(p, source.centres, place_cfg))(rel)
+    latent = jnp.zeros((rel.shape[0], cfg.n_latent), rel.dtype)
+    return GeoTarget(log_prob_from_code(code), latent)
+
+
+def load_pi_source(cfg: ConstraintConfig):
+    """Load the frozen PI of ``cfg.pi_run`` on the host, started at ``cfg.origin``.
+
+    Returns:
+        ``(PISource, pi_cfg, place_cfg)`` (:func:`mpjax.pi.train.load_frozen_pi`).
+    """
+    return load_frozen_pi(cfg.pi_run, cfg.origin)
 
 
 def _place_cfg_for(n_place: int) -> motion.PlaceCellConfig:

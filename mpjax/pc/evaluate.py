@@ -1,18 +1,20 @@
 """Evaluation of a trained PC run (paper Methods, "Metrics" and "Downstream tasks").
 
-For every frame ``t >= 2`` of the held-out trajectories (non-overlapping windows), the
-latent ``h_t`` (S's output that predicted frame ``t``, flattened ``h w C``) is paired
-with the frame's true world position. From these:
+Latents are collected and scored by :mod:`mpjax.pc.latents` under two protocols: the
+primary ``"last-step"`` score (the last latent of every stride-1 window over the
+held-out robots) and the ``"all-steps"`` score (every latent of non-overlapping
+held-out windows pooled, ``eval.json["all_steps"]``). From them:
 
 * ``H(k)``, ``LCMC(k)`` (``mpjax.metrics.neighborhood_scores``) of latents vs positions;
 * the absolute-position probe (conv-pooling block + two linear layers, as Gornet &
-  Thomson) trained on training-trajectory latents, scored on the held-out ones
-  (``mpjax.metrics.probe``);
-* the next-image error (per-frame MSE for ``t >= 2``, eval-mode BatchNorm) and, with a
+  Thomson) fitted on training-robot latents, scored on the held-out ones
+  (``mpjax.metrics.probe``), beside its trivial baseline (the mean position);
+* the next-image error in ``[0, 1]`` and in standardised pixel units, and, with a
   geometric constraint, the position head's distance to its target code;
-* figures: ``neighborhood.png`` (H(k), LCMC(k)), ``predictions.png`` (predicted frames
-  beside the truth), ``probe.png`` (probe error over the environment) and
-  ``latent_pca.png`` (first two principal components coloured by position).
+* the share of the all-steps latents' variance explained by the step index;
+* baselines on the same held-out frames (``eval.json["baselines"]``): the standardised
+  raw frame as the latent, and the run's model at its initialisation;
+* figures (:mod:`mpjax.pc.eval_figures`).
 
 Everything is written to ``RUN_DIR/eval.json`` (atomically) and ``RUN_DIR/figures/``.
 """
@@ -20,27 +22,21 @@ Everything is written to ``RUN_DIR/eval.json`` (atomically) and ``RUN_DIR/figure
 from __future__ import annotations
 
 import dataclasses
-import functools
-import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from matplotlib.figure import Figure
 
-from mpjax import motion
 from mpjax.errors import require
-from mpjax.io import atomic_save_npz, atomic_write_bytes, atomic_write_json
-from mpjax.metrics import probe as probe_lib
-from mpjax.metrics.neighborhood import neighborhood_scores
+from mpjax.io import atomic_save_npz, atomic_write_json
 from mpjax.pc import data as data_lib
-from mpjax.pc import losses
-from mpjax.pc import model as model_lib
+from mpjax.pc import eval_figures
+from mpjax.pc import latents as latents_lib
 from mpjax.pc import step as step_lib
 from mpjax.pc import train as train_lib
+from mpjax.pc.probes import position_probe, position_probes
 
 DEFAULT_KS = tuple(range(5, 105, 5))
 
@@ -69,6 +65,7 @@ class EvalConfig:
             runs) whose position probes are trained in one program; 1 trains one
             after another. Their latents are held at once: about ``probe_batch x
             (probe_frames + held-out frames) x h w C x 4`` bytes.
+        baselines: also score the raw frames and the untrained model (final state).
     """
 
     ks: tuple[int, ...] = DEFAULT_KS
@@ -84,6 +81,7 @@ class EvalConfig:
     map_epochs: int = 10
     position_epochs: int = 20
     probe_batch: int = 16
+    baselines: bool = True
 
 
 def smoke_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
@@ -111,153 +109,6 @@ def cpu_config(cfg: EvalConfig = EvalConfig()) -> EvalConfig:
         probe_channels=32,
         probe_hidden=128,
     )
-
-
-def collect(setup, state, source, traj, windows, batch_size: int, length: int):
-    """Eval-mode pass over ``windows``.
-
-    Returns:
-        dict of host arrays: ``latent [n, D]``, ``position [n, 2]`` (world m),
-        ``frame_error [n]`` (next-image MSE), ``head_error [n]`` (position head vs
-        target, NaN without a constraint), ``window [n]`` and ``sample`` (a few
-        predicted/true frame pairs for the figure), with ``n = windows x (T - 1)``.
-    """
-    forward = _forward_fn(setup)
-    loader = data_lib.Loader(traj, windows, length, batch_size, shuffle=False)
-    latents, positions, errors, heads, sample = [], [], [], [], None
-    for batch in loader.epoch(0):
-        latent, err, head, predicted = jax.device_get(
-            forward(state.params, state.model_state, batch, source)
-        )
-        latents.append(latent.reshape(-1, latent.shape[-1]))
-        positions.append(batch["position"][:, 1:].reshape(-1, 2))
-        errors.append(err.reshape(-1))
-        heads.append(head.reshape(-1))
-        if sample is None:
-            sample = (predicted[0], batch["frames"][0, 1:])
-    return {
-        "latent": np.concatenate(latents).astype(np.float32),
-        "position": np.concatenate(positions).astype(np.float64),
-        "frame_error": np.concatenate(errors),
-        "head_error": np.concatenate(heads),
-        "sample": sample,
-    }
-
-
-@functools.lru_cache(maxsize=8)
-def _forward_fn(setup):
-    """The jitted eval-mode forward of :func:`collect` (one compile per setup, shared
-    by the final state and every snapshot)."""
-    cfg = setup.cfg
-    length = cfg.model.seq_len
-
-    @jax.jit
-    def forward(params, model_state, batch, source):
-        frames = batch["frames"].astype(jnp.float32) / 255.0
-        velocity = batch["velocity"] if cfg.model.velocity_input else None
-        out, _ = model_lib.apply(
-            params, model_state, frames, cfg.model, False, velocity
-        )
-        err = jax.vmap(losses.per_frame_image_error)(out.predicted, frames[:, 1:])
-        target = step_lib.geo_targets(setup, source, batch)
-        if target is not None:
-            centres = step_lib.place_centres(setup, source)
-            head = jnp.linalg.norm(
-                motion.decode(out.logits, centres)
-                - motion.decode(target.log_prob, centres),
-                axis=-1,
-            )
-        else:
-            head = jnp.full(err.shape, jnp.nan)
-        latent = out.latent[:, :-1].reshape(out.latent.shape[0], length - 1, -1)
-        return latent, err, head, out.predicted
-
-    return forward
-
-
-def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
-    if n <= cap:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
-
-
-def position_probe(
-    train_latent, train_pos, test_latent, test_pos, latent_shape, cfg: EvalConfig
-) -> dict:
-    """The paper's absolute-position probe (``mpjax.metrics.probe``) fitted on
-    ``train_latent [n, D]`` / ``train_pos [n, 2]`` and scored on the test pair;
-    ``latent_shape`` is ``(h, w, C)`` with ``D = h w C``. Errors in metres."""
-    h, w, c = latent_shape
-    result = probe_lib.evaluate_probe(
-        jax.random.key(cfg.seed),
-        train_latent.reshape(-1, h, w, c),
-        train_pos.astype(np.float32),
-        test_latent.reshape(-1, h, w, c),
-        test_pos.astype(np.float32),
-        steps=cfg.probe_steps,
-        config=_probe_config(cfg),
-    )
-    return _probe_summary(result, test_pos)
-
-
-def position_probes(
-    train_latents, train_pos, test_latents, test_pos, latent_shape, cfg
-):
-    """:func:`position_probe` for ``S`` states, the probes trained in one program
-    (``mpjax.metrics.probe.evaluate_probes``, each with the key of ``cfg.seed``).
-
-    Args:
-        train_latents: ``[S, n, D]``; train_pos: ``[S, n, 2]``.
-        test_latents: ``[S, m, D]``; test_pos: ``[S, m, 2]``.
-        latent_shape: ``(h, w, C)`` with ``D = h w C``.
-        cfg: evaluation settings.
-
-    Returns:
-        ``S`` dicts, each as :func:`position_probe` returns.
-    """
-    h, w, c = latent_shape
-    n_states = len(train_latents)
-    results = probe_lib.evaluate_probes(
-        _repeated_key(cfg.seed, n_states),
-        np.stack(train_latents).reshape(n_states, -1, h, w, c),
-        np.stack(train_pos).astype(np.float32),
-        np.stack(test_latents).reshape(n_states, -1, h, w, c),
-        np.stack(test_pos).astype(np.float32),
-        steps=cfg.probe_steps,
-        config=_probe_config(cfg),
-    )
-    return [
-        _probe_summary(result, pos)
-        for result, pos in zip(results, test_pos, strict=True)
-    ]
-
-
-def _repeated_key(seed: int, n: int):
-    """``[n]`` copies of ``jax.random.key(seed)`` (wrapped from its raw data: stacked
-    typed keys count as consumed for the key-reuse checker)."""
-    key = jax.random.key(seed)
-    data = np.asarray(jax.random.key_data(key))
-    return jax.random.wrap_key_data(
-        np.repeat(data[None], n, axis=0), impl=jax.random.key_impl(key)
-    )
-
-
-def _probe_config(cfg: EvalConfig) -> probe_lib.ProbeConfig:
-    return probe_lib.ProbeConfig(
-        conv_channels=cfg.probe_channels, hidden=cfg.probe_hidden
-    )
-
-
-def _probe_summary(result: dict, test_pos) -> dict:
-    """A probe result as host values: arrays as NumPy, scalars as floats."""
-    out = {"kind": "conv-pool + 2 linear (mpjax.metrics.probe)"}
-    for k, v in dict(result).items():
-        out[k] = np.asarray(v) if np.ndim(v) else float(v)
-    if "errors" not in out and "predicted" in out:
-        out["errors"] = np.linalg.norm(out["predicted"] - test_pos, axis=-1)
-    if "mean_error_m" not in out and "errors" in out:
-        out["mean_error_m"] = float(np.mean(out["errors"]))
-    return out
 
 
 def evaluate(
@@ -328,7 +179,7 @@ def evaluate_runs(
         for item, probe in zip(items, _probes(items, context), strict=True):
             metrics[item.run, item.epoch] = _state_record(item, probe)
             if item.epoch is None:
-                finals[item.run] = (item.val, item.train, probe)
+                finals[item.run] = (item.val, item.train, item.pooled, probe)
 
     for index, run in enumerate(runs):
         cfg = run.context.cfg
@@ -354,7 +205,15 @@ def evaluate_runs(
     return summaries
 
 
-REPORTED = ("H", "LCMC", "H_mean", "LCMC_mean", "next_image_error", "position_error_m")
+REPORTED = (
+    "H",
+    "LCMC",
+    "H_mean",
+    "LCMC_mean",
+    "next_image_error",
+    "next_image_error_std",
+    "position_error_m",
+)
 
 
 def reported_metrics(summary: dict) -> dict:
@@ -380,9 +239,11 @@ class _Context(NamedTuple):
     setup: Any
     source: Any
     traj: Any
-    val_w: Any
-    probe_w: Any
-    length: int
+    pooled_w: Any  # non-overlapping held-out windows (all-steps protocol)
+    last_w: Any  # stride-1 held-out windows (last-step protocol)
+    probe_w: Any  # training windows for the probe (last step)
+    pixel_mean: tuple  # the training split's statistics (0-255)
+    pixel_std: tuple
     cfg: EvalConfig
     log: Any
 
@@ -402,9 +263,10 @@ class _Collected(NamedTuple):
 
     run: int  # index of the run
     epoch: int | None  # None: the final checkpoint
-    metrics: dict  # n_frames, ks, H, LCMC, T, C, next-image and head errors
-    val: dict  # collect() of the held-out windows
+    metrics: dict  # scores of both protocols, next-image and head errors
+    val: dict  # collect() of the held-out last-step windows
     train: dict  # collect() of the probe-training windows
+    pooled: dict  # collect() of the held-out all-steps windows
 
 
 def _prepare(run_dir: Path, data_dir, cfg: EvalConfig, log) -> _Run:
@@ -421,44 +283,132 @@ def _prepare(run_dir: Path, data_dir, cfg: EvalConfig, log) -> _Run:
     # The model recorded in config.json is already adapted to its source.
     _, source, pi_cfg, place_cfg = train_lib.prepare_source(tcfg)
     setup = step_lib.program_setup(tcfg, int(record["total_steps"]), pi_cfg, place_cfg)
-    val_w = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
-    train_w = data_lib.split_windows(traj, length, "train", tcfg.val_fraction)
-    if val_w.robot.size == 0:
-        val_w = train_w
-    log(f"pc eval: {val_w.robot.size} held-out windows, {train_w.robot.size} training")
-    keep = _subsample(
-        train_w.robot.size, max(1, cfg.probe_frames // (length - 1)), cfg.seed
+    split = "val" if traj.split_robots("val", tcfg.val_fraction)[0].size else "train"
+    frac = tcfg.val_fraction
+    pooled_w = data_lib.split_windows(traj, length, split, frac)
+    if split == "val" and pooled_w.robot.size == 0:
+        split, pooled_w = "train", data_lib.split_windows(traj, length, "train", frac)
+    last_w = latents_lib.last_step_windows(traj, length, split, frac, cfg.max_frames)
+    probe_w = latents_lib.last_step_windows(
+        traj, length, "train", frac, cfg.probe_frames
     )
-    probe_w = data_lib.Windows(train_w.robot[keep], train_w.start[keep])
-    context = _Context(setup, source, traj, val_w, probe_w, length, cfg, log)
+    # the standardised error's and the raw-frame baseline's units: the run's own
+    # statistics, or for a [0, 1] run those of its dataset's training split
+    if tcfg.model.pixels == "standardised":
+        pixel_mean, pixel_std = tcfg.model.pixel_mean, tcfg.model.pixel_std
+    else:
+        pixel_mean, pixel_std = train_lib.dataset_pixel_stats(
+            data_dir, tcfg.val_fraction
+        )
+    log(
+        f"pc eval: {last_w.robot.size} held-out windows (stride 1), "
+        f"{probe_w.robot.size} probe-training windows"
+    )
+    context = _Context(
+        setup,
+        source,
+        traj,
+        pooled_w,
+        last_w,
+        probe_w,
+        pixel_mean,
+        pixel_std,
+        cfg,
+        log,
+    )
     return _Run(run_dir, data_dir, tcfg, context, state)
+
+
+def _collect(context: _Context, state, windows, last_only: bool) -> dict:
+    return latents_lib.collect(
+        context.setup,
+        state,
+        context.source,
+        context.traj,
+        windows,
+        context.cfg.batch_size,
+        context.pixel_std,
+        last_only,
+    )
+
+
+def _errors(collected: dict) -> dict:
+    head = collected["head_error"]
+    return {
+        "next_image_error": float(np.mean(collected["frame_error"])),
+        "next_image_error_std": float(np.mean(collected["frame_error_std"])),
+        "head_error": float(np.nanmean(head)) if np.isfinite(head).any() else None,
+    }
 
 
 def _collect_state(run: int, epoch, state, context: _Context) -> _Collected:
     """Latents, neighbourhood scores and image errors of one parameter state."""
-    setup, source, traj, val_w, probe_w, length, cfg, log = context
-    val = collect(setup, state, source, traj, val_w, cfg.batch_size, length)
-    train = collect(setup, state, source, traj, probe_w, cfg.batch_size, length)
-    n = val["latent"].shape[0]
-    idx = _subsample(n, cfg.max_frames, cfg.seed)
-    ks = tuple(k for k in cfg.ks if 1 <= k < len(idx) / 2)
-    require(bool(ks), f"too few held-out frames ({len(idx)}) for any k in {cfg.ks}")
-    log(f"pc eval: neighbourhood scores on {len(idx)} frames, k = {ks[0]}..{ks[-1]}")
-    scores = neighborhood_scores(val["position"][idx], val["latent"][idx], ks)
-    scores = {k: np.asarray(v, np.float64) for k, v in scores.items()}
+    cfg, log = context.cfg, context.log
+    val = _collect(context, state, context.last_w, True)
+    train = _collect(context, state, context.probe_w, True)
+    pooled = _collect(context, state, context.pooled_w, False)
+    primary = latents_lib.map_scores(
+        val["position"], val["latent"], cfg.ks, cfg.max_frames, cfg.seed
+    )
+    require(
+        bool(primary["ks"]),
+        f"too few held-out frames ({primary['n_frames']}) for any k in {cfg.ks}",
+    )
+    log(
+        f"pc eval: neighbourhood scores on {primary['n_frames']} frames, "
+        f"k = {primary['ks'][0]}..{primary['ks'][-1]}"
+    )
+    all_steps = latents_lib.map_scores(
+        pooled["position"], pooled["latent"], cfg.ks, cfg.max_frames, cfg.seed
+    )
+    all_steps.update(_errors(pooled))
+    all_steps["step_variance_share"] = latents_lib.step_variance_share(
+        pooled["latent"], pooled["step"]
+    )
     metrics = {
-        "n_frames": int(n),
-        "n_frames_neighborhood": int(len(idx)),
-        "ks": list(ks),
-        **{name: scores[name].tolist() for name in ("H", "LCMC", "T", "C")},
-        "H_mean": float(np.mean(scores["H"])),
-        "LCMC_mean": float(np.mean(scores["LCMC"])),
-        "next_image_error": float(np.mean(val["frame_error"])),
-        "head_error": float(np.nanmean(val["head_error"]))
-        if np.isfinite(val["head_error"]).any()
-        else None,
+        "scoring": "last-step",
+        **primary,
+        **_errors(val),
+        "all_steps": all_steps,
     }
-    return _Collected(run, epoch, metrics, val, train)
+    return _Collected(run, epoch, metrics, val, train, pooled)
+
+
+def _baselines(run: _Run, val: dict, train: dict) -> dict:
+    """Map scores and probe of the raw frames and of the untrained model on the
+    frames of the last-step protocol."""
+    context, tcfg = run.context, run.tcfg
+    cfg = context.cfg
+    offset = tcfg.model.seq_len - 1
+    mean, std = context.pixel_mean, context.pixel_std
+    size = tcfg.model.image_size
+    pixels = (
+        latents_lib.window_frames(context.traj, context.last_w, offset, mean, std),
+        latents_lib.window_frames(context.traj, context.probe_w, offset, mean, std),
+        (size, size, 3),
+    )
+    key = jax.random.key(tcfg.seed, impl="rbg")
+    init = step_lib.make_init(tcfg.model, tcfg.optimizer)(
+        key, step_lib.hparams_from_config(tcfg)
+    )
+    untrained_val = _collect(context, init, context.last_w, True)
+    untrained_train = _collect(context, init, context.probe_w, True)
+    untrained = (
+        untrained_val["latent"],
+        untrained_train["latent"],
+        tcfg.model.latent_shape,
+    )
+    out = {}
+    for name, (test, fit, shape) in (("pixels", pixels), ("untrained", untrained)):
+        context.log(f"pc eval: baseline {name}")
+        scores = latents_lib.map_scores(
+            val["position"], test, cfg.ks, cfg.max_frames, cfg.seed
+        )
+        probe = position_probe(
+            fit, train["position"], test, val["position"], shape, cfg
+        )
+        out[name] = {**scores, "position_error_m": float(probe["mean_error_m"])}
+    return out
 
 
 def _probe_signature(item: _Collected, context: _Context) -> tuple:
@@ -519,10 +469,11 @@ def _state_record(item: _Collected, probe: dict) -> dict:
     }
 
 
-def _write_run(run: _Run, final: dict, rows: list, val, train, probe) -> dict:
+def _write_run(run: _Run, final: dict, rows: list, val, train, pooled, probe) -> dict:
     """Write ``run``'s ``epoch_metrics.json`` (``rows``: one per snapshot), figures,
     latents and ``eval.json`` (``final``: the final checkpoint's metrics, ``val`` /
-    ``train`` / ``probe`` its collected windows and probe); returns the summary."""
+    ``train`` / ``pooled`` / ``probe`` its collected windows and probe); returns the
+    summary."""
     run_dir, tcfg, cfg, log = run.run_dir, run.tcfg, run.context.cfg, run.context.log
     summary = {
         "run": str(run_dir),
@@ -534,8 +485,10 @@ def _write_run(run: _Run, final: dict, rows: list, val, train, probe) -> dict:
     }
     if rows:
         summary["final_epochs"] = _final_epochs(rows, cfg, run_dir)
+    if cfg.baselines:
+        summary["baselines"] = _baselines(run, val, train)
     if cfg.figures:
-        _figures(run_dir / "figures", summary, val, probe)
+        eval_figures.write_figures(run_dir / "figures", summary, val, pooled, probe)
     if cfg.save_latents:
         atomic_save_npz(
             run_dir / "latents.npz",
@@ -549,7 +502,8 @@ def _write_run(run: _Run, final: dict, rows: list, val, train, probe) -> dict:
         f"pc eval: H mean {summary['H_mean']:.4f}, "
         f"LCMC mean {summary['LCMC_mean']:.4f}, "
         f"position error {summary['position_error_m']:.4f} m, next-image error "
-        f"{summary['next_image_error']:.5f}"
+        f"{summary['next_image_error']:.5f} ([0, 1]), "
+        f"{summary['next_image_error_std']:.4f} (standardised)"
     )
     final_epochs = summary.get("final_epochs")
     if final_epochs and final_epochs["H_mean"] is not None:
@@ -572,7 +526,7 @@ def _final_epochs(rows: list, cfg: EvalConfig, run_dir: Path) -> dict:
     pos_rows = rows[-cfg.position_epochs :] if cfg.position_epochs else []
 
     def mean(rows, key):  # a float, or a list for the H(k) / LCMC(k) curves
-        values = [r[key] for r in rows if r[key] is not None]
+        values = [r[key] for r in rows if r.get(key) is not None]
         return np.mean(values, axis=0).tolist() if values else None
 
     return {
@@ -583,60 +537,7 @@ def _final_epochs(rows: list, cfg: EvalConfig, run_dir: Path) -> dict:
         "H": mean(map_rows, "H"),
         "LCMC": mean(map_rows, "LCMC"),
         "next_image_error": mean(map_rows, "next_image_error"),
+        "next_image_error_std": mean(map_rows, "next_image_error_std"),
         "position_error_m": mean(pos_rows, "position_error_m"),
         "head_error": mean(pos_rows, "head_error"),
     }
-
-
-def _figures(folder: Path, summary: dict, val: dict, probe: dict) -> None:
-    """``neighborhood.png``, ``predictions.png``, ``probe.png`` and
-    ``latent_pca.png`` in ``folder``."""
-
-    def save(fig, name):
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-        atomic_write_bytes(folder / name, buffer.getvalue())
-
-    def subplots(rows, cols, figsize, **kw):
-        fig = Figure(figsize=figsize)
-        return fig, fig.subplots(rows, cols, **kw)
-
-    fig, axes = subplots(1, 2, (9, 3.4))
-    axes[0].plot(summary["ks"], summary["H"], marker="o")
-    axes[0].set(xlabel="k", ylabel="H(k)", title="trustworthiness/continuity")
-    axes[1].plot(summary["ks"], summary["LCMC"], marker="o")
-    axes[1].set(xlabel="k", ylabel="LCMC(k)", title="local continuity")
-    save(fig, "neighborhood.png")
-
-    predicted, truth = val["sample"]
-    steps = predicted.shape[0]
-    fig, axes = subplots(2, steps, (1.3 * steps, 2.8), squeeze=False)
-    for t in range(steps):
-        axes[0, t].imshow(np.clip(truth[t], 0, 255).astype(np.uint8))
-        axes[1, t].imshow(np.clip(predicted[t], 0, 1))
-        axes[0, t].set_title(f"t={t + 2}", fontsize=7)
-        for a in axes[:, t]:
-            a.axis("off")
-    axes[0, 0].text(-0.2, 0.5, "true", transform=axes[0, 0].transAxes, ha="right")
-    axes[1, 0].text(-0.2, 0.5, "pred", transform=axes[1, 0].transAxes, ha="right")
-    save(fig, "predictions.png")
-
-    pos = val["position"]
-    fig, ax = subplots(1, 1, (4.2, 3.6))
-    sc = ax.scatter(pos[:, 0], pos[:, 1], c=probe["errors"], s=4, cmap="magma")
-    fig.colorbar(sc, ax=ax, label="probe error (m)")
-    ax.set(
-        xlabel="x (m)", ylabel="y (m)", title="absolute-position probe", aspect="equal"
-    )
-    save(fig, "probe.png")
-
-    lat = val["latent"][: min(len(pos), 5000)].astype(np.float64)
-    lat = lat - lat.mean(0)
-    _, _, vt = np.linalg.svd(lat, full_matrices=False)
-    pcs = lat @ vt[:2].T
-    fig, axes = subplots(1, 2, (8, 3.6))
-    for i, a in enumerate(axes):
-        sc = a.scatter(pcs[:, 0], pcs[:, 1], c=pos[: len(pcs), i], s=3, cmap="viridis")
-        fig.colorbar(sc, ax=a, label=f"{'xy'[i]} (m)")
-        a.set(xlabel="PC 1", ylabel="PC 2", title=f"latent PCA coloured by {'xy'[i]}")
-    save(fig, "latent_pca.png")

@@ -12,9 +12,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from mpjax.pc import constraint as constraint_lib
-from mpjax.pc import evaluate
-from mpjax.pc import step as step_lib
+from mpjax.pc import config, evaluate
 from mpjax.pc import train as train_lib
 
 
@@ -31,35 +29,28 @@ def train_config(
     epochs: int | None = None,
     max_steps: int | None = None,
     seed: int = 0,
-) -> step_lib.TrainConfig:
+) -> config.TrainConfig:
     """The paper's ``recipe`` (tiny with ``smoke``, the CPU reduced-size model with
-    ``cpu``) for the dataset in ``data_dir``,
-    with ``constraint`` (``pi``: the frozen PI's run directory), the geometric loss and
-    its ``lambda``; ``epochs`` / ``max_steps`` override the recipe's when given."""
-    cfg = step_lib.recipe_config(recipe)
-    if smoke:
-        cfg = step_lib.smoke_config(cfg)
-    elif cpu:
-        cfg = step_lib.cpu_config(cfg)
-    changes = {"epochs": epochs, "max_steps": max_steps}
-    cfg = dataclasses.replace(
-        cfg,
+    ``cpu``) for the dataset in ``data_dir``, with ``constraint`` (``pi``: the frozen
+    PI's run directory), the geometric loss and its ``lambda``; ``epochs`` /
+    ``max_steps`` override the recipe's when given (:func:`mpjax.pc.config.build`)."""
+    return config.build(
+        data_dir,
+        recipe=recipe,
+        smoke=smoke,
+        cpu=cpu,
+        constraint=constraint,
+        pi=pi,
         geo_loss=geo_loss,
         lambda_geo=lambda_geo,
+        epochs=epochs,
+        max_steps=max_steps,
         seed=seed,
-        constraint=constraint_lib.ConstraintConfig(
-            kind=constraint, pi_run=str(pi) if pi else None
-        ),
-        **{k: v for k, v in changes.items() if v is not None},
     )
-    cfg.validate()
-    cfg = train_lib.match_resolution(cfg, data_dir, smoke)
-    window = min(20, cfg.epochs // 10)
-    return dataclasses.replace(cfg, snapshot_epochs=window if window > 1 else 0)
 
 
 def eval_config(
-    cfg: step_lib.TrainConfig,
+    cfg: config.TrainConfig,
     smoke: bool = False,
     save_latents: bool = False,
     cpu: bool = False,
@@ -80,7 +71,7 @@ def eval_config(
 
 
 def fit(
-    cfg: step_lib.TrainConfig,
+    cfg: config.TrainConfig,
     data_dir: str | Path,
     run_dir: str | Path,
     ecfg: evaluate.EvalConfig,

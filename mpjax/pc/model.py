@@ -17,8 +17,10 @@
   step's ``H x W x C`` map: unlike the reference
   (``F.layer_norm(f, f.shape[1:])`` over the whole window), no statistic of a future
   frame reaches an earlier output. ``h_{t+1}`` is the output at step ``t``.
-* ``D_img``: the encoder's mirror with transposed convolutions (sigmoid output in
-  ``[0, 1]``).
+* ``D_img``: the encoder's mirror with transposed convolutions. With standardised
+  pixels (``pixels="standardised"``, default; :mod:`mpjax.pc.pixels`) its output is
+  linear in the standardised units, as the reference's; with ``pixels="unit"`` a
+  sigmoid gives ``[0, 1]``.
 * ``D_pos``: conv 3x3 -> ReLU -> max-pool 2x2 -> FC (256) -> ReLU -> FC (``n_p``
   place-cell logits). The FC-256 pre-activation is the "hidden" layer aligned with the
   PI latent by the ``mse-grid`` loss.
@@ -39,9 +41,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mpjax.errors import require
 from mpjax.nn import attention, conv, dense, norm, resnet
+from mpjax.pc import pixels as pixels_lib
 
 POSITIONAL_ENCODINGS = ("none", "sinusoidal", "learned")
 
@@ -64,6 +68,10 @@ class PCConfig:
         velocity_input: feed the velocity stream to S (``velocity`` constraint).
         compute_dtype: ``"float32"`` or ``"bfloat16"`` activations (params stay float32;
             losses, softmax and normalisation statistics are float32).
+        pixels: the frames' units, ``"standardised"`` (linear image output) or
+            ``"unit"`` (``[0, 1]``, sigmoid output); see :mod:`mpjax.pc.pixels`.
+        pixel_mean, pixel_std: per-channel statistics (0-255 scale) of the training
+            frames for ``"standardised"``; empty until training measures them.
     """
 
     image_size: int = 64
@@ -77,6 +85,9 @@ class PCConfig:
     n_place: int = 3600
     velocity_input: bool = False
     compute_dtype: str = "float32"
+    pixels: str = "standardised"
+    pixel_mean: tuple[float, ...] = ()
+    pixel_std: tuple[float, ...] = ()
 
     def validate(self) -> None:
         """Raise :class:`~mpjax.errors.UserError` for impossible settings."""
@@ -101,6 +112,7 @@ class PCConfig:
             self.compute_dtype in ("float32", "bfloat16"),
             f"compute_dtype must be float32 or bfloat16, got {self.compute_dtype!r}",
         )
+        pixels_lib.check(self.pixels, self.pixel_mean, self.pixel_std)
 
     @property
     def latent_shape(self) -> tuple[int, int, int]:
@@ -321,7 +333,8 @@ def apply(
 
     Args:
         params, state: from :func:`init`.
-        frames: ``[B, T, H, W, 3]`` frames in ``[0, 1]``.
+        frames: ``[B, T, H, W, 3]`` frames in the model's units
+            (:func:`input_frames`).
         cfg: static config.
         train: BatchNorm mode (Python bool).
         velocity: ``[B, T, 3]`` body-frame velocities (m/s, m/s, rad/s), required iff
@@ -347,7 +360,12 @@ def apply(
     used = latent[:, :-1]  # h_2..h_T predict frames 2..T
     flat = used.reshape(batch * (length - 1), *used.shape[2:])
     image, dec_state = resnet.decoder_apply(
-        params["image_decoder"], state["image_decoder"], flat, cfg.encoder, train
+        params["image_decoder"],
+        state["image_decoder"],
+        flat,
+        cfg.encoder,
+        train,
+        logits=cfg.pixels == "standardised",
     )
     logits, hidden = position_decoder_apply(params["position_decoder"], flat)
     outputs = PCOutputs(
@@ -359,6 +377,29 @@ def apply(
         hidden=hidden.reshape(batch, length - 1, -1),
     )
     return outputs, {"encoder": enc_state, "image_decoder": dec_state}
+
+
+def input_frames(frames: jax.Array, cfg: PCConfig) -> jax.Array:
+    """Raw frames (``[..., H, W, 3]``, 0-255) in the model's units: float32, per
+    channel ``(frame - offset) / scale`` (:func:`mpjax.pc.pixels.offset_scale`)."""
+    offset, scale = pixels_lib.offset_scale(cfg.pixels, cfg.pixel_mean, cfg.pixel_std)
+    shape = (1,) * (frames.ndim - 1) + (-1,)
+    return (frames.astype(jnp.float32) - offset.reshape(shape)) / scale.reshape(shape)
+
+
+def unit_scale(cfg: PCConfig) -> np.ndarray:
+    """``[3]`` factors from the model's units to ``[0, 1]`` pixel units (a difference
+    of two frames in model units times this is their difference in ``[0, 1]``)."""
+    _, scale = pixels_lib.offset_scale(cfg.pixels, cfg.pixel_mean, cfg.pixel_std)
+    return scale / np.float32(255.0)
+
+
+def to_unit(x: jax.Array, cfg: PCConfig) -> jax.Array:
+    """Frames in the model's units (``[..., 3]``) as ``[0, 1]`` pixels (unclipped):
+    the inverse of :func:`input_frames` divided by 255."""
+    offset, scale = pixels_lib.offset_scale(cfg.pixels, cfg.pixel_mean, cfg.pixel_std)
+    shape = (1,) * (x.ndim - 1) + (-1,)
+    return (x * scale.reshape(shape) + offset.reshape(shape)) / np.float32(255.0)
 
 
 def encode_sequence(

@@ -2,9 +2,10 @@
 online landmark identification; trials in :mod:`mpjax.sim.online`, scored by
 :mod:`mpjax.metrics.landmarks`).
 
-* :func:`embedder`: the run's eval-mode latents ``h_2 .. h_T`` of a window of frames,
-  flattened ``h w C`` exactly as :func:`mpjax.pc.evaluate.collect` computes them
-  (BatchNorm running statistics, frames scaled to ``[0, 1]``);
+* :func:`embedder`: the run's eval-mode outputs after each frame of a window,
+  flattened ``h w C``; the last one is the latent of the last-step protocol exactly as
+  :func:`mpjax.pc.latents.collect` computes it (BatchNorm running statistics, the
+  run's pixel units);
 * :func:`memory_bank`: the run's training latents near the landmarks as the memory
   bank (``RUN_DIR/latents.npz``, written by an evaluation with ``save_latents``);
 * :func:`online_model`: both, as a :class:`mpjax.sim.online.OnlineModel`.
@@ -29,10 +30,10 @@ from mpjax.sim.online import OnlineModel
 def embedder(run_dir):
     """``(embed, model_cfg)`` of a PC run.
 
-    ``embed(window) -> float32 [N, T-1, D]`` takes NumPy ``frames uint8 [N, T, H, W,
+    ``embed(window) -> float32 [N, T, D]`` takes NumPy ``frames uint8 [N, T, H, W,
     3]`` and ``velocity [N, T, 3]`` (used iff the model has the velocity input); latent
-    ``i`` is ``h_{i+2}``, which predicts frame ``i + 1`` (0-based) and is paired with
-    that frame's position.
+    ``i`` is S's output after frame ``i`` (0-based), which has seen frames ``0..i``
+    and is paired with frame ``i``'s position.
     """
     tcfg, state, _ = train_lib.load_run(run_dir)
     cfg = tcfg.model
@@ -41,11 +42,11 @@ def embedder(run_dir):
 
     @jax.jit
     def latents(params, model_state, frames, velocity):
-        x = frames.astype(jnp.float32) / 255.0  # [N, T, H, W, 3]
+        x = model_lib.input_frames(frames, cfg)  # [N, T, H, W, 3]
         h = model_lib.encode_sequence(
             params, model_state, x, cfg, velocity if cfg.velocity_input else None
         )  # [N, T, h, w, C]
-        return h[:, :-1].reshape(h.shape[0], h.shape[1] - 1, -1)
+        return h.reshape(h.shape[0], h.shape[1], -1)
 
     def embed(window):
         frames = np.asarray(window["frames"])

@@ -1,18 +1,18 @@
 """A PC study's specification: which models (scene x constraint source x geo loss x
-lambda x seed), deduplicated, validated and grouped into compiled programs.
+lambda x seed), deduplicated, validated and grouped by scene and input stream.
 
 :func:`paper_union` is the union of the PC configurations of the paper's Figs. 2, 5, 6,
 S3-S4 and Supp. Tables S1-S2 (the highly aliased scene's plain model and its brain-PI
 KL 0.2 model serve all four figures once). Models without a geometric constraint
 (``none``, ``velocity``) carry no loss or lambda, so they deduplicate across figures.
-:func:`groups` splits a study into the programs of :mod:`mpjax.pc.group`: one per
+:func:`groups` splits a study into the models of one dataset and architecture: one per
 scene and input stream (the ``velocity`` models feed S an extra input, a different
-architecture), every source, formulation, lambda and seed of one scene as data.
+architecture). :class:`Member` is one model with its training config.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from mpjax.errors import require
 from mpjax.pc import constraint as constraint_lib
@@ -22,6 +22,13 @@ SCENES = ("aliased", "dynamic_indoor", "forest_cave_river", "eden")
 #: the real-world recipe (Adam, 50 epochs) trains on EDEN
 REAL_SCENES = ("eden",)
 LAMBDA_MAX = 10.0
+
+
+class Member(NamedTuple):
+    """One model of a study: its run name and :class:`~mpjax.pc.config.TrainConfig`."""
+
+    name: str
+    cfg: Any
 
 
 class ModelSpec(NamedTuple):
@@ -65,7 +72,7 @@ def model(scene: str, source: str, geo_loss="kl", lambda_geo=0.2, seed=0) -> Mod
         f"unknown geo loss {geo_loss!r} (choose from {', '.join(losses.GEO_LOSSES)})",
     )
     require(
-        source != "oracle" or geo_loss != "mse-grid",
+        source not in constraint_lib.ORACLES or geo_loss != "mse-grid",
         "geo loss mse-grid needs a PI latent; the oracle source has none",
     )
     lam = float(lambda_geo)

@@ -10,7 +10,6 @@ its own 95 % t interval. One seed gives no interval.
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from mpjax.io import atomic_write_bytes
+from mpjax.io import atomic_write_figure
 
 #: Display name of each constraint (``ConstraintConfig.kind``).
 LABELS = {
@@ -29,6 +28,7 @@ LABELS = {
     "rate-pi": "PC + rate-based PI",
     "brain-pi": "PC + brain-inspired PI",
     "oracle": "PC + oracle place code",
+    "oracle-absolute": "PC + absolute-position oracle (diagnostic)",
 }
 #: (summary key, higher is better, digits) of :func:`results_table`.
 TABLE_METRICS = (
@@ -259,34 +259,297 @@ def mean_summary(per_seed: Mapping[int, dict]) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------------------
+# Figures: the drawing helpers of every report (experiments/_style.py builds on them)
+# --------------------------------------------------------------------------------------
+
+#: One colour per self-motion source (:data:`LABELS`' keys), in the paper's order:
+#: plain PC grey, the rate- and brain-inspired PIs in the colours of their PI variants
+#: (Okabe-Ito and Tol colours, colour-blind safe).
+PC_COLORS = {
+    "none": "#7f7f7f",
+    "velocity": "#56b4e9",
+    "rate-pi": "#0072b2",
+    "brain-pi": "#d55e00",
+    "oracle": "#882255",
+}
+#: Colours for models that are no self-motion source of :data:`LABELS`, in turn.
+OTHER_COLORS = ("#009e73", "#cc79a7", "#e69f00", "#f0e442", "#56b4e9", "#999999")
+#: Figure width (inches): 770 px at :data:`DPI`, a README column.
+FIGURE_WIDTH = 7.0
+#: Height of one row of panels (inches).
+PANEL_HEIGHT = 2.4
+DPI = 110
+#: At most this many seeds are also drawn one by one (faint points).
+SEED_POINTS = 5
+FONT_SIZE = 8.0
+
+
+def figure(
+    rows: int = 1,
+    cols: int = 1,
+    width: float = FIGURE_WIDTH,
+    panel_height: float = PANEL_HEIGHT,
+    **subplots,
+):
+    """A constrained-layout figure (labels never overlap) of ``rows x cols`` styled
+    panels; returns ``(fig, axes [rows, cols])``."""
+    fig = Figure(figsize=(width, panel_height * rows), layout="constrained")
+    fig.get_layout_engine().set(w_pad=0.04, h_pad=0.04, wspace=0.02, hspace=0.02)
+    axes = fig.subplots(rows, cols, squeeze=False, **subplots)
+    for ax in axes.flat:
+        style_axes(ax)
+    return fig, axes
+
+
+def compact_number(value: float, _position=None) -> str:
+    """A tick label: ``50000 -> "50k"``, ``1.5e6 -> "1.5M"``, ``0.25 -> "0.25"``,
+    ``4e-5 -> "4e-5"``: at most three significant digits, never a power of ten."""
+    if not math.isfinite(value):
+        return ""
+    magnitude = abs(value)
+    if magnitude == 0:
+        return "0"
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if magnitude >= scale:
+            return f"{value / scale:.3g}{suffix}"
+    if magnitude < 1e-3:
+        mantissa, exponent = f"{value:.1e}".split("e")
+        return f"{float(mantissa):g}e{int(exponent)}"
+    return f"{value:.3g}"
+
+
+def style_axes(ax) -> None:
+    """The house look of a panel: compact tick numbers, no top/right frame, a faint
+    grid, :data:`FONT_SIZE` text."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+        axis.set_major_formatter(FuncFormatter(compact_number))
+        axis.label.set_fontsize(FONT_SIZE)
+    ax.title.set_fontsize(FONT_SIZE + 1)
+    ax.tick_params(labelsize=FONT_SIZE - 1)
+    ax.spines[["top", "right"]].set_visible(False)
+    ax.grid(True, alpha=0.25, lw=0.6)
+    ax.set_axisbelow(True)
+
+
+def log_axis(ax, axis: str = "y") -> None:
+    """A log scale whose ticks read as numbers (``2``, ``5``, ``10``, ``20k``) at 1, 2
+    and 5 per decade, minor ticks unlabelled."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    getattr(ax, f"set_{axis}scale")("log")
+    target = getattr(ax, f"{axis}axis")
+    target.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    target.set_major_formatter(FuncFormatter(compact_number))
+    target.set_minor_formatter(NullFormatter())
+
+
+def color_of(label: str, colors: Mapping[str, str] | None = None, index: int = 0):
+    """The colour of a model: ``colors[label]``, else that of the self-motion source
+    whose :data:`LABELS` name ``label`` is, else :data:`OTHER_COLORS` ``[index]``."""
+    if colors and label in colors:
+        return colors[label]
+    for kind, name in LABELS.items():
+        if label == name:
+            return PC_COLORS[kind]
+    return OTHER_COLORS[index % len(OTHER_COLORS)]
+
+
+def band(ax, x, curves, color, label: str | None = None, points: bool = False):
+    """A mean curve over seeds with its 95 % t band (:func:`t_interval` at every x;
+    none for one seed).
+
+    Args:
+        x: ``[n_x]`` abscissae.
+        curves: ``[n_seeds, n_x]`` (NaN: missing).
+        points: also draw each seed as faint points (at most :data:`SEED_POINTS`).
+
+    Returns:
+        the mean curve's line (a legend handle).
+    """
+    curves = np.atleast_2d(np.asarray(curves, np.float64))
+    x = np.asarray(x, np.float64)
+    intervals = [t_interval(curves[:, j]) for j in range(curves.shape[1])]
+    mean = np.asarray([iv.mean for iv in intervals])
+    (line,) = ax.plot(x, mean, color=color, lw=1.4, label=label)
+    if curves.shape[0] > 1:
+        low = np.asarray([iv.low for iv in intervals])
+        high = np.asarray([iv.high for iv in intervals])
+        ax.fill_between(x, low, high, color=color, alpha=0.22, lw=0)
+        if points and curves.shape[0] <= SEED_POINTS:
+            for curve in curves:
+                ax.plot(x, curve, ".", color=color, alpha=0.35, ms=3, zorder=1.5)
+    return line
+
+
+def bars(ax, groups, colors, width: float = 0.8):
+    """Bars of means over seeds with 95 % t error bars, each seed a faint point (at
+    most :data:`SEED_POINTS`).
+
+    Args:
+        groups: ``[(group label, [seed values per bar])]``: a cluster of bars per
+            group (ticks name the groups when there are several).
+        colors: one colour per bar of a group.
+    """
+    n_bars = max((len(values) for _, values in groups), default=0)
+    step = width / max(n_bars, 1)
+    for g, (_, per_bar) in enumerate(groups):
+        for b, values in enumerate(per_bar):
+            iv = t_interval(values)
+            if iv.n == 0:
+                continue
+            x = g + (b - (n_bars - 1) / 2) * step
+            spread = 0.0 if iv.n < 2 else (iv.high - iv.low) / 2
+            ax.bar(x, iv.mean, step * 0.9, color=colors[b], alpha=0.85)
+            if iv.n > 1:
+                ax.errorbar(
+                    x, iv.mean, yerr=spread, color="black", capsize=2.5, lw=1, ms=0
+                )
+                if iv.n <= SEED_POINTS:
+                    finite = [v for v in values if v is not None and math.isfinite(v)]
+                    offsets = np.linspace(-0.2, 0.2, len(finite)) * step
+                    ax.plot(
+                        x + offsets,
+                        finite,
+                        "o",
+                        color="black",
+                        alpha=0.35,
+                        ms=2.5,
+                        zorder=3,
+                    )
+    if len(groups) > 1:
+        ax.set_xticks(range(len(groups)), [name for name, _ in groups])
+    else:
+        ax.set_xticks([])
+    ax.axhline(0, color="black", lw=0.6)
+
+
+def _seeds(data: Mapping) -> list[dict]:
+    """The summaries of a model: ``{seed: summary}`` or one summary."""
+    if data and all(isinstance(k, int | np.integer) for k in data):
+        return [s for _, s in sorted(data.items()) if s is not None]
+    return [data]
+
+
+def _per_seed(data: Mapping) -> dict:
+    """``{seed: summary}`` of a model given as that or as one summary (seed 0)."""
+    if data and all(isinstance(k, int | np.integer) for k in data):
+        return {int(k): s for k, s in data.items() if s is not None}
+    return {0: data}
+
+
+def _legend(fig, handles, labels) -> None:
+    if handles:
+        fig.legend(
+            handles,
+            labels,
+            loc="outside lower center",
+            ncol=min(len(labels), 3),
+            fontsize=FONT_SIZE - 0.5,
+            frameon=False,
+        )
+
+
 def _save(fig: Figure, path: Path) -> None:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_figure(path, fig, dpi=DPI)
 
 
-def curves_figure(path: Path, panels: list[tuple[str, list[tuple[str, dict]]]]) -> None:
+def curves_figure(
+    path: Path,
+    panels: list[tuple[str, list[tuple[str, Mapping]]]],
+    colors: Mapping[str, str] | None = None,
+) -> None:
     """PNG of H(k) (top) and LCMC(k) (bottom): a column per panel (title, rows), a
-    line per model."""
-    fig = Figure(figsize=(4.2 * len(panels), 6.4))
-    axes = fig.subplots(2, len(panels), squeeze=False)
+    curve per model; a model given as ``{seed: summary}`` is its mean over seeds with
+    a 95 % t band and each seed as faint points (one summary: its curve alone)."""
+    fig, axes = figure(2, len(panels), width=min(FIGURE_WIDTH, 3.0 + 2.6 * len(panels)))
+    order: dict[str, object] = {}
     for col, (title, rows) in enumerate(panels):
-        for label, s in rows:
-            axes[0, col].plot(s["ks"], s["H"], marker=".", label=label)
-            axes[1, col].plot(s["ks"], s["LCMC"], marker=".", label=label)
-        axes[0, col].set(title=title, ylabel="H(k)")
-        axes[1, col].set(xlabel="k", ylabel="LCMC(k)")
-    axes[0, 0].legend(fontsize=7)
+        for i, (label, data) in enumerate(rows):
+            summaries = [s for s in _seeds(data) if "ks" in s]
+            if not summaries:
+                continue
+            ks = sorted(set.intersection(*(set(s["ks"]) for s in summaries)))
+            color = color_of(label, colors, i)
+            for row, curve in enumerate(("H", "LCMC")):
+                values = [
+                    [dict(zip(s["ks"], s[curve], strict=True))[k] for k in ks]
+                    for s in summaries
+                ]
+                line = band(axes[row, col], ks, values, color, label, points=True)
+                order.setdefault(label, line)
+        axes[0, col].set_title(title, fontsize=FONT_SIZE + 1)
+        axes[1, col].set(xlabel="k")
+        for ax in axes[:, col]:
+            ax.set_xscale("log")
+            log_axis(ax, "x")
+    axes[0, 0].set(ylabel="H(k)")
+    axes[1, 0].set(ylabel="LCMC(k)")
+    _legend(fig, list(order.values()), list(order))
     _save(fig, path)
 
 
-def bar_figure(path: Path, rows: list[tuple[str, dict]], keys: list[tuple[str, str]]):
-    """PNG of bars per model, one panel per ``(summary key, axis label)``."""
-    fig = Figure(figsize=(3.6 * len(keys), 3.4))
-    axes = fig.subplots(1, len(keys), squeeze=False)
-    labels = [label for label, _ in rows]
-    for ax, (key, name) in zip(axes[0], keys, strict=True):
-        ax.bar(range(len(rows)), [s[key] for _, s in rows], color="C0")
-        ax.set_xticks(range(len(rows)), labels, rotation=30, ha="right", fontsize=7)
-        ax.set(ylabel=name)
+def bar_figure(
+    path: Path,
+    rows: list[tuple[str, Mapping]],
+    keys: list[tuple[str, str]],
+    baseline: str | None = None,
+    colors: Mapping[str, str] | None = None,
+) -> None:
+    """PNG of bars per model, one panel per ``(summary key, axis label)``: the mean
+    over seeds with its 95 % t error bar and each seed as a faint point (a model is
+    ``{seed: summary}`` or one summary). With ``baseline`` (a row's label), a second
+    row of panels shows each other model's percentage change from it, the mean of
+    the per-seed paired changes with its 95 % t interval (:func:`paired_change`)."""
+    grouped_bar_figure(path, [("", rows)], keys, baseline, colors)
+
+
+def grouped_bar_figure(
+    path: Path,
+    groups: list[tuple[str, list[tuple[str, Mapping]]]],
+    keys: list[tuple[str, str]],
+    baseline: str | None = None,
+    colors: Mapping[str, str] | None = None,
+) -> None:
+    """:func:`bar_figure` with a cluster of bars per group (e.g. per scene):
+    ``groups`` is ``[(group label, rows)]``, every group with the same models."""
+    labels = list(dict.fromkeys(label for _, rows in groups for label, _ in rows))
+    palette = [color_of(label, colors, i) for i, label in enumerate(labels)]
+    others = [m for m in labels if m != baseline]
+    n_rows = 2 if baseline is not None else 1
+    fig, axes = figure(n_rows, len(keys), panel_height=2.1)
+    for col, (key, name) in enumerate(keys):
+        raw, change = [], []
+        for group, rows in groups:
+            per_model = {m: seed_values(_per_seed(data), key) for m, data in rows}
+            raw.append((group, [list(per_model.get(m, {}).values()) for m in labels]))
+            if baseline in per_model:
+                base = per_model[baseline]
+                change.append(
+                    (
+                        group,
+                        [
+                            paired_differences(per_model.get(m, {}), base, True)
+                            for m in others
+                        ],
+                    )
+                )
+        bars(axes[0, col], raw, palette)
+        axes[0, col].set_title(name, fontsize=FONT_SIZE + 1)
+        if baseline is not None:
+            bars(
+                axes[1, col],
+                change,
+                [c for m, c in zip(labels, palette, strict=True) if m in others],
+            )
+            axes[1, col].set_title(f"{name}: change", fontsize=FONT_SIZE)
+    if baseline is not None:
+        axes[1, 0].set_ylabel(f"vs {baseline} (%)")
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=c, alpha=0.85) for c in palette]
+    _legend(fig, handles, labels)
     _save(fig, path)

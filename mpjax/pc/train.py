@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
+import functools
 import json
 import time
 from pathlib import Path
@@ -23,18 +23,20 @@ import numpy as np
 from tqdm import tqdm
 
 from mpjax import config as config_lib
-from mpjax.errors import UserError, require
+from mpjax.errors import require
 from mpjax.io import (
+    atomic_write_csv,
     atomic_write_json,
-    atomic_write_text,
     load_checkpoint,
+    read_json,
     save_checkpoint,
 )
 from mpjax.pc import constraint as constraint_lib
 from mpjax.pc import data as data_lib
+from mpjax.pc import pixels
+from mpjax.pc.config import TrainConfig
 from mpjax.pc.step import (
     METRIC_NAMES,
-    TrainConfig,
     TrainState,
     hparams_from_config,
     init_train_state,
@@ -46,27 +48,6 @@ from mpjax.pc.step import (
 
 CHECKPOINT = "checkpoint.npz"
 SNAPSHOTS = "snapshots"
-
-
-def match_resolution(cfg: TrainConfig, data_dir, smoke: bool = False) -> TrainConfig:
-    """``cfg`` with the dataset's frame size (UserError if the encoder cannot take it).
-
-    The smoke model uses the ResNet "cifar" stem (no down-sampling) below 32 pixels and
-    the standard stem (/4) from 32 pixels up, so its latent map stays small.
-    """
-    traj = data_lib.open_trajectories(data_dir)
-    h, w = traj.resolution
-    require(h == w, f"PC frames must be square, dataset has {h}x{w}")
-    model = cfg.model
-    if model.image_size != h:
-        model = dataclasses.replace(model, image_size=h)
-    if smoke:
-        stem = "cifar" if h < 32 else "imagenet"
-        model = dataclasses.replace(
-            model, encoder=dataclasses.replace(model.encoder, stem=stem)
-        )
-    model.validate()
-    return dataclasses.replace(cfg, model=model)
 
 
 def is_finished(run_dir: str | Path) -> bool:
@@ -98,8 +79,7 @@ def not_started() -> dict:
 
 def run_status(run_dir: str | Path) -> dict:
     """``{"step", "total_steps", "epochs_done", "epochs", "done"}`` of the run in
-    ``run_dir`` at its last finished epoch (as
-    :func:`mpjax.pc.group_train.group_status`; zeros and None before it starts)."""
+    ``run_dir`` at its last finished epoch (zeros and None before it starts)."""
     run_dir = Path(run_dir)
     try:
         record = json.loads((run_dir / "config.json").read_text())
@@ -143,10 +123,15 @@ def prepare_source(cfg: TrainConfig):
                 cfg.constraint, n_place=n_place, n_latent=n_latent
             ),
         )
-    elif kind == "oracle":
+    elif kind in constraint_lib.ORACLES:
         require(
             cfg.geo_loss != "mse-grid",
             "--geo-loss mse-grid needs a PI latent; the oracle has none",
+        )
+        require(
+            kind == "oracle" or len(cfg.constraint.bounds) == 4,
+            "--constraint oracle-absolute needs the scene's bounds (training reads "
+            "them from the dataset's meta.json)",
         )
         ccfg = dataclasses.replace(
             cfg.constraint, n_place=cfg.model.n_place, n_latent=cfg.model.pos_hidden
@@ -154,16 +139,6 @@ def prepare_source(cfg: TrainConfig):
         cfg = dataclasses.replace(cfg, constraint=ccfg)
         source, place_cfg = constraint_lib.make_oracle_source(ccfg)
     return dataclasses.replace(cfg, model=model), source, pi_cfg, place_cfg
-
-
-def _write_metrics_csv(path: Path, rows: list[dict]) -> None:
-    if not rows:
-        return
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, buffer.getvalue())
 
 
 def _read_metrics_csv(path: Path) -> list[dict]:
@@ -180,13 +155,56 @@ RETIRED_ENCODER_KEYS = ("conv",)
 
 def config_from_record(config: dict) -> TrainConfig:
     """The :class:`TrainConfig` of a ``config.json``'s ``config`` part, retired keys
-    dropped, so a run made by an older mpjax still loads."""
+    dropped, so a run made by an older mpjax still loads; a model recorded before
+    pixel standardisation trained on ``[0, 1]`` pixels (``pixels="unit"``)."""
     model = config.get("model")
     if isinstance(model, dict) and isinstance(model.get("encoder"), dict):
         encoder = model["encoder"]
         encoder = {k: v for k, v in encoder.items() if k not in RETIRED_ENCODER_KEYS}
-        config = {**config, "model": {**model, "encoder": encoder}}
+        model = {**model, "encoder": encoder}
+    if isinstance(model, dict):
+        config = {**config, "model": {"pixels": "unit", **model}}
     return config_lib.from_dict(TrainConfig, config)
+
+
+@functools.lru_cache(maxsize=16)
+def _dataset_stats(data_dir: str, val_fraction: float) -> tuple[tuple, tuple]:
+    return pixels.dataset_stats(data_lib.open_trajectories(data_dir), val_fraction)
+
+
+def dataset_pixel_stats(data_dir, val_fraction: float) -> tuple[tuple, tuple]:
+    """``(mean, std)`` per channel (0-255) of ``data_dir``'s training split
+    (:func:`mpjax.pc.pixels.dataset_stats`), measured once per dataset and split in a
+    process."""
+    return _dataset_stats(str(Path(data_dir).resolve()), val_fraction)
+
+
+def with_scene_bounds(cfg: TrainConfig, meta: dict) -> TrainConfig:
+    """``cfg`` with the scene's ``bounds`` (the dataset meta's ``scene.bounds``) when
+    its constraint is the absolute-position oracle and has none yet."""
+    ccfg = cfg.constraint
+    if ccfg.kind != "oracle-absolute" or ccfg.bounds:
+        return cfg
+    bounds = (meta.get("scene") or {}).get("bounds")
+    require(
+        bounds is not None and len(bounds) == 4,
+        "--constraint oracle-absolute: the dataset's meta.json has no scene bounds",
+    )
+    bounds = tuple(float(b) for b in bounds)
+    return dataclasses.replace(cfg, constraint=dataclasses.replace(ccfg, bounds=bounds))
+
+
+def with_pixel_stats(cfg: TrainConfig, data_dir) -> TrainConfig:
+    """``cfg`` with the training split's per-channel pixel statistics
+    (:func:`mpjax.pc.pixels.dataset_stats`) when its model standardises pixels and
+    has none yet; measured once per dataset and split in a process."""
+    model = cfg.model
+    if model.pixels != "standardised" or model.pixel_mean:
+        return cfg
+    mean, std = dataset_pixel_stats(data_dir, cfg.val_fraction)
+    return dataclasses.replace(
+        cfg, model=dataclasses.replace(model, pixel_mean=mean, pixel_std=std)
+    )
 
 
 def load_run(run_dir: str | Path):
@@ -199,12 +217,9 @@ def load_run(run_dir: str | Path):
 
     run_dir = Path(run_dir)
     require(run_dir.is_dir(), f"run directory not found: {run_dir}")
-    cfg_path = run_dir / "config.json"
-    require(cfg_path.is_file(), f"not a PC run directory (no config.json): {run_dir}")
-    try:
-        record = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise UserError(f"corrupt {cfg_path}: {err}") from None
+    record = read_json(
+        run_dir / "config.json", f"not a PC run directory (no config.json): {run_dir}"
+    )
     cfg = config_from_record(record["config"])
     setup = program_setup(cfg, int(record["total_steps"]))
     template = jax.eval_shape(
@@ -263,6 +278,7 @@ def train(
     cfg.validate()
     out_dir = Path(out_dir)
     traj = data_lib.open_trajectories(data_dir)
+    cfg = with_pixel_stats(with_scene_bounds(cfg, traj.meta), data_dir)
     length = cfg.model.seq_len
     require(
         traj.resolution == (cfg.model.image_size, cfg.model.image_size),
@@ -387,7 +403,7 @@ def train(
                 row.update(_validate(eval_fn, state, val_loader, source, hparams, cfg))
                 row["wall_s"] = time.time() - t0
                 rows.append(row)
-                _write_metrics_csv(out_dir / "metrics.csv", rows)
+                atomic_write_csv(out_dir / "metrics.csv", list(rows[0]), rows)
                 sums[:] = 0
                 total_epochs = -(-total_steps // per_epoch)
                 if epoch + 1 > total_epochs - cfg.snapshot_epochs:

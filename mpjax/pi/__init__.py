@@ -10,8 +10,8 @@ layout, :mod:`mpjax.pi.step` for the pure training step.
 def load_run(run_dir):
     """Load ``RUN_DIR/config.json`` + ``checkpoint.npz`` -> ``(PIConfig, PIHparams,
     params)``."""
-    # imported here so that the jax-free modules of the package (choices, sweep_spec)
-    # stay importable before JAX is configured
+    # imported here so that the modules the command line is built from (choices,
+    # sweep.spec, sweep.cli) stay importable before JAX is configured
     from mpjax.pi.train import load_run as _load_run
 
     return _load_run(run_dir)

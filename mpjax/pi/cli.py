@@ -1,4 +1,4 @@
-"""``mpjax pi train | eval | sweep`` (``sweep``'s parser: :mod:`mpjax.pi.sweep_cli`).
+"""``mpjax pi train | eval | sweep`` (``sweep``'s parser: :mod:`mpjax.pi.sweep.cli`).
 
 Option precedence: defaults < ``--smoke`` sizes < ``--config`` TOML (tables ``[train]``,
 ``[model]``, ``[trajectory]``) < ``--set section.key=value`` < named options.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from mpjax.errors import UserError, require
-from mpjax.pi.sweep_cli import register_sweep
+from mpjax.pi.sweep.cli import register_sweep
 
 # named option -> (section, field)
 TRAIN_OPTIONS = {
@@ -99,7 +99,7 @@ def _train(args: argparse.Namespace) -> int:
         run, args.out, resume=args.resume, progress=not args.no_progress
     )
     if matched is not None:
-        from mpjax.pc.zero_shot import record_motion_match
+        from mpjax.pi.motion_match import record_motion_match
 
         record_motion_match(args.out, matched)
     if rows:
@@ -117,7 +117,7 @@ def _match_motion(run, data_dirs):
     turn_mean, turn_std) and the record of what was measured."""
     import dataclasses
 
-    from mpjax.pc.zero_shot import matched_trajectory
+    from mpjax.pi.motion_match import matched_trajectory
 
     trajectory, record = matched_trajectory(run.trajectory, data_dirs)
     m = record["measured"]
@@ -135,7 +135,7 @@ def _eval_zero_shot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mpjax.io import atomic_write_json
-    from mpjax.pc.zero_shot import ZeroShotSettings, evaluate_dataset
+    from mpjax.pi.zero_shot import ZeroShotSettings, evaluate_dataset
 
     settings = ZeroShotSettings(
         steps=args.window_steps,
@@ -178,7 +178,12 @@ def _eval(args: argparse.Namespace) -> int:
         )
     changes = {
         "n_trajectories": args.trajectories,
-        "ratemap_trajectories": args.ratemap_trajectories,
+        "ratemap_samples_per_bin": args.samples_per_bin,
+        "ratemap_trajectories": (  # --samples-per-bin overrides --smoke's count
+            0
+            if args.samples_per_bin is not None and args.ratemap_trajectories is None
+            else args.ratemap_trajectories
+        ),
         "bins": args.bins,
         "seed": args.seed,
     }
@@ -198,6 +203,8 @@ def _eval(args: argparse.Namespace) -> int:
             f"(max {result['gridness_hexagonal_max']:.3f}), square mean "
             f"{result['gridness_square_mean']:.3f}"
         )
+    if "ratemap_samples_per_bin" in result:
+        line += f", {result['ratemap_samples_per_bin']:.0f} samples per ratemap bin"
     print(line + f"  -> {args.run_dir}/eval.json")
     return 0
 
@@ -280,7 +287,15 @@ def register(subparsers) -> None:
     ev.add_argument("run_dir", help="run directory written by `mpjax pi train`")
     ev.add_argument("--trajectories", type=int, help="test trajectories (2000)")
     ev.add_argument(
-        "--ratemap-trajectories", type=int, help="ratemap trajectories (20000)"
+        "--samples-per-bin",
+        type=int,
+        help="mean positions each ratemap bin averages (500, the reference "
+        "analysis's); sets the ratemap trajectories",
+    )
+    ev.add_argument(
+        "--ratemap-trajectories",
+        type=int,
+        help="a fixed number of ratemap trajectories instead",
     )
     ev.add_argument("--bins", type=int, help="ratemap bins per side (32)")
     ev.add_argument("--seed", type=int, help="test seed (12345)")

@@ -5,7 +5,10 @@
   true position over fresh trajectories (a seed different from training), overall and
   per step.
 * Ratemaps: mean latent activity ``g`` of every hidden unit in ``bins x bins`` spatial
-  bins, accumulated over many fresh trajectories (jitted, fixed-shape ``segment_sum``).
+  bins, accumulated batch by batch over enough fresh trajectories for
+  ``ratemap_samples_per_bin`` positions a bin (500 by default, the reference analysis's;
+  jitted, fixed-shape ``segment_sum``); ``eval.json`` states the mean samples per bin
+  and the fraction of empty bins.
 * Gridness: hexagonal (60/120 vs 30/90/150 degrees) and square (90 vs 45/135) scores
   from :mod:`mpjax.metrics.gridness` (standard autocorrelogram + ring mask + rotation
   method).
@@ -16,7 +19,6 @@
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 from functools import partial
 from pathlib import Path
@@ -27,8 +29,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from mpjax.errors import require
-from mpjax.io import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from mpjax.io import atomic_save_npz, atomic_write_figure, atomic_write_json
 from mpjax.metrics import gridness
+from mpjax.metrics.ratemap import REFERENCE_SAMPLES_PER_BIN, trajectories_for
 from mpjax.motion.place_cells import decode, decoding_floor
 from mpjax.motion.trajectory import TrajectoryConfig, sample_trajectories
 from mpjax.pi import model
@@ -43,7 +46,11 @@ class EvalSettings:
 
     Attributes:
         n_trajectories: test trajectories for the error (per batch of ``batch_size``).
-        ratemap_trajectories: trajectories accumulated into the ratemaps.
+        ratemap_samples_per_bin: mean positions each ratemap bin averages (500: the
+            reference analysis's, Sorscher et al. 2019); sets the number of ratemap
+            trajectories unless ``ratemap_trajectories`` is given.
+        ratemap_trajectories: a fixed number of trajectories accumulated into the
+            ratemaps instead (0: as many as ``ratemap_samples_per_bin`` needs).
         batch_size: trajectories per jitted batch.
         bins: ratemap bins per side.
         seed: seed of the test trajectories (different from any training seed stream).
@@ -52,7 +59,8 @@ class EvalSettings:
     """
 
     n_trajectories: int = 2000
-    ratemap_trajectories: int = 20000
+    ratemap_samples_per_bin: int = REFERENCE_SAMPLES_PER_BIN
+    ratemap_trajectories: int = 0
     batch_size: int = 500
     bins: int = 32
     seed: int = 12345
@@ -62,8 +70,19 @@ class EvalSettings:
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name != "seed":
+            if f.name == "ratemap_trajectories":
+                require(value >= 0, f"{f.name} must be >= 0, got {value}")
+            elif f.name != "seed":
                 require(value > 0, f"{f.name} must be positive, got {value}")
+
+    def resolved(self, steps: int) -> EvalSettings:
+        """These settings with ``ratemap_trajectories`` set: the given number, or the
+        trajectories of ``steps`` binned positions that ``ratemap_samples_per_bin``
+        needs over ``bins x bins`` bins."""
+        if self.ratemap_trajectories:
+            return self
+        n = trajectories_for(self.ratemap_samples_per_bin, self.bins, steps)
+        return dataclasses.replace(self, ratemap_trajectories=n)
 
 
 def _predict(params, hparams, cfg: PIConfig, traj):
@@ -116,8 +135,11 @@ def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings
 
     Same binning as :func:`mpjax.metrics.gridness.ratemaps` (which returns the
     transpose, ``[unit, x, y]``; grid scores are invariant to it), accumulated batch by
-    batch so the memory stays fixed.
+    batch so the memory stays fixed: ``ratemap_trajectories`` of the
+    :meth:`EvalSettings.resolved` settings, in batches of ``batch_size``. The visit
+    counts are ``[bins(y), bins(x)]``.
     """
+    settings = settings.resolved(traj_cfg.n_steps)
     n_batches = max(1, math.ceil(settings.ratemap_trajectories / settings.batch_size))
     sums, counts = 0.0, 0.0
     for k in jax.random.split(key, n_batches):
@@ -135,6 +157,16 @@ def compute_ratemaps(key, params, hparams, cfg, traj_cfg, settings: EvalSettings
 
 
 RATEMAP_STATES = "after_each_step"  # g_2 .. g_{T+1}, recorded in eval.json
+
+
+def ratemap_coverage(counts: np.ndarray) -> dict:
+    """The ``eval.json`` entries of the ratemaps' visit ``counts``: the mean positions
+    a bin averages and the fraction of bins without any."""
+    counts = np.asarray(counts, np.float64)
+    return dict(
+        ratemap_samples_per_bin=float(counts.mean()),
+        ratemap_empty_fraction=float(np.mean(counts == 0)),
+    )
 
 
 def gridness_scores(ratemaps: np.ndarray):
@@ -164,12 +196,6 @@ def gridness_summary(ratemaps: np.ndarray) -> dict:
     )
 
 
-def _save_figure(fig, path: Path) -> None:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buffer.getvalue())
-
-
 def plot_ratemaps(
     ratemaps, order, scores, path: Path, n_units: int, title: str
 ) -> None:
@@ -191,7 +217,7 @@ def plot_ratemaps(
         label = f"{unit}" if scores is None else f"{unit}: {scores[unit]:.2f}"
         ax.set_title(label, fontsize=6)
     fig.suptitle(title, fontsize=9)
-    _save_figure(fig, path)
+    atomic_write_figure(path, fig)
 
 
 def plot_trajectories(true_pos, decoded, arena_size: float, path: Path) -> None:
@@ -210,7 +236,7 @@ def plot_trajectories(true_pos, decoded, arena_size: float, path: Path) -> None:
         ax.set_xticks([])
         ax.set_yticks([])
     axes[0, 0].legend(fontsize=7, loc="upper left")
-    _save_figure(fig, path)
+    atomic_write_figure(path, fig)
 
 
 def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
@@ -231,7 +257,7 @@ def plot_training(rows: list[dict], path: Path, title: str = "") -> None:
             ax.set_yscale("log")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    _save_figure(fig, path)
+    atomic_write_figure(path, fig)
 
 
 def evaluate_params(
@@ -248,9 +274,12 @@ def evaluate_params(
 
     Returns:
         A JSON-ready dict: ``error_cm``, ``error_cm_per_step``, ``decoding_floor_cm``,
-        gridness summaries (if available) and the settings.
+        gridness summaries, the ratemaps' mean samples per bin and fraction of empty
+        bins (``ratemap_samples_per_bin``, ``ratemap_empty_fraction``) and the
+        settings (``ratemap_trajectories`` as used).
     """
     settings.validate()
+    settings = settings.resolved(traj_cfg.n_steps)
     key = jax.random.key(settings.seed)
     k_err, k_map, k_floor = jax.random.split(key, 3)
     n_batches = max(1, math.ceil(settings.n_trajectories / settings.batch_size))
@@ -280,6 +309,7 @@ def evaluate_params(
     real_units = np.flatnonzero(np.asarray(hparams.hidden_mask) > 0)
     ratemaps = ratemaps[real_units]
     result.update(gridness_summary(ratemaps), ratemap_states=RATEMAP_STATES)
+    result.update(ratemap_coverage(counts))
     hexa = np.asarray(result["gridness_hexagonal"])
     order = np.argsort(-np.nan_to_num(hexa, nan=-9.0))
     result["settings"] = dataclasses.asdict(settings)

@@ -29,10 +29,8 @@ from mpjax.motion.place_cells import (
 )
 from mpjax.pi import fused
 from mpjax.pi.cells import CellParams, PIState, cell_step, effective_threshold
-from mpjax.pi.choices import GRADIENTS, INIT_DISTRIBUTIONS, LOSS_REDUCTIONS
+from mpjax.pi.choices import GRADIENTS, INIT_DISTRIBUTIONS, LOSS_REDUCTIONS, VARIANTS
 from mpjax.pi.surrogate import SURROGATES
-
-VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
-import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,11 +28,13 @@ from tqdm import tqdm
 from mpjax.config import from_dict, to_dict
 from mpjax.errors import UserError, require
 from mpjax.io import (
+    atomic_write_csv,
     atomic_write_json,
-    atomic_write_text,
     load_checkpoint,
+    read_json,
     save_checkpoint,
 )
+from mpjax.motion.place_cells import encode
 from mpjax.motion.trajectory import TrajectoryConfig, validate_trajectory_config
 from mpjax.pi import model
 from mpjax.pi.choices import LOSS_REDUCTIONS
@@ -197,15 +197,6 @@ METRIC_COLUMNS = (
 )
 
 
-def _write_metrics(path: Path, rows: list[dict]) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=METRIC_COLUMNS)
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: row[k] for k in METRIC_COLUMNS})
-    atomic_write_text(path, buffer.getvalue())
-
-
 def read_metrics(path: str | Path) -> list[dict]:
     """Rows of a ``metrics.csv`` (floats; ``step`` int)."""
     path = Path(path)
@@ -253,10 +244,7 @@ def train_run(
         require(ckpt_path.is_file(), f"--resume: no checkpoint found at {ckpt_path}")
         config_path = out / "config.json"
         if config_path.is_file():
-            try:
-                old = json.loads(config_path.read_text())
-            except json.JSONDecodeError as err:
-                raise UserError(f"corrupt {config_path}: {err}") from None
+            old = read_json(config_path)
             for part, cls in (("model", PIConfig), ("trajectory", TrajectoryConfig)):
                 require(
                     _with_defaults(cls, old.get(part)) == record[part],
@@ -312,11 +300,11 @@ def train_run(
             )
             if n_chunks % run.train.checkpoint_every == 0 or done >= total:
                 save_checkpoint(ckpt_path, state)
-                _write_metrics(out / "metrics.csv", rows)
+                atomic_write_csv(out / "metrics.csv", METRIC_COLUMNS, rows)
     finally:
         bar.close()
     if not rows or n_chunks == 0:
-        _write_metrics(out / "metrics.csv", rows)
+        atomic_write_csv(out / "metrics.csv", METRIC_COLUMNS, rows)
     return state, rows
 
 
@@ -333,16 +321,47 @@ def load_run(run_dir: str | Path) -> tuple[PIConfig, PIHparams, dict]:
     return cfg, hparams, state.params
 
 
+class PISource(NamedTuple):
+    """A frozen PI module: its params and hparams (array pytrees) and the place code
+    it starts from."""
+
+    params: Any
+    hparams: Any
+    start_code: jax.Array  # [n_p] place code of pos_1
+
+
+def load_frozen_pi(run_dir: str | Path, origin: tuple[float, float] = (0.0, 0.0)):
+    """Load a trained PI run on the host as a frozen module started at ``origin``.
+
+    Args:
+        run_dir: folder with ``config.json`` and ``checkpoint.npz``.
+        origin: ``pos_1`` in PI arena coordinates (m).
+
+    Returns:
+        ``(PISource, pi_cfg, place_cfg)``.
+    """
+    pi_cfg, hparams, params = load_run(run_dir)
+    centres = jnp.asarray(hparams.centres)
+    place_cfg = pi_cfg.place_cell_config()
+    start = jnp.asarray(origin, centres.dtype)  # [2]
+    start_code = encode(start, centres, place_cfg)  # [n_p]
+    return PISource(params, hparams, start_code), pi_cfg, place_cfg
+
+
+def read_run_record(run_dir) -> dict:
+    """``config.json`` of a PI run (a missing or corrupt file is a
+    :class:`UserError`)."""
+    return read_json(
+        Path(run_dir) / "config.json", f"no config.json in PI run {run_dir}"
+    )
+
+
 def load_run_full(run_dir: str | Path):
     """``(PIConfig, PIHparams, TrainState, RunConfig)`` of a run directory."""
     run_dir = Path(run_dir)
     require(run_dir.is_dir(), f"run directory not found: {run_dir}")
     config_path = run_dir / "config.json"
-    require(config_path.is_file(), f"no config.json in {run_dir}")
-    try:
-        record = json.loads(config_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise UserError(f"corrupt {config_path}: {err}") from None
+    record = read_json(config_path, f"no config.json in {run_dir}")
     require(isinstance(record, dict), f"corrupt {config_path}: not a JSON object")
     run = run_config_from_record(record)
     hparams = hparams_from_record(record)

@@ -201,14 +201,12 @@ def _png(rgb) -> bytes:
 
 def trajectory_map(ds, path) -> Path:
     """Trajectories of every robot over the scene's top-down map (PNG)."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mpjax.io import atomic_write_bytes
+    from mpjax.io import atomic_write_figure
     from mpjax.sim.generate import parse_scene_params
     from mpjax.sim.scenes import build_scene
 
@@ -245,10 +243,9 @@ def trajectory_map(ds, path) -> Path:
     )
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    written = atomic_write_figure(path, fig, dpi=120)
     plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return written
 
 
 def write_video(ds, path, n_frames: int = 300):

@@ -1,4 +1,6 @@
-"""Dataset format on disk: atomic shards, ``meta.json`` and the memory-mapped reader.
+"""Dataset format on disk: atomic shards, ``meta.json``, the memory-mapped reader and
+the robots' motion streams without their frames (:func:`read_motion`, cut into windows
+by :func:`window_index` and :func:`gather_windows`).
 
 Layout of ``DATA_DIR`` (format version :data:`FORMAT_VERSION`)::
 
@@ -27,7 +29,6 @@ this layout is :mod:`mpjax.sim.generate`.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -39,7 +40,7 @@ import jax
 import numpy as np
 
 from mpjax.errors import UserError, require
-from mpjax.io import save_checkpoint
+from mpjax.io import read_json, save_checkpoint
 
 FORMAT_VERSION = 1
 FORMAT_NAME = "mpjax-sim-dataset"
@@ -158,11 +159,7 @@ def read_meta(root) -> dict:
     root = Path(root)
     path = root / "meta.json"
     require(root.is_dir(), f"dataset directory not found: {root}")
-    require(path.is_file(), f"not a dataset directory (no meta.json): {root}")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise UserError(f"corrupt {path}: {err}") from None
+    meta = read_json(path, f"not a dataset directory (no meta.json): {root}")
     require(
         isinstance(meta, dict) and meta.get("format") == FORMAT_NAME,
         f"{path} is not an mpjax dataset record",
@@ -332,3 +329,68 @@ def open_dataset(path) -> Dataset:
     """Open a dataset folder (memory-mapped; written by
     :func:`mpjax.sim.generate.generate`)."""
     return Dataset(path)
+
+
+# --------------------------------------------------------------------- motion streams
+
+MOTION_FIELDS = ("velocity", "time", "position", "heading")
+
+
+def read_motion(path) -> tuple[dict[str, np.ndarray], dict]:
+    """``(arrays, meta)``: the dataset's ``velocity [R, S, 3]``, ``time [R, S]``,
+    ``position [R, S, 2]`` and ``heading [R, S]`` (float32, all shards), without its
+    frames. A dataset without (finite) velocities is a :class:`UserError`."""
+    path = Path(path)
+    meta = read_meta(path)
+    shards = meta.get("shards") or []
+    require(bool(shards), f"dataset {path} has no shards yet")
+    for entry in shards:
+        file = path / str(entry.get("name")) / "velocity.npy"
+        require(
+            file.is_file(),
+            f"dataset {path} has no velocities ({file} is missing): zero-shot path "
+            "integration needs the robot's ego-motion stream",
+        )
+    dataset = open_dataset(path)
+    arrays = {name: dataset.array(name).astype(np.float32) for name in MOTION_FIELDS}
+    require(
+        bool(np.all(np.isfinite(arrays["velocity"]))),
+        f"dataset {path} has non-finite velocities",
+    )
+    return arrays, dataset.meta
+
+
+def window_index(
+    n_robots: int,
+    n_frames: int,
+    steps: int,
+    stride: int | None = None,
+    max_windows: int | None = None,
+    seed: int = 0,
+) -> np.ndarray:
+    """``[N, 2]`` (robot, first frame) of the windows of ``steps + 1`` frames,
+    ``stride`` frames apart (default ``steps + 1``: non-overlapping), at most
+    ``max_windows`` of them (a seeded subset, in order)."""
+    require(steps >= 1, f"window must have >= 1 step, got {steps}")
+    require(
+        steps + 1 <= n_frames,
+        f"a window of {steps} steps needs {steps + 1} frames, the dataset has "
+        f"{n_frames} per robot",
+    )
+    stride = steps + 1 if stride is None else stride
+    require(stride >= 1, f"window stride must be >= 1, got {stride}")
+    starts = np.arange(0, n_frames - steps, stride, dtype=np.int64)
+    robots = np.arange(n_robots, dtype=np.int64)
+    index = np.stack(np.meshgrid(robots, starts, indexing="ij"), -1).reshape(-1, 2)
+    if max_windows is not None and len(index) > max_windows:
+        keep = np.random.default_rng(seed).choice(len(index), max_windows, False)
+        index = index[np.sort(keep)]
+    return index
+
+
+def gather_windows(motion: dict, index: np.ndarray, steps: int) -> dict:
+    """:data:`MOTION_FIELDS` of windows ``index [N, 2]`` of :func:`read_motion`'s
+    arrays: ``[N, steps + 1, ...]``."""
+    frames = index[:, 1:2] + np.arange(steps + 1)[None, :]  # [N, L+1]
+    robots = index[:, 0:1]
+    return {name: motion[name][robots, frames] for name in MOTION_FIELDS}

@@ -19,11 +19,12 @@ Here one trial is, for ONE robot (trials are vmapped on the device):
    as the dataset generator (:func:`mpjax.sim.generate.make_chunk`): a frame at the
    start of each frame interval, the velocity averaged over the interval after it. The
    last window is the query, so the model sees in-distribution input.
-3. **Identification**: ``model.embed(window)`` gives the latents ``[T-1, D]`` of the
-   window (``h_2 .. h_T`` as in :func:`mpjax.pc.evaluate.collect`); the last one, which
-   has seen the whole window and is paired with the last frame's position, is the
-   query latent; ``model.identify`` names the landmark it belongs to (e.g. the
-   memory-bank search of :func:`mpjax.metrics.landmarks.landmark_identifier`).
+3. **Identification**: ``model.embed(window)`` gives the latents ``[T, D]`` of the
+   window (the output after each frame); the last one, which has seen the whole
+   window and is paired with the last frame's position (the last-step protocol of
+   :mod:`mpjax.pc.latents`), is the query latent; ``model.identify`` names the
+   landmark it belongs to (e.g. the memory-bank search of
+   :func:`mpjax.metrics.landmarks.landmark_identifier`).
 4. **Navigation**: the robot homes on the predicted landmark with the same follower
    over a distance field to it (host planning as :func:`mpjax.sim.planning.make_plan`,
    one field per landmark appended to the goal pool), stops within
@@ -352,7 +353,7 @@ class OnlineModel(NamedTuple):
 
     Attributes:
         name: label in reports.
-        embed: host ``window -> latents [N, T-1, D]``; ``window`` holds NumPy
+        embed: host ``window -> latents [N, T, D]``; ``window`` holds NumPy
             ``frames uint8 [N, T, H, W, 3]``, ``velocity [N, T, 3]``, ``position [N, T,
             2]`` and ``heading [N, T]``; latent ``i`` pairs with frame ``i + 1``.
         identify: host ``query latents [N, D] -> int [N]``: the landmark (index into
@@ -370,7 +371,7 @@ class Rollout(NamedTuple):
     Attributes:
         start: ``[N, 3]`` start pose (x m, y m, yaw rad).
         query_position: ``[N, 2]`` position of the query latent's frame (m).
-        latents: ``[N, T-1, D]`` the model's latents of the query window.
+        latents: ``[N, T, D]`` the model's latents of the query window.
         predicted: ``int [N]`` the identified landmark (the navigation target).
         path: ``[N, P, 2]`` positions of every frame, query walk then navigation (m).
         query_frames: ``P_q``: the first ``P_q`` path points are the query walk.
@@ -444,9 +445,9 @@ def run_trials(
     for m_index, model in enumerate(models):
         latents = np.asarray(model.embed(window))
         require(
-            latents.ndim == 3 and latents.shape[:2] == (cfg.trials, cfg.seq_len - 1),
-            f"model {model.name!r}: embed must return [N, T-1, D] = "
-            f"[{cfg.trials}, {cfg.seq_len - 1}, D], got {latents.shape}",
+            latents.ndim == 3 and latents.shape[:2] == (cfg.trials, cfg.seq_len),
+            f"model {model.name!r}: embed must return [N, T, D] = "
+            f"[{cfg.trials}, {cfg.seq_len}, D], got {latents.shape}",
         )
         predicted = np.asarray(model.identify(latents[:, -1]), np.int64)
         require(

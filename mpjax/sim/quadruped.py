@@ -363,23 +363,6 @@ def leg_ik(feet, cfg: QuadrupedConfig, xp=None):
     return xp.stack([abduct, hip, knee], axis=-1)
 
 
-def leg_fk(angles, cfg: QuadrupedConfig):
-    """Forward kinematics matching :func:`leg_ik`.
-
-    Args:
-        angles: joint angles, shape [4, 3] (rad).
-        cfg: robot configuration.
-
-    Returns:
-        Foot-centre positions relative to each hip, body frame, shape [4, 3] (m).
-    """
-    l1, l2 = cfg.thigh_length, cfg.shank_length
-    abduct, hip, knee = angles[:, 0], angles[:, 1], angles[:, 2]
-    x = -l1 * jnp.sin(hip) - l2 * jnp.sin(hip + knee)
-    z_leg = -l1 * jnp.cos(hip) - l2 * jnp.cos(hip + knee)
-    return jnp.stack([x, -z_leg * jnp.sin(abduct), z_leg * jnp.cos(abduct)], axis=-1)
-
-
 # ------------------------------------------------------------ ego-motion, truth
 
 
@@ -393,11 +376,6 @@ class EgoNoise(NamedTuple):
 
     std: object
     bias: object
-
-
-def no_noise() -> EgoNoise:
-    """Noise-free :class:`EgoNoise`."""
-    return EgoNoise(std=jnp.zeros(3, jnp.float32), bias=jnp.zeros(3, jnp.float32))
 
 
 def ego_motion(data, cfg: QuadrupedConfig, key=None, noise: EgoNoise | None = None):

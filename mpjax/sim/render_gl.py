@@ -1,5 +1,5 @@
-"""OpenGL rendering with ``mujoco.Renderer``: overview pictures, videos, and a GL twin
-of the ray camera (RGB and segmentation) used to check it.
+"""OpenGL rendering with ``mujoco.Renderer``: overview pictures and a GL twin of the ray
+camera (RGB and segmentation) used to check it.
 
 Headless backends: ``egl`` (Mesa or NVIDIA) or ``osmesa`` (apt ``libosmesa6``). MuJoCo
 binds its GL backend when ``mujoco`` is first imported (from ``MUJOCO_GL``); if that
@@ -11,15 +11,11 @@ GL and absent from the ray camera).
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 
-import cv2
 import mujoco
 import numpy as np
 
 from mpjax.errors import require
-from mpjax.io import atomic_write_bytes
 from mpjax.sim import camera as ray_camera
 from mpjax.sim import quadruped as qd
 
@@ -171,51 +167,3 @@ def overview_camera(mj_model, distance: float | None = None, elevation: float = 
     cam.elevation = elevation
     cam.azimuth = 90.0
     return cam
-
-
-def tracking_camera(body_id: int = 1, distance: float = 1.5, azimuth: float = 135.0):
-    """A ``MjvCamera`` following a body (the robot trunk is body 1)."""
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    cam.trackbodyid = body_id
-    cam.distance = distance
-    cam.azimuth = azimuth
-    cam.elevation = -20.0
-    return cam
-
-
-def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
-    """Write an RGB uint8 image [H, W, 3] as PNG, atomically."""
-
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
-    require(ok, f"render_gl: could not encode {path}")
-    return atomic_write_bytes(path, buf.tobytes())
-
-
-def save_video(path: str | os.PathLike, frames, fps: float = 25.0) -> Path:
-    """Write RGB uint8 frames [T, H, W, 3] as an MP4 (mp4v), atomically."""
-
-    frames = np.asarray(frames)
-    require(
-        frames.ndim == 4 and frames.shape[-1] == 3,
-        "render_gl: frames must be [T,H,W,3]",
-    )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".mp4", dir=path.parent)
-    os.close(fd)
-    try:
-        writer = cv2.VideoWriter(
-            tmp,
-            cv2.VideoWriter_fourcc(*"mp4v"),
-            fps,
-            (frames.shape[2], frames.shape[1]),
-        )
-        for frame in frames:
-            writer.write(np.ascontiguousarray(frame[..., ::-1]))
-        writer.release()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path

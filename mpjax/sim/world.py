@@ -394,14 +394,6 @@ def step(mjx_model, data, command, ctrl_state, cfg: qd.QuadrupedConfig = DEFAULT
     return data, ctrl_state
 
 
-def make_batched_step(cfg: qd.QuadrupedConfig = DEFAULT_ROBOT):
-    """``jit(vmap(step))`` for B robots.
-
-    Call it as ``(mjx_model, data [B], command [B, 2], state [B])``.
-    """
-    return jax.jit(jax.vmap(functools.partial(step, cfg=cfg), in_axes=(None, 0, 0, 0)))
-
-
 class Trace(NamedTuple):
     """Per-step record of one robot (arrays gain a leading time axis under scan).
 
@@ -504,8 +496,3 @@ def init_host(
 def stack_data(datas):
     """Stack per-robot pytrees (``mjx.Data``, controller states) along a new axis 0."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *datas)
-
-
-def spawn_array(x: float, y: float, yaw: float):
-    """Spawn ``(x, y, yaw)`` as a float32 NumPy array [3]."""
-    return np.asarray([x, y, yaw], np.float32)

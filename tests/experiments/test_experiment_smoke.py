@@ -11,19 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments import _common as C
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _harness():
-    sys.path.insert(0, str(ROOT))
-    try:
-        return importlib.import_module("experiments._common")
-    finally:
-        sys.path.remove(str(ROOT))
-
-
 def test_smoke_reports_go_under_runs():
-    C = _harness()
     smoke = argparse.Namespace(smoke=True, report=None, out=None)
     full = argparse.Namespace(smoke=False, report=None, out=None)
     assert (
@@ -37,10 +30,9 @@ def test_smoke_reports_go_under_runs():
 
 
 def test_one_parser_records_the_command_and_rejects_bad_flags(capsys):
-    C = _harness()
     p = C.parser("fig5_constraints", "PC sources", "pc")
     args = p.parse_args(["--smoke", "--frames", "20"])
-    assert args.command == "python experiments/fig5_constraints.py --smoke --frames 20"
+    assert args.command == "python -m experiments.fig5_constraints --smoke --frames 20"
     with pytest.raises(SystemExit) as exit_info:
         p.parse_args(["--no-such-flag"])
     assert exit_info.value.code == 2
@@ -55,7 +47,6 @@ def test_one_parser_records_the_command_and_rejects_bad_flags(capsys):
 
 def test_pi_header_states_the_step_of_the_evaluation():
     """A PI report whose last evaluation is older than its training says so."""
-    C = _harness()
     args = C.parser("fig4_capacity", "capacity", "pi").parse_args([])
     meta = C.pi_meta("fig4_capacity", args, 41_000, 500_000, 3, 72)
     assert "test evaluation" not in C.header("Figure 4", meta)
@@ -68,17 +59,13 @@ def test_pi_header_states_the_step_of_the_evaluation():
 
 
 def test_figS1_smoke_writes_report(tmp_path, capsys):
-    sys.path.insert(0, str(ROOT))
-    try:
-        script = importlib.import_module("experiments.figS1_convergence")
-    finally:
-        sys.path.remove(str(ROOT))
+    script = importlib.import_module("experiments.figS1_convergence")
     report_dir = tmp_path / "report"
     args = ["--smoke", "--out", str(tmp_path / "sweep"), "--report", str(report_dir)]
     assert script.main(args) == 0
     report = (report_dir / "report.md").read_text()
     assert "smoke" in report.lower()
-    assert "`python experiments/figS1_convergence.py --smoke --out" in report
+    assert "`python -m experiments.figS1_convergence --smoke --out" in report
     pngs = sorted(p.name for p in report_dir.glob("*.png"))
     assert pngs, "the report has figures"
     for name in pngs:  # every figure the report embeds exists
@@ -122,7 +109,7 @@ def test_scripts_reject_bad_sizes_with_one_line(tmp_path, script, argv, words):
     before any work (nothing written)."""
     out = tmp_path / "work"
     result = subprocess.run(
-        [sys.executable, f"experiments/{script}.py", *argv, "--out", str(out)],
+        [sys.executable, "-m", f"experiments.{script}", *argv, "--out", str(out)],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -134,7 +121,6 @@ def test_scripts_reject_bad_sizes_with_one_line(tmp_path, script, argv, words):
 
 
 def test_pi_reports_give_95_percent_t_intervals_over_seeds():
-    C = _harness()
     # mean 2, sd 1, n 3: half-width t_{0.975, 2} / sqrt(3) = 4.303 / 1.732 = 2.484
     assert C.fmt_interval(C.seed_interval([1.0, 2.0, 3.0])) == "2.00 [-0.48, 4.48]"
     assert C.fmt_interval(C.seed_interval([1.5, float("nan")])) == "1.50"  # one seed
@@ -144,7 +130,6 @@ def test_pi_reports_give_95_percent_t_intervals_over_seeds():
 def test_pi_figure_reports_write_from_several_seeds(tmp_path):
     """Every PI figure's report is written from two seeds of its configurations
     (synthetic results, no training), and gives its test errors as intervals."""
-    C = _harness()
     pi_study = importlib.import_module("experiments.pi_study")
     rng = np.random.default_rng(0)
     steps = np.array([1000, 2000])

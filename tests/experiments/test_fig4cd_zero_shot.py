@@ -96,11 +96,7 @@ def tiny_pi(tmp_path_factory) -> Path:
 
 
 def _script():
-    sys.path.insert(0, str(ROOT))
-    try:
-        return importlib.import_module("experiments.fig4cd_zero_shot")
-    finally:
-        sys.path.remove(str(ROOT))
+    return importlib.import_module("experiments.fig4cd_zero_shot")
 
 
 def test_smoke_run_beats_the_constant_start(tmp_path, data, capsys):
@@ -137,7 +133,7 @@ def _run(args):
 def test_script_bad_input_is_one_line(
     tmp_path, data, no_velocity, tiny_pi, case, words
 ):
-    argv = [sys.executable, "experiments/fig4cd_zero_shot.py", "--smoke"]
+    argv = [sys.executable, "-m", "experiments.fig4cd_zero_shot", "--smoke"]
     argv += ["--scenes", "aliased", "--out", str(tmp_path / "work")]
     dataset = no_velocity if case == "no_velocity" else data
     argv += ["--data", f"aliased={dataset}"]

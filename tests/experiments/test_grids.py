@@ -1,25 +1,15 @@
 """experiments/grids.py: the smoke report comes from real runs; bad names exit 2."""
 
-import importlib.util
+import importlib
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 def _grids():
-    spec = importlib.util.spec_from_file_location(
-        "grids", ROOT / "experiments/grids.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["grids"] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("experiments.grids")
 
 
 def test_control_uses_the_published_task():
@@ -137,11 +127,7 @@ def test_smoke_report(tmp_path):
 def test_gridness_scorer_smoke(tmp_path):
     """The scorer's synthetic report: grids pass on both supports, a single centred
     field passes square only on the box."""
-    sys.path.insert(0, str(ROOT))
-    try:
-        script = importlib.import_module("experiments.gridness_scorer")
-    finally:
-        sys.path.remove(str(ROOT))
+    script = importlib.import_module("experiments.gridness_scorer")
     assert script.main(["--smoke", "--report", str(tmp_path)]) == 0
     rows = {
         line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:]

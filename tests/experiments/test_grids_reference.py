@@ -2,9 +2,7 @@
 cells) put into mpjax's padded 529-cell rate model compute the reference's equations."""
 
 import dataclasses
-import importlib.util
-import sys
-from pathlib import Path
+import importlib
 
 import jax
 import numpy as np
@@ -13,18 +11,11 @@ import pytest
 from mpjax.motion import sample_trajectories
 from mpjax.pi import model, step
 
-ROOT = Path(__file__).resolve().parents[2]
 N, T, B = 8, 6, 3
 
 
 def _module():
-    sys.path.insert(0, str(ROOT))
-    spec = importlib.util.spec_from_file_location(
-        "grids_reference", ROOT / "experiments/grids_reference.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("experiments.grids_reference")
 
 
 def _reference_logits(w, centres, velocity, position, sigma=0.12):

@@ -24,11 +24,7 @@ MODELS = "aliased/none,aliased/oracle/kl/0.2"  # two of Fig. 5's models
 
 
 def _script():
-    sys.path.insert(0, str(ROOT))
-    try:
-        return importlib.import_module("experiments.pc_study")
-    finally:
-        sys.path.remove(str(ROOT))
+    return importlib.import_module("experiments.pc_study")
 
 
 def _write_dataset(path: Path, robots: int, steps: int) -> Path:
@@ -130,11 +126,9 @@ def _checkpoints(work: Path) -> dict:
     return out
 
 
-@pytest.mark.parametrize("program", ["group", "sequential"])
-def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys, program):
+def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys):
     common = ["--smoke", "--frames", "80", "--models", MODELS, "--no-progress"]
     common += ["--train-only", "--report", str(tmp_path / "report")]
-    common += ["--program", program]
     works = {}
     for name in ("straight", "resumed"):
         work = tmp_path / name
@@ -142,20 +136,11 @@ def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys, program):
         works[name] = work
     assert _run([*common, "--out", str(works["straight"])]) == 0
     resumed = [*common, "--out", str(works["resumed"])]
-    if program == "group":
-        calls = 0
-        group = works["resumed"] / "groups" / "aliased" / "group.json"
-        while calls < 10:  # a zero budget: one chunk per call
-            assert _run([*resumed, "--time-budget", "0"]) == 0
-            calls += 1
-            if '"done": true' in group.read_text():
-                break
-        assert calls >= 2, "the study was not interrupted"
-    else:  # a zero budget: one step of the first model, then the rest in one call
-        assert _run([*resumed, "--time-budget", "0"]) == 0
-        runs = sorted((works["resumed"] / "runs").iterdir())
-        assert len(runs) == 1 and (runs[0] / "checkpoint.npz").is_file()
-        assert _run(resumed) == 0
+    # a zero budget: one step of the first model, then the rest in one call
+    assert _run([*resumed, "--time-budget", "0"]) == 0
+    runs = sorted((works["resumed"] / "runs").iterdir())
+    assert len(runs) == 1 and (runs[0] / "checkpoint.npz").is_file()
+    assert _run(resumed) == 0
     text = capsys.readouterr().out
     assert "models x epochs done" in text
     straight, again = _checkpoints(works["straight"]), _checkpoints(works["resumed"])
@@ -170,20 +155,14 @@ def test_budget_stop_and_rerun_equals_uninterrupted(tmp_path, capsys, program):
         for leaf, array in value.items():
             np.testing.assert_array_equal(array, again[key][leaf], err_msg=leaf)
     # a re-run of a finished study trains nothing more
-    states = [works["resumed"] / "groups" / "aliased" / "state.npz"]
-    if program == "sequential":
-        states = sorted((works["resumed"] / "runs").glob("*/checkpoint.npz"))
+    states = sorted((works["resumed"] / "runs").glob("*/checkpoint.npz"))
     before = [p.stat().st_mtime for p in states]
     assert _run(resumed) == 0
     assert [p.stat().st_mtime for p in states] == before
 
 
 def _figure(name: str):
-    sys.path.insert(0, str(ROOT))
-    try:
-        return importlib.import_module(f"experiments.{name}")
-    finally:
-        sys.path.remove(str(ROOT))
+    return importlib.import_module(f"experiments.{name}")
 
 
 STUDY_MODELS = "aliased/none,aliased/brain-pi/kl/0.2"

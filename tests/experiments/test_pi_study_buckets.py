@@ -2,21 +2,13 @@
 per-shape programs (the sweeps themselves replaced by a recorder: no training)."""
 
 import importlib
-import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
 def pi_study():
-    sys.path.insert(0, str(ROOT))
-    try:
-        return importlib.import_module("experiments.pi_study")
-    finally:
-        sys.path.remove(str(ROOT))
+    return importlib.import_module("experiments.pi_study")
 
 
 def test_buckets_share_the_budget_by_work_and_cap_steps(

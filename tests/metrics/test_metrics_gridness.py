@@ -7,6 +7,7 @@ import pytest
 import scipy.ndimage
 import scipy.signal
 import scipy.stats
+from ratemap_oracle import scipy_ratemap
 
 from mpjax.metrics import gridness as g
 
@@ -22,15 +23,7 @@ def test_ratemaps_match_binned_statistic():
     got = np.asarray(g.ratemaps(pos, act, bounds, n_bins))
     assert got.shape == (U, n_bins, n_bins)
     for u in range(U):
-        ok = np.isfinite(act[:, u]) & np.all(np.isfinite(pos), axis=1)
-        ref = scipy.stats.binned_statistic_2d(
-            pos[ok, 0],
-            pos[ok, 1],
-            act[ok, u],
-            statistic="mean",
-            bins=n_bins,
-            range=[bounds[:2], bounds[2:]],
-        ).statistic
+        ref = scipy_ratemap(pos, act, u, bounds, n_bins)
         np.testing.assert_allclose(got[u], ref, rtol=1e-5, atol=1e-6)
     # a bin nobody visits is NaN
     sparse = np.asarray(g.ratemaps(np.array([[0.1, 0.1]]), np.ones((1, 1)), bounds, 4))

@@ -1,33 +1,11 @@
-"""Next-image error and landmark identification vs NumPy references."""
+"""Landmark identification vs NumPy references."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mpjax.errors import UserError
-from mpjax.metrics import landmarks, prediction
-
-
-def test_next_image_error_skips_first_frame_and_masks_padding():
-    rng = np.random.default_rng(0)
-    pred = rng.normal(size=(3, 5, 4, 4, 2))
-    target = rng.normal(size=(3, 5, 4, 4, 2))
-    pred[:, 0] = 1e6  # frame t = 1 is the initialisation: never scored
-    per_frame, mean = prediction.next_image_errors(pred[0], target[0])
-    ref = ((pred[0, 1:] - target[0, 1:]) ** 2).reshape(4, -1).mean(1)
-    np.testing.assert_allclose(np.asarray(per_frame), ref, rtol=1e-5)
-    assert float(mean) == pytest.approx(ref.mean(), rel=1e-5)
-    valid = np.ones((3, 5))
-    valid[2, 3:] = 0  # padded tail of sequence 2
-    frames, total = prediction.next_image_mse_batch(pred, target, valid)
-    err = ((pred[:, 1:] - target[:, 1:]) ** 2).reshape(3, 4, -1).mean(-1)
-    w = valid[:, 1:]
-    np.testing.assert_allclose(
-        np.asarray(frames), (err * w).sum(0) / w.sum(0), rtol=1e-5
-    )
-    assert float(total) == pytest.approx((err * w).sum() / w.sum(), rel=1e-5)
-    with pytest.raises(UserError, match="differ"):
-        prediction.next_image_errors(pred[0], target[0, :, :2])
+from mpjax.metrics import landmarks
 
 
 def test_landmark_identification_matches_bruteforce():

@@ -132,3 +132,52 @@ def test_conv_transpose_mirrors_stride2_conv_shape_and_is_its_adjoint():
     np.testing.assert_allclose(back, vjp(cot)[0], rtol=1e-4, atol=1e-5)
     with pytest.raises(UserError, match="output_padding"):
         conv.conv_transpose2d(tconv, cot, 2, 1, output_padding=2)
+
+
+@pytest.mark.parametrize(
+    "kernel,stride,pad,output_padding",
+    [
+        (3, 2, 1, 1),  # the decoder's up-block conv and unpool
+        (1, 2, 0, 1),  # the decoder's 1x1/2 shortcut
+        (7, 2, 3, 1),  # the decoder's head
+        (4, 2, 1, 0),
+        (5, 3, 4, 2),  # more padding than taps: the sub-pixel input is cropped
+        ((3, 2), (2, 3), (1, 0), (0, 2)),
+    ],
+)
+def test_subpixel_conv_transpose_equals_dilated_values_and_gradients(
+    kernel, stride, pad, output_padding
+):
+    """The sub-pixel program computes the dilated transposed conv from the same
+    params: outputs and the gradients for x, w and b agree at float32 tolerances."""
+    kh, kw = kernel if isinstance(kernel, tuple) else (kernel, kernel)
+    params = _params(5, (kh, kw, 4, 3))
+    x = jnp.asarray(_rand(6, (2, 5, 4, 4)), jnp.float32)
+
+    def vjp(method):
+        def f(params, x):
+            return conv.conv_transpose2d(
+                params, x, stride, pad, output_padding, method=method
+            )
+
+        return jax.vjp(f, params, x)
+
+    y, back = vjp("dilated")
+    y_sub, back_sub = vjp("subpixel")
+    assert y_sub.shape == y.shape
+    np.testing.assert_allclose(y_sub, y, rtol=RTOL, atol=ATOL)
+    cot = jnp.asarray(_rand(7, y.shape), jnp.float32)
+    grads, grads_sub = back(cot), back_sub(cot)
+    for ref, got in zip(
+        jax.tree.leaves(grads), jax.tree.leaves(grads_sub), strict=True
+    ):
+        np.testing.assert_allclose(got, ref, rtol=RTOL, atol=1e-4)
+
+
+def test_subpixel_refuses_dilation_and_unknown_methods():
+    params = _params(0, (3, 3, 2, 2))
+    x = jnp.zeros((1, 4, 4, 2), jnp.float32)
+    with pytest.raises(UserError, match="dilation 1"):
+        conv.conv_transpose2d(params, x, 2, 1, 1, dilation=2, method="subpixel")
+    with pytest.raises(UserError, match="method must be one of"):
+        conv.conv_transpose2d(params, x, 2, 1, 1, method="fft")

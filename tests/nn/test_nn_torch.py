@@ -1,4 +1,5 @@
-"""Parity with PyTorch's own layers and with the PyTorch reference modules."""
+"""Parity with PyTorch's own layers and with the PyTorch reference modules
+(``benchmarks/_torch_reference.py``)."""
 
 import functools
 
@@ -9,8 +10,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from benchmarks import _torch_reference as tref  # noqa: E402
 from mpjax.nn import attention, conv, norm, pool, resnet, torch_compat  # noqa: E402
-from mpjax.nn import torch_reference as tref  # noqa: E402
 
 F = torch.nn.functional
 

@@ -1,13 +1,17 @@
 """Self-motion sources: velocity integration, oracle code, frozen PI."""
 
 import dataclasses
+import json
+import shutil
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from pc_synthetic import synthetic_trajectories
 
 from mpjax import motion
+from mpjax.errors import UserError
 from mpjax.pc import constraint, losses
 
 
@@ -97,3 +101,40 @@ def test_config_errors_name_the_value():
         dataclasses.replace(
             constraint.ConstraintConfig(), velocity_scale=0.0
         ).validate()
+
+
+def test_absolute_oracle_codes_the_world_position_on_the_arena(tiny_dataset, tmp_path):
+    """oracle-absolute: the scene's bounds mapped onto the arena, its longer side
+    spanning the arena; the decoded target is the mapped position (within the place
+    lattice's spacing); training reads the bounds from the dataset's meta."""
+    from pc_synthetic import tiny_train_config
+
+    from mpjax.pc import train
+
+    ccfg = constraint.ConstraintConfig(
+        kind="oracle-absolute", n_place=400, bounds=(0.0, 12.0, 0.0, 6.0)
+    )
+    source, place_cfg = constraint.make_oracle_source(ccfg)
+    rng = np.random.default_rng(0)
+    position = np.stack([rng.uniform(0, 12, 9), rng.uniform(0, 6, 9)], -1)
+    target = constraint.absolute_target(source, place_cfg, ccfg, jnp.asarray(position))
+    mapped = (position[1:] - np.array([6.0, 3.0])) * (place_cfg.arena_size / 12.0)
+    decoded = np.asarray(motion.decode(target.log_prob, source.centres))
+    spacing = place_cfg.arena_size / 20
+    np.testing.assert_array_less(np.linalg.norm(decoded - mapped, axis=-1), spacing)
+    assert np.abs(mapped).max() <= place_cfg.arena_size / 2
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    meta = json.loads((data / "meta.json").read_text())
+    cfg = tiny_train_config(
+        epochs=1, max_steps=2, constraint=constraint.ConstraintConfig("oracle-absolute")
+    )
+    with pytest.raises(UserError, match="no scene bounds"):
+        train.train(cfg, data, tmp_path / "none", progress=False)
+    meta["scene"]["bounds"] = [-0.6, 0.6, -0.6, 0.6]
+    (data / "meta.json").write_text(json.dumps(meta))
+    train.train(cfg, data, tmp_path / "run", progress=False)
+    tcfg, _, _ = train.load_run(tmp_path / "run")
+    assert tcfg.constraint.bounds == (-0.6, 0.6, -0.6, 0.6)
+    assert dataclasses.replace(tcfg.constraint, bounds=()).kind == "oracle-absolute"

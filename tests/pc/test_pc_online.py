@@ -1,6 +1,6 @@
-"""A PC run deployed online: the embedder's latents are exactly the evaluation's
-(``mpjax.pc.evaluate.collect``), and the memory bank keeps the labelled training
-latents of ``latents.npz``."""
+"""A PC run deployed online: the embedder's last latent is exactly the evaluation's
+last-step latent (``mpjax.pc.latents.collect``), and the memory bank keeps the
+labelled training latents of ``latents.npz``."""
 
 import numpy as np
 import pytest
@@ -9,8 +9,9 @@ from pc_synthetic import tiny_train_config
 from mpjax.errors import UserError
 from mpjax.io import atomic_save_npz
 from mpjax.pc import data as data_lib
-from mpjax.pc import evaluate, step, train
+from mpjax.pc import latents as latents_lib
 from mpjax.pc import online as pc_online
+from mpjax.pc import step, train
 
 
 @pytest.fixture(scope="module")
@@ -28,15 +29,15 @@ def test_embedder_matches_the_evaluation_latents(run, tiny_dataset):
     traj = data_lib.open_trajectories(tiny_dataset)
     length = tcfg.model.seq_len
     windows = data_lib.split_windows(traj, length, "val", tcfg.val_fraction)
-    ref = evaluate.collect(setup, state, source, traj, windows, 4, length)
+    std = tcfg.model.pixel_std
+    ref = latents_lib.collect(setup, state, source, traj, windows, 4, std, True)
     batch = data_lib.read_batch(traj, windows, np.arange(windows.robot.size), length)
     embed, model_cfg = pc_online.embedder(run)
     assert model_cfg.seq_len == length
-    latents = embed(batch)  # [N, T-1, D]
-    assert latents.shape == (windows.robot.size, length - 1, ref["latent"].shape[1])
-    np.testing.assert_allclose(
-        latents.reshape(-1, latents.shape[-1]), ref["latent"], rtol=1e-5, atol=1e-5
-    )
+    latents = embed(batch)  # [N, T, D]
+    assert latents.shape == (windows.robot.size, length, ref["latent"].shape[1])
+    np.testing.assert_allclose(latents[:, -1], ref["latent"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ref["position"], batch["position"][:, -1])
     bad = dict(batch, frames=batch["frames"][:, :, :8, :8])
     with pytest.raises(UserError, match="image size"):
         embed(bad)

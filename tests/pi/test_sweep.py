@@ -5,6 +5,7 @@ within its CPU budget; the properties do not depend on size.
 """
 
 import json
+import operator
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ import pytest
 
 from mpjax.errors import UserError
 from mpjax.pi import model, step, sweep, train
-from mpjax.pi.sweep_spec import build_spec
+from mpjax.pi.sweep.spec import build_spec
 
 SMALL = {"n_hidden": 4, "n_place": 9}
 BIG = {"n_hidden": 6, "n_place": 16}
@@ -29,6 +30,7 @@ def _spec(configs, steps=30, chunk=10, **settings):
                 "batch_size": 4,
                 "eval_trajectories": 6,
                 "ratemap_bins": 6,
+                "ratemap_samples_per_bin": 20,
                 "trajectory": TRAJ,
                 **settings,
             },
@@ -403,3 +405,107 @@ def test_random_centres_sweep_any_cell_count_and_pad_exactly():
             strict=True,
         ):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_ratemaps_average_the_samples_per_bin_asked(sweeps):
+    """The evaluation bins ``ratemap_samples_per_bin`` positions a bin of fresh
+    trajectories (chunks of ``batch_size``, the stream ``fold_in(fold_in(key(
+    eval_seed), 1), chunk)``), states it in every record, and its ratemaps are those
+    of each configuration's (padded) model binned over those trajectories, one
+    trajectory at a time."""
+    from mpjax.metrics import gridness
+
+    full, root = sweeps["full"], sweeps["root"]
+    plan, settings = full.plan, full.plan.spec.settings
+    n_chunks = sweep.evaluation.ratemap_chunks(settings, plan.traj_cfg)
+    asked = settings.ratemap_samples_per_bin * settings.ratemap_bins**2
+    assert n_chunks == -(-asked // (settings.batch_size * plan.traj_cfg.n_steps))
+    per_bin = n_chunks * settings.batch_size * plan.traj_cfg.n_steps / 36
+    _, values = full.evals[-1]
+    np.testing.assert_allclose(values["ratemap_samples_per_bin"], per_bin)
+    assert per_bin >= settings.ratemap_samples_per_bin
+    assert np.all((values["ratemap_empty_fraction"] >= 0) & (per_bin > 0))
+    key = jax.random.fold_in(jax.random.key(settings.eval_seed), 1)
+    trajs = [  # jitted as in the program: eager rounding can move a bin-edge sample
+        sweep.evaluation._sample(jax.random.fold_in(key, c), plan.traj_cfg, 4)
+        for c in range(n_chunks)
+    ]
+    velocity = jnp.concatenate([t.velocity for t in trajs])
+    position = jnp.concatenate([t.position for t in trajs])
+    half = plan.traj_cfg.arena_size / 2
+    for index in range(plan.n_configs):
+        row = operator.itemgetter(index)
+        params = jax.tree_util.tree_map(row, full.carry.state.params)
+        hp = jax.tree_util.tree_map(row, plan.hparams)
+        start = step.batch_targets(hp, plan.cfg, position[:, 0])
+        latent = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+            params, hp, plan.cfg, velocity, start
+        ).latent
+        alone = gridness.ratemaps(
+            position[:, 1:].reshape(-1, 2),
+            latent[:, 1:].reshape(-1, plan.cfg.n_hidden),
+            (-half, half, -half, half),
+            settings.ratemap_bins,
+        )
+        real = np.asarray(hp.hidden_mask) > 0
+        got = values["ratemaps"][index][real]
+        np.testing.assert_allclose(got, np.asarray(alone)[real], rtol=1e-4, atol=1e-6)
+    for name in full.names:
+        evals = json.loads((root / "full" / "runs" / name / "eval.json").read_text())
+        for entry in evals["evals"]:
+            assert entry["ratemap_samples_per_bin"] == pytest.approx(per_bin)
+            assert 0.0 <= entry["ratemap_empty_fraction"] <= 1.0
+    header = (root / "full" / "sweep.csv").read_text().splitlines()[0].split(",")
+    assert {"ratemap_samples_per_bin", "ratemap_empty_fraction"} <= set(header)
+
+
+def test_no_ratemap_samples_bins_the_held_out_trajectories(sweeps):
+    """``ratemap_samples_per_bin = 0`` is the evaluation before the setting: the
+    ratemaps bin the held-out trajectories (about 1 a bin here); the error is the
+    same either way."""
+    from mpjax.metrics import gridness
+
+    full = sweeps["full"]
+    plan, settings = full.plan, full.plan.spec.settings
+    trajs = sweep.eval_trajectories(settings, plan.traj_cfg)
+    params = jax.tree_util.tree_map(lambda x: x[0], full.carry.state.params)
+    hparams = jax.tree_util.tree_map(lambda x: x[0], plan.hparams)
+    half = plan.traj_cfg.arena_size / 2
+
+    def evaluate(n_chunks):
+        return jax.jit(
+            sweep.evaluation.evaluate_config,
+            static_argnames=("cfg", "n_bins", "arena_size", "batch", "traj_cfg")
+            + ("ratemap_chunks", "ratemap_chunk"),
+        )(
+            params,
+            hparams,
+            trajs.velocity,
+            trajs.position,
+            cfg=plan.cfg,
+            n_bins=settings.ratemap_bins,
+            arena_size=plan.traj_cfg.arena_size,
+            batch=6,
+            traj_cfg=plan.traj_cfg,
+            ratemap_key=jax.random.key(0),
+            ratemap_chunks=n_chunks,
+            ratemap_chunk=settings.batch_size,
+        )
+
+    held_out, fresh = evaluate(0), evaluate(3)
+    start = step.batch_targets(hparams, plan.cfg, trajs.position[:, 0])
+    latent = jax.vmap(model.apply, in_axes=(None, None, None, 0, 0))(
+        params, hparams, plan.cfg, trajs.velocity, start
+    ).latent
+    expected = gridness.ratemaps(
+        trajs.position[:, 1:].reshape(-1, 2),
+        latent[:, 1:].reshape(-1, plan.cfg.n_hidden),
+        (-half, half, -half, half),
+        settings.ratemap_bins,
+    )
+    np.testing.assert_allclose(held_out["ratemaps"], expected, rtol=1e-4, atol=1e-6)
+    n_positions = trajs.position.shape[0] * plan.traj_cfg.n_steps
+    per_bin = float(held_out["ratemap_samples_per_bin"])
+    assert per_bin == pytest.approx(n_positions / 36, rel=1e-6)
+    assert float(fresh["ratemap_samples_per_bin"]) == pytest.approx(60 / 36, rel=1e-6)
+    assert float(held_out["error_cm"]) == float(fresh["error_cm"])

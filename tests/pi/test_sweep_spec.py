@@ -3,7 +3,7 @@
 import pytest
 
 from mpjax.errors import UserError
-from mpjax.pi.sweep_spec import build_spec, load_spec, parse_axis_arg, parse_set_arg
+from mpjax.pi.sweep.spec import build_spec, load_spec, parse_axis_arg, parse_set_arg
 
 
 def test_product_crossed_with_explicit_list_and_base():
@@ -54,6 +54,8 @@ def test_cli_axes_and_sets_override_the_file(tmp_path):
         ({"settings": {"stepz": 1}}, "unknown config key 'settings.stepz'"),
         ({"grid": {}}, "unknown sweep spec table"),
         ({"configs": [{"n_hidden": 8}, {"n_hidden": 8}]}, "identical"),
+        ({"axes": {"variant": ["rate", "lif"]}}, "unknown variant 'lif'"),
+        ({"base": {"variant": "lif"}}, "unknown variant 'lif' in base"),
     ],
 )
 def test_bad_specs_name_the_bad_value(data, match):
@@ -84,7 +86,7 @@ def test_command_line_errors_exit_2_with_one_line(capsys, tmp_path):
 def test_program_groups_pad_each_program_to_its_largest_shape():
     """Every grouping keeps each configuration exactly once, in order, and keys each
     program by the largest hidden size and cell count among its configurations."""
-    from mpjax.pi.sweep_spec import PROGRAM_GROUPINGS, program_groups
+    from mpjax.pi.sweep.spec import PROGRAM_GROUPINGS, program_groups
 
     configs = [
         {"variant": v, "n_hidden": h, "n_place": p}

@@ -1,6 +1,6 @@
 """Zero-shot path integration: the windowed decoding kernel against a float64 NumPy
-reference of a tiny PI, the bootstrap curve, the constraint's window inputs, and the
-motion statistics that match a trajectory config."""
+reference of a tiny PI, the bootstrap curve, the dataset's windows, and the motion
+statistics that match a trajectory config."""
 
 import dataclasses
 
@@ -12,10 +12,9 @@ import pytest
 from mpjax.errors import UserError
 from mpjax.motion import encode, match
 from mpjax.motion.trajectory import TrajectoryConfig
-from mpjax.pc import zero_shot as pc_zero_shot
-from mpjax.pc.constraint import ConstraintConfig
 from mpjax.pi import model, zero_shot
 from mpjax.pi.model import PIConfig
+from mpjax.sim.dataset import window_index
 
 CFG = PIConfig(n_hidden=16, n_place=36)
 
@@ -97,62 +96,12 @@ def test_error_curve_mean_interval_and_padding():
     np.testing.assert_allclose(high - low, width, rtol=0.2)
 
 
-def test_constraint_windows_are_the_constraint_frame():
-    """The PI inputs are the midpoint-rule displacements in the first frame's
-    egocentric frame; for a path integrated by the same rule they sum to the target."""
-    rng = np.random.default_rng(2)
-    n, frames, dt = 3, 9, 0.1
-    velocity = np.stack(
-        [
-            rng.uniform(0.3, 0.6, (n, frames)),
-            rng.normal(0, 0.05, (n, frames)),
-            rng.normal(0, 1.0, (n, frames)),
-        ],
-        -1,
-    )
-    time = np.tile(np.arange(frames) * dt, (n, 1))
-    heading = np.zeros((n, frames))
-    position = np.zeros((n, frames, 2))
-    heading[:, 0] = rng.uniform(-np.pi, np.pi, n)
-    position[:, 0] = rng.uniform(-3, 3, (n, 2))
-    for t in range(frames - 1):
-        mid = heading[:, t] + 0.5 * velocity[:, t, 2] * dt
-        c, s = np.cos(mid), np.sin(mid)
-        vx, vy = velocity[:, t, 0], velocity[:, t, 1]
-        position[:, t + 1] = position[:, t] + dt * np.stack(
-            [c * vx - s * vy, s * vx + c * vy], -1
-        )
-        heading[:, t + 1] = heading[:, t] + velocity[:, t, 2] * dt
-    cfg = ConstraintConfig(velocity_scale=0.5, origin=(0.1, -0.2))
-    arrays = [jnp.asarray(a, jnp.float32) for a in (velocity, time, position, heading)]
-    displacement, target = pc_zero_shot.constraint_windows(*arrays, cfg)
-    assert displacement.shape == target.shape == (n, frames - 1, 2)
-    ego = np.asarray(displacement)
-    # first step: forward is +x of the first frame
-    yaw0 = 0.5 * velocity[:, 0, 2] * dt
-    first = (
-        0.5
-        * dt
-        * np.stack(
-            [
-                np.cos(yaw0) * velocity[:, 0, 0] - np.sin(yaw0) * velocity[:, 0, 1],
-                np.sin(yaw0) * velocity[:, 0, 0] + np.cos(yaw0) * velocity[:, 0, 1],
-            ],
-            -1,
-        )
-    )
-    np.testing.assert_allclose(ego[:, 0], first, atol=1e-6)
-    np.testing.assert_allclose(
-        np.cumsum(ego, axis=1) + np.array([0.1, -0.2]), np.asarray(target), atol=1e-5
-    )
-
-
 def test_window_index_bounds():
-    index = pc_zero_shot.window_index(3, 50, 9)
+    index = window_index(3, 50, 9)
     assert index.shape == (3 * 5, 2) and index[:, 1].max() + 10 <= 50
-    assert len(pc_zero_shot.window_index(3, 50, 9, stride=1, max_windows=7)) == 7
+    assert len(window_index(3, 50, 9, stride=1, max_windows=7)) == 7
     with pytest.raises(UserError, match="needs 41 frames, the dataset has 30"):
-        pc_zero_shot.window_index(2, 30, 40)
+        window_index(2, 30, 40)
 
 
 def test_match_recovers_the_generator_parameters():

@@ -51,7 +51,7 @@ def _nearest(world, xy):
 def _oracle(world):
     return online.OnlineModel(
         "oracle",
-        lambda w: np.asarray(w["position"][:, 1:]),
+        lambda w: np.asarray(w["position"]),
         lambda latents: _nearest(world, latents),
     )
 
@@ -59,7 +59,7 @@ def _oracle(world):
 def _constant(world, k):
     def embed(w):
         n, t = w["position"].shape[:2]
-        return np.zeros((n, t - 1, 3), np.float32)
+        return np.zeros((n, t, 3), np.float32)
 
     return online.OnlineModel(
         f"constant {NAMES[k]}", embed, lambda latents: np.full(len(latents), k)
@@ -79,7 +79,7 @@ def test_oracle_walks_to_the_landmark_nearest_to_its_query(world, trials):
     r = rollouts["oracle"]
     n, q = CFG.trials, 2 * CFG.seq_len
     assert r.path.shape == (n, q + CFG.nav_frames, 2) and r.query_frames == q
-    assert r.latents.shape == (n, CFG.seq_len - 1, 2)
+    assert r.latents.shape == (n, CFG.seq_len, 2)
     # the query latent is the last query-walk frame's position
     np.testing.assert_array_equal(r.query_position, r.path[:, q - 1])
     np.testing.assert_allclose(r.latents[:, -1], r.query_position, atol=1e-6)
@@ -161,7 +161,7 @@ def test_bad_input_is_a_one_line_user_error(world):
     with pytest.raises(UserError, match="landmark indices"):
         online.run_trials(world, [outside], CFG)
     flat = online.OnlineModel("x", lambda w: np.zeros((CFG.trials, 2)), None)
-    with pytest.raises(UserError, match=r"\[N, T-1, D\]"):
+    with pytest.raises(UserError, match=r"\[N, T, D\]"):
         online.run_trials(world, [flat], CFG)
     with pytest.raises(UserError, match="repeat"):
         online.run_trials(world, [_oracle(world), _oracle(world)], CFG)

@@ -1,6 +1,6 @@
 """PI sweeps as one compiled program: ``jit(vmap(train_chunk))`` over configurations.
 
-A sweep (see :mod:`mpjax.pi.sweep_spec`) is a list of PI trainings that may differ in
+A sweep (see :mod:`~mpjax.pi.sweep.spec`) is a list of PI trainings that may differ in
 variant, seed, α, τ_s, threshold init, surrogate slope, learning rate, λ_PI, hidden size
 and place-cell count. All of them run as **one** jitted, vmapped program:
 
@@ -16,60 +16,55 @@ and place-cell count. All of them run as **one** jitted, vmapped program:
   evaluations at ``eval_steps`` (:mod:`~mpjax.pi.sweep.evaluation`), an atomic
   checkpoint that ``--resume`` continues bit-exactly, and at the end one run
   directory per configuration (:mod:`~mpjax.pi.sweep.rundir`).
+
+The spec (:mod:`~mpjax.pi.sweep.spec`) and the ``mpjax pi sweep`` parser
+(:mod:`~mpjax.pi.sweep.cli`) import no module of the compiled program, so the command
+line is built before the program's modules load: the names below are imported from
+their modules when first used.
 """
 
-from mpjax.pi.sweep.evaluation import (
-    decoded_positions,
-    eval_trajectories,
-    make_eval_program,
-    summarise_gridness,
-)
-from mpjax.pi.sweep.loop import newly_diverged, run_sweep
-from mpjax.pi.sweep.padding import (
-    FAR_CENTRE,
-    cast_floats,
-    pad_hparams,
-    pad_tree,
-    unpad_tree,
-)
-from mpjax.pi.sweep.plan import SweepPlan, config_sharding, make_mesh, plan_sweep
-from mpjax.pi.sweep.program import (
-    TRACE_COUNTS,
-    SweepCarry,
-    batch_groups,
-    call_grouped,
-    init_sweep_carry,
-    make_train_program,
-)
-from mpjax.pi.sweep.rundir import SweepResult, config_state, write_run_dirs
-from mpjax.pi.sweep_spec import SMOKE_HIDDEN, SMOKE_PLACE, smoke_spec
+import importlib
 
-__all__ = [
-    "FAR_CENTRE",
-    "SMOKE_HIDDEN",
-    "SMOKE_PLACE",
-    "TRACE_COUNTS",
-    "SweepCarry",
-    "SweepPlan",
-    "SweepResult",
-    "batch_groups",
-    "call_grouped",
-    "cast_floats",
-    "config_sharding",
-    "config_state",
-    "decoded_positions",
-    "eval_trajectories",
-    "init_sweep_carry",
-    "make_eval_program",
-    "make_mesh",
-    "make_train_program",
-    "newly_diverged",
-    "pad_hparams",
-    "pad_tree",
-    "plan_sweep",
-    "run_sweep",
-    "smoke_spec",
-    "summarise_gridness",
-    "unpad_tree",
-    "write_run_dirs",
-]
+# public name -> the module of this package that defines it
+_HOMES = {
+    "decoded_positions": "evaluation",
+    "eval_trajectories": "evaluation",
+    "make_eval_program": "evaluation",
+    "summarise_gridness": "evaluation",
+    "newly_diverged": "loop",
+    "run_sweep": "loop",
+    "FAR_CENTRE": "padding",
+    "cast_floats": "padding",
+    "pad_hparams": "padding",
+    "pad_tree": "padding",
+    "unpad_tree": "padding",
+    "SweepPlan": "plan",
+    "config_sharding": "plan",
+    "make_mesh": "plan",
+    "plan_sweep": "plan",
+    "TRACE_COUNTS": "program",
+    "SweepCarry": "program",
+    "batch_groups": "program",
+    "call_grouped": "program",
+    "init_sweep_carry": "program",
+    "make_train_program": "program",
+    "SweepResult": "rundir",
+    "config_state": "rundir",
+    "write_run_dirs": "rundir",
+    "SMOKE_HIDDEN": "spec",
+    "SMOKE_PLACE": "spec",
+    "smoke_spec": "spec",
+}
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)
+
+
+def __dir__():
+    return sorted({*globals(), *_HOMES})
+
+
+__all__ = sorted(_HOMES)

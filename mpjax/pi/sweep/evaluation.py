@@ -1,5 +1,12 @@
 """Evaluation of every sweep configuration on the same held-out trajectories: test
-error, latent ratemaps and gridness, as one compiled, sharded program."""
+error, latent ratemaps and gridness, as one compiled, sharded program.
+
+The test error uses ``eval_trajectories`` held-out trajectories. The ratemaps average
+``ratemap_samples_per_bin`` positions a bin (500, the reference analysis's; about 10
+with the 500 held-out trajectories alone): a ``lax.scan`` inside the program draws
+fresh trajectories chunk by chunk (``batch_size`` each, the same for every
+configuration) and accumulates per-bin sums, so the memory stays that of one chunk.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from mpjax.metrics import gridness
+from mpjax.metrics.ratemap import (
+    BinnedSums,
+    add_sums,
+    binned_sums,
+    coverage,
+    maps_from_sums,
+    trajectories_for,
+)
 from mpjax.motion.place_cells import decode
 from mpjax.motion.trajectory import sample_trajectories
 from mpjax.pi import model, step
@@ -19,6 +34,7 @@ from mpjax.pi.sweep.plan import SweepPlan, config_sharding
 from mpjax.pi.sweep.program import TRACE_COUNTS
 
 _sample = jax.jit(sample_trajectories, static_argnums=(1, 2))
+RATEMAP_STREAM = 1  # ratemap trajectories: fold_in(fold_in(key(eval_seed), 1), chunk)
 
 
 def eval_trajectories(settings, traj_cfg):
@@ -38,6 +54,45 @@ def _decode_batch(params, hparams, cfg, velocity, position):
     return decode(out.logits, hparams.centres, cfg.decode_k), out.latent
 
 
+def ratemap_sums(
+    params, hparams, key, cfg, traj_cfg, n_bins: int, n_chunks: int, chunk: int
+) -> BinnedSums:
+    """Per-bin sums of the latent states ``g_2 .. g_{T+1}`` of ONE configuration over
+    ``n_chunks x chunk`` fresh trajectories, one ``lax.scan`` step per chunk.
+
+    Chunk ``i`` is drawn from ``fold_in(key, i)``; the trajectories do not depend on
+    the configuration, so under ``vmap`` they are drawn once for all of them.
+
+    Returns:
+        :class:`~mpjax.metrics.ratemap.BinnedSums` over ``n_bins x n_bins`` bins of
+        ``[-arena/2, arena/2]^2``, ``U = n_hidden``.
+    """
+    half = traj_cfg.arena_size / 2
+    bounds = (-half, half, -half, half)
+
+    def one_chunk(sums, i):
+        traj = sample_trajectories(jax.random.fold_in(key, i), traj_cfg, chunk)
+        start = step.batch_targets(hparams, cfg, traj.position[:, 0])
+        latent0 = model.initial_latent(params, hparams, start)  # [b, n_h]
+        _, _, latent = model.run_core(params, hparams, cfg, traj.velocity, latent0)
+        new = binned_sums(  # [b, T, n_h] at positions 1..T
+            traj.position[:, 1:].reshape(-1, 2),
+            latent.reshape(-1, latent.shape[-1]),
+            bounds,
+            n_bins,
+        )
+        return add_sums(sums, new), None
+
+    n_cells, dtype = n_bins * n_bins, jnp.result_type(float)
+    zeros = BinnedSums(
+        total=jnp.zeros((n_cells, cfg.n_hidden), dtype),
+        count=jnp.zeros((n_cells, cfg.n_hidden), dtype),
+        visits=jnp.zeros((n_cells,), dtype),
+    )
+    sums, _ = jax.lax.scan(one_chunk, zeros, jnp.arange(n_chunks))
+    return sums
+
+
 def evaluate_config(
     params,
     hparams,
@@ -47,6 +102,10 @@ def evaluate_config(
     n_bins: int,
     arena_size: float,
     batch: int = 100,
+    traj_cfg=None,
+    ratemap_key=None,
+    ratemap_chunks: int = 0,
+    ratemap_chunk: int = 0,
 ):
     """Test error, latent ratemaps and gridness of ONE configuration (vmap over them).
 
@@ -59,13 +118,20 @@ def evaluate_config(
         n_bins: ratemap bins per side over ``[-arena/2, arena/2]^2``.
         arena_size: arena side (m).
         batch: trajectories per evaluation batch (bounds the logits' memory).
+        traj_cfg: trajectory config of the ratemap trajectories (static).
+        ratemap_key: key of the ratemap trajectories.
+        ratemap_chunks: chunks of fresh trajectories binned into the ratemaps (static;
+            0: bin the held-out trajectories themselves).
+        ratemap_chunk: trajectories per chunk (static).
 
     Returns:
         dict: ``error_cm`` [] mean top-k decoded error over all predicted steps (the
         training metric ``error_cm`` on held-out data), ``error_cm_t`` [T] per step,
         ``ratemaps`` [n_hidden, n_bins, n_bins] of the latent states ``g_2 ..
         g_{T+1}`` (after each velocity step; the start state is the start code's),
-        ``hex``/``square`` [n_hidden] gridness (NaN for padded units). All NaN when
+        ``hex``/``square`` [n_hidden] gridness (NaN for padded units),
+        ``ratemap_samples_per_bin`` [] the mean positions a bin averages and
+        ``ratemap_empty_fraction`` [] the fraction of bins without one. All NaN when
         the parameters are not finite (a diverged configuration), whose decoding
         would otherwise report an arbitrary cell's error.
     """
@@ -91,15 +157,31 @@ def evaluate_config(
         "error_cm_t": 100.0 * jnp.mean(err, axis=0),
     }
     half = arena_size / 2
-    maps = gridness.ratemaps(  # the states after each velocity step, g_2 .. g_{T+1}
-        position[:, 1:].reshape(-1, 2),
-        latent[:, 1:].reshape(-1, latent.shape[-1]),
-        bounds=(-half, half, -half, half),
-        n_bins=n_bins,
-    )
+    if ratemap_chunks:
+        sums = ratemap_sums(
+            params,
+            hparams,
+            ratemap_key,
+            cfg,
+            traj_cfg,
+            n_bins,
+            ratemap_chunks,
+            ratemap_chunk,
+        )
+    else:
+        sums = binned_sums(  # the states after each velocity step, g_2 .. g_{T+1}
+            position[:, 1:].reshape(-1, 2),
+            latent[:, 1:].reshape(-1, latent.shape[-1]),
+            (-half, half, -half, half),
+            n_bins,
+        )
+    maps = maps_from_sums(sums, n_bins)
     hexs, squares = jax.vmap(gridness.gridness)(maps)
     real = hparams.hidden_mask > 0
     result["ratemaps"] = maps
+    samples, empty = coverage(sums.visits)
+    result["ratemap_samples_per_bin"] = samples
+    result["ratemap_empty_fraction"] = empty
     result["hex"] = jnp.where(real, hexs, jnp.nan)
     result["square"] = jnp.where(real, squares, jnp.nan)
     finite = jnp.all(
@@ -108,8 +190,21 @@ def evaluate_config(
     return jax.tree.map(lambda x: jnp.where(finite, x, jnp.nan), result)
 
 
+def ratemap_chunks(settings, traj_cfg) -> int:
+    """Chunks of ``batch_size`` fresh trajectories that give at least
+    ``ratemap_samples_per_bin`` positions a bin on average (0 when it is 0)."""
+    if not settings.ratemap_samples_per_bin:
+        return 0
+    needed = trajectories_for(
+        settings.ratemap_samples_per_bin, settings.ratemap_bins, traj_cfg.n_steps
+    )
+    return math.ceil(needed / settings.batch_size)
+
+
 @functools.lru_cache(maxsize=8)
-def _eval_program(cfg, traj_cfg, n_trajectories, eval_seed, n_bins, mesh):
+def _eval_program(
+    cfg, traj_cfg, n_trajectories, eval_seed, n_bins, mesh, n_chunks=0, chunk=0
+):
     trajs = _sample(jax.random.key(eval_seed), traj_cfg, n_trajectories)
     ev = functools.partial(
         evaluate_config,
@@ -119,11 +214,15 @@ def _eval_program(cfg, traj_cfg, n_trajectories, eval_seed, n_bins, mesh):
         n_bins=n_bins,
         arena_size=traj_cfg.arena_size,
         batch=min(100, n_trajectories),
+        traj_cfg=traj_cfg,
+        ratemap_chunks=n_chunks,
+        ratemap_chunk=chunk,
     )
 
     def program(params, hparams):
         TRACE_COUNTS["eval"] += 1
-        return jax.vmap(ev)(params, hparams)
+        key = jax.random.fold_in(jax.random.key(eval_seed), RATEMAP_STREAM)
+        return jax.vmap(functools.partial(ev, ratemap_key=key))(params, hparams)
 
     sharding = config_sharding(mesh)
     return jax.jit(program, in_shardings=sharding, out_shardings=sharding)
@@ -133,7 +232,8 @@ def make_eval_program(plan: SweepPlan):
     """Compiled evaluation of every configuration: ``(params[C], hparams[C]) -> dict``.
 
     All configurations see the same ``eval_trajectories`` held-out trajectories
-    (``eval_seed``), so their errors are directly comparable.
+    (``eval_seed``), so their errors are directly comparable, and their ratemaps bin
+    the same :func:`ratemap_chunks` chunks of fresh trajectories.
     """
     s = plan.spec.settings
     return _eval_program(
@@ -143,6 +243,8 @@ def make_eval_program(plan: SweepPlan):
         s.eval_seed,
         s.ratemap_bins,
         plan.mesh,
+        ratemap_chunks(s, plan.traj_cfg),
+        s.batch_size,
     )
 
 

@@ -21,7 +21,7 @@ from mpjax.pi.sweep.evaluation import make_eval_program
 from mpjax.pi.sweep.plan import config_sharding, plan_sweep
 from mpjax.pi.sweep.program import call_grouped, init_sweep_carry, make_train_program
 from mpjax.pi.sweep.rundir import SweepResult
-from mpjax.pi.sweep_spec import SweepSpec
+from mpjax.pi.sweep.spec import SweepSpec
 
 
 def newly_diverged(loss, seen: set[int]) -> list[int]:

@@ -1,4 +1,4 @@
-"""A sweep's plan, built on the host from a :class:`~mpjax.pi.sweep_spec.SweepSpec`:
+"""A sweep's plan, built on the host from a :class:`~mpjax.pi.sweep.spec.SweepSpec`:
 the padded static config, every configuration's own and padded hyperparameters
 stacked over a leading configuration axis, and the 1-D device mesh that axis is
 sharded over (``NamedSharding(mesh, P("config"))``; the number of configurations is
@@ -19,7 +19,7 @@ from mpjax.errors import require
 from mpjax.motion.trajectory import TrajectoryConfig, validate_trajectory_config
 from mpjax.pi import model
 from mpjax.pi.sweep.padding import cast_floats, pad_hparams
-from mpjax.pi.sweep_spec import HPARAM_AXES, SweepSpec
+from mpjax.pi.sweep.spec import HPARAM_AXES, SweepSpec
 
 CONFIG_AXIS = "config"
 
@@ -109,7 +109,8 @@ def plan_sweep(
     dtype: Any = None,
     config_group: int | None = None,
 ) -> SweepPlan:
-    """Validate a spec against the model and build the padded, stacked hyperparameters.
+    """Build the padded, stacked hyperparameters of a spec (validated by
+    :func:`mpjax.pi.sweep.spec.build_spec`).
 
     Args:
         spec: the sweep.
@@ -120,12 +121,6 @@ def plan_sweep(
             one after another (bounds device memory; same compiled program for every
             group). A multiple of the device count; None = all at once.
     """
-    for i, c in enumerate(spec.configs):
-        require(
-            c["variant"] in model.VARIANTS,
-            f"unknown variant '{c['variant']}' in configuration {i} "
-            f"(known: {', '.join(model.VARIANTS)})",
-        )
     traj_cfg = from_dict(
         TrajectoryConfig, spec.settings.trajectory, where="settings.trajectory."
     )

@@ -12,9 +12,7 @@ Sweep directory layout::
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 from pathlib import Path
@@ -27,15 +25,15 @@ from mpjax.config import from_dict, to_dict
 from mpjax.errors import UserError
 from mpjax.io import (
     atomic_save_npz,
+    atomic_write_csv,
     atomic_write_json,
-    atomic_write_text,
     save_checkpoint,
 )
 from mpjax.pi import step, train
 from mpjax.pi.sweep.evaluation import summarise_gridness
 from mpjax.pi.sweep.padding import cast_floats, unpad_tree
 from mpjax.pi.sweep.plan import SweepPlan
-from mpjax.pi.sweep_spec import HPARAM_AXES, SweepSpec
+from mpjax.pi.sweep.spec import HPARAM_AXES, SweepSpec
 
 
 class SweepResult(NamedTuple):
@@ -63,13 +61,16 @@ def spec_record(spec: SweepSpec) -> dict:
     return resumable(spec.to_dict())
 
 
+# Settings a resume may change: the step counts, and the ratemap samples per bin (an
+# evaluation setting; every evaluation record states the samples per bin it had).
+RESUMABLE = ("steps", "eval_steps", "ratemap_samples_per_bin")
+
+
 def resumable(record: dict) -> dict:
     """A ``sweep.json`` record without the settings a resume may change."""
     record = json.loads(json.dumps(record))
     record["settings"] = {
-        k: v
-        for k, v in record.get("settings", {}).items()
-        if k not in ("steps", "eval_steps")
+        k: v for k, v in record.get("settings", {}).items() if k not in RESUMABLE
     }
     return record
 
@@ -172,16 +173,17 @@ def run_record(plan: SweepPlan, index: int, steps: int) -> dict:
     return record
 
 
-def _metrics_csv(result: SweepResult, index: int) -> str:
-    buffer = io.StringIO()
+def _write_metrics(path: Path, result: SweepResult, index: int) -> None:
+    """``metrics.csv`` of configuration ``index``: a row per chunk of the history."""
     keys = [k for k in result.history if k != "step"]
-    writer = csv.writer(buffer)
-    writer.writerow(["step", *keys])
-    for j, at in enumerate(result.history["step"]):
-        writer.writerow(
-            [int(at), *(f"{float(result.history[k][j][index]):.6g}" for k in keys)]
-        )
-    return buffer.getvalue()
+    rows = [
+        {
+            "step": int(at),
+            **{k: f"{float(result.history[k][j][index]):.6g}" for k in keys},
+        }
+        for j, at in enumerate(result.history["step"])
+    ]
+    atomic_write_csv(path, ["step", *keys], rows)
 
 
 def _eval_entries(result: SweepResult, index: int) -> list[dict]:
@@ -193,6 +195,9 @@ def _eval_entries(result: SweepResult, index: int) -> list[dict]:
             "error_cm_t": np.asarray(values["error_cm_t"][index]).tolist(),
         }
         entry.update(summarise_gridness(values["hex"][index], values["square"][index]))
+        for key in ("ratemap_samples_per_bin", "ratemap_empty_fraction"):
+            if key in values:  # absent from evaluations stored before they existed
+                entry[key] = float(values[key][index])
         evals.append(entry)
     return evals
 
@@ -210,7 +215,7 @@ def write_run_dirs(
         config = plan.spec.configs[i]
         atomic_write_json(run / "config.json", run_record(plan, i, result.steps))
         save_checkpoint(run / "checkpoint.npz", jax.device_get(config_state(result, i)))
-        atomic_write_text(run / "metrics.csv", _metrics_csv(result, i))
+        _write_metrics(run / "metrics.csv", result, i)
         evals = _eval_entries(result, i)
         atomic_write_json(run / "eval.json", {"evals": evals})
         row = {
@@ -226,14 +231,14 @@ def write_run_dirs(
             )
         rows.append(row)
     fields = list(dict.fromkeys(k for r in rows for k in r))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=fields)
-    writer.writeheader()
-    for r in rows:
-        writer.writerow(
+    atomic_write_csv(
+        out_dir / "sweep.csv",
+        fields,
+        [
             {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
-        )
-    atomic_write_text(out_dir / "sweep.csv", buffer.getvalue())
+            for r in rows
+        ],
+    )
     atomic_write_json(
         out_dir / "summary.json",
         {

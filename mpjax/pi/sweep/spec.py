@@ -42,9 +42,9 @@ from typing import Any
 from mpjax.config import from_dict, read_toml, to_dict
 from mpjax.errors import UserError, require
 from mpjax.motion.place_cells import check_cell_count
+from mpjax.pi.choices import VARIANTS
 
-# Axis name -> python type. Variant names are checked against the model when the plan is
-# built (mpjax.pi.sweep.plan), because the model owns the list.
+# Axis name -> python type (variant names: mpjax.pi.choices.VARIANTS).
 AXES: dict[str, type] = {
     "variant": str,
     "seed": int,
@@ -95,6 +95,11 @@ class SweepSettings:
         eval_trajectories: held-out trajectories per evaluation (same for all configs).
         eval_seed: seed of the held-out trajectories.
         ratemap_bins: ratemap resolution (bins per side) for gridness.
+        ratemap_samples_per_bin: mean positions each ratemap bin averages: the
+            evaluation bins chunks of ``batch_size`` fresh trajectories until there
+            are this many per bin (500: the reference analysis's, Sorscher et al.
+            2019); 0 bins the ``eval_trajectories`` themselves (about 10 a bin for
+            500 trajectories of 20 steps over 32 x 32 bins).
         checkpoint_every: write the sweep checkpoint every this many chunks (and at
             the end).
         trajectory: overrides of ``mpjax.motion.TrajectoryConfig`` fields.
@@ -110,6 +115,7 @@ class SweepSettings:
     eval_trajectories: int = 500
     eval_seed: int = 12345
     ratemap_bins: int = 32
+    ratemap_samples_per_bin: int = 500  # metrics.ratemap.REFERENCE_SAMPLES_PER_BIN
     checkpoint_every: int = 10
     trajectory: dict = dataclasses.field(default_factory=dict)
     model: dict = dataclasses.field(default_factory=dict)
@@ -201,6 +207,11 @@ def validate_config(config: dict, where: str = "") -> dict:
         axis = canonical_axis(name)
         out[axis] = _coerce_axis_value(axis, value)
     tag = f" in {where}" if where else ""
+    if "variant" in out:
+        require(
+            out["variant"] in VARIANTS,
+            f"unknown variant '{out['variant']}'{tag} (known: {', '.join(VARIANTS)})",
+        )
     if "seed" in out:
         require(out["seed"] >= 0, f"seed must be >= 0, got {out['seed']}{tag}")
     if "n_hidden" in out:
@@ -276,6 +287,11 @@ def _settings_from(values: dict, base: SweepSettings | None = None) -> SweepSett
     require(
         settings.ratemap_bins >= 4,
         f"settings.ratemap_bins must be >= 4, got {settings.ratemap_bins}",
+    )
+    require(
+        settings.ratemap_samples_per_bin >= 0,
+        "settings.ratemap_samples_per_bin must be >= 0, got "
+        f"{settings.ratemap_samples_per_bin}",
     )
     require(
         settings.checkpoint_every >= 1,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from mpjax.errors import require
-from mpjax.pi.sweep_spec import load_spec, parse_axis_arg, parse_set_arg, smoke_spec
+from mpjax.pi.sweep.spec import load_spec, parse_axis_arg, parse_set_arg, smoke_spec
 
 
 def register_sweep(pi_subparsers) -> None:

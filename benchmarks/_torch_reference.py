@@ -1,8 +1,10 @@
 """PyTorch reference modules of the same architectures (tests and benchmarks only).
 
-Imports ``torch`` at module import: only import this module where torch is installed
-(``pip install ".[bench]"``); the rest of mpjax never imports it. The modules'
-state-dict keys are what :mod:`mpjax.nn.torch_compat` produces, so
+Imported as ``benchmarks._torch_reference`` (the scripts run as
+``python -m benchmarks.NAME`` from the repository root, where the tests run too).
+Imports ``torch`` at module import (``pip install ".[bench]"``); no module of the
+``mpjax`` package imports torch. The modules' state-dict keys are what
+:mod:`mpjax.nn.torch_compat` produces, so
 
     sd = torch_compat.to_state_dict(params, state)
     model.load_state_dict({k: torch.from_numpy(v) for k, v in sd.items()}, strict=False)
