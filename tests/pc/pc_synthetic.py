@@ -60,11 +60,12 @@ def render(position, heading, size: int = 16):
 
 
 def tiny_train_config(**changes):
-    """The tests' tiny PC training config (16 px, 64 cells, windows of 5 frames); all
-    PC tests share this architecture so the jitted init compiles once."""
+    """The tests' tiny PC training config (16 px, 64 cells, windows of 5 frames, the smoke
+    optimizer: SGD 0.1 diverges on so small a model in standardised pixels); all PC tests
+    share this architecture so the jitted init compiles once."""
     import dataclasses
 
-    from mpjax.pc import model, train
+    from mpjax.pc import config, model, train
 
     cfg = train.TrainConfig(
         model=dataclasses.replace(
@@ -75,5 +76,6 @@ def tiny_train_config(**changes):
         checkpoint_every=7,
         log_every=5,
         prefetch=2,
+        **config.SMOKE_OPTIMIZER,
     )
     return dataclasses.replace(cfg, **changes)

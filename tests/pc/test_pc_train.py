@@ -345,7 +345,7 @@ def test_runs_differing_in_seed_and_rates_share_one_compiled_step(
     assert program_setup(base, 90) == program_setup(other, 90)
     for changed in (
         dataclasses.replace(base, geo_loss="mse"),
-        dataclasses.replace(base, optimizer="adam"),
+        dataclasses.replace(base, optimizer="sgd"),
         dataclasses.replace(base, model=dataclasses.replace(base.model, n_place=16)),
     ):
         assert program_setup(changed, 90) != program_setup(base, 90)
