@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mpjax.errors import require
-from mpjax.pc.summary import Interval, format_interval, t_interval
+from mpjax.metrics.intervals import Interval, format_interval, t_interval
 
 REPO = Path(__file__).resolve().parent.parent
 REPORTS = REPO / "experiments" / "reports"
@@ -467,7 +467,7 @@ def error_at(r: ConfigResult, step: int) -> float:
 
 def seed_interval(values) -> Interval:
     """Mean over seeds of the finite ``values`` with its 95 % Student-t interval
-    (``mpjax.pc.summary.t_interval``; ``[0]`` is the mean)."""
+    (``mpjax.metrics.intervals.t_interval``; ``[0]`` is the mean)."""
     return t_interval(values)
 
 

@@ -20,7 +20,7 @@ from matplotlib.patches import Patch
 
 from experiments import _common as C
 from experiments import _style as style
-from mpjax.pc.summary import paired_differences
+from mpjax.metrics.intervals import paired_differences
 
 NAME = "fig3_pi_variants"
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
@@ -152,7 +152,7 @@ def figures(results: list, out_dir: Path) -> dict[str, str]:
     for v, rs in by_variant.items():
         for key, ax in zip(("error_cm", "loss_mean"), axes[0], strict=True):
             curves = np.stack([r.history[key] for r in rs])
-            line = style.step_curves(ax, rs[0].step, curves, style.PI_COLORS[v])
+            line = style.band(ax, rs[0].step, curves, style.PI_COLORS[v])
         handles.append(line)
     axes[0, 0].set(xlabel="training step", ylabel="decoded error (cm, train batch)")
     axes[0, 1].set(xlabel="training step", ylabel="loss (chunk mean)")

@@ -187,9 +187,7 @@ def figures(results: list, out_dir: Path) -> dict[str, str]:
                 rs = C.select(results, variant=v, n_hidden=h, n_place=p)
                 if rs:
                     curves = np.stack([r.history["error_cm"] for r in rs])
-                    handles[v] = style.step_curves(
-                        ax, rs[0].step, curves, style.PI_COLORS[v]
-                    )
+                    handles[v] = style.band(ax, rs[0].step, curves, style.PI_COLORS[v])
             ax.set_title(f"{h} hidden / {p} cells", fontsize=style.FONT_SIZE)
             style.log_axis(ax, "y")
     for ax in axes[-1]:

@@ -32,6 +32,7 @@ import numpy as np
 
 from experiments import _common as C
 from experiments import _pc as P
+from mpjax.metrics import intervals as I
 from mpjax.pc import summary as S
 
 NAME = "fig6_eden"
@@ -142,8 +143,8 @@ def online_table(records: dict) -> str:
         change = (
             "-"
             if per_seed is base or base is None
-            else S.format_change(
-                S.paired_change(rate, S.seed_values(base, "success_rate"), False),
+            else I.format_change(
+                I.paired_change(rate, S.seed_values(base, "success_rate"), False),
                 True,
                 False,
                 2,
@@ -151,8 +152,8 @@ def online_table(records: dict) -> str:
         )
 
         def mean(key, values=per_seed):
-            iv = S.t_interval(list(S.seed_values(values, key).values()))
-            return S.format_interval(iv, 2)
+            iv = I.t_interval(list(S.seed_values(values, key).values()))
+            return I.format_interval(iv, 2)
 
         lines.append(
             f"| {S.LABELS[source]} | {len(per_seed)} | {successes}/{trials} "
@@ -179,8 +180,8 @@ def landmark_table(ident: dict) -> str:
         change = (
             "-"
             if per_seed is base
-            else S.format_change(
-                S.paired_change(rate, S.seed_values(base, "success_rate"), False),
+            else I.format_change(
+                I.paired_change(rate, S.seed_values(base, "success_rate"), False),
                 True,
                 False,
                 3,
@@ -191,7 +192,7 @@ def landmark_table(ident: dict) -> str:
         confusion = np.sum(confusions, axis=0).tolist() if confusions else []
         lines.append(
             f"| {label} | {len(per_seed)} | "
-            f"{S.format_interval(S.t_interval(list(rate.values())), 3)} | {change} | "
+            f"{I.format_interval(I.t_interval(list(rate.values())), 3)} | {change} | "
             f"{sum(r['n_queries'] for r in per_seed.values())} | {confusion} |"
         )
     return "\n".join(lines)

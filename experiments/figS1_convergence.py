@@ -111,7 +111,7 @@ def figures(results: list, out_dir: Path) -> dict[str, str]:
             continue
         color = style.PI_COLORS[v]
         curves = np.stack([r.history["error_cm"] for r in rs])
-        handles.append(style.step_curves(ax, rs[0].step, curves, color))
+        handles.append(style.band(ax, rs[0].step, curves, color))
         labels.append(f"{C.VARIANT_LABELS[v]} (train batch)")
         tests = [C.seed_interval([C.error_at(r, s) for r in rs]) for s in steps]
         handles.append(

@@ -10,16 +10,30 @@ its own 95 % t interval. One seed gives no interval.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from matplotlib.figure import Figure
-from scipy import stats
 
-from mpjax.io import atomic_write_figure
+from mpjax.metrics.intervals import (
+    format_change,
+    format_interval,
+    paired_change,
+    paired_differences,
+    t_interval,
+)
+from mpjax.plotstyle import (
+    FIGURE_WIDTH,
+    FONT_SIZE,
+    OTHER_COLORS,
+    band,
+    bars,
+    figure,
+    legend,
+    log_axis,
+    save,
+)
 
 #: Display name of each constraint (``ConstraintConfig.kind``).
 LABELS = {
@@ -83,92 +97,6 @@ SEED_METRICS = (
     Metric("position_error_m", "position error (m)", False, 4),
     Metric("next_image_error", "next-image error", False, 5),
 )
-CONFIDENCE = 0.95
-
-
-class Interval(NamedTuple):
-    """Mean of ``n`` values with its two-sided t interval (``low``, ``high``: NaN for
-    ``n < 2``; every field NaN for ``n == 0``)."""
-
-    mean: float
-    low: float
-    high: float
-    n: int
-
-
-def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> Interval:
-    """The mean of the finite ``values`` ``[n]`` and its Student-t interval,
-    ``mean -/+ t_{(1 + confidence) / 2, n - 1} * sd / sqrt(n)`` (``sd`` with ``n - 1``);
-    in float64."""
-    v = np.asarray([x for x in values if x is not None], np.float64).reshape(-1)
-    v = v[np.isfinite(v)]
-    n = int(v.size)
-    if n == 0:
-        return Interval(math.nan, math.nan, math.nan, 0)
-    mean = float(v.mean())
-    if n < 2:
-        return Interval(mean, math.nan, math.nan, 1)
-    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * float(
-        v.std(ddof=1) / math.sqrt(n)
-    )
-    return Interval(mean, mean - half, mean + half, n)
-
-
-def paired_differences(
-    values: Mapping[int, float], baselines: Mapping[int, float], percent: bool
-) -> list[float]:
-    """Per seed present in both mappings (``{seed: value}``), in seed order:
-    ``value - baseline``, or ``100 (value - baseline) / |baseline|`` with ``percent``
-    (seeds whose baseline is 0 or missing a value are left out)."""
-    out = []
-    for seed in sorted(set(values) & set(baselines)):
-        v, b = values[seed], baselines[seed]
-        if v is None or b is None or not (math.isfinite(v) and math.isfinite(b)):
-            continue
-        if percent:
-            if b == 0:
-                continue
-            out.append(100.0 * (v - b) / abs(b))
-        else:
-            out.append(v - b)
-    return out
-
-
-def paired_change(
-    values: Mapping[int, float],
-    baselines: Mapping[int, float],
-    percent: bool = True,
-    confidence: float = CONFIDENCE,
-) -> Interval:
-    """:func:`t_interval` of :func:`paired_differences`."""
-    return t_interval(paired_differences(values, baselines, percent), confidence)
-
-
-def format_interval(iv: Interval, digits: int, signed: bool = False) -> str:
-    """``"0.123 [0.101, 0.145]"`` (``"0.123"`` without an interval, ``"n/a"`` without
-    values); ``signed``: ``"+1.2 [-0.3, +2.7]"``."""
-    if iv.n == 0 or not math.isfinite(iv.mean):
-        return "n/a"
-    spec = f"{'+' if signed else ''}.{digits}f"
-    text = format(iv.mean, spec)
-    if math.isfinite(iv.low):
-        text += f" [{format(iv.low, spec)}, {format(iv.high, spec)}]"
-    return text
-
-
-def format_change(
-    iv: Interval, higher_is_better: bool, percent: bool, digits: int
-) -> str:
-    """A change cell: ``"+12.3% [+5.0, +19.6]"`` (percent) or the absolute difference
-    at ``digits``; ``" (worse)"`` when the mean change is for the worse (none for 0)."""
-    if iv.n == 0 or not math.isfinite(iv.mean):
-        return "n/a"
-    text = format_interval(iv, 1 if percent else digits, signed=True)
-    if percent:
-        head, _, rest = text.partition(" ")
-        text = head + "%" + (" " + rest if rest else "")
-    worse = iv.mean < 0 if higher_is_better else iv.mean > 0
-    return text + (" (worse)" if worse else "")
 
 
 def seed_values(per_seed: Mapping[int, dict], key: str) -> dict[int, float]:
@@ -260,7 +188,7 @@ def mean_summary(per_seed: Mapping[int, dict]) -> dict:
 
 
 # --------------------------------------------------------------------------------------
-# Figures: the drawing helpers of every report (experiments/_style.py builds on them)
+# Figures (drawn in :mod:`mpjax.plotstyle`)
 # --------------------------------------------------------------------------------------
 
 #: One colour per self-motion source (:data:`LABELS`' keys), in the paper's order:
@@ -273,78 +201,6 @@ PC_COLORS = {
     "brain-pi": "#d55e00",
     "oracle": "#882255",
 }
-#: Colours for models that are no self-motion source of :data:`LABELS`, in turn.
-OTHER_COLORS = ("#009e73", "#cc79a7", "#e69f00", "#f0e442", "#56b4e9", "#999999")
-#: Figure width (inches): 770 px at :data:`DPI`, a README column.
-FIGURE_WIDTH = 7.0
-#: Height of one row of panels (inches).
-PANEL_HEIGHT = 2.4
-DPI = 110
-#: At most this many seeds are also drawn one by one (faint points).
-SEED_POINTS = 5
-FONT_SIZE = 8.0
-
-
-def figure(
-    rows: int = 1,
-    cols: int = 1,
-    width: float = FIGURE_WIDTH,
-    panel_height: float = PANEL_HEIGHT,
-    **subplots,
-):
-    """A constrained-layout figure (labels never overlap) of ``rows x cols`` styled
-    panels; returns ``(fig, axes [rows, cols])``."""
-    fig = Figure(figsize=(width, panel_height * rows), layout="constrained")
-    fig.get_layout_engine().set(w_pad=0.04, h_pad=0.04, wspace=0.02, hspace=0.02)
-    axes = fig.subplots(rows, cols, squeeze=False, **subplots)
-    for ax in axes.flat:
-        style_axes(ax)
-    return fig, axes
-
-
-def compact_number(value: float, _position=None) -> str:
-    """A tick label: ``50000 -> "50k"``, ``1.5e6 -> "1.5M"``, ``0.25 -> "0.25"``,
-    ``4e-5 -> "4e-5"``: at most three significant digits, never a power of ten."""
-    if not math.isfinite(value):
-        return ""
-    magnitude = abs(value)
-    if magnitude == 0:
-        return "0"
-    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
-        if magnitude >= scale:
-            return f"{value / scale:.3g}{suffix}"
-    if magnitude < 1e-3:
-        mantissa, exponent = f"{value:.1e}".split("e")
-        return f"{float(mantissa):g}e{int(exponent)}"
-    return f"{value:.3g}"
-
-
-def style_axes(ax) -> None:
-    """The house look of a panel: compact tick numbers, no top/right frame, a faint
-    grid, :data:`FONT_SIZE` text."""
-    from matplotlib.ticker import FuncFormatter, MaxNLocator
-
-    for axis in (ax.xaxis, ax.yaxis):
-        axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
-        axis.set_major_formatter(FuncFormatter(compact_number))
-        axis.label.set_fontsize(FONT_SIZE)
-    ax.title.set_fontsize(FONT_SIZE + 1)
-    ax.tick_params(labelsize=FONT_SIZE - 1)
-    ax.spines[["top", "right"]].set_visible(False)
-    ax.grid(True, alpha=0.25, lw=0.6)
-    ax.set_axisbelow(True)
-
-
-def log_axis(ax, axis: str = "y") -> None:
-    """A log scale whose ticks read as numbers (``2``, ``5``, ``10``, ``20k``) at 1, 2
-    and 5 per decade, minor ticks unlabelled."""
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
-
-    getattr(ax, f"set_{axis}scale")("log")
-    target = getattr(ax, f"{axis}axis")
-    target.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-    target.set_major_formatter(FuncFormatter(compact_number))
-    target.set_minor_formatter(NullFormatter())
 
 
 def color_of(label: str, colors: Mapping[str, str] | None = None, index: int = 0):
@@ -356,75 +212,6 @@ def color_of(label: str, colors: Mapping[str, str] | None = None, index: int = 0
         if label == name:
             return PC_COLORS[kind]
     return OTHER_COLORS[index % len(OTHER_COLORS)]
-
-
-def band(ax, x, curves, color, label: str | None = None, points: bool = False):
-    """A mean curve over seeds with its 95 % t band (:func:`t_interval` at every x;
-    none for one seed).
-
-    Args:
-        x: ``[n_x]`` abscissae.
-        curves: ``[n_seeds, n_x]`` (NaN: missing).
-        points: also draw each seed as faint points (at most :data:`SEED_POINTS`).
-
-    Returns:
-        the mean curve's line (a legend handle).
-    """
-    curves = np.atleast_2d(np.asarray(curves, np.float64))
-    x = np.asarray(x, np.float64)
-    intervals = [t_interval(curves[:, j]) for j in range(curves.shape[1])]
-    mean = np.asarray([iv.mean for iv in intervals])
-    (line,) = ax.plot(x, mean, color=color, lw=1.4, label=label)
-    if curves.shape[0] > 1:
-        low = np.asarray([iv.low for iv in intervals])
-        high = np.asarray([iv.high for iv in intervals])
-        ax.fill_between(x, low, high, color=color, alpha=0.22, lw=0)
-        if points and curves.shape[0] <= SEED_POINTS:
-            for curve in curves:
-                ax.plot(x, curve, ".", color=color, alpha=0.35, ms=3, zorder=1.5)
-    return line
-
-
-def bars(ax, groups, colors, width: float = 0.8):
-    """Bars of means over seeds with 95 % t error bars, each seed a faint point (at
-    most :data:`SEED_POINTS`).
-
-    Args:
-        groups: ``[(group label, [seed values per bar])]``: a cluster of bars per
-            group (ticks name the groups when there are several).
-        colors: one colour per bar of a group.
-    """
-    n_bars = max((len(values) for _, values in groups), default=0)
-    step = width / max(n_bars, 1)
-    for g, (_, per_bar) in enumerate(groups):
-        for b, values in enumerate(per_bar):
-            iv = t_interval(values)
-            if iv.n == 0:
-                continue
-            x = g + (b - (n_bars - 1) / 2) * step
-            spread = 0.0 if iv.n < 2 else (iv.high - iv.low) / 2
-            ax.bar(x, iv.mean, step * 0.9, color=colors[b], alpha=0.85)
-            if iv.n > 1:
-                ax.errorbar(
-                    x, iv.mean, yerr=spread, color="black", capsize=2.5, lw=1, ms=0
-                )
-                if iv.n <= SEED_POINTS:
-                    finite = [v for v in values if v is not None and math.isfinite(v)]
-                    offsets = np.linspace(-0.2, 0.2, len(finite)) * step
-                    ax.plot(
-                        x + offsets,
-                        finite,
-                        "o",
-                        color="black",
-                        alpha=0.35,
-                        ms=2.5,
-                        zorder=3,
-                    )
-    if len(groups) > 1:
-        ax.set_xticks(range(len(groups)), [name for name, _ in groups])
-    else:
-        ax.set_xticks([])
-    ax.axhline(0, color="black", lw=0.6)
 
 
 def _seeds(data: Mapping) -> list[dict]:
@@ -439,22 +226,6 @@ def _per_seed(data: Mapping) -> dict:
     if data and all(isinstance(k, int | np.integer) for k in data):
         return {int(k): s for k, s in data.items() if s is not None}
     return {0: data}
-
-
-def _legend(fig, handles, labels) -> None:
-    if handles:
-        fig.legend(
-            handles,
-            labels,
-            loc="outside lower center",
-            ncol=min(len(labels), 3),
-            fontsize=FONT_SIZE - 0.5,
-            frameon=False,
-        )
-
-
-def _save(fig: Figure, path: Path) -> None:
-    atomic_write_figure(path, fig, dpi=DPI)
 
 
 def curves_figure(
@@ -488,8 +259,8 @@ def curves_figure(
             log_axis(ax, "x")
     axes[0, 0].set(ylabel="H(k)")
     axes[1, 0].set(ylabel="LCMC(k)")
-    _legend(fig, list(order.values()), list(order))
-    _save(fig, path)
+    legend(fig, list(order.values()), list(order))
+    save(fig, path)
 
 
 def bar_figure(
@@ -551,5 +322,5 @@ def grouped_bar_figure(
     from matplotlib.patches import Patch
 
     handles = [Patch(color=c, alpha=0.85) for c in palette]
-    _legend(fig, handles, labels)
-    _save(fig, path)
+    legend(fig, handles, labels)
+    save(fig, path)

@@ -170,7 +170,7 @@ class Drawn:
 @pytest.fixture
 def drawn(monkeypatch):
     record = Drawn()
-    save_figure, save_summary = C.save_figure, S._save
+    save_figure, save_summary = C.save_figure, S.save
 
     def saving(fig, path):
         record.record(fig, path)
@@ -181,7 +181,7 @@ def drawn(monkeypatch):
         return save_summary(fig, path)
 
     monkeypatch.setattr(C, "save_figure", saving)
-    monkeypatch.setattr(S, "_save", saving_summary)
+    monkeypatch.setattr(S, "save", saving_summary)
     return record
 
 

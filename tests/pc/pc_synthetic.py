@@ -60,9 +60,9 @@ def render(position, heading, size: int = 16):
 
 
 def tiny_train_config(**changes):
-    """The tests' tiny PC training config (16 px, 64 cells, windows of 5 frames, the smoke
-    optimizer: SGD 0.1 diverges on so small a model in standardised pixels); all PC tests
-    share this architecture so the jitted init compiles once."""
+    """The tests' tiny PC training config (16 px, 64 cells, windows of 5 frames, the
+    smoke optimizer: SGD 0.1 diverges on so small a model in standardised pixels); all
+    PC tests share this architecture so the jitted init compiles once."""
     import dataclasses
 
     from mpjax.pc import config, model, train
