@@ -575,6 +575,53 @@ def store_figure_data(
     return atomic_save_npz(Path(out_dir) / FIGURE_DATA, **arrays)
 
 
+def has_figure_data(out_dir: Path) -> bool:
+    """Whether the report in ``out_dir`` keeps its figure data (:data:`FIGURE_DATA`)."""
+    return (Path(out_dir) / FIGURE_DATA).is_file()
+
+
+def report_table(out_dir: Path, heading: str) -> list[dict[str, str]]:
+    """The rows (``{column header: cell}``) of the first markdown table under the
+    ``## heading...`` section of ``out_dir/report.md``: what a report without figure
+    data keeps to redraw its table's figure from."""
+    from mpjax.errors import UserError
+
+    lines = (Path(out_dir) / "report.md").read_text().splitlines()
+    start = next(
+        (i for i, line in enumerate(lines) if line.startswith(f"## {heading}")), None
+    )
+    if start is None:
+        raise UserError(f"{out_dir}/report.md: no section '## {heading}'")
+    table = []
+    for line in lines[start + 1 :]:
+        if line.startswith("|"):
+            table.append([c.strip() for c in line.strip().strip("|").split("|")])
+        elif table or line.startswith("#"):
+            break
+    header, rows = table[0], table[2:]
+    return [dict(zip(header, row, strict=True)) for row in rows]
+
+
+def report_seeds(out_dir: Path) -> int:
+    """The report's "seeds per configuration" (its header table)."""
+    for line in (Path(out_dir) / "report.md").read_text().splitlines():
+        if line.startswith("| seeds per configuration |"):
+            return int(line.split("|")[2])
+    return 1
+
+
+def parse_interval(cell: str, n: int) -> Interval:
+    """:func:`fmt_interval`'s ``"1.23 [1.01, 1.45]"`` (or ``"1.23"``, ``"n/a"``) back
+    as an :class:`Interval` of ``n`` seeds."""
+    head, _, rest = cell.partition("[")
+    if head.strip() in ("", "n/a"):
+        return Interval(math.nan, math.nan, math.nan, 0)
+    if not rest:
+        return Interval(float(head), math.nan, math.nan, 1)
+    low, high = (float(x) for x in rest.rstrip("]").split(","))
+    return Interval(float(head), low, high, n)
+
+
 def load_figure_data(out_dir: Path) -> list[ConfigResult]:
     """The :class:`ConfigResult` s that :func:`store_figure_data` kept (no sweep):
     the evaluations' ``ratemaps`` are NaN but for the stored units, and a stored

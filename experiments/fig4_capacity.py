@@ -258,8 +258,31 @@ def _trajectory(r):
 
 
 def redraw(out_dir: Path) -> list[str]:
-    """Redraw the figures of the report in ``out_dir`` from its figure data."""
-    return list(figures(C.load_figure_data(out_dir), Path(out_dir)).values())
+    """Redraw the figures of the report in ``out_dir`` from its figure data; a report
+    without it gets its error grid redrawn from its error table (the other figures
+    stay as they are)."""
+    out_dir = Path(out_dir)
+    if C.has_figure_data(out_dir):
+        return list(figures(C.load_figure_data(out_dir), out_dir).values())
+    C.pyplot()
+    return [error_grid(*table_errors(out_dir), out_dir)]
+
+
+def table_errors(out_dir: Path):
+    """``(err, hidden, cells)`` of :func:`error_grid` read back from the report's
+    test-error table."""
+    n = C.report_seeds(out_dir)
+    variant_of = {label: v for v, label in C.VARIANT_LABELS.items()}
+    err, hidden, cells = {}, [], []
+    for row in C.report_table(out_dir, "Test error"):
+        h = int(row["hidden"])
+        hidden += [h] if h not in hidden else []
+        for column, cell in row.items():
+            if column.endswith(" cells"):
+                p = int(column.split()[0])
+                cells += [p] if p not in cells else []
+                err[(variant_of[row["variant"]], h, p)] = C.parse_interval(cell, n)
+    return err, hidden, cells
 
 
 def main(argv=None) -> int:

@@ -137,8 +137,19 @@ def figures(results: list, out_dir: Path) -> dict[str, str]:
 
 
 def redraw(out_dir: Path) -> list[str]:
-    """Redraw the figures of the report in ``out_dir`` from its figure data."""
-    return list(figures(C.load_figure_data(out_dir), Path(out_dir)).values())
+    """Redraw the figures of the report in ``out_dir`` from its figure data; a report
+    without it gets its error-vs-alpha figure redrawn from its table (no seed points;
+    the ratemaps stay as they are)."""
+    out_dir = Path(out_dir)
+    if C.has_figure_data(out_dir):
+        return list(figures(C.load_figure_data(out_dir), out_dir).values())
+    C.pyplot()
+    n = C.report_seeds(out_dir)
+    rows = [
+        (float(row["alpha"]), C.parse_interval(row["test error (cm)"], n))
+        for row in C.report_table(out_dir, "Test error")
+    ]
+    return [error_figure(rows, out_dir)]
 
 
 def main(argv=None) -> int:

@@ -308,3 +308,36 @@ def test_the_overlap_check_sees_overlapping_labels():
     axes[0, 0].text(0.5, 0.5, "one label")
     axes[0, 0].text(0.52, 0.5, "another")
     assert _overlaps(fig) == [("one label", "another")]
+
+
+@pytest.mark.parametrize(
+    ("module", "figure_file"),
+    [(F4, "error_grid.png"), (S2, "error_vs_alpha.png")],
+    ids=["fig4", "figS2"],
+)
+def test_a_report_without_figure_data_redraws_its_table_figure(
+    drawn, tmp_path, module, figure_file
+):
+    """A report that kept only its markdown table gets the table's figure back with the
+    same means and intervals (the heatmap's cell texts, the error bars)."""
+    results = fake_pi_results(module.configs(), seeds=3, eval_steps=(60_000,))
+    meta = dict(
+        size="reduced",
+        command="test",
+        device="cpu",
+        date="today",
+        jax="0",
+        python="3",
+        details=[("seeds per configuration", 3)],
+    )
+    module.report(results, meta, tmp_path)
+    before = drawn.figures[figure_file]
+    (tmp_path / C.FIGURE_DATA).unlink()
+    (tmp_path / figure_file).unlink()
+    assert module.redraw(tmp_path) == [figure_file]
+    after = drawn.figures[figure_file]
+    _check(drawn, tmp_path, [figure_file], {})
+    assert after["errorbars"] == before["errorbars"]
+    assert [t for t in after["texts"] if "[" in t] == [
+        t for t in before["texts"] if "[" in t
+    ]
