@@ -149,7 +149,8 @@ def _pc_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="STUDY_DIR",
         help="report from an experiments.pc_study work directory (its evaluated "
-        "models, datasets and PIs), training nothing; give the study's size flags",
+        "models, datasets and PIs; give the study's size flags) or, where the script "
+        "reads them, a folder of its job records; training nothing",
     )
 
 

@@ -121,3 +121,49 @@ def load_records(folder: Path) -> list[dict]:
                     f"{kind} {name} has two hashes: {seen[name][1]} and {rec['id']}",
                 )
     return records
+
+
+def flat(summary: dict) -> dict:
+    """An eval summary with its nested scores as top-level keys for the tables:
+    ``all_<key>`` (all-steps protocol), ``pixels_<key>`` / ``untrained_<key>``
+    (baselines)."""
+    out = dict(summary)
+    for key, value in (summary.get("all_steps") or {}).items():
+        out[f"all_{key}"] = value
+    for name, scores in (summary.get("baselines") or {}).items():
+        for key, value in scores.items():
+            out[f"{name}_{key}"] = value
+    return out
+
+
+def record_evals(records: list[dict]) -> dict[str, dict]:
+    """``{model name: flat eval summary}`` (:func:`flat`) of job records."""
+    return {r["model"]["name"]: flat(r["metrics"]) for r in records}
+
+
+def provenance_line(records: list[dict]) -> str:
+    """One line naming how many records a report aggregates, their cards and dates."""
+    devices = sorted({str(r.get("device")) for r in records})
+    dates = sorted(str(r.get("date")) for r in records)
+    return (
+        f"From {len(records)} job records (cards: {', '.join(devices)}; dates "
+        f"{dates[0]} to {dates[-1]}); each record names its command."
+    )
+
+
+def seed_rows(models, scene: str, seeds, evals: dict) -> list[tuple[str, dict]]:
+    """``[(model name without its seed, {seed: eval summary})]`` of ``models`` (one
+    seed's :class:`mpjax.pc.study.ModelSpec`) in ``scene``, over ``seeds``; models
+    without any evaluated seed are left out."""
+    rows = []
+    for m in models:
+        if m.scene != scene:
+            continue
+        per_seed = {
+            s: evals[m._replace(seed=s).name]
+            for s in seeds
+            if m._replace(seed=s).name in evals
+        }
+        if per_seed:
+            rows.append((m.name.rsplit("-s", 1)[0], per_seed))
+    return rows

@@ -301,24 +301,6 @@ def write_figure_dirs(work: Path, specs, evaluated, data: dict, pis: dict, seed:
             _link(work / fig / f"pi_{variant}", path)
 
 
-def seed_rows(models, scene: str, seeds, evals: dict) -> list[tuple[str, dict]]:
-    """``[(model name without its seed, {seed: eval summary})]`` of ``models`` (one
-    seed's :class:`mpjax.pc.study.ModelSpec`) in ``scene``, over ``seeds``; models
-    without any evaluated seed are left out."""
-    rows = []
-    for m in models:
-        if m.scene != scene:
-            continue
-        per_seed = {
-            s: evals[m._replace(seed=s).name]
-            for s in seeds
-            if m._replace(seed=s).name in evals
-        }
-        if per_seed:
-            rows.append((m.name.rsplit("-s", 1)[0], per_seed))
-    return rows
-
-
 ZERO_SHOT = "zero_shot.json"
 
 
@@ -533,19 +515,6 @@ def _finite_training(run: Path) -> bool:
     return not rows or math.isfinite(float(rows[-1]["train_loss"]))
 
 
-def flat(summary: dict) -> dict:
-    """An eval summary with its nested scores as top-level keys for the tables:
-    ``all_<key>`` (all-steps protocol), ``pixels_<key>`` / ``untrained_<key>``
-    (baselines)."""
-    out = dict(summary)
-    for key, value in (summary.get("all_steps") or {}).items():
-        out[f"all_{key}"] = value
-    for name, scores in (summary.get("baselines") or {}).items():
-        for key, value in scores.items():
-            out[f"{name}_{key}"] = value
-    return out
-
-
 def _metric(key, label, higher, digits):
     from mpjax.pc.summary import Metric
 
@@ -569,12 +538,12 @@ def records_figures(specs, records: list, folder: Path) -> list[str]:
     from mpjax.pc import study
     from mpjax.pc import summary as S
 
-    evals = {r["model"]["name"]: flat(r["metrics"]) for r in records}
+    evals = J.record_evals(records)
     seeds = sorted({m.seed for m in specs} | {r["model"]["seed"] for r in records})
     models = study.figure_models(seeds[0])["fig5_constraints"]
     lines = []
     for scene in study.scenes(models):
-        rows = seed_rows(models, scene, seeds, evals)
+        rows = J.seed_rows(models, scene, seeds, evals)
         if not rows:
             continue
         base = rows[0][0] if rows[0][0].endswith("-none") else None
@@ -614,7 +583,7 @@ def records_lines(args, specs, records: list, extra=()) -> list[str]:
     from mpjax.pc import study
     from mpjax.pc import summary as S
 
-    evals = {r["model"]["name"]: flat(r["metrics"]) for r in records}
+    evals = J.record_evals(records)
     cards = sorted({r["device"] for r in records})
     lines = ["## Jobs (one record each in jobs/)\n"]
     lines += [
@@ -684,7 +653,7 @@ def records_lines(args, specs, records: list, extra=()) -> list[str]:
     ]
     for fig, models in study.figure_models(seeds[0]).items():
         for scene in study.scenes(models):
-            rows = seed_rows(models, scene, seeds, evals)
+            rows = J.seed_rows(models, scene, seeds, evals)
             if not rows:
                 continue
             base = rows[0][1] if rows[0][0].endswith("-none") else None

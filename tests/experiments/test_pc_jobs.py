@@ -1,7 +1,7 @@
 """experiments/pc_study.py as jobs: two smoke jobs run in separate work folders (as
 on two machines) leave one record each, with the same dataset hash; the report
 aggregates the records, names no missing job, and refuses a record of another
-recipe."""
+recipe; Fig. 5's script reports from the same records."""
 
 import json
 import shutil
@@ -10,6 +10,7 @@ import numpy as np
 from test_pc_study import MODELS, _run, _write_dataset
 
 from experiments import _jobs as J
+from mpjax.errors import run_script
 
 
 def test_dataset_hash_ignores_the_generator_timings(tmp_path):
@@ -59,6 +60,12 @@ def test_two_jobs_aggregate_into_one_report(tmp_path, capsys):
     both = tmp_path / "both"
     assert _run([*common[:-1], str(both), "--from-records", f"{report},{report}"]) == 0
     assert (both / "report.md").read_text().count("# Recipe std1 (standardised") == 2
+    fig5 = tmp_path / "fig5"
+    assert _fig5(["--from", str(report), "--report", str(fig5)]) == 0
+    text = (fig5 / "report.md").read_text()
+    assert "| PC | 1 |" in text and "| PC + oracle place code | 1 |" in text
+    assert "From 2 job records" in text and "PC + velocity input seed 0" in text
+    assert (fig5 / "metrics.png").stat().st_size > 1000
     other = dict(records[0], id="unit0-other")
     other["recipe"] = dict(records[0]["recipe"], pixels="unit", version="unit0")
     (report / "jobs" / "unit0-other.json").write_text(json.dumps(other))
@@ -66,3 +73,12 @@ def test_two_jobs_aggregate_into_one_report(tmp_path, capsys):
     assert _run([*common, "--from-records", str(report)]) == 2
     err = capsys.readouterr().err.strip()
     assert "job records of two recipes" in err and "\n" not in err
+    assert _fig5(["--from", str(report), "--report", str(fig5)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "job records of two recipes" in err and "\n" not in err
+
+
+def _fig5(argv) -> int:
+    from experiments import fig5_constraints
+
+    return run_script(lambda: fig5_constraints.main(argv), "fig5_constraints")
