@@ -7,7 +7,9 @@ axis has length ``T - 1``: index ``i`` holds the prediction of frame ``i + 2`` m
 ``z_{1:i+1}``. Frame 1 is the initialisation step and carries no loss.
 
 * ``L_img = sum_{t=2}^T MSE(x_hat_t, x_t)``, the MSE being the mean over pixels and
-  channels of one frame (values in [0, 1]).
+  channels of one frame, in the training's pixel units (:mod:`mpjax.pc.pixels`:
+  standardised per channel by default, the reference's; ``[0, 1]`` for the legacy
+  recipe).
 * ``L_geo`` in three formulations (``GEO_LOSSES``):
 
   - ``"kl"`` (the paper's primary model): ``sum_t KL(p_t || p_hat_t)``
@@ -81,8 +83,8 @@ def image_loss(predicted: jax.Array, target: jax.Array) -> jax.Array:
     """``L_img`` for one sequence.
 
     Args:
-        predicted: ``[T-1, H, W, 3]`` predicted frames ``x_hat_2..x_hat_T`` in [0, 1].
-        target: ``[T-1, H, W, 3]`` true frames ``x_2..x_T`` in [0, 1].
+        predicted: ``[T-1, H, W, 3]`` predicted frames ``x_hat_2..x_hat_T``.
+        target: ``[T-1, H, W, 3]`` true frames ``x_2..x_T``, in the same units.
 
     Returns:
         ``[]`` sum over time of the per-frame mean squared error.
