@@ -92,6 +92,21 @@ def dataset_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
+def versions() -> dict[str, str]:
+    """The versions that decide a job's inputs and numbers: Python, JAX, jaxlib, NumPy
+    and MuJoCo (a dataset's frames and trajectories depend on the MuJoCo build)."""
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("jax", "jaxlib", "numpy", "mujoco"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
 def write_record(folder: Path, record: dict) -> Path:
     """``folder/jobs/<id>.json``, written atomically."""
     return atomic_write_json(Path(folder) / JOBS / f"{record['id']}.json", record)
@@ -116,9 +131,12 @@ def load_records(folder: Path) -> list[dict]:
             for name, digest in (rec.get("inputs", {}).get(kind) or {}).items():
                 if digest is None:
                     continue
+                first = seen.setdefault(name, (digest, rec["id"], rec.get("versions")))
                 require(
-                    seen.setdefault(name, (digest, rec["id"]))[0] == digest,
-                    f"{kind} {name} has two hashes: {seen[name][1]} and {rec['id']}",
+                    first[0] == digest,
+                    f"{kind} {name} has two hashes: {first[1]} and {rec['id']} "
+                    f"(versions {first[2] or 'not recorded'} and "
+                    f"{rec.get('versions') or 'not recorded'})",
                 )
     return records
 

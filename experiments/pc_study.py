@@ -178,6 +178,7 @@ def job_record(args, sz, m, summary: dict, run: Path, inputs: dict, seconds) -> 
         "inputs": inputs,
         "timing": {"train_s": train_s, **seconds},
         "device": jax.devices()[0].device_kind,
+        "versions": J.versions(),
         "command": meta["command"],
         "date": meta["date"],
     }

@@ -47,6 +47,7 @@ def test_two_jobs_aggregate_into_one_report(tmp_path, capsys):
     assert len(records[0]["inputs"]["dataset"]["aliased"]) == 64
     for rec in records:
         assert rec["device"] and rec["date"] and "--job" in rec["command"]
+        assert set(rec["versions"]) == {"python", "jax", "jaxlib", "numpy", "mujoco"}
         assert rec["timing"]["train_s"] > 0 and rec["timing"]["eval_s"] > 0
         assert {"H_mean", "LCMC_mean", "baselines", "all_steps"} <= set(rec["metrics"])
     capsys.readouterr()
