@@ -668,6 +668,43 @@ def records_lines(args, specs, records: list, extra=()) -> list[str]:
                     f"### {scene}: the all-steps protocol\n",
                     S.seed_table(rows, base, all_metrics),
                 ]
+    lines += diagnostic_lines(records, seeds, evals, metrics, all_metrics)
+    return lines
+
+
+def diagnostic_lines(records, seeds, evals, metrics, all_metrics) -> list[str]:
+    """Tables of the recorded models that no paper figure shows (e.g. the
+    absolute-position oracle), against their scene's plain PC of the same seed."""
+    from mpjax.pc import study
+    from mpjax.pc import summary as S
+
+    shown = {
+        m.name for models in study.figure_models(seeds[0]).values() for m in models
+    }
+    fields = study.ModelSpec._fields
+    others = {
+        spec.name: spec
+        for spec in (
+            study.ModelSpec(**{k: r["model"][k] for k in fields})._replace(
+                seed=seeds[0]
+            )
+            for r in records
+        )
+        if spec.name not in shown
+    }
+    lines = []
+    for scene in sorted({m.scene for m in others.values()}):
+        models = [study.model(scene, "none", seed=seeds[0])]
+        models += [m for m in others.values() if m.scene == scene]
+        rows = J.seed_rows(models, scene, seeds, evals)
+        base = rows[0][1] if rows and rows[0][0].endswith("-none") else None
+        lines += [
+            "",
+            f"## Diagnostics outside the paper's figures: {scene}\n",
+            S.seed_table(rows, base, metrics),
+            "",
+            S.seed_table(rows, base, all_metrics),
+        ]
     return lines
 
 
