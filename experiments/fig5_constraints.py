@@ -115,7 +115,10 @@ def from_records(args, sources, folder: Path) -> int:
         + (f" Missing jobs: {', '.join(missing)}." if missing else "")
         + "\n"
     )
-    report = Path(args.report) if args.report else C.REPORTS / NAME / folder.name
+    if args.report or args.smoke:  # smoke output never lands in the committed reports
+        report = C.report_dir(NAME, args)
+    else:
+        report = C.REPORTS / NAME / folder.name
     write(report, args, sz, rows, len(seeds), note)
     return 0
 

@@ -182,7 +182,9 @@ def smoke_study(tmp_path_factory):
     return argv, work, root / "study_report"
 
 
-def test_figure_reports_from_the_study_training_nothing(smoke_study, tmp_path, capsys):
+def test_figure_reports_from_the_study_training_nothing(
+    smoke_study, tmp_path, capsys, monkeypatch
+):
     argv, work, study_report = smoke_study
     assert (work / "fig5_constraints" / "brain-pi").resolve() == (
         work / "runs" / "aliased-brain-pi-kl-0.2-s0"
@@ -208,7 +210,15 @@ def test_figure_reports_from_the_study_training_nothing(smoke_study, tmp_path, c
     after = {p: p.stat().st_mtime for p in work.rglob("*") if p.is_file()}
     assert after == before  # nothing trained, evaluated or written in the study
     capsys.readouterr()
-    not_a_study = ["--smoke", "--from", str(study_report)]
+    # the study's job records are a source too; smoke output stays out of the reports
+    monkeypatch.setattr(fig5.C, "RUNS", tmp_path / "runs")
+    from_records = ["--smoke", "--from", str(study_report), "--no-progress"]
+    assert run_script(lambda: fig5.main(from_records), "fig5_constraints") == 0
+    smoke_report = tmp_path / "runs" / "fig5_constraints-smoke" / "report" / "report.md"
+    assert "job records (cards: " in smoke_report.read_text()
+    capsys.readouterr()
+    (tmp_path / "empty").mkdir()
+    not_a_study = ["--smoke", "--from", str(tmp_path / "empty")]
     assert run_script(lambda: fig5.main(not_a_study), "fig5_constraints") == 2
     err = capsys.readouterr().err.strip()
     assert "not a PC study directory" in err and "\n" not in err
