@@ -44,6 +44,9 @@ VARIANT_LABELS = {
     "spike-am": "spike + AM",
     "brain": "brain-inspired",
 }
+#: Smoke sweeps' ratemap samples per bin (a pipeline check; full runs use the
+#: reference's 500).
+SMOKE_SAMPLES_PER_BIN = 20
 SMOKE_NOTE = (
     "> **Smoke run: tiny sizes, a pipeline check; the numbers are not results.**"
 )
@@ -260,7 +263,12 @@ def sizes(smoke: bool, steps: int | None, seeds: int | None, chunk: int | None):
     if smoke:
         steps = steps or 60
         chunk = chunk or 20
-        settings = dict(batch_size=16, eval_trajectories=40, ratemap_bins=12)
+        settings = dict(
+            batch_size=16,
+            eval_trajectories=40,
+            ratemap_bins=12,
+            ratemap_samples_per_bin=SMOKE_SAMPLES_PER_BIN,
+        )
         seeds = seeds or 1
     else:
         steps = steps or PAPER_STEPS

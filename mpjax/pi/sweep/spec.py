@@ -437,7 +437,8 @@ SMOKE_PLACE = {400: 9, 900: 16, 1600: 25, 3600: 36}
 
 def smoke_spec(spec: SweepSpec) -> SweepSpec:
     """Shrink a spec to CPU-smoke sizes (hidden/cell axes are capped, not dropped):
-    40 steps in chunks of 20, batch 16, 32 evaluation trajectories."""
+    40 steps in chunks of 20, batch 16, 32 evaluation trajectories, ratemaps of 20
+    samples a bin."""
     settings = dataclasses.replace(
         spec.settings,
         steps=40,
@@ -445,6 +446,7 @@ def smoke_spec(spec: SweepSpec) -> SweepSpec:
         batch_size=16,
         eval_trajectories=32,
         ratemap_bins=12,
+        ratemap_samples_per_bin=20,
         eval_steps=(20,),
     )
     configs = []
