@@ -10,8 +10,7 @@ weights, in the same run on the same device.
     python -m benchmarks.nn_resnet                       # 160 frames, 64 x 64, float32
     python -m benchmarks.nn_resnet --num-stages 4        # full ResNet-18 trunk
     python -m benchmarks.nn_resnet --dtype bfloat16      # bf16 activations (both sides)
-    python -m benchmarks.nn_resnet --torch-compile       # + torch.compile baseline row
-    python -m benchmarks.nn_resnet --candidates all      # + the fast-path programs
+    python -m benchmarks.nn_resnet --torch-forms all     # every PyTorch form
     python -m benchmarks.nn_resnet --smoke               # seconds on CPU
 
 Prints a markdown table: device, dtype, batch, compile time apart from steady state
@@ -30,13 +29,8 @@ import time
 
 import numpy as np
 
+from benchmarks import _torch_forms as torch_forms
 from benchmarks._timing import compiled_memory_mib, device_line, median_time
-
-# ResNetConfig fields of each candidate program (as benchmarks/pc_train.py)
-CANDIDATES = {
-    "subpixel": {"conv_transpose_method": "subpixel"},
-    "bn-one-pass": {"bn_statistics": "one_pass"},
-}
 
 
 def parse_args(argv=None):
@@ -50,29 +44,9 @@ def parse_args(argv=None):
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--no-torch", action="store_true", help="skip the baseline")
-    parser.add_argument(
-        "--candidates",
-        default="",
-        help="comma-separated ResNetConfig fast paths timed beside the default, as in "
-        "benchmarks/pc_train.py (subpixel, bn-one-pass; 'all': each and both)",
-    )
-    parser.add_argument(
-        "--torch-compile",
-        action="store_true",
-        help="also time torch.compile(model) (an extra, stronger baseline row)",
-    )
-    parser.add_argument(
-        "--torch-channels-last",
-        action="store_true",
-        help="PyTorch baseline in channels_last memory format",
-    )
+    torch_forms.add_argument(parser)
     args = parser.parse_args(argv)
-    names = [n for n in args.candidates.split(",") if n]
-    names = list(CANDIDATES) if names == ["all"] else names
-    unknown = [n for n in names if n not in CANDIDATES]
-    if unknown:
-        parser.error(f"unknown candidates {unknown} (known: {', '.join(CANDIDATES)})")
-    args.candidates = names
+    args.torch_forms = torch_forms.parse(args.torch_forms, parser)
     if args.smoke:
         args.batch, args.size, args.repeats = 4, 16, 2
     if args.batch < 2:
@@ -145,9 +119,8 @@ def params_to_numpy(tree_pair):
     return jax.tree.map(np.asarray, tree_pair)
 
 
-def bench_torch(
-    cfg, images, dtype, repeats, weights, channels_last, compile_model=False, lr=0.01
-):
+def bench_torch(cfg, images, dtype, repeats, weights, form="eager", lr=0.01):
+    """Times the PyTorch step in ``form`` (:data:`torch_forms.FORMS`)."""
     import torch
 
     from benchmarks import _torch_reference as torch_reference
@@ -169,11 +142,15 @@ def bench_torch(
         module.load_state_dict(
             {k: torch.from_numpy(v) for k, v in sd.items()}, strict=False
         )
+    channels_last, mode = torch_forms.FORMS[form]
+    torch_forms.enable_tf32()
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
     model = torch.nn.Sequential(enc, dec).to(device).train()
     memory_format = torch.channels_last if channels_last else torch.contiguous_format
     model = model.to(memory_format=memory_format)
     opt = torch.optim.SGD(model.parameters(), lr=lr)
-    forward = torch.compile(model) if compile_model else model
+    forward = torch_forms.compile_model(model, form)
     x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))).to(device)
     x = x.contiguous(memory_format=memory_format)
     autocast = dtype == "bfloat16"
@@ -183,6 +160,8 @@ def bench_torch(
             torch.cuda.synchronize()
 
     def run():
+        if mode is not None:
+            torch.compiler.cudagraph_mark_step_begin()
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
             image = forward(x)
@@ -221,36 +200,17 @@ def main(argv=None) -> int:
     images = rng.uniform(0, 1, (args.batch, args.size, args.size, 3)).astype(np.float32)
     ours = bench_jax(cfg, images, args.dtype, args.repeats)
     rows = [("mpjax (jit)", ours)]
-    programs = [(name,) for name in args.candidates]
-    if len(args.candidates) > 1:
-        programs.append(tuple(args.candidates))
-    fast_rows = []
-    for names in programs:
-        fast = cfg
-        for name in names:
-            fast = dataclasses.replace(fast, **CANDIDATES[name])
-        result = bench_jax(fast, images, args.dtype, args.repeats)
-        fast_rows.append((f"mpjax (jit, {' + '.join(names)})", result))
     if not args.no_torch:
         try:
             import torch  # noqa: F401
         except ImportError:
             print("torch not installed: baseline skipped (pip install '.[bench]')")
         else:
-            variants = [("PyTorch reference (eager)", False)]
-            if args.torch_compile:
-                variants.append(("PyTorch reference (torch.compile)", True))
-            for name, compile_model in variants:
+            for form in args.torch_forms:
                 result = bench_torch(
-                    cfg,
-                    images,
-                    args.dtype,
-                    args.repeats,
-                    ours["weights"],
-                    args.torch_channels_last,
-                    compile_model,
+                    cfg, images, args.dtype, args.repeats, ours["weights"], form
                 )
-                rows.append((name, result))
+                rows.append((torch_forms.label(form), result))
     print(
         f"\nResNet enc+dec train step on {device_line()}: {args.batch} frames of "
         f"{args.size}x{args.size}x3, num_stages={cfg.num_stages}, "
@@ -259,11 +219,10 @@ def main(argv=None) -> int:
     )
     print(
         "| implementation | device | compile (s) | step (ms) | frames/s | memory (MiB) "
-        "| speed-up vs PyTorch eager |"
+        "| speed-up vs the fastest PyTorch |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    base = rows[1][1]["step_s"] if len(rows) > 1 else None  # the eager baseline
-    rows[1:1] = fast_rows
+    base = min((r["step_s"] for _, r in rows[1:]), default=None)
     for name, r in rows:
         mem = "n/a" if r["memory_mib"] is None else f"{r['memory_mib']:.0f}"
         speed = "n/a" if base is None else f"{base / r['step_s']:.2f}x"

@@ -1,9 +1,9 @@
 """Profile: where the device time of one PC training step goes.
 
 Runs the jitted PC train step that ``benchmarks/pc_train.py`` times (the same config
-and flags, paper size by default; ``--candidates a,b`` profiles the program with those
-fast paths on) under ``jax.profiler.trace`` into a temporary folder, reads the trace
-(``plugins/profile/*/*.trace.json.gz``) and prints markdown tables:
+and flags, paper size by default) under ``jax.profiler.trace`` into a temporary
+folder, reads the trace (``plugins/profile/*/*.trace.json.gz``) and prints markdown
+tables:
 
 - device time per step by category: convolution forward / backward, transposed-conv
   forward / backward, BatchNorm and other reductions, matmuls (attention, dense),
@@ -23,7 +23,7 @@ device's stream lines; on a CPU the XLA thunks of the host (coarse, but the same
 tables).
 
     python -m benchmarks.pc_profile                     # paper size
-    python -m benchmarks.pc_profile --candidates subpixel --out profile.md
+    python -m benchmarks.pc_profile --out profile.md   # also write the report
     python -m benchmarks.pc_profile --smoke             # seconds on CPU
 """
 
@@ -349,7 +349,7 @@ def main(argv=None) -> int:
 
     args = parse_args(argv)
     batch = pc_train.make_batch(args)
-    built = pc_train.build_step(args, batch, args.candidates)
+    built = pc_train.build_step(args, batch)
     compiled = built["compiled"]
     inputs = (built["batch"], built["source"], built["hparams"])
     carry = {"state": built["state"]}
@@ -372,13 +372,12 @@ def main(argv=None) -> int:
     analysis = cost(compiled)
     flops = float(analysis.get("flops", float("nan")))
     moved = float(analysis.get("bytes accessed", float("nan")))
-    candidates = " + ".join(args.candidates) or "none (the default program)"
     report = [
         f"# PC train step profile on {device_line()}",
         "",
         f"batch {args.batch} x {args.seq} frames of {args.size}x{args.size}, "
         f"{args.n_place} place cells, {args.dtype}{' (smoke)' if args.smoke else ''}"
-        f"; candidates: {candidates}; {args.steps} steps traced.",
+        f"; {args.steps} steps traced.",
         "",
         f"Step wall time: {step_ms:.3f} ms untraced (median of {args.repeats}), "
         f"{traced_ms:.3f} ms traced. Compile: {built['compile_s']:.1f} s.",

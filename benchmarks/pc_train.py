@@ -17,15 +17,8 @@ elementwise op apart.
     python -m benchmarks.pc_train                    # batch 16 x 10 frames of 64 x 64
     python -m benchmarks.pc_train --dtype bfloat16   # bf16 activations (both sides)
     python -m benchmarks.pc_train --profile DIR      # + a jax.profiler trace
-    python -m benchmarks.pc_train --compare-candidates  # + every encoder fast path
+    python -m benchmarks.pc_train --torch-forms all  # every PyTorch form as baseline
     python -m benchmarks.pc_train --smoke            # seconds on CPU
-
-``--candidates subpixel,bn-one-pass`` (``--compare-candidates``: all of them) adds a JAX
-row per candidate program of the ResNet encoder/decoder (:data:`CANDIDATES`, static
-fields of ``mpjax.nn.resnet.ResNetConfig``; same params, same values) and one with
-all the named candidates together, timed in the same run as the default program, each
-with its first-step loss (the candidates compute the same step, so the losses agree to
-float32 rounding).
 
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
 removes the per-step dispatch; on CPU it is several times slower per step than the
@@ -49,20 +42,15 @@ import time
 
 import numpy as np
 
+from benchmarks import _torch_forms as torch_forms
 from benchmarks._timing import compiled_memory_mib, device_line, median_time
-
-# Candidate programs of the ResNet encoder/decoder: ResNetConfig fields they replace.
-CANDIDATES = {
-    "subpixel": {"conv_transpose_method": "subpixel"},
-    "bn-one-pass": {"bn_statistics": "one_pass"},
-}
 
 
 def parse_args(
     argv=None, prog="python -m benchmarks.pc_train", description=None, extra=None
 ):
     """The benchmark's flags; ``extra(parser)`` adds another script's own (the
-    profile script shares the step's sizes and candidates)."""
+    profile script shares the step's sizes)."""
     p = argparse.ArgumentParser(
         prog=prog, description=description or __doc__.split("\n\n")[0]
     )
@@ -76,27 +64,7 @@ def parse_args(
     p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-torch", action="store_true", help="skip the baseline")
-    p.add_argument(
-        "--torch-compile",
-        action="store_true",
-        help="also time torch.compile of the PyTorch model (an extra baseline row)",
-    )
-    p.add_argument(
-        "--torch-channels-last",
-        action="store_true",
-        help="PyTorch baseline convolutions in channels_last memory format",
-    )
-    p.add_argument(
-        "--candidates",
-        default="",
-        help=f"comma-separated encoder fast paths to time beside the default "
-        f"({', '.join(CANDIDATES)}; 'all': every one)",
-    )
-    p.add_argument(
-        "--compare-candidates",
-        action="store_true",
-        help="same as --candidates all",
-    )
+    torch_forms.add_argument(p)
     p.add_argument(
         "--profile", metavar="DIR", help="also write a jax.profiler trace of 3 steps"
     )
@@ -107,13 +75,7 @@ def parse_args(
         help="also time a lax.scan of this many steps per call (default 10; 0: off)",
     )
     args = p.parse_args(argv)
-    names = [n for n in args.candidates.split(",") if n]
-    if args.compare_candidates or names == ["all"]:
-        names = list(CANDIDATES)
-    unknown = [n for n in names if n not in CANDIDATES]
-    if unknown:
-        p.error(f"unknown candidates {unknown} (known: {', '.join(CANDIDATES)}, all)")
-    args.candidates = names
+    args.torch_forms = torch_forms.parse(args.torch_forms, p)
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
     if args.chunk is None:
@@ -144,9 +106,8 @@ def make_batch(args, seed=0):
     }
 
 
-def train_config(args, candidates=()):
-    """The benchmark's ``TrainConfig``; ``candidates`` (names of :data:`CANDIDATES`)
-    replace fields of the encoder's ``ResNetConfig``."""
+def train_config(args):
+    """The benchmark's ``TrainConfig``."""
     from mpjax.pc import constraint, model, train
 
     pc = model.PCConfig(
@@ -164,10 +125,6 @@ def train_config(args, candidates=()):
     # standardised frames (the default units): make_batch's uniform 0..255 pixels
     std = math.sqrt((256**2 - 1) / 12)
     pc = dataclasses.replace(pc, pixel_mean=(127.5,) * 3, pixel_std=(std,) * 3)
-    encoder = pc.encoder
-    for name in candidates:
-        encoder = dataclasses.replace(encoder, **CANDIDATES[name])
-    pc = dataclasses.replace(pc, encoder=encoder)
     return train.TrainConfig(
         model=pc,
         constraint=constraint.ConstraintConfig(kind="oracle", n_place=args.n_place),
@@ -190,7 +147,7 @@ def compiled_flops(compiled) -> float:
     return float((cost or {}).get("flops", float("nan")))
 
 
-def build_step(args, batch, candidates=()):
+def build_step(args, batch):
     """The jitted PC train step of ``mpjax.pc.train.make_train_step`` at the
     benchmark's config, compiled, with its inputs.
 
@@ -203,7 +160,7 @@ def build_step(args, batch, candidates=()):
     from mpjax.pc import step as step_lib
     from mpjax.pc import train
 
-    cfg = train_config(args, candidates)
+    cfg = train_config(args)
     cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
     setup = step_lib.Setup(cfg, 10_000, pi_cfg, place_cfg)
     hparams = train.hparams_from_config(cfg)
@@ -227,14 +184,13 @@ def build_step(args, batch, candidates=()):
     }
 
 
-def bench_jax(args, batch, candidates=(), extras=True):
-    """Times the JAX step; ``extras``: also the ``--chunk`` scan and the
-    ``--profile`` trace (the default program only)."""
+def bench_jax(args, batch):
+    """Times the JAX step, the ``--chunk`` scan of it and the ``--profile`` trace."""
     import jax
 
     from mpjax.pc import step as step_lib
 
-    built = build_step(args, batch, candidates)
+    built = build_step(args, batch)
     compiled, state = built["compiled"], built["state"]
     device_batch, source, hparams = built["batch"], built["source"], built["hparams"]
     setup, cfg, compile_s = built["setup"], built["cfg"], built["compile_s"]
@@ -251,13 +207,13 @@ def bench_jax(args, batch, candidates=(), extras=True):
     first_loss = float(run()["loss"])
     steady = median_time(run, args.repeats)
     flops = compiled_flops(compiled)
-    if args.profile and extras:
+    if args.profile:
         with jax.profiler.trace(args.profile):
             for _ in range(3):
                 run()
     # a scan of the same step: XLA's cost analysis counts a loop body once
     chunk = {"compile_s": float("nan"), "step_s": float("nan"), "flops": flops}
-    if args.chunk > 1 and extras:
+    if args.chunk > 1:
         chunk_fn = step_lib.make_train_chunk(setup)
         stacked = jax.device_put(
             {k: np.stack([v] * args.chunk) for k, v in batch.items()}
@@ -295,17 +251,8 @@ def bench_jax(args, batch, candidates=(), extras=True):
     }
 
 
-def candidate_programs(names: list[str]) -> list[tuple[str, ...]]:
-    """The candidate programs to time: each named candidate alone, then all of them
-    together when there are several."""
-    programs = [(name,) for name in names]
-    if len(names) > 1:
-        programs.append(tuple(names))
-    return programs
-
-
-def bench_torch(args, batch, weights, cfg, compile_model=False):
-    """Times the PyTorch model's step (eager, or ``torch.compile`` of the model)."""
+def bench_torch(args, batch, weights, cfg, form="eager"):
+    """Times the PyTorch model's step in ``form`` (:data:`torch_forms.FORMS`)."""
     import torch
     from torch import nn
 
@@ -392,13 +339,15 @@ def bench_torch(args, batch, weights, cfg, compile_model=False):
     model.decoder.load_state_dict(
         {k: torch.from_numpy(np.array(v)) for k, v in sd.items()}, strict=False
     )
-    memory_format = (
-        torch.channels_last if args.torch_channels_last else torch.contiguous_format
-    )
+    channels_last, mode = torch_forms.FORMS[form]
+    memory_format = torch.channels_last if channels_last else torch.contiguous_format
+    torch_forms.enable_tf32()
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
     model = model.to(device).train()
     model.encoder.to(memory_format=memory_format)
     model.decoder.to(memory_format=memory_format)
-    forward = torch.compile(model) if compile_model else model
+    forward = torch_forms.compile_model(model, form)
     opt = torch.optim.SGD(
         model.parameters(), lr=0.1, momentum=0.9, nesterov=True, weight_decay=5e-6
     )
@@ -433,6 +382,8 @@ def bench_torch(args, batch, weights, cfg, compile_model=False):
             torch.cuda.synchronize()
 
     def run():
+        if mode is not None:
+            torch.compiler.cudagraph_mark_step_begin()
         opt.zero_grad(set_to_none=True)
         x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
@@ -467,9 +418,6 @@ def main(argv=None):
     rows = [("mpjax (JAX)", jax_res)]
     if args.chunk > 1:
         rows.append((f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"]))
-    for names in candidate_programs(args.candidates):
-        label = " + ".join(names)
-        rows.append((f"mpjax (JAX, {label})", bench_jax(args, batch, names, False)))
     torch_rows = []
     if not args.no_torch:
         try:
@@ -477,17 +425,13 @@ def main(argv=None):
         except ImportError:
             print("(torch not installed: PyTorch baseline skipped)")
         else:
-            layout = ", channels_last" if args.torch_channels_last else ""
-            forms = [(f"PyTorch reference (eager{layout})", False)]
-            if args.torch_compile:
-                forms.append((f"PyTorch reference (torch.compile{layout})", True))
-            for name, compile_model in forms:
+            for form in args.torch_forms:
                 result = bench_torch(
-                    args, batch, jax_res["weights"], jax_res["cfg"], compile_model
+                    args, batch, jax_res["weights"], jax_res["cfg"], form
                 )
                 # the same model and step: XLA's count of the JAX program
                 result["flops"] = jax_res["flops"]
-                torch_rows.append((name, result))
+                torch_rows.append((torch_forms.label(form), result))
     frames = args.batch * args.seq
     print(
         f"\nPC train step on {device_line()}: batch {args.batch} x {args.seq} frames "
@@ -496,7 +440,7 @@ def main(argv=None):
     )
     print(
         "| impl | device | compile s | ms/step | steps/s | frames/s | GFLOP/step "
-        "| TFLOP/s | peak MiB | vs PyTorch | vs mpjax default | first-step loss |"
+        "| TFLOP/s | peak MiB | vs PyTorch | vs mpjax | first-step loss |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     best_torch = min((r["step_s"] for _, r in torch_rows), default=None)
@@ -521,10 +465,10 @@ def main(argv=None):
         f"steady state = median of {args.repeats} steps; GFLOP/step: XLA's cost "
         "analysis of the compiled step (the scan and PyTorch rows: the JAX default "
         "program's count, the same step); vs PyTorch: against the fastest PyTorch "
-        "row; MiB: XLA's temp + argument bytes of the compiled step (JAX), peak "
-        "allocated (PyTorch); "
-        "first-step loss: the loss of the first step at the initial weights "
-        "(the JAX programs compute the same step)."
+        "row (TF32 convolutions and matmuls, as XLA); vs mpjax: against the "
+        "one-step JAX row; MiB: XLA's temp + argument bytes of the compiled step "
+        "(JAX), peak allocated (PyTorch); first-step loss: the loss of the first "
+        "step at the initial weights."
     )
     if args.profile:
         print(f"jax.profiler trace of 3 JAX steps: {args.profile}")

@@ -200,7 +200,7 @@ def conv_transpose2d(
     padding: int | tuple[int, int] = 0,
     output_padding: int | tuple[int, int] = 0,
     dilation: int | tuple[int, int] = 1,
-    method: str = "dilated",
+    method: str | None = None,
 ) -> jax.Array:
     """Transposed convolution with ``torch.nn.ConvTranspose2d`` semantics, batch-native.
 
@@ -214,8 +214,9 @@ def conv_transpose2d(
 
     - ``method="dilated"``: one convolution of the stride-dilated input (``s - 1``
       zeros between pixels) with the spatially flipped kernel.
-    - ``method="subpixel"`` (``dilation`` 1 only): output pixel ``s m + r`` (phase
-      ``r`` along each axis) only reads input pixels ``m - j`` through kernel taps
+    - ``method="subpixel"`` (``dilation`` 1 only; the default there, 1.8x faster
+      for the PC step on an H100, ``benchmarks/RESULTS.md``): output pixel
+      ``s m + r`` (phase ``r`` along each axis) only reads input pixels ``m - j`` through kernel taps
       ``s j + r + p``, so one stride-1 convolution of the undilated input with a
       ``[t, t, in, s s out]`` kernel gathered from ``w`` (zeros where a phase has no
       tap) gives all ``s x s`` phases as channels; a depth-to-space reshape
@@ -226,7 +227,8 @@ def conv_transpose2d(
         params: ``{"w": [kh, kw, in, out], "b": [out] (optional)}``.
         x: ``[N, H, W, in]``.
         stride, padding, output_padding, dilation: ints or pairs, as PyTorch.
-        method: ``"dilated"`` or ``"subpixel"`` (static).
+        method: ``"dilated"``, ``"subpixel"`` or ``None`` (static): subpixel where
+            ``dilation`` is 1, else dilated.
 
     Returns:
         ``[N, H', W', out]``.
@@ -235,6 +237,8 @@ def conv_transpose2d(
     ph, pw = pair(padding, "padding")
     oph, opw = pair(output_padding, "output_padding")
     dh, dw = pair(dilation, "dilation")
+    if method is None:
+        method = "subpixel" if (dh, dw) == (1, 1) else "dilated"
     require(
         oph < max(sh, dh) and opw < max(sw, dw),
         f"output_padding {(oph, opw)} must be smaller than stride or dilation "

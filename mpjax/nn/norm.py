@@ -13,8 +13,6 @@ from jax import lax
 from mpjax.errors import require
 from mpjax.nn.shapes import channels_last
 
-BN_STATISTICS = ("two_pass", "one_pass")
-
 
 def batch_norm_init(num_features: int, dtype=jnp.float32) -> tuple[dict, dict]:
     """``torch.nn.BatchNorm2d`` init.
@@ -44,7 +42,6 @@ def batch_norm(
     momentum: float = 0.1,
     eps: float = 1e-5,
     axis_name: str | None = None,
-    statistics: str = "two_pass",
 ) -> tuple[jax.Array, dict]:
     """BatchNorm over every axis but the last (``torch.nn.BatchNorm{1,2,3}d``).
 
@@ -64,47 +61,24 @@ def batch_norm(
         eps: added to the variance.
         axis_name: if given (inside ``shard_map``/``pmap``/``vmap`` with that axis
             name), the batch statistics are averaged over that axis too (SyncBatchNorm).
-        statistics: how train mode computes the batch variance (static).
-            ``"two_pass"``: the mean, then the mean of squared deviations from it (two
-            reductions, the second reading ``x`` after the first). ``"one_pass"``: the
-            mean and the mean of squares from one read of ``x`` (sibling reductions
-            XLA fuses into one kernel), ``var = max(E[x^2] - E[x]^2, 0)``, whose
-            relative rounding error grows as ``1 + (mean / std)^2`` float32 ulps
-            (small for the convolution outputs BatchNorm sees here).
 
     Returns:
         ``(y, new_state)`` with ``y`` shaped like ``x``. Statistics are computed in
         float32 (or the input dtype when wider).
     """
-    require(
-        statistics in BN_STATISTICS,
-        f"statistics must be one of {BN_STATISTICS}, got {statistics!r}",
-    )
     reduce_axes = tuple(range(x.ndim - 1))
     stat_dtype = jnp.promote_types(x.dtype, jnp.float32)
     if train:
         x_stat = x.astype(stat_dtype)
         count = math.prod(x.shape[:-1])
-        if statistics == "one_pass":
-            moments = jnp.stack(
-                [
-                    jnp.mean(x_stat, axis=reduce_axes),
-                    jnp.mean(jnp.square(x_stat), axis=reduce_axes),
-                ]
-            )  # [2, C]
-            if axis_name is not None:
-                moments = lax.pmean(moments, axis_name)
-            mean = moments[0]
-            var = jnp.maximum(moments[1] - jnp.square(mean), 0.0)
-        else:
-            mean = jnp.mean(x_stat, axis=reduce_axes)
-            if axis_name is not None:
-                mean = lax.pmean(mean, axis_name)
-            var = jnp.mean(
-                jnp.square(x_stat - channels_last(mean, x.ndim)), axis=reduce_axes
-            )
-            if axis_name is not None:
-                var = lax.pmean(var, axis_name)
+        mean = jnp.mean(x_stat, axis=reduce_axes)
+        if axis_name is not None:
+            mean = lax.pmean(mean, axis_name)
+        var = jnp.mean(
+            jnp.square(x_stat - channels_last(mean, x.ndim)), axis=reduce_axes
+        )
+        if axis_name is not None:
+            var = lax.pmean(var, axis_name)
         if axis_name is not None:
             count = count * lax.psum(1, axis_name)
         correction = count / jnp.maximum(count - 1, 1)  # unbiased running var

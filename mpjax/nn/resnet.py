@@ -55,13 +55,6 @@ class ResNetConfig:
         zero_init_residual: start each block's last BN scale at 0 (torchvision option).
         bn_momentum: PyTorch BatchNorm momentum.
         bn_eps: BatchNorm epsilon.
-        conv_transpose_method: how the decoder's transposed convs run
-            (:func:`mpjax.nn.conv.conv_transpose2d`): ``"dilated"`` (a conv of the
-            stride-dilated input) or ``"subpixel"`` (a stride-1 conv to ``s x s``
-            phases + depth-to-space). Same params and values; a program choice.
-        bn_statistics: train-mode BatchNorm variance (:func:`mpjax.nn.norm.batch_norm`):
-            ``"two_pass"`` or ``"one_pass"``. A program choice, values equal up to
-            float32 rounding.
     """
 
     stages: tuple[int, ...] = (2, 2, 2, 2)
@@ -73,8 +66,6 @@ class ResNetConfig:
     zero_init_residual: bool = False
     bn_momentum: float = 0.1
     bn_eps: float = 1e-5
-    conv_transpose_method: str = "dilated"
-    bn_statistics: str = "two_pass"
 
     def __post_init__(self):
         require(
@@ -103,16 +94,6 @@ class ResNetConfig:
             f"bn_momentum must be in [0, 1], got {self.bn_momentum}",
         )
         require(self.bn_eps > 0, f"bn_eps must be > 0, got {self.bn_eps}")
-        require(
-            self.conv_transpose_method in conv.CONV_TRANSPOSE_METHODS,
-            f"conv_transpose_method must be one of {conv.CONV_TRANSPOSE_METHODS}, "
-            f"got {self.conv_transpose_method!r}",
-        )
-        require(
-            self.bn_statistics in norm.BN_STATISTICS,
-            f"bn_statistics must be one of {norm.BN_STATISTICS}, "
-            f"got {self.bn_statistics!r}",
-        )
 
     @property
     def latent_channels(self) -> int:
@@ -169,7 +150,6 @@ def _bn(params, state, x, cfg: ResNetConfig, train: bool):
         train,
         momentum=cfg.bn_momentum,
         eps=cfg.bn_eps,
-        statistics=cfg.bn_statistics,
     )
 
 
@@ -181,7 +161,6 @@ def _tconv(params, x, cfg: ResNetConfig, padding: int):
         stride=2,
         padding=padding,
         output_padding=1,
-        method=cfg.conv_transpose_method,
     )
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -42,12 +43,16 @@ from mpjax.pc.step import (
     init_train_state,
     make_eval_step,
     make_init,
+    make_train_chunk,
     make_train_step,
     program_setup,
 )
 
 CHECKPOINT = "checkpoint.npz"
 SNAPSHOTS = "snapshots"
+# train steps per device call on an accelerator (benchmarks/RESULTS.md: the 10-step
+# scan is 1.3x one step per call on an H100)
+GPU_STEPS = 10
 
 
 def is_finished(run_dir: str | Path) -> bool:
@@ -150,7 +155,7 @@ def _read_metrics_csv(path: Path) -> list[dict]:
 
 # ResNetConfig fields of older records that name implementation choices no longer
 # offered (all computed the same model): dropped when a record is read
-RETIRED_ENCODER_KEYS = ("conv",)
+RETIRED_ENCODER_KEYS = ("conv", "conv_transpose_method", "bn_statistics")
 
 
 def config_from_record(config: dict) -> TrainConfig:
@@ -257,6 +262,7 @@ def train(
     progress: bool = True,
     stop_after: int | None = None,
     deadline: float | None = None,
+    steps_per_call: int | None = None,
 ) -> dict:
     """Train (or resume) a PC model and write its run directory.
 
@@ -268,8 +274,12 @@ def train(
         progress: show a tqdm bar.
         stop_after: stop (with a checkpoint) once this many total steps are done, as if
             interrupted; the schedule still spans the full run.
-        deadline: stop (with a checkpoint) after the first step that ends past this
-            ``time.time()``; a later call resumes.
+        deadline: stop (with a checkpoint) after the first call of steps that ends
+            past this ``time.time()``; a later call resumes.
+        steps_per_call: train steps per device call (a ``lax.scan`` over that many
+            batches; the same steps as one per call, to float32 rounding). ``None``:
+            :data:`GPU_STEPS` on an accelerator, 1 on a CPU (where XLA runs
+            convolutions in a loop body on a slow path).
 
     Returns:
         Summary dict: ``steps``, ``epochs_done``, the last epoch's metrics.
@@ -351,7 +361,9 @@ def train(
     atomic_write_json(out_dir / "config.json", record)
 
     step_fn = make_train_step(setup)
+    chunk_fn = make_train_chunk(setup)
     eval_fn = make_eval_step(setup)
+    per_call = steps_per_call or (1 if jax.default_backend() == "cpu" else GPU_STEPS)
     step = int(state.step)
     stop = total_steps if stop_after is None else min(stop_after, total_steps)
     bar = tqdm(
@@ -368,57 +380,84 @@ def train(
         save_checkpoint(ckpt, state, epoch_sums=sums)
 
     def flush():
+        """Adds the pending metrics (each ``[steps]`` of one call) to the sums."""
         nonlocal pending
         for m in jax.device_get(pending):
-            sums[: len(METRIC_NAMES)] += [float(m[k]) for k in METRIC_NAMES]
-            sums[-1] += 1
+            sums[: len(METRIC_NAMES)] += [float(np.sum(m[k])) for k in METRIC_NAMES]
+            sums[-1] += len(m["loss"])
         if pending:
             last = jax.device_get(pending[-1])
             bar.set_postfix(
-                loss=f"{float(last['loss']):.4f}", img=f"{float(last['img']):.4f}"
+                loss=f"{float(last['loss'][-1]):.4f}",
+                img=f"{float(last['img'][-1]):.4f}",
             )
         pending = []
 
+    def boundaries():
+        """After a group of steps: the epoch's row, checkpoints, the deadline."""
+        nonlocal stop
+        if step // cfg.log_every != (step - done) // cfg.log_every:
+            flush()
+        end_of_epoch = step % per_epoch == 0
+        if end_of_epoch or step == total_steps:
+            flush()
+            epoch = (step - 1) // per_epoch
+            row = {"epoch": epoch + 1, "step": step}
+            count = max(sums[-1], 1)
+            row.update(
+                {f"train_{k}": sums[i] / count for i, k in enumerate(METRIC_NAMES)}
+            )
+            img_term = row["train_img_term"]
+            row["geo_img_ratio"] = (
+                row["train_geo_term"] / img_term if img_term > 0 else float("nan")
+            )
+            row.update(_validate(eval_fn, state, val_loader, source, hparams, cfg))
+            row["wall_s"] = time.time() - t0
+            rows.append(row)
+            atomic_write_csv(out_dir / "metrics.csv", list(rows[0]), rows)
+            sums[:] = 0
+            total_epochs = -(-total_steps // per_epoch)
+            if epoch + 1 > total_epochs - cfg.snapshot_epochs:
+                save_checkpoint(
+                    out_dir / SNAPSHOTS / f"epoch_{epoch + 1:04d}.npz",
+                    {"params": state.params, "model_state": state.model_state},
+                )
+            save()
+        elif step % cfg.checkpoint_every == 0 or step == stop:
+            flush()
+            save()
+        if step < stop and deadline is not None and time.time() >= deadline:
+            stop = step
+
+    def group_size():
+        """Steps of the next call: ``steps_per_call`` where no epoch end, checkpoint
+        or stop falls inside, else 1 (two compiled programs in all)."""
+        room = min(
+            per_epoch - step % per_epoch,
+            cfg.checkpoint_every - step % cfg.checkpoint_every,
+            stop - step,
+        )
+        return per_call if room >= per_call else 1
+
+    group, done = [], 0
     while step < stop:
         epoch, start_batch = divmod(step, per_epoch)
         for batch in loader.epoch(epoch, start_batch):
-            state, metrics = step_fn(state, batch, source, hparams)
-            pending.append(metrics)
-            step += 1
-            bar.update(1)
-            if step % cfg.log_every == 0:
-                flush()
-            end_of_epoch = step % per_epoch == 0
-            if end_of_epoch or step == total_steps:
-                flush()
-                row = {"epoch": epoch + 1, "step": step}
-                count = max(sums[-1], 1)
-                row.update(
-                    {f"train_{k}": sums[i] / count for i, k in enumerate(METRIC_NAMES)}
-                )
-                img_term = row["train_img_term"]
-                row["geo_img_ratio"] = (
-                    row["train_geo_term"] / img_term if img_term > 0 else float("nan")
-                )
-                row.update(_validate(eval_fn, state, val_loader, source, hparams, cfg))
-                row["wall_s"] = time.time() - t0
-                rows.append(row)
-                atomic_write_csv(out_dir / "metrics.csv", list(rows[0]), rows)
-                sums[:] = 0
-                total_epochs = -(-total_steps // per_epoch)
-                if epoch + 1 > total_epochs - cfg.snapshot_epochs:
-                    save_checkpoint(
-                        out_dir / SNAPSHOTS / f"epoch_{epoch + 1:04d}.npz",
-                        {"params": state.params, "model_state": state.model_state},
-                    )
-                save()
-            elif step % cfg.checkpoint_every == 0 or step == stop:
-                flush()
-                save()
+            group.append(batch)
+            if len(group) < group_size():
+                continue
+            if len(group) == 1:
+                state, metrics = step_fn(state, group[0], source, hparams)
+                pending.append(jax.tree.map(lambda m: m[None], metrics))
+            else:
+                stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *group)
+                state, metrics = chunk_fn(state, stacked, source, hparams)
+                pending.append(metrics)
+            done, group = len(group), []
+            step += done
+            bar.update(done)
+            boundaries()
             if step >= stop:
-                break
-            if deadline is not None and time.time() >= deadline:
-                stop = step
                 break
     flush()
     bar.close()

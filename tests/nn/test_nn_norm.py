@@ -84,34 +84,3 @@ def test_layer_norm_matches_numpy_and_is_per_row():
     x2[:, 3] += 100.0
     y2 = norm.layer_norm(params, jnp.asarray(x2, jnp.float32))
     np.testing.assert_array_equal(y2[:, :3], y[:, :3])
-
-
-def test_one_pass_batch_norm_equals_two_pass():
-    """One-pass statistics (mean and mean of squares from one read) give the two-pass
-    outputs, running statistics and gradients at float32 tolerances, on an offset
-    batch (mean 3, std 2) and under a named batch axis."""
-    params = {"scale": jnp.asarray([1.0, 2.0, -0.5]), "bias": jnp.asarray([0.0, 1, 2])}
-    _, state = norm.batch_norm_init(3)
-    x = jnp.asarray(3.0 + 2.0 * _rand(10, (6, 4, 5, 3)), jnp.float32)
-    cot = jnp.asarray(_rand(11, x.shape), jnp.float32)
-
-    def run(statistics, axis_name=None):
-        def f(params, x):
-            return norm.batch_norm(
-                params, state, x, True, axis_name=axis_name, statistics=statistics
-            )
-
-        (y, new_state), back = jax.vjp(f, params, x)
-        return y, new_state, back((cot, jax.tree.map(jnp.zeros_like, new_state)))
-
-    two, one = run("two_pass"), run("one_pass")
-    for ref, got in zip(jax.tree.leaves(two), jax.tree.leaves(one), strict=True):
-        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
-    sharded = jax.vmap(
-        lambda xs: norm.batch_norm(
-            params, state, xs, True, axis_name="d", statistics="one_pass"
-        ),
-        axis_name="d",
-    )(x.reshape(2, 3, 4, 5, 3))
-    np.testing.assert_allclose(sharded[0].reshape(x.shape), one[0], atol=1e-5)
-    np.testing.assert_allclose(sharded[1]["var"][0], one[1]["var"], rtol=1e-5)

@@ -1,6 +1,5 @@
 """ResNet encoder / mirrored decoder: shape contracts and float64 NumPy parity."""
 
-import dataclasses
 import functools
 
 import jax
@@ -82,10 +81,6 @@ def test_bad_image_size_and_config_raise_user_error():
         resnet.ResNetConfig(num_stages=5)
     with pytest.raises(UserError, match="stem"):
         resnet.ResNetConfig(stem="vit")
-    with pytest.raises(UserError, match="conv_transpose_method"):
-        resnet.ResNetConfig(conv_transpose_method="fft")
-    with pytest.raises(UserError, match="bn_statistics"):
-        resnet.ResNetConfig(bn_statistics="welford")
 
 
 def _numpy_filled(init_fn, seed):
@@ -203,41 +198,6 @@ def test_tiny_autoencoder_learns_under_jit_grad():
     _, (losses, ok) = run((params, states, opt.init(params)))
     assert bool(jnp.all(ok[0])), "a gradient leaf is zero or non-finite"
     assert float(losses[-1]) < float(losses[0]) / 4, losses
-
-
-@functools.partial(jax.jit, static_argnames="cfg")
-def _autoencoder_loss_and_grads(params, states, x, cfg):
-    def loss_fn(params):
-        z, _ = resnet.apply(params["enc"], states["enc"], x, cfg, train=True)
-        image, _ = resnet.decoder_apply(params["dec"], states["dec"], z, cfg, True)
-        return jnp.mean(jnp.square(image - x))
-
-    return jax.value_and_grad(loss_fn)(params)
-
-
-def test_subpixel_and_one_pass_paths_equal_the_default_program(tiny_model):
-    """Sub-pixel transposed convs and one-pass BatchNorm statistics run the same model
-    on the same params tree: the train-mode loss and every gradient leaf agree with
-    the default program at float32 tolerances."""
-    (enc, enc_state), (dec, dec_state) = tiny_model
-    params = {"enc": enc, "dec": dec}
-    states = {"enc": enc_state, "dec": dec_state}
-    fast = dataclasses.replace(
-        TINY, conv_transpose_method="subpixel", bn_statistics="one_pass"
-    )
-    x = jnp.asarray(BATCH)
-    loss, grads = _autoencoder_loss_and_grads(params, states, x, TINY)
-    loss_fast, grads_fast = _autoencoder_loss_and_grads(params, states, x, fast)
-    np.testing.assert_allclose(loss_fast, loss, rtol=1e-5)
-    for (path, ref), got in zip(
-        jax.tree_util.tree_leaves_with_path(grads),
-        jax.tree.leaves(grads_fast),
-        strict=True,
-    ):
-        scale = float(jnp.max(jnp.abs(ref)))
-        np.testing.assert_allclose(
-            got, ref, rtol=1e-3, atol=1e-4 * scale, err_msg=jax.tree_util.keystr(path)
-        )
 
 
 def test_bfloat16_activations_follow_float32(tiny_model):

@@ -17,7 +17,7 @@ from mpjax.io import load_npz
 from mpjax.pc import data as data_lib
 from mpjax.pc import model, train
 from mpjax.pc.constraint import ConstraintConfig
-from mpjax.pc.step import make_train_step, program_setup
+from mpjax.pc.step import make_train_chunk, make_train_step, program_setup
 
 
 def tiny_config(**changes) -> train.TrainConfig:
@@ -86,6 +86,56 @@ def test_resume_equals_uninterrupted(plain_run, tiny_dataset, tmp_path):
                 assert ra[k] == rb[k], k
 
 
+def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
+    """``make_train_chunk`` over 4 stacked batches computes the 4 train steps: the
+    same per-step losses and final weights at float32 tolerances (SGD: Adam turns the
+    rounding of the attention key bias's zero gradient into full-size steps)."""
+    cfg = tiny_config(optimizer="sgd", learning_rate=0.01)
+    traj = data_lib.open_trajectories(tiny_dataset)
+    cfg = train.with_pixel_stats(train.with_scene_bounds(cfg, traj.meta), tiny_dataset)
+    cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
+    windows = data_lib.split_windows(traj, 5, "train", cfg.val_fraction, 5)
+    batches = list(data_lib.Loader(traj, windows, 5, cfg.batch_size).epoch(0))[:4]
+    setup = program_setup(cfg, 90, pi_cfg, place_cfg)
+    hparams = train.hparams_from_config(cfg)
+    init = train.make_init(cfg.model, cfg.optimizer)
+    state, losses = init(jax.random.key(0, impl="rbg"), hparams), []
+    for batch in batches:
+        state, metrics = make_train_step(setup)(state, batch, source, hparams)
+        losses.append(float(metrics["loss"]))
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *batches)
+    scanned, metrics = make_train_chunk(setup)(
+        init(jax.random.key(0, impl="rbg"), hparams), stacked, source, hparams
+    )
+    np.testing.assert_allclose(metrics["loss"], losses, rtol=1e-5)
+    for ref, got in zip(
+        jax.tree.leaves(state.params), jax.tree.leaves(scanned.params), strict=True
+    ):
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+
+
+def test_steps_per_call_keep_the_epochs_and_checkpoints(
+    plain_run, tiny_dataset, tmp_path
+):
+    """Four steps per call (single steps where an epoch end or checkpoint falls
+    inside), interrupted and resumed, writes the one-step run's epoch rows: the same
+    steps, and losses within 1 % (XLA fuses a loop body differently, and this
+    6-epoch toy amplifies float32 rounding: weights drift ~0.4 % in norm)."""
+    run, _ = plain_run
+    scanned = tmp_path / "scanned"
+    cfg = tiny_config(**LEARNS)
+    first = train.train(
+        cfg, tiny_dataset, scanned, progress=False, stop_after=17, steps_per_call=4
+    )
+    assert first["steps"] == 17
+    train.train(cfg, tiny_dataset, scanned, progress=False, steps_per_call=4)
+    assert int(load_npz(scanned / "checkpoint.npz")["step"]) == 90
+    for ra, rb in zip(rows(run), rows(scanned), strict=True):
+        assert (ra["epoch"], ra["step"]) == (rb["epoch"], rb["step"])
+        for k in ("train_loss", "train_img", "val_img"):
+            np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-2, err_msg=k)
+
+
 @pytest.fixture(scope="module")
 def pi_run(tmp_path_factory):
     """A briefly pretrained brain-inspired PI (its code must be peaked for the decoded
@@ -135,6 +185,8 @@ def test_a_record_with_the_retired_conv_choice_still_loads():
     cfg = tiny_config()
     record = config_lib.to_dict(cfg)
     record["model"]["encoder"]["conv"] = "matmul"
+    record["model"]["encoder"]["conv_transpose_method"] = "dilated"
+    record["model"]["encoder"]["bn_statistics"] = "two_pass"
     assert train.config_from_record(record) == cfg
     record["model"]["encoder"]["kernel"] = 3
     with pytest.raises(UserError, match="model.encoder.kernel"):
