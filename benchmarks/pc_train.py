@@ -214,19 +214,20 @@ def bench_jax(args, batch):
     # a scan of the same step: XLA's cost analysis counts a loop body once
     chunk = {"compile_s": float("nan"), "step_s": float("nan"), "flops": flops}
     if args.chunk > 1:
-        chunk_fn = step_lib.make_train_chunk(setup)
-        stacked = jax.device_put(
-            {k: np.stack([v] * args.chunk) for k, v in batch.items()}
-        )
+        # the training's program: the batch's windows are the "trajectories" on the
+        # device (robot b = window b, from frame 0), gathered inside the scan
+        chunk_fn = step_lib.make_train_gathered(setup, args.seq)
+        robot = np.tile(np.arange(args.batch, dtype=np.int32), (args.chunk, 1))
+        start_frames = np.zeros_like(robot)
         start = time.perf_counter()
         compiled_chunk = chunk_fn.lower(
-            carry["state"], stacked, source, hparams
+            carry["state"], device_batch, robot, start_frames, source, hparams
         ).compile()
         chunk["compile_s"] = time.perf_counter() - start
 
         def run_chunk():
             carry["state"], metrics = compiled_chunk(
-                carry["state"], stacked, source, hparams
+                carry["state"], device_batch, robot, start_frames, source, hparams
             )
             jax.block_until_ready(metrics["loss"])
 

@@ -216,12 +216,13 @@ def conv_transpose2d(
       zeros between pixels) with the spatially flipped kernel.
     - ``method="subpixel"`` (``dilation`` 1 only; the default there, 1.8x faster
       for the PC step on an H100, ``benchmarks/RESULTS.md``): output pixel
-      ``s m + r`` (phase ``r`` along each axis) only reads input pixels ``m - j`` through kernel taps
-      ``s j + r + p``, so one stride-1 convolution of the undilated input with a
-      ``[t, t, in, s s out]`` kernel gathered from ``w`` (zeros where a phase has no
-      tap) gives all ``s x s`` phases as channels; a depth-to-space reshape
-      interleaves them. Equal to the dilated form up to float rounding, gradients
-      included (the gather's gradient sums back into ``w``).
+      ``s m + r`` (phase ``r`` along each axis) only reads input pixels ``m - j``
+      through kernel taps ``s j + r + p``, so one stride-1 convolution of the
+      undilated input with a ``[t, t, in, s s out]`` kernel gathered from ``w``
+      (zeros where a phase has no tap) gives all ``s x s`` phases as channels; a
+      depth-to-space reshape interleaves them. Equal to the dilated form up to
+      float rounding, gradients included (the gather's gradient sums back into
+      ``w``).
 
     Args:
         params: ``{"w": [kh, kw, in, out], "b": [out] (optional)}``.

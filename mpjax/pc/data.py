@@ -25,7 +25,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import numpy as np
+from jax import lax
 
 from mpjax.errors import require
 from mpjax.sim.dataset import open_dataset
@@ -92,6 +94,41 @@ def read_batch(traj, windows: Windows, idx: np.ndarray, length: int) -> dict:
     return batch
 
 
+def device_trajectories(traj) -> dict:
+    """Every robot's whole trajectory on the default device, as :func:`read_batch`
+    types it: ``frames`` uint8 ``[R, N, H, W, 3]``, ``velocity [R, N, 3]``, ``position
+    [R, N, 2]``, ``heading [R, N]``, ``time [R, N]`` (float32); read for
+    :func:`gather_windows`."""
+    robots = np.arange(traj.n_robots)
+    full = read_batch(
+        traj, Windows(robots, np.zeros_like(robots)), robots, traj.n_steps
+    )
+    return jax.device_put(full)
+
+
+def gather_windows(data: dict, robot: jax.Array, start: jax.Array, length: int):
+    """The batch of windows ``(robot [B], start [B])`` of ``length`` frames from
+    :func:`device_trajectories` arrays, inside a jitted program: what
+    :func:`read_batch` reads from the host."""
+
+    def one(r, s):
+        return {
+            k: lax.dynamic_slice_in_dim(v[r], s, length, axis=0)
+            for k, v in data.items()
+        }
+
+    return jax.vmap(one)(robot, start)
+
+
+def window_indices(windows: Windows, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(robot, start)`` int32 of windows ``idx``: a batch for
+    :func:`gather_windows`."""
+    return (
+        windows.robot[idx].astype(np.int32),
+        windows.start[idx].astype(np.int32),
+    )
+
+
 class Loader:
     """Shuffled, prefetched batches of windows (host numpy dicts).
 
@@ -137,13 +174,17 @@ class Loader:
             return np.arange(n)
         return np.random.default_rng((self.seed, epoch)).permutation(n)
 
-    def epoch(self, epoch: int, start_batch: int = 0) -> Iterator[dict]:
-        """Batches ``start_batch..`` of ``epoch``, read ahead on a thread."""
+    def slices(self, epoch: int, start_batch: int = 0) -> list[np.ndarray]:
+        """The window indices of batches ``start_batch..`` of ``epoch``."""
         order = self.order(epoch)
-        slices = [
+        return [
             order[b * self.batch_size : (b + 1) * self.batch_size]
             for b in range(start_batch, self.batches_per_epoch)
         ]
+
+    def epoch(self, epoch: int, start_batch: int = 0) -> Iterator[dict]:
+        """Batches ``start_batch..`` of ``epoch``, read ahead on a thread."""
+        slices = self.slices(epoch, start_batch)
         q: queue.Queue = queue.Queue(maxsize=self.prefetch)
         stop = threading.Event()
         done = object()

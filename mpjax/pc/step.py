@@ -10,9 +10,10 @@ The run's static settings and the paper's recipes are :mod:`mpjax.pc.config`.
 
 ``init_train_state(key, setup, hparams) -> TrainState`` and
 ``train_step(state, batch, source, hparams) -> (state, metrics)``, with the static
-:class:`Setup` closed over by :func:`make_train_step`; :func:`make_train_chunk` scans
-the step over stacked batches. Sweepable values are the :class:`PCHparams` arrays. The
-host loop (epochs, checkpoints, resume) is :mod:`mpjax.pc.train`.
+:class:`Setup` closed over by :func:`make_train_step`; :func:`make_train_gathered`
+scans the step over batches it gathers from trajectories held on the device.
+Sweepable values are the :class:`PCHparams` arrays. The host loop (epochs,
+checkpoints, resume) is :mod:`mpjax.pc.train`.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 
 from mpjax import motion, optim
 from mpjax.pc import constraint as constraint_lib
+from mpjax.pc import data as data_lib
 from mpjax.pc import losses
 from mpjax.pc import model as model_lib
 from mpjax.pc.config import TrainConfig
@@ -239,16 +241,22 @@ def make_train_step(setup: Setup, jit: bool = True):
 
 
 @functools.lru_cache(maxsize=8)
-def make_train_chunk(setup: Setup):
-    """Jitted ``train_chunk(state, batches, source, hparams) -> (state, metrics)``: a
-    ``lax.scan`` of the train step over stacked batches (leading axis ``K``; metrics
-    come back stacked ``[K]``). One dispatch per ``K`` steps; the state is donated."""
+def make_train_gathered(setup: Setup, length: int):
+    """Jitted ``train(state, data, robot, start, source, hparams) -> (state,
+    metrics)``: the train steps of windows ``(robot [K, B], start [K, B])`` gathered
+    from device-resident trajectories (:func:`mpjax.pc.data.device_trajectories`)
+    inside the program, as a ``lax.scan`` (metrics stacked ``[K]``). The host sends
+    only indices; the state is donated."""
     step = make_train_step(setup, jit=False)
 
-    def train_chunk(state: TrainState, batches, source, hparams: PCHparams):
-        return jax.lax.scan(lambda st, b: step(st, b, source, hparams), state, batches)
+    def train(state: TrainState, data, robot, start, source, hparams: PCHparams):
+        def body(st, rs):
+            batch = data_lib.gather_windows(data, rs[0], rs[1], length)
+            return step(st, batch, source, hparams)
 
-    return jax.jit(train_chunk, donate_argnums=(0,))
+        return jax.lax.scan(body, state, (robot, start))
+
+    return jax.jit(train, donate_argnums=(0,))
 
 
 @functools.lru_cache(maxsize=8)

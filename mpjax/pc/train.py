@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -43,7 +42,7 @@ from mpjax.pc.step import (
     init_train_state,
     make_eval_step,
     make_init,
-    make_train_chunk,
+    make_train_gathered,
     make_train_step,
     program_setup,
 )
@@ -276,10 +275,12 @@ def train(
             interrupted; the schedule still spans the full run.
         deadline: stop (with a checkpoint) after the first call of steps that ends
             past this ``time.time()``; a later call resumes.
-        steps_per_call: train steps per device call (a ``lax.scan`` over that many
-            batches; the same steps as one per call, to float32 rounding). ``None``:
-            :data:`GPU_STEPS` on an accelerator, 1 on a CPU (where XLA runs
-            convolutions in a loop body on a slow path).
+        steps_per_call: train steps per device call. Above 1, the dataset is put on
+            the device (where it takes at most half its memory) and each call gathers
+            and trains that many batches of windows in a ``lax.scan``: the same steps
+            as one per call, to float32 rounding. ``None``: :data:`GPU_STEPS` on an
+            accelerator, 1 on a CPU (where XLA runs convolutions in a loop body on a
+            slow path; host batches, one step per call).
 
     Returns:
         Summary dict: ``steps``, ``epochs_done``, the last epoch's metrics.
@@ -361,7 +362,6 @@ def train(
     atomic_write_json(out_dir / "config.json", record)
 
     step_fn = make_train_step(setup)
-    chunk_fn = make_train_chunk(setup)
     eval_fn = make_eval_step(setup)
     per_call = steps_per_call or (1 if jax.default_backend() == "cpu" else GPU_STEPS)
     step = int(state.step)
@@ -439,20 +439,35 @@ def train(
         )
         return per_call if room >= per_call else 1
 
+    if per_call > 1 and _fits_on_device(traj):
+        data = data_lib.device_trajectories(traj)
+        gathered = make_train_gathered(setup, length)
+        batches = loader.slices
+
+        def run(state, group):
+            robot, start = zip(
+                *(data_lib.window_indices(train_windows, idx) for idx in group),
+                strict=True,
+            )
+            robot, start = np.stack(robot), np.stack(start)
+            return gathered(state, data, robot, start, source, hparams)
+
+    else:
+        per_call, batches = 1, loader.epoch
+
+        def run(state, group):
+            state, metrics = step_fn(state, group[0], source, hparams)
+            return state, jax.tree.map(lambda m: m[None], metrics)
+
     group, done = [], 0
     while step < stop:
         epoch, start_batch = divmod(step, per_epoch)
-        for batch in loader.epoch(epoch, start_batch):
+        for batch in batches(epoch, start_batch):
             group.append(batch)
             if len(group) < group_size():
                 continue
-            if len(group) == 1:
-                state, metrics = step_fn(state, group[0], source, hparams)
-                pending.append(jax.tree.map(lambda m: m[None], metrics))
-            else:
-                stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *group)
-                state, metrics = chunk_fn(state, stacked, source, hparams)
-                pending.append(metrics)
+            state, metrics = run(state, group)
+            pending.append(metrics)
             done, group = len(group), []
             step += done
             bar.update(done)
@@ -470,18 +485,27 @@ def train(
     }
 
 
+def _fits_on_device(traj, share: float = 0.5) -> bool:
+    """Whether the whole dataset takes at most ``share`` of the default device's
+    memory (unknown memory: yes)."""
+    h, w = traj.resolution
+    nbytes = traj.n_robots * traj.n_steps * (h * w * 3 + 4 * 7)
+    stats = jax.devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    return limit is None or nbytes <= share * limit
+
+
 def _validate(eval_fn, state, val_loader, source, hparams, cfg: TrainConfig) -> dict:
     if val_loader is None:
         return {f"val_{k}": float("nan") for k in METRIC_NAMES}
     totals = {k: 0.0 for k in METRIC_NAMES}
-    count = 0
+    count, outs = 0, []
     for b, batch in enumerate(val_loader.epoch(0)):
         if cfg.val_batches and b >= cfg.val_batches:
             break
-        m = jax.device_get(
-            eval_fn(state.params, state.model_state, batch, source, hparams)
-        )
-        n = int(batch["frames"].shape[0])
+        m = eval_fn(state.params, state.model_state, batch, source, hparams)
+        outs.append((int(batch["frames"].shape[0]), m))  # one host sync at the end
+    for n, m in jax.device_get(outs):
         for k in METRIC_NAMES:
             totals[k] += float(m[k]) * n
         count += n

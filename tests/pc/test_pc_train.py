@@ -17,7 +17,7 @@ from mpjax.io import load_npz
 from mpjax.pc import data as data_lib
 from mpjax.pc import model, train
 from mpjax.pc.constraint import ConstraintConfig
-from mpjax.pc.step import make_train_chunk, make_train_step, program_setup
+from mpjax.pc.step import make_train_gathered, make_train_step, program_setup
 
 
 def tiny_config(**changes) -> train.TrainConfig:
@@ -87,7 +87,8 @@ def test_resume_equals_uninterrupted(plain_run, tiny_dataset, tmp_path):
 
 
 def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
-    """``make_train_chunk`` over 4 stacked batches computes the 4 train steps: the
+    """``make_train_gathered`` over 4 batches of window indices, gathering from the
+    trajectories on the device, computes the 4 train steps on the host's batches: the
     same per-step losses and final weights at float32 tolerances (SGD: Adam turns the
     rounding of the attention key bias's zero gradient into full-size steps)."""
     cfg = tiny_config(optimizer="sgd", learning_rate=0.01)
@@ -95,7 +96,8 @@ def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
     cfg = train.with_pixel_stats(train.with_scene_bounds(cfg, traj.meta), tiny_dataset)
     cfg, source, pi_cfg, place_cfg = train.prepare_source(cfg)
     windows = data_lib.split_windows(traj, 5, "train", cfg.val_fraction, 5)
-    batches = list(data_lib.Loader(traj, windows, 5, cfg.batch_size).epoch(0))[:4]
+    loader = data_lib.Loader(traj, windows, 5, cfg.batch_size)
+    batches, slices = list(loader.epoch(0))[:4], loader.slices(0)[:4]
     setup = program_setup(cfg, 90, pi_cfg, place_cfg)
     hparams = train.hparams_from_config(cfg)
     init = train.make_init(cfg.model, cfg.optimizer)
@@ -103,9 +105,16 @@ def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
     for batch in batches:
         state, metrics = make_train_step(setup)(state, batch, source, hparams)
         losses.append(float(metrics["loss"]))
-    stacked = jax.tree.map(lambda *xs: np.stack(xs), *batches)
-    scanned, metrics = make_train_chunk(setup)(
-        init(jax.random.key(0, impl="rbg"), hparams), stacked, source, hparams
+    robot, start = zip(
+        *(data_lib.window_indices(windows, i) for i in slices), strict=True
+    )
+    scanned, metrics = make_train_gathered(setup, 5)(
+        init(jax.random.key(0, impl="rbg"), hparams),
+        data_lib.device_trajectories(traj),
+        np.stack(robot),
+        np.stack(start),
+        source,
+        hparams,
     )
     np.testing.assert_allclose(metrics["loss"], losses, rtol=1e-5)
     for ref, got in zip(
@@ -117,10 +126,11 @@ def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
 def test_steps_per_call_keep_the_epochs_and_checkpoints(
     plain_run, tiny_dataset, tmp_path
 ):
-    """Four steps per call (single steps where an epoch end or checkpoint falls
-    inside), interrupted and resumed, writes the one-step run's epoch rows: the same
-    steps, and losses within 1 % (XLA fuses a loop body differently, and this
-    6-epoch toy amplifies float32 rounding: weights drift ~0.4 % in norm)."""
+    """Four steps per call (windows gathered on the device; single steps where an
+    epoch end or checkpoint falls inside), interrupted and resumed, writes the
+    one-step run's epoch rows: the same steps, and losses within 1 % (XLA fuses a
+    loop body differently, and this 6-epoch toy amplifies float32 rounding: weights
+    drift ~0.4 % in norm)."""
     run, _ = plain_run
     scanned = tmp_path / "scanned"
     cfg = tiny_config(**LEARNS)
