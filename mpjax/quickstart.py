@@ -26,6 +26,7 @@ Re-running continues from the checkpoints already there.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -174,7 +175,10 @@ def map_stage(out: Path, smoke: bool = False, progress: bool = True) -> dict:
             epochs=size["epochs"],
             max_steps=size["max_steps"],
         )
-        ecfg = fit.eval_config(cfg, smoke=True)
+        # the tiny model's evaluation; --smoke leaves out the figures and baselines
+        ecfg = dataclasses.replace(
+            fit.eval_config(cfg, smoke=True), figures=not smoke, baselines=not smoke
+        )
         results[constraint] = fit.fit(cfg, data, root / name, ecfg, progress=progress)
     rows = [(summary.LABELS[k], v) for k, v in results.items()]
     summary.curves_figure(out / "map_comparison.png", [("aliased (tiny)", rows)])

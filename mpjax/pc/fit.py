@@ -55,7 +55,8 @@ def eval_config(
     save_latents: bool = False,
     cpu: bool = False,
 ) -> evaluate.EvalConfig:
-    """Evaluation settings matching ``cfg``'s snapshot window (the final epochs)."""
+    """Evaluation settings matching ``cfg``'s snapshot window (the final epochs); a
+    smoke evaluation writes no figures (``mpjax pc eval --smoke`` still does)."""
     ecfg = evaluate.EvalConfig()
     if smoke:
         ecfg = evaluate.smoke_config()
@@ -64,6 +65,7 @@ def eval_config(
     window = cfg.snapshot_epochs
     return dataclasses.replace(
         ecfg,
+        figures=not smoke,
         save_latents=save_latents,
         map_epochs=min(ecfg.map_epochs, max(1, window // 2)),
         position_epochs=min(ecfg.position_epochs, max(1, window)),
