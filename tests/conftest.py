@@ -39,7 +39,6 @@ LONGEST_FIRST = (
     "test_pc_study.py",
     "test_sweep.py",
     "test_pi_fused.py",
-    "test_pc_group.py",
     "test_fig4cd_zero_shot.py",
     "test_quickstart.py",
     "test_grids.py",

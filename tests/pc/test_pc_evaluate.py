@@ -16,6 +16,7 @@ ECFG = dataclasses.replace(
     ks=(2, 4, 8),
     probe_steps=30,
     figures=False,
+    baselines=False,  # scored per run, not batched (tests/pc/test_pc_pixels.py)
     map_epochs=2,
     position_epochs=2,
 )

@@ -1,5 +1,6 @@
 """mpjax.pc.fit: one model from a dataset to its reported metrics, reused when done."""
 
+import dataclasses
 import json
 
 from mpjax.pc import fit, train
@@ -9,7 +10,8 @@ def test_fit_trains_once_and_reuses_the_evaluation(tiny_dataset, tmp_path):
     cfg = fit.train_config(tiny_dataset, smoke=True, epochs=2, max_steps=4)
     assert cfg.model.image_size == 16 and cfg.model.encoder.stem == "cifar"
     assert cfg.snapshot_epochs == 0  # under 20 epochs: the final checkpoint
-    ecfg = fit.eval_config(cfg, smoke=True)
+    # the baselines are tested in tests/pc/test_pc_pixels.py
+    ecfg = dataclasses.replace(fit.eval_config(cfg, smoke=True), baselines=False)
     run = tmp_path / "run"
     first = fit.fit(cfg, tiny_dataset, run, ecfg, progress=False)
     assert train.is_finished(run)
