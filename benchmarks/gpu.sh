@@ -53,8 +53,8 @@ run pi_sweep 150 python3 -m benchmarks.pi_sweep --sizes 64 --chunk 50 --repeats 
   --decoder-dtype bfloat16
 run pi_study 240 python3 -m benchmarks.pi_sweep --sizes none --study --chunk 50 \
   --repeats 2 --decoder-dtype bfloat16
-run pc_train 120 python3 -m benchmarks.pc_train
-run nn_resnet 90 python3 -m benchmarks.nn_resnet
+run pc_train 200 python3 -m benchmarks.pc_train --torch-forms channels-last,cuda-graphs
+run nn_resnet 150 python3 -m benchmarks.nn_resnet --torch-forms channels-last,cuda-graphs
 run metrics 60 python3 -m benchmarks.metrics
 if python3 -c "import mujoco.mjx" >/dev/null 2>&1; then
   run sim 120 python3 -m benchmarks.sim --batches 4096 --rows walk,camera --no-gl

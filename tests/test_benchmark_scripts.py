@@ -63,6 +63,7 @@ def test_smoke_run_prints_its_table(script, extra, row):
         ("pi_step", ["--variants", "rate,nope"]),
         ("pi_sweep", ["--cells", "35"]),
         ("pc_train", ["--batch", "1"]),
+        ("nn_resnet", ["--torch-forms", "eager,jit"]),
     ],
 )
 def test_bad_flags_are_one_line_errors(script, argv):
