@@ -3,7 +3,7 @@
 Each form is ``(channels_last, compile_mode)``: the model's memory format and the
 ``torch.compile`` mode (``None``: eager). ``cuda-graphs`` is ``mode="reduce-overhead"``
 (inductor's CUDA graphs). Every form runs with TF32 convolutions and matmuls
-(:func:`enable_tf32`), the precision XLA uses for float32 on the same GPU; bf16
+(:func:`prepare`), the precision XLA uses for float32 on the same GPU; bf16
 autocast is the benchmarks' ``--dtype bfloat16``. Importing this module does not
 import torch.
 """
@@ -54,13 +54,27 @@ def label(name: str) -> str:
     return f"PyTorch reference (torch.compile {mode}{layout})"
 
 
-def enable_tf32() -> None:
-    """TF32 for float32 convolutions and matmuls, as XLA does on the GPU."""
+def prepare(name: str, device: str):
+    """Before timing form ``name`` on ``device``: TF32 for float32 convolutions and
+    matmuls (as XLA on the GPU), a fresh peak-memory count; returns the memory
+    format of its model and inputs."""
     import torch
 
     torch.backends.cuda.matmul.allow_tf32 = True
     torch.backends.cudnn.allow_tf32 = True
     torch.set_float32_matmul_precision("high")
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    return torch.channels_last if FORMS[name][0] else torch.contiguous_format
+
+
+def begin_step(name: str) -> None:
+    """At the start of each timed step: a compiled form's CUDA graphs may reuse
+    the previous step's outputs from here on."""
+    import torch
+
+    if FORMS[name][1] is not None:
+        torch.compiler.cudagraph_mark_step_begin()
 
 
 def compile_model(model, name: str):

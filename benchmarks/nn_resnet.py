@@ -142,12 +142,8 @@ def bench_torch(cfg, images, dtype, repeats, weights, form="eager", lr=0.01):
         module.load_state_dict(
             {k: torch.from_numpy(v) for k, v in sd.items()}, strict=False
         )
-    channels_last, mode = torch_forms.FORMS[form]
-    torch_forms.enable_tf32()
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
+    memory_format = torch_forms.prepare(form, device)
     model = torch.nn.Sequential(enc, dec).to(device).train()
-    memory_format = torch.channels_last if channels_last else torch.contiguous_format
     model = model.to(memory_format=memory_format)
     opt = torch.optim.SGD(model.parameters(), lr=lr)
     forward = torch_forms.compile_model(model, form)
@@ -160,8 +156,7 @@ def bench_torch(cfg, images, dtype, repeats, weights, form="eager", lr=0.01):
             torch.cuda.synchronize()
 
     def run():
-        if mode is not None:
-            torch.compiler.cudagraph_mark_step_begin()
+        torch_forms.begin_step(form)
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):
             image = forward(x)

@@ -340,11 +340,7 @@ def bench_torch(args, batch, weights, cfg, form="eager"):
     model.decoder.load_state_dict(
         {k: torch.from_numpy(np.array(v)) for k, v in sd.items()}, strict=False
     )
-    channels_last, mode = torch_forms.FORMS[form]
-    memory_format = torch.channels_last if channels_last else torch.contiguous_format
-    torch_forms.enable_tf32()
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
+    memory_format = torch_forms.prepare(form, device)
     model = model.to(device).train()
     model.encoder.to(memory_format=memory_format)
     model.decoder.to(memory_format=memory_format)
@@ -383,8 +379,7 @@ def bench_torch(args, batch, weights, cfg, form="eager"):
             torch.cuda.synchronize()
 
     def run():
-        if mode is not None:
-            torch.compiler.cudagraph_mark_step_begin()
+        torch_forms.begin_step(form)
         opt.zero_grad(set_to_none=True)
         x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
         with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=autocast):

@@ -32,6 +32,7 @@ import numpy as np
 
 from mpjax.errors import require
 from mpjax.metrics.intervals import Interval, format_interval, t_interval
+from mpjax.pi.sweep import spec as sweep_spec
 
 REPO = Path(__file__).resolve().parent.parent
 REPORTS = REPO / "experiments" / "reports"
@@ -44,9 +45,6 @@ VARIANT_LABELS = {
     "spike-am": "spike + AM",
     "brain": "brain-inspired",
 }
-#: Smoke sweeps' ratemap samples per bin (a pipeline check; full runs use the
-#: reference's 500).
-SMOKE_SAMPLES_PER_BIN = 20
 SMOKE_NOTE = (
     "> **Smoke run: tiny sizes, a pipeline check; the numbers are not results.**"
 )
@@ -267,7 +265,7 @@ def sizes(smoke: bool, steps: int | None, seeds: int | None, chunk: int | None):
             batch_size=16,
             eval_trajectories=40,
             ratemap_bins=12,
-            ratemap_samples_per_bin=SMOKE_SAMPLES_PER_BIN,
+            ratemap_samples_per_bin=sweep_spec.SMOKE_SAMPLES_PER_BIN,
         )
         seeds = seeds or 1
     else:

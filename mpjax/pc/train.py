@@ -439,7 +439,7 @@ def train(
         )
         return per_call if room >= per_call else 1
 
-    if per_call > 1 and _fits_on_device(traj):
+    if per_call > 1 and step < stop and _fits_on_device(traj):
         data = data_lib.device_trajectories(traj)
         gathered = make_train_gathered(setup, length)
         batches = loader.slices
@@ -488,8 +488,9 @@ def train(
 def _fits_on_device(traj, share: float = 0.5) -> bool:
     """Whether the whole dataset takes at most ``share`` of the default device's
     memory (unknown memory: yes)."""
-    h, w = traj.resolution
-    nbytes = traj.n_robots * traj.n_steps * (h * w * 3 + 4 * 7)
+    first = np.zeros(1, np.int64)
+    frame = data_lib.read_batch(traj, data_lib.Windows(first, first), first, 1)
+    nbytes = traj.n_robots * traj.n_steps * sum(v.nbytes for v in frame.values())
     stats = jax.devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
     return limit is None or nbytes <= share * limit

@@ -433,6 +433,8 @@ def program_groups(configs: list[dict], by: str) -> dict[tuple[int, int], list[d
 # Paper sizes -> CPU smoke sizes (keeps the ordering of the paper's grid).
 SMOKE_HIDDEN = {256: 16, 128: 8}
 SMOKE_PLACE = {400: 9, 900: 16, 1600: 25, 3600: 36}
+# smoke ratemaps' mean samples a bin (a pipeline check; full runs: the reference's 500)
+SMOKE_SAMPLES_PER_BIN = 20
 
 
 def smoke_spec(spec: SweepSpec) -> SweepSpec:
@@ -446,7 +448,7 @@ def smoke_spec(spec: SweepSpec) -> SweepSpec:
         batch_size=16,
         eval_trajectories=32,
         ratemap_bins=12,
-        ratemap_samples_per_bin=20,
+        ratemap_samples_per_bin=SMOKE_SAMPLES_PER_BIN,
         eval_steps=(20,),
     )
     configs = []
