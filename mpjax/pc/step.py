@@ -242,12 +242,37 @@ def make_train_step(setup: Setup, jit: bool = True):
     return jax.jit(train_step, donate_argnums=(0,)) if jit else train_step
 
 
+def side_by_side(fn, in_axes=0):
+    """``fn`` over a leading model axis: ``jax.vmap(fn, in_axes)``, except that one
+    model (an axis of size 1) runs ``fn`` itself on the squeezed inputs, so a single
+    run compiles the program measured for it (benchmarks/RESULTS.md)."""
+    mapped = jax.vmap(fn, in_axes=in_axes)
+
+    def run(*args):
+        axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
+        sizes = {
+            leaf.shape[0]
+            for a, ax in zip(args, axes, strict=True)
+            if ax is not None
+            for leaf in jax.tree.leaves(a)
+        }
+        if sizes != {1}:
+            return mapped(*args)
+        squeezed = [
+            a if ax is None else jax.tree.map(lambda x: x[0], a)
+            for a, ax in zip(args, axes, strict=True)
+        ]
+        return jax.tree.map(lambda x: x[None], fn(*squeezed))
+
+    return run
+
+
 @functools.lru_cache(maxsize=8)
 def make_train_members(setup: Setup):
     """Jitted ``train(state, batch, source, hparams) -> (state, metrics)``: one step of
     K models side by side, every input with a leading ``[K]`` axis (a batch
     ``[K, B, T, ...]`` from the host); metrics ``[K]``. The state is donated."""
-    step = jax.vmap(make_train_step(setup, jit=False))
+    step = side_by_side(make_train_step(setup, jit=False))
     return jax.jit(step, donate_argnums=(0,))
 
 
@@ -260,7 +285,7 @@ def make_train_gathered(setup: Setup, length: int):
     (:func:`mpjax.pc.data.device_trajectories`) inside the program, as a ``lax.scan``
     of M steps (metrics ``[M, K]``). The host sends only indices; the state is
     donated."""
-    step = jax.vmap(make_train_step(setup, jit=False))
+    step = side_by_side(make_train_step(setup, jit=False))
 
     def train(state: TrainState, data, robot, start, source, hparams: PCHparams):
         def body(st, rs):
@@ -287,5 +312,5 @@ def make_eval_step(setup: Setup, members: bool = False):
         return metrics
 
     if members:
-        eval_step = jax.vmap(eval_step, in_axes=(0, 0, None, 0, 0))
+        eval_step = side_by_side(eval_step, in_axes=(0, 0, None, 0, 0))
     return jax.jit(eval_step)
