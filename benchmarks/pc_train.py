@@ -18,6 +18,7 @@ elementwise op apart.
     python -m benchmarks.pc_train --dtype bfloat16   # bf16 activations (both sides)
     python -m benchmarks.pc_train --profile DIR      # + a jax.profiler trace
     python -m benchmarks.pc_train --torch-forms all  # every PyTorch form as baseline
+    python -m benchmarks.pc_train --models 2,4       # + K models side by side
     python -m benchmarks.pc_train --smoke            # seconds on CPU
 
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
