@@ -18,7 +18,6 @@ elementwise op apart.
     python -m benchmarks.pc_train --dtype bfloat16   # bf16 activations (both sides)
     python -m benchmarks.pc_train --profile DIR      # + a jax.profiler trace
     python -m benchmarks.pc_train --torch-forms all  # every PyTorch form as baseline
-    python -m benchmarks.pc_train --models 2,4       # + K models side by side
     python -m benchmarks.pc_train --smoke            # seconds on CPU
 
 The ``--chunk`` row (a ``lax.scan`` of steps per call) is meant for GPUs, where it
@@ -37,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import math
 import sys
 import time
@@ -71,24 +69,12 @@ def parse_args(
         "--profile", metavar="DIR", help="also write a jax.profiler trace of 3 steps"
     )
     p.add_argument(
-        "--models",
-        default="",
-        help="also time the scan with K models side by side, for each K of this "
-        "comma-separated list (rows per model step)",
-    )
-    p.add_argument(
         "--chunk",
         type=int,
         default=None,
         help="also time a lax.scan of this many steps per call (default 10; 0: off)",
     )
     args = p.parse_args(argv)
-    try:
-        args.models = [int(k) for k in args.models.split(",") if k.strip()]
-    except ValueError:
-        p.error(f"--models must be comma-separated integers, got {args.models!r}")
-    if any(k < 1 for k in args.models):
-        p.error(f"--models must be >= 1, got {args.models}")
     args.torch_forms = torch_forms.parse(args.torch_forms, p)
     if args.smoke:
         args.batch, args.seq, args.size, args.n_place, args.repeats = 2, 3, 32, 16, 2
@@ -181,7 +167,7 @@ def build_step(args, batch):
     state = train.make_init(cfg.model, cfg.optimizer)(
         jax.random.key(0, impl="rbg"), hparams
     )
-    step = step_lib.make_train_step(setup)
+    step = train.make_train_step(setup)
     device_batch = jax.device_put(batch)
     start = time.perf_counter()
     compiled = step.lower(state, device_batch, source, hparams).compile()
@@ -202,10 +188,12 @@ def bench_jax(args, batch):
     """Times the JAX step, the ``--chunk`` scan of it and the ``--profile`` trace."""
     import jax
 
+    from mpjax.pc import step as step_lib
+
     built = build_step(args, batch)
     compiled, state = built["compiled"], built["state"]
     device_batch, source, hparams = built["batch"], built["source"], built["hparams"]
-    cfg, compile_s = built["cfg"], built["compile_s"]
+    setup, cfg, compile_s = built["setup"], built["cfg"], built["compile_s"]
     weights = jax.tree.map(np.asarray, (state.params, state.model_state))
     carry = {"state": state}
 
@@ -225,11 +213,26 @@ def bench_jax(args, batch):
                 run()
     # a scan of the same step: XLA's cost analysis counts a loop body once
     chunk = {"compile_s": float("nan"), "step_s": float("nan"), "flops": flops}
-    members = {}
     if args.chunk > 1:
-        for k in sorted({1, *args.models}):
-            members[k] = time_gathered(args, built, carry["state"], k)
-        chunk.update(members.pop(1))
+        # the training's program: the batch's windows are the "trajectories" on the
+        # device (robot b = window b, from frame 0), gathered inside the scan
+        chunk_fn = step_lib.make_train_gathered(setup, args.seq)
+        robot = np.tile(np.arange(args.batch, dtype=np.int32), (args.chunk, 1))
+        start_frames = np.zeros_like(robot)
+        start = time.perf_counter()
+        compiled_chunk = chunk_fn.lower(
+            carry["state"], device_batch, robot, start_frames, source, hparams
+        ).compile()
+        chunk["compile_s"] = time.perf_counter() - start
+
+        def run_chunk():
+            carry["state"], metrics = compiled_chunk(
+                carry["state"], device_batch, robot, start_frames, source, hparams
+            )
+            jax.block_until_ready(metrics["loss"])
+
+        run_chunk()
+        chunk["step_s"] = median_time(run_chunk, max(1, args.repeats // 2)) / args.chunk
     # XLA's own count, not the process peak (which grows with whatever ran before)
     memory = compiled_memory_mib(compiled)
     return {
@@ -246,54 +249,7 @@ def bench_jax(args, batch):
             "memory_mib": memory,
             "device": str(jax.devices()[0].device_kind),
         },
-        "members": {
-            k: {
-                **r,
-                "flops": flops,
-                "memory_mib": None,
-                "device": str(jax.devices()[0].device_kind),
-            }
-            for k, r in members.items()
-        },
     }
-
-
-def time_gathered(args, built, state, k: int) -> dict:
-    """``{"compile_s", "step_s"}`` of the training's program
-    (:func:`mpjax.pc.step.make_train_gathered`) for ``k`` models side by side, each
-    from the benchmark's initial state on its own windows: the batch's windows are
-    the "trajectories" on the device (robot b = window b, from frame 0), gathered
-    inside an ``args.chunk``-step scan. ``step_s``: seconds per step of all k."""
-    import jax
-    import jax.numpy as jnp
-
-    from mpjax.pc import step as step_lib
-
-    stack = functools.partial(jax.tree.map, lambda a: jnp.stack([a] * k))
-    states, hparams = stack(state), stack(built["hparams"])
-    source = None if built["source"] is None else stack(built["source"])
-    rng = np.random.default_rng(k)
-    robot = np.stack(
-        [np.stack([rng.permutation(args.batch) for _ in range(k)])] * args.chunk
-    ).astype(np.int32)  # [M, K, B]
-    start_frames = np.zeros_like(robot)
-    program = step_lib.make_train_gathered(built["setup"], args.seq)
-    start = time.perf_counter()
-    compiled = program.lower(
-        states, built["batch"], robot, start_frames, source, hparams
-    ).compile()
-    compile_s = time.perf_counter() - start
-    box = {"state": states}
-
-    def run():
-        box["state"], metrics = compiled(
-            box["state"], built["batch"], robot, start_frames, source, hparams
-        )
-        jax.block_until_ready(metrics["loss"])
-
-    run()
-    step_s = median_time(run, max(1, args.repeats // 2)) / args.chunk
-    return {"compile_s": compile_s, "step_s": step_s}
 
 
 def bench_torch(args, batch, weights, cfg, form="eager"):
@@ -458,9 +414,6 @@ def main(argv=None):
     rows = [("mpjax (JAX)", jax_res)]
     if args.chunk > 1:
         rows.append((f"mpjax (JAX, {args.chunk}-step scan)", jax_res["chunk"]))
-        for k, r in jax_res["members"].items():
-            per_model = {**r, "step_s": r["step_s"] / k}
-            rows.append((f"mpjax, {k} models side by side (per model)", per_model))
     torch_rows = []
     if not args.no_torch:
         try:

@@ -101,13 +101,6 @@ def _parser():
         "--report)",
     )
     p.add_argument(
-        "--side-by-side",
-        type=int,
-        default=1,
-        help="train up to this many models of one dataset in one program (seeds, "
-        "lambdas, PI runs; plain PC beside a constrained model)",
-    )
-    p.add_argument(
         "--train-only",
         action="store_true",
         help="train and checkpoint only; a later call without it evaluates",
@@ -169,7 +162,6 @@ def job_record(args, sz, m, summary: dict, run: Path, inputs: dict, seconds) -> 
     train_s = sum(w - a if w > a else w for a, w in zip(starts, walls, strict=True))
     keep = ("train_img_term", "train_geo_term", "geo_img_ratio", "val_head_error")
     meta = C.provenance(NAME, args, "", [])
-    config = json.loads((run / "config.json").read_text())
     return {
         "id": J.job_id(args, sz, m.name),
         "recipe": {
@@ -184,12 +176,7 @@ def job_record(args, sz, m, summary: dict, run: Path, inputs: dict, seconds) -> 
         "loss_balance": {k: float(last[k]) for k in keep if last.get(k)},
         "head": "-" if m.source in ("none", "velocity") else head_state(rows),
         "inputs": inputs,
-        # train_s: the wall time of the program, shared by side_by_side models
-        "timing": {
-            "train_s": train_s,
-            "side_by_side": config.get("side_by_side", 1),
-            **seconds,
-        },
+        "timing": {"train_s": train_s, **seconds},
         "device": jax.devices()[0].device_kind,
         "versions": J.versions(),
         "command": meta["command"],
@@ -765,36 +752,6 @@ def check_losses(path: Path, args) -> None:
         )
 
 
-def train_side_by_side(
-    members, work, data, scene_of, args, deadline, progress, log, worked
-) -> bool:
-    """Train a group's unfinished models, up to ``--side-by-side`` at a time in one
-    program (:func:`mpjax.pc.train.side_by_side`: models at the same step that share
-    a program); after the ``deadline`` only if nothing ``worked`` yet in this call.
-    Returns whether anything trained."""
-    from mpjax.pc import train as train_lib
-
-    runs = {m.name: work / "runs" / m.name for m in members}
-    todo = [m for m in members if not train_lib.is_finished(runs[m.name])]
-    by_step: dict[tuple, list] = {}
-    for m in todo:
-        key = (scene_of[m.name], train_lib.run_status(runs[m.name])["step"])
-        by_step.setdefault(key, []).append(m)
-    for (scene, _), ms in by_step.items():
-        cfgs = [m.cfg for m in ms]
-        for program in train_lib.side_by_side(cfgs, data[scene], args.side_by_side):
-            if worked and deadline is not None and time.time() >= deadline:
-                return worked
-            chosen = [ms[i] for i in program]
-            log(f"pc study: {', '.join(m.name for m in chosen)}")
-            train_lib.train_members(
-                [m.cfg for m in chosen], data[scene],
-                [runs[m.name] for m in chosen], progress=progress, deadline=deadline,
-            )  # fmt: skip
-            worked = True
-    return worked
-
-
 def main(argv=None) -> int:
     from mpjax.io import atomic_write_json
     from mpjax.pc import fit
@@ -807,9 +764,6 @@ def main(argv=None) -> int:
     require(budget is None or budget >= 0, f"--time-budget must be >= 0, got {budget}")
     require(args.from_study is None, "--from is for the figure scripts")
     specs = study_specs(args)  # every check before anything is written
-    require(
-        args.side_by_side >= 1, f"--side-by-side must be >= 1, got {args.side_by_side}"
-    )
     sz = P.sizes(args)
     folder = records_dir(args, sz)
     if args.from_records is not None and "," in args.from_records:
@@ -886,13 +840,19 @@ def main(argv=None) -> int:
         }
 
     evaluated = {}
-    worked = False  # the call's first program runs whatever the budget
+    worked = False  # the call's first model runs whatever the budget
     for members in groups.values():
-        worked = train_side_by_side(
-            members, work, data, scene_of, args, deadline, progress, log, worked
-        )
         for m in members:
             run = work / "runs" / m.name
+            if worked and deadline is not None and time.time() >= deadline:
+                break
+            if not train_lib.is_finished(run):
+                log(f"pc study: {m.name}")
+                train_lib.train(
+                    m.cfg, data[scene_of[m.name]], run, progress=progress,
+                    deadline=deadline,
+                )  # fmt: skip
+                worked = True
             if args.train_only or not train_lib.is_finished(run):
                 continue
             if not _finite_training(run):

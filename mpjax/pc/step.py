@@ -10,10 +10,8 @@ The run's static settings and the paper's recipes are :mod:`mpjax.pc.config`.
 
 ``init_train_state(key, setup, hparams) -> TrainState`` and
 ``train_step(state, batch, source, hparams) -> (state, metrics)``, with the static
-:class:`Setup` closed over by :func:`make_train_step`. Training runs K models side
-by side (seeds, lambdas, sources: a leading ``[K]`` axis, K = 1 for one model):
-:func:`make_train_members` steps them on host batches, :func:`make_train_gathered`
-scans their steps over batches it gathers from trajectories held on the device.
+:class:`Setup` closed over by :func:`make_train_step`; :func:`make_train_gathered`
+scans the step over batches it gathers from trajectories held on the device.
 Sweepable values are the :class:`PCHparams` arrays. The host loop (epochs,
 checkpoints, resume) is :mod:`mpjax.pc.train`.
 """
@@ -242,56 +240,18 @@ def make_train_step(setup: Setup, jit: bool = True):
     return jax.jit(train_step, donate_argnums=(0,)) if jit else train_step
 
 
-def side_by_side(fn, in_axes=0):
-    """``fn`` over a leading model axis: ``jax.vmap(fn, in_axes)``, except that one
-    model (an axis of size 1) runs ``fn`` itself on the squeezed inputs, so a single
-    run compiles the program measured for it (benchmarks/RESULTS.md)."""
-    mapped = jax.vmap(fn, in_axes=in_axes)
-
-    def run(*args):
-        axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
-        sizes = {
-            leaf.shape[0]
-            for a, ax in zip(args, axes, strict=True)
-            if ax is not None
-            for leaf in jax.tree.leaves(a)
-        }
-        if sizes != {1}:
-            return mapped(*args)
-        squeezed = [
-            a if ax is None else jax.tree.map(lambda x: x[0], a)
-            for a, ax in zip(args, axes, strict=True)
-        ]
-        return jax.tree.map(lambda x: x[None], fn(*squeezed))
-
-    return run
-
-
-@functools.lru_cache(maxsize=8)
-def make_train_members(setup: Setup):
-    """Jitted ``train(state, batch, source, hparams) -> (state, metrics)``: one step of
-    K models side by side, every input with a leading ``[K]`` axis (a batch
-    ``[K, B, T, ...]`` from the host); metrics ``[K]``. The state is donated."""
-    step = side_by_side(make_train_step(setup, jit=False))
-    return jax.jit(step, donate_argnums=(0,))
-
-
 @functools.lru_cache(maxsize=8)
 def make_train_gathered(setup: Setup, length: int):
     """Jitted ``train(state, data, robot, start, source, hparams) -> (state,
-    metrics)``: the train steps of K models side by side (``state``, ``source`` and
-    ``hparams`` with a leading ``[K]`` axis) on windows ``(robot [M, K, B], start
-    [M, K, B])`` gathered from device-resident trajectories
-    (:func:`mpjax.pc.data.device_trajectories`) inside the program, as a ``lax.scan``
-    of M steps (metrics ``[M, K]``). The host sends only indices; the state is
-    donated."""
-    step = side_by_side(make_train_step(setup, jit=False))
+    metrics)``: the train steps of windows ``(robot [K, B], start [K, B])`` gathered
+    from device-resident trajectories (:func:`mpjax.pc.data.device_trajectories`)
+    inside the program, as a ``lax.scan`` (metrics stacked ``[K]``). The host sends
+    only indices; the state is donated."""
+    step = make_train_step(setup, jit=False)
 
     def train(state: TrainState, data, robot, start, source, hparams: PCHparams):
         def body(st, rs):
-            batch = jax.vmap(lambda r, s: data_lib.gather_windows(data, r, s, length))(
-                rs[0], rs[1]
-            )
+            batch = data_lib.gather_windows(data, rs[0], rs[1], length)
             return step(st, batch, source, hparams)
 
         return jax.lax.scan(body, state, (robot, start))
@@ -300,10 +260,9 @@ def make_train_gathered(setup: Setup, length: int):
 
 
 @functools.lru_cache(maxsize=8)
-def make_eval_step(setup: Setup, members: bool = False):
+def make_eval_step(setup: Setup):
     """Jitted ``eval_step(params, model_state, batch, source, hparams) -> metrics``
-    (BatchNorm in evaluation mode); ``members``: K models on one batch, every other
-    input with a leading ``[K]`` axis, metrics ``[K]``."""
+    (BatchNorm in evaluation mode)."""
 
     def eval_step(params, model_state, batch, source, hparams):
         _, (metrics, _, _) = batch_losses(
@@ -311,6 +270,4 @@ def make_eval_step(setup: Setup, members: bool = False):
         )
         return metrics
 
-    if members:
-        eval_step = side_by_side(eval_step, in_axes=(0, 0, None, 0, 0))
     return jax.jit(eval_step)

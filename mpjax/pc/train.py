@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from mpjax import config as config_lib
-from mpjax.errors import UserError, require
+from mpjax.errors import require
 from mpjax.io import (
     atomic_write_csv,
     atomic_write_json,
@@ -43,7 +43,7 @@ from mpjax.pc.step import (
     make_eval_step,
     make_init,
     make_train_gathered,
-    make_train_members,
+    make_train_step,
     program_setup,
 )
 
@@ -252,15 +252,6 @@ def load_snapshots(
     return out
 
 
-# TrainConfig fields of the host loop that models trained side by side share
-LOOP_FIELDS = (
-    "epochs", "max_steps", "batch_size", "window_stride", "val_fraction",
-    "val_batches", "checkpoint_every", "log_every", "prefetch", "snapshot_epochs",
-)  # fmt: skip
-# metrics of the position head, zero for a model without L_geo
-GEO_METRICS = ("geo", "geo_term", "head_error")
-
-
 def train(
     cfg: TrainConfig,
     data_dir: str | Path,
@@ -272,142 +263,13 @@ def train(
     deadline: float | None = None,
     steps_per_call: int | None = None,
 ) -> dict:
-    """Train (or resume) a PC model and write its run directory: :func:`train_members`
-    with one model. Returns its summary dict (``steps``, ``epochs_done``, the last
-    epoch's metrics)."""
-    (summary,) = train_members(
-        [cfg], data_dir, [out_dir], resume=resume, progress=progress,
-        stop_after=stop_after, deadline=deadline, steps_per_call=steps_per_call,
-    )  # fmt: skip
-    return summary
-
-
-def _neutral(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` without its constraint and geometric loss: what a model without
-    ``L_geo`` shares with the program it trains in."""
-    default = TrainConfig()
-    return dataclasses.replace(
-        cfg,
-        constraint=constraint_lib.ConstraintConfig(),
-        geo_loss=default.geo_loss,
-        kl_direction=default.kl_direction,
-        geo_reduction=default.geo_reduction,
-    )
-
-
-def join_members(cfgs: list[TrainConfig], traj, data_dir) -> tuple:
-    """The one program of models trained side by side.
-
-    Every model is ``cfg`` with its pixel statistics, scene bounds and source
-    (:func:`prepare_source`). Models with ``L_geo`` must share the program's
-    :func:`~mpjax.pc.step.program_setup` (they may differ in seed, lambda, learning
-    rate, weight decay and PI run); a model without one (``none``) trains in it with
-    ``lambda = 0``, which leaves its encoder, map and decoder exactly a plain PC
-    model's (the position head gets no gradient and is not scored).
-
-    Returns:
-        ``(program_cfg, [cfg], [source], [hparams], [pi_cfg], geo [K] bool, pi_cfg,
-        place_cfg)``: the program's config and static parts, and per model its
-        config, source, :class:`PCHparams`, PI config (None without a PI) and whether
-        it has ``L_geo``.
-    """
-    require(len(cfgs) >= 1, "no models to train")
-    cfgs = [with_pixel_stats(with_scene_bounds(c, traj.meta), data_dir) for c in cfgs]
-    for c in cfgs:
-        c.validate()
-    prepared = [prepare_source(c) for c in cfgs]
-    geo = [c.constraint.kind in constraint_lib.GEO_CONSTRAINTS for c in cfgs]
-    lead = geo.index(True) if any(geo) else 0
-    program, lead_source, pi_cfg, place_cfg = prepared[lead]
-    key = program_setup(program, 2, pi_cfg, place_cfg)
-    loop = {f: getattr(program, f) for f in LOOP_FIELDS}
-    members, sources, hparams, pis = [], [], [], []
-    for c, (member, source, m_pi, m_place), g in zip(cfgs, prepared, geo, strict=True):
-        require(
-            {f: getattr(member, f) for f in LOOP_FIELDS} == loop,
-            f"models trained together must share {', '.join(LOOP_FIELDS)}: "
-            f"seed {c.seed} differs; train it apart",
-        )
-        if g:
-            same = program_setup(member, 2, m_pi, m_place) == key
-        else:
-            same = program_setup(_neutral(member), 2) == program_setup(
-                _neutral(program), 2
-            )
-        require(
-            same,
-            f"model {c.constraint.kind} (seed {c.seed}) needs another compiled "
-            f"program than {program.constraint.kind}: train it apart",
-        )
-        members.append(member)
-        pis.append(m_pi if g else None)
-        sources.append(source if g else lead_source)
-        hp = hparams_from_config(member)
-        hparams.append(hp if g else hp._replace(lambda_geo=np.float32(0.0)))
-    return (
-        program, members, sources, hparams, pis, np.asarray(geo), pi_cfg, place_cfg
-    )  # fmt: skip
-
-
-def side_by_side(cfgs: list[TrainConfig], data_dir, size: int) -> list[list[int]]:
-    """Indices of ``cfgs`` in programs of at most ``size`` models trained side by
-    side: each model joins the first program that takes it (:func:`join_members`),
-    in order."""
-    require(size >= 1, f"models side by side must be >= 1, got {size}")
-    traj = data_lib.open_trajectories(data_dir)
-    programs: list[list[int]] = []
-    for i, cfg in enumerate(cfgs):
-        for program in programs:
-            if len(program) < size and _joins(
-                [cfgs[j] for j in program] + [cfg], traj, data_dir
-            ):
-                program.append(i)
-                break
-        else:
-            programs.append([i])
-    return programs
-
-
-def _joins(cfgs, traj, data_dir) -> bool:
-    try:
-        join_members(cfgs, traj, data_dir)
-    except UserError:
-        return False
-    return True
-
-
-def _stack(trees: list):
-    """Stack pytrees along a new leading axis (host arrays; None stays None)."""
-    return jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *trees)
-
-
-def _member(tree, k: int):
-    """Model ``k``'s slice of a stacked host pytree."""
-    return jax.tree.map(lambda a: a[k], tree)
-
-
-def train_members(
-    cfgs: list[TrainConfig],
-    data_dir: str | Path,
-    out_dirs: list,
-    *,
-    resume: bool = True,
-    progress: bool = True,
-    stop_after: int | None = None,
-    deadline: float | None = None,
-    steps_per_call: int | None = None,
-) -> list[dict]:
-    """Train (or resume) K PC models side by side in one compiled program (leading
-    ``[K]`` axis) on one dataset, and write each model's ordinary run directory.
+    """Train (or resume) a PC model and write its run directory.
 
     Args:
-        cfgs: the models' configurations (validated here, before JAX sees them); they
-            share one program (:func:`join_members`) and the host loop's settings.
+        cfg: the run's configuration (validated here, before JAX sees it).
         data_dir: an ``mpjax data generate`` dataset directory.
-        out_dirs: one run directory per model (``config.json``, ``checkpoint.npz``,
-            ``metrics.csv``).
-        resume: continue from each ``checkpoint.npz`` that exists (all models at the
-            same step).
+        out_dir: run directory (``config.json``, ``checkpoint.npz``, ``metrics.csv``).
+        resume: continue from ``out_dir/checkpoint.npz`` when it exists.
         progress: show a tqdm bar.
         stop_after: stop (with a checkpoint) once this many total steps are done, as if
             interrupted; the schedule still spans the full run.
@@ -421,167 +283,147 @@ def train_members(
             slow path; host batches, one step per call).
 
     Returns:
-        One summary dict per model: ``steps``, ``epochs_done``, the last epoch's
-        metrics.
+        Summary dict: ``steps``, ``epochs_done``, the last epoch's metrics.
     """
-    out_dirs = [Path(d) for d in out_dirs]
-    require(
-        len(out_dirs) == len(cfgs) and len(set(out_dirs)) == len(out_dirs),
-        f"need one distinct run directory per model, got {len(out_dirs)} for "
-        f"{len(cfgs)}",
-    )
+
+    cfg.validate()
+    out_dir = Path(out_dir)
     traj = data_lib.open_trajectories(data_dir)
-    for c in cfgs:
-        require(
-            traj.resolution == (c.model.image_size, c.model.image_size),
-            f"dataset frames are {traj.resolution[0]}x{traj.resolution[1]} but the "
-            f"model expects image_size={c.model.image_size}",
-        )
-    joined = join_members(cfgs, traj, data_dir)
-    program, cfgs, sources, hparams, pis, geo, pi_cfg, place_cfg = joined
-    k_models = len(cfgs)
-    length = program.model.seq_len
-    stride = program.window_stride or length
+    cfg = with_pixel_stats(with_scene_bounds(cfg, traj.meta), data_dir)
+    length = cfg.model.seq_len
+    require(
+        traj.resolution == (cfg.model.image_size, cfg.model.image_size),
+        f"dataset frames are {traj.resolution[0]}x{traj.resolution[1]} but the model "
+        f"expects image_size={cfg.model.image_size}",
+    )
+    stride = cfg.window_stride or length
     train_windows = data_lib.split_windows(
-        traj, length, "train", program.val_fraction, stride
+        traj, length, "train", cfg.val_fraction, stride
     )
-    val_windows = data_lib.split_windows(
-        traj, length, "val", program.val_fraction, length
+    val_windows = data_lib.split_windows(traj, length, "val", cfg.val_fraction, length)
+    cfg, source, pi_cfg, place_cfg = prepare_source(cfg)
+
+    def to_device(batch):
+        return jax.device_put(batch)
+
+    loader = data_lib.Loader(
+        traj,
+        train_windows,
+        length,
+        cfg.batch_size,
+        seed=cfg.seed,
+        prefetch=cfg.prefetch,
     )
-    loaders = [
-        data_lib.Loader(
-            traj, train_windows, length, c.batch_size, seed=c.seed, prefetch=c.prefetch
-        )
-        for c in cfgs
-    ]
-    per_epoch = loaders[0].batches_per_epoch
-    total_steps = (
-        program.max_steps if program.max_steps > 0 else program.epochs * per_epoch
-    )
-    total_steps = min(total_steps, program.epochs * per_epoch)
-    setup = program_setup(program, total_steps, pi_cfg, place_cfg)
+    loader.transform = to_device
+    per_epoch = loader.batches_per_epoch
+    total_steps = cfg.max_steps if cfg.max_steps > 0 else cfg.epochs * per_epoch
+    total_steps = min(total_steps, cfg.epochs * per_epoch)
+    setup = program_setup(cfg, total_steps, pi_cfg, place_cfg)
+    hparams = hparams_from_config(cfg)
     val_loader = None
     if val_windows.robot.size > 0:
         val_loader = data_lib.Loader(
             traj,
             val_windows,
             length,
-            min(program.batch_size, val_windows.robot.size),
+            min(cfg.batch_size, val_windows.robot.size),
+            seed=cfg.seed,
             shuffle=False,
-            prefetch=program.prefetch,
+            prefetch=cfg.prefetch,
         )
-        val_loader.transform = jax.device_put
+        val_loader.transform = to_device
 
-    n_sums = len(METRIC_NAMES) + 1  # running epoch sums + count
-    sums = np.zeros((k_models, n_sums), np.float64)
-    states, rows, steps = [], [], set()
-    for k, (c, out_dir) in enumerate(zip(cfgs, out_dirs, strict=True)):
-        # RBG keys: the jitted init compiles ~2x faster than with threefry on CPU.
-        key = jax.random.key(c.seed, impl="rbg")
-        state = jax.device_get(make_init(c.model, c.optimizer)(key, hparams[k]))
-        ckpt = out_dir / CHECKPOINT
-        member_rows = []
-        if resume and ckpt.is_file():
-            state, extra = load_checkpoint(ckpt, state)
-            saved = np.asarray(extra.get("epoch_sums", sums[k]), np.float64)
-            if saved.shape == sums[k].shape:  # older runs summed fewer metrics
-                sums[k] = saved
-            member_rows = _read_metrics_csv(out_dir / "metrics.csv")
-        states.append(state)
-        rows.append(member_rows)
-        steps.add(int(state.step))
-        atomic_write_json(out_dir / "config.json", _run_record(
-            c, total_steps, per_epoch, data_dir, traj, train_windows, val_windows,
-            pis[k], k_models,
-        ))  # fmt: skip
-    require(
-        len(steps) == 1,
-        f"models trained together must be at one step, got steps {sorted(steps)}: "
-        "train them apart",
-    )
-    state = jax.device_put(_stack(states))
-    source = jax.device_put(_stack(sources)) if sources[0] is not None else None
-    hparams = jax.device_put(_stack(hparams))
-    not_geo = np.asarray([METRIC_NAMES.index(m) for m in GEO_METRICS])
+    # RBG keys: the jitted init compiles ~2x faster than with threefry on CPU.
+    key = jax.random.key(cfg.seed, impl="rbg")
+    state = make_init(cfg.model, cfg.optimizer)(key, hparams)
+    sums = np.zeros(len(METRIC_NAMES) + 1, np.float64)  # running epoch sums + count
+    ckpt = out_dir / CHECKPOINT
+    rows = []
+    if resume and ckpt.is_file():
+        state, extra = load_checkpoint(ckpt, state)
+        saved = np.asarray(extra.get("epoch_sums", sums), np.float64)
+        if saved.shape == sums.shape:  # older runs summed fewer metrics
+            sums = saved
+        rows = _read_metrics_csv(out_dir / "metrics.csv")
+    record = {
+        "config": config_lib.to_dict(cfg),
+        "total_steps": total_steps,
+        "batches_per_epoch": per_epoch,
+        "data": str(Path(data_dir).resolve()),
+        "dataset_meta": traj.meta,
+        "train_windows": int(train_windows.robot.size),
+        "val_windows": int(val_windows.robot.size),
+        "pi": None
+        if pi_cfg is None
+        else config_lib.to_dict(pi_cfg)
+        if dataclasses.is_dataclass(pi_cfg)
+        else str(pi_cfg),
+    }
+    atomic_write_json(out_dir / "config.json", record)
 
-    eval_fn = make_eval_step(setup, members=True)
+    step_fn = make_train_step(setup)
+    eval_fn = make_eval_step(setup)
     per_call = steps_per_call or (1 if jax.default_backend() == "cpu" else GPU_STEPS)
-    step = steps.pop()
+    step = int(state.step)
     stop = total_steps if stop_after is None else min(stop_after, total_steps)
     bar = tqdm(
         total=total_steps,
         initial=step,
         disable=not progress,
-        desc="pc train" if k_models == 1 else f"pc train x{k_models}",
+        desc="pc train",
         dynamic_ncols=True,
     )
     pending = []
     t0 = time.time()
 
     def save():
-        host = jax.device_get(state)
-        for k, out_dir in enumerate(out_dirs):
-            save_checkpoint(out_dir / CHECKPOINT, _member(host, k), epoch_sums=sums[k])
+        save_checkpoint(ckpt, state, epoch_sums=sums)
 
     def flush():
-        """Adds the pending metrics (each ``[steps, K]`` of one call) to the sums."""
+        """Adds the pending metrics (each ``[steps]`` of one call) to the sums."""
         nonlocal pending
         for m in jax.device_get(pending):
-            add = np.stack([np.sum(m[k], axis=0) for k in METRIC_NAMES], -1)  # [K, n]
-            add[~geo[:, None] & np.isin(np.arange(add.shape[1]), not_geo)[None]] = 0
-            sums[:, : len(METRIC_NAMES)] += add
-            sums[:, -1] += len(m["loss"])
+            sums[: len(METRIC_NAMES)] += [float(np.sum(m[k])) for k in METRIC_NAMES]
+            sums[-1] += len(m["loss"])
         if pending:
             last = jax.device_get(pending[-1])
             bar.set_postfix(
-                loss=f"{float(last['loss'][-1, 0]):.4f}",
-                img=f"{float(last['img'][-1, 0]):.4f}",
+                loss=f"{float(last['loss'][-1]):.4f}",
+                img=f"{float(last['img'][-1]):.4f}",
             )
         pending = []
 
-    def end_epoch():
-        flush()
-        epoch = (step - 1) // per_epoch
-        val = _validate(eval_fn, state, val_loader, source, hparams, program, k_models)
-        host = None
-        total_epochs = -(-total_steps // per_epoch)
-        snapshot = epoch + 1 > total_epochs - program.snapshot_epochs
-        if snapshot:
-            host = jax.device_get((state.params, state.model_state))
-        for k, out_dir in enumerate(out_dirs):
+    def boundaries():
+        """After a group of steps: the epoch's row, checkpoints, the deadline."""
+        nonlocal stop
+        if step // cfg.log_every != (step - done) // cfg.log_every:
+            flush()
+        end_of_epoch = step % per_epoch == 0
+        if end_of_epoch or step == total_steps:
+            flush()
+            epoch = (step - 1) // per_epoch
             row = {"epoch": epoch + 1, "step": step}
-            count = max(sums[k, -1], 1)
+            count = max(sums[-1], 1)
             row.update(
-                {f"train_{n}": sums[k, i] / count for i, n in enumerate(METRIC_NAMES)}
+                {f"train_{k}": sums[i] / count for i, k in enumerate(METRIC_NAMES)}
             )
             img_term = row["train_img_term"]
             row["geo_img_ratio"] = (
                 row["train_geo_term"] / img_term if img_term > 0 else float("nan")
             )
-            row.update(
-                {n: (v[k] if geo[k] or n[4:] not in GEO_METRICS else 0.0)
-                 for n, v in val.items()}
-            )  # fmt: skip
+            row.update(_validate(eval_fn, state, val_loader, source, hparams, cfg))
             row["wall_s"] = time.time() - t0
-            rows[k].append(row)
-            atomic_write_csv(out_dir / "metrics.csv", list(rows[k][0]), rows[k])
-            if snapshot:
-                params, model_state = _member(host, k)
+            rows.append(row)
+            atomic_write_csv(out_dir / "metrics.csv", list(rows[0]), rows)
+            sums[:] = 0
+            total_epochs = -(-total_steps // per_epoch)
+            if epoch + 1 > total_epochs - cfg.snapshot_epochs:
                 save_checkpoint(
                     out_dir / SNAPSHOTS / f"epoch_{epoch + 1:04d}.npz",
-                    {"params": params, "model_state": model_state},
+                    {"params": state.params, "model_state": state.model_state},
                 )
-        sums[:] = 0
-
-    def boundaries():
-        """After a group of steps: the epoch's rows, checkpoints, the deadline."""
-        nonlocal stop
-        if step // program.log_every != (step - done) // program.log_every:
-            flush()
-        if step % per_epoch == 0 or step == total_steps:
-            end_epoch()
             save()
-        elif step % program.checkpoint_every == 0 or step == stop:
+        elif step % cfg.checkpoint_every == 0 or step == stop:
             flush()
             save()
         if step < stop and deadline is not None and time.time() >= deadline:
@@ -592,43 +434,36 @@ def train_members(
         or stop falls inside, else 1 (two compiled programs in all)."""
         room = min(
             per_epoch - step % per_epoch,
-            program.checkpoint_every - step % program.checkpoint_every,
+            cfg.checkpoint_every - step % cfg.checkpoint_every,
             stop - step,
         )
         return per_call if room >= per_call else 1
 
-    def batches(epoch, start_batch):
-        """Per batch: the K models' window indices (each model's own shuffle)."""
-        return zip(*(ld.slices(epoch, start_batch) for ld in loaders), strict=True)
-
     if per_call > 1 and step < stop and _fits_on_device(traj):
         data = data_lib.device_trajectories(traj)
         gathered = make_train_gathered(setup, length)
+        batches = loader.slices
 
         def run(state, group):
-            # per batch of the group, per model: (robot [B], start [B])
-            pairs = [[data_lib.window_indices(train_windows, i) for i in idx]
-                     for idx in group]  # fmt: skip
-            robot = np.stack([np.stack([r for r, _ in per]) for per in pairs])
-            start = np.stack([np.stack([s for _, s in per]) for per in pairs])
+            robot, start = zip(
+                *(data_lib.window_indices(train_windows, idx) for idx in group),
+                strict=True,
+            )
+            robot, start = np.stack(robot), np.stack(start)
             return gathered(state, data, robot, start, source, hparams)
 
     else:
-        per_call = 1
-        step_fn = make_train_members(setup)
+        per_call, batches = 1, loader.epoch
 
         def run(state, group):
-            batch = _stack(
-                [data_lib.read_batch(traj, train_windows, i, length) for i in group[0]]
-            )
-            state, metrics = step_fn(state, jax.device_put(batch), source, hparams)
+            state, metrics = step_fn(state, group[0], source, hparams)
             return state, jax.tree.map(lambda m: m[None], metrics)
 
     group, done = [], 0
     while step < stop:
         epoch, start_batch = divmod(step, per_epoch)
-        for idx in batches(epoch, start_batch):
-            group.append(idx)
+        for batch in batches(epoch, start_batch):
+            group.append(batch)
             if len(group) < group_size():
                 continue
             state, metrics = run(state, group)
@@ -642,44 +477,11 @@ def train_members(
     flush()
     bar.close()
     save()
-    return [
-        {
-            "steps": step,
-            "total_steps": total_steps,
-            "epochs_done": len(r),
-            "last": r[-1] if r else {},
-        }
-        for r in rows
-    ]
-
-
-def _run_record(
-    cfg,
-    total_steps,
-    per_epoch,
-    data_dir,
-    traj,
-    train_windows,
-    val_windows,
-    pi_cfg,
-    side_by_side,
-) -> dict:
-    """The ``config.json`` of a run directory (``side_by_side``: models in the
-    program that trained it, whose wall times its ``metrics.csv`` records)."""
     return {
-        "config": config_lib.to_dict(cfg),
+        "steps": step,
         "total_steps": total_steps,
-        "batches_per_epoch": per_epoch,
-        "data": str(Path(data_dir).resolve()),
-        "dataset_meta": traj.meta,
-        "train_windows": int(train_windows.robot.size),
-        "val_windows": int(val_windows.robot.size),
-        "side_by_side": side_by_side,
-        "pi": None
-        if pi_cfg is None
-        else config_lib.to_dict(pi_cfg)
-        if dataclasses.is_dataclass(pi_cfg)
-        else str(pi_cfg),
+        "epochs_done": len(rows),
+        "last": rows[-1] if rows else {},
     }
 
 
@@ -694,11 +496,10 @@ def _fits_on_device(traj, share: float = 0.5) -> bool:
     return limit is None or nbytes <= share * limit
 
 
-def _validate(eval_fn, state, val_loader, source, hparams, cfg, k_models) -> dict:
-    """``{"val_<metric>": [K] means}`` over the held-out windows (NaN without any)."""
+def _validate(eval_fn, state, val_loader, source, hparams, cfg: TrainConfig) -> dict:
     if val_loader is None:
-        return {f"val_{k}": np.full(k_models, np.nan) for k in METRIC_NAMES}
-    totals = {k: np.zeros(k_models) for k in METRIC_NAMES}
+        return {f"val_{k}": float("nan") for k in METRIC_NAMES}
+    totals = {k: 0.0 for k in METRIC_NAMES}
     count, outs = 0, []
     for b, batch in enumerate(val_loader.epoch(0)):
         if cfg.val_batches and b >= cfg.val_batches:
@@ -707,6 +508,6 @@ def _validate(eval_fn, state, val_loader, source, hparams, cfg, k_models) -> dic
         outs.append((int(batch["frames"].shape[0]), m))  # one host sync at the end
     for n, m in jax.device_get(outs):
         for k in METRIC_NAMES:
-            totals[k] += np.asarray(m[k], np.float64) * n
+            totals[k] += float(m[k]) * n
         count += n
     return {f"val_{k}": totals[k] / max(count, 1) for k in METRIC_NAMES}

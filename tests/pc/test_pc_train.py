@@ -3,7 +3,6 @@ errors. All runs share one architecture so the jitted init compiles once."""
 
 import csv
 import dataclasses
-import functools
 import json
 
 import jax
@@ -18,12 +17,7 @@ from mpjax.io import load_npz
 from mpjax.pc import data as data_lib
 from mpjax.pc import model, train
 from mpjax.pc.constraint import ConstraintConfig
-from mpjax.pc.step import (
-    make_train_gathered,
-    make_train_members,
-    make_train_step,
-    program_setup,
-)
+from mpjax.pc.step import make_train_gathered, make_train_step, program_setup
 
 
 def tiny_config(**changes) -> train.TrainConfig:
@@ -116,19 +110,18 @@ def test_a_scan_of_steps_equals_the_steps(tiny_dataset):
     robot, start = zip(
         *(data_lib.window_indices(windows, i) for i in slices), strict=True
     )
-    one = functools.partial(jax.tree.map, lambda a: a[None])  # K = 1 model
     scanned, metrics = make_train_gathered(setup, 5)(
-        one(init(jax.random.key(0, impl="rbg"), hparams)),
+        init(jax.random.key(0, impl="rbg"), hparams),
         data_lib.device_trajectories(traj),
-        np.stack(robot)[:, None],
-        np.stack(start)[:, None],
-        one(source),
-        one(hparams),
+        np.stack(robot),
+        np.stack(start),
+        source,
+        hparams,
     )
-    np.testing.assert_allclose(metrics["loss"][:, 0], losses, rtol=1e-5)
+    np.testing.assert_allclose(metrics["loss"], losses, rtol=1e-5)
     for (path, ref), got in zip(
         jax.tree_util.tree_leaves_with_path(state.params),
-        jax.tree.leaves(jax.tree.map(lambda a: a[0], scanned.params)),
+        jax.tree.leaves(scanned.params),
         strict=True,
     ):
         name = jax.tree_util.keystr(path)
@@ -159,78 +152,6 @@ def test_steps_per_call_keep_the_epochs_and_checkpoints(
         assert (ra["epoch"], ra["step"]) == (rb["epoch"], rb["step"])
         for k in ("train_loss", "train_img", "val_img"):
             np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-2, err_msg=k)
-
-
-def assert_rows_close(a, b, keys=("train_loss", "train_img", "val_img")):
-    """Two runs' epoch rows: the same epochs and steps, losses within 1 %."""
-    assert len(a) == len(b)
-    for ra, rb in zip(a, b, strict=True):
-        assert (ra["epoch"], ra["step"]) == (rb["epoch"], rb["step"])
-        for k in keys:
-            np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-2, err_msg=k)
-
-
-def test_models_side_by_side_train_as_each_alone(plain_run, tiny_dataset, tmp_path):
-    """Two seeds in one program (host batches, each seed its own shuffle) write the
-    run directories that each seed's own run writes: the plain run's first two
-    epochs for seed 0, a run of seed 3 alone for seed 3."""
-    run, _ = plain_run
-    cfgs = [tiny_config(**LEARNS), tiny_config(**LEARNS, seed=3)]
-    outs = [tmp_path / "s0", tmp_path / "s3"]
-    summaries = train.train_members(
-        cfgs, tiny_dataset, outs, progress=False, stop_after=30
-    )
-    assert [s["steps"] for s in summaries] == [30, 30]
-    alone = tmp_path / "alone"
-    train.train(cfgs[1], tiny_dataset, alone, progress=False, stop_after=30)
-    assert_rows_close(rows(run)[:2], rows(outs[0]))
-    assert_rows_close(rows(alone), rows(outs[1]))
-    assert rows(outs[0])[0]["train_loss"] != rows(outs[1])[0]["train_loss"]
-    # each run directory resumes alone
-    train.train(cfgs[1], tiny_dataset, outs[1], progress=False, stop_after=45)
-    assert int(load_npz(outs[1] / "checkpoint.npz")["step"]) == 45
-
-
-def test_a_plain_model_trains_in_a_constrained_program(tiny_dataset, tmp_path):
-    """Plain PC beside an oracle model (one program, lambda 0 for the plain one)
-    trains as plain PC alone and reports no head metrics; the oracle model trains
-    as alone."""
-    plain, oracle = (
-        tiny_config(**LEARNS),
-        tiny_config(
-            **LEARNS, constraint=ConstraintConfig(kind="oracle"), lambda_geo=0.3
-        ),
-    )
-    outs = [tmp_path / "plain", tmp_path / "oracle"]
-    train.train_members(
-        [plain, oracle], tiny_dataset, outs, progress=False, stop_after=15
-    )
-    for cfg, out in zip((plain, oracle), outs, strict=True):
-        alone = tmp_path / f"alone_{out.name}"
-        train.train(cfg, tiny_dataset, alone, progress=False, stop_after=15)
-        keys = ("train_loss", "train_img", "val_img", "train_geo", "val_head_error")
-        assert_rows_close(rows(alone), rows(out), keys if out == outs[1] else keys[:3])
-    row = rows(outs[0])[0]
-    assert float(row["train_geo"]) == float(row["val_head_error"]) == 0.0
-    recorded = json.loads((outs[0] / "config.json").read_text())["config"]
-    assert recorded["constraint"]["kind"] == "none"
-
-
-def test_models_that_need_two_programs_are_refused(tiny_dataset, tmp_path):
-    velocity = tiny_config(constraint=ConstraintConfig(kind="velocity"))
-    oracle = tiny_config(constraint=ConstraintConfig(kind="oracle"))
-    with pytest.raises(UserError, match="another compiled program"):
-        train.train_members(
-            [oracle, velocity], tiny_dataset, [tmp_path / "a", tmp_path / "b"]
-        )
-    with pytest.raises(UserError, match="must share epochs"):
-        train.train_members(
-            [tiny_config(), tiny_config(epochs=3)],
-            tiny_dataset,
-            [tmp_path / "a", tmp_path / "b"],
-        )
-    with pytest.raises(UserError, match="one distinct run directory per model"):
-        train.train_members([tiny_config()] * 2, tiny_dataset, [tmp_path / "a"] * 2)
 
 
 @pytest.fixture(scope="module")
@@ -501,8 +422,8 @@ def test_runs_differing_in_seed_and_rates_share_one_compiled_step(
     assert program_setup(base, 90) != program_setup(base, 91)  # the schedule's length
     # a second run with another seed and learning rate: no new step is built
     train.train(tiny_config(epochs=1), tiny_dataset, tmp_path / "a", progress=False)
-    before = make_train_members.cache_info()
+    before = make_train_step.cache_info()
     changed = tiny_config(epochs=1, seed=5, learning_rate=0.05)
     train.train(changed, tiny_dataset, tmp_path / "b", progress=False)
-    after = make_train_members.cache_info()
+    after = make_train_step.cache_info()
     assert after.misses == before.misses and after.hits > before.hits
