@@ -48,7 +48,7 @@ if compgen -G "$wheels/*.whl" >/dev/null; then
     | grep -v "^WARNING: Running" | tail -3
 fi
 
-run pi_step 150 python3 -m benchmarks.pi_step --variants brain
+run pi_step 200 python3 -m benchmarks.pi_step --variants brain --torch-forms eager,compile,cuda-graphs
 run pi_sweep 150 python3 -m benchmarks.pi_sweep --sizes 64 --chunk 50 --repeats 2 \
   --decoder-dtype bfloat16
 run pi_study 240 python3 -m benchmarks.pi_sweep --sizes none --study --chunk 50 \

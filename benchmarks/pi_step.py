@@ -3,6 +3,7 @@
     python -m benchmarks.pi_step                  # 256 hidden, 3600 cells, batch 200
     python -m benchmarks.pi_step --variants rate,spike,spike-lt,spike-am,brain
     python -m benchmarks.pi_step --profile /tmp/pi_trace   # + a jax.profiler trace
+    python -m benchmarks.pi_step --torch-forms all        # every PyTorch form
     python -m benchmarks.pi_step --smoke          # seconds on CPU
 
 Each JAX row jits a chunk of ``--chunk`` training steps of ``mpjax.pi.step``
@@ -11,10 +12,12 @@ Compile time is lower + compile, measured apart; steady state is the median of
 ``--repeats`` chunks after ``block_until_ready``. The PyTorch reference (the rate
 variant's model: linear encoder, ReLU ``nn.RNN`` without bias, linear decoder,
 cross-entropy to the place code + lambda ||W_rec||^2, Adam; trajectories and place
-codes made on the same device with torch ops) runs in the same process, eager, twice:
-with its trajectory loop inside the timed step, and with trajectories drawn before
-timing (the stronger baseline). Ratios are against the faster of the two. Prints the
-device, dtype, sizes and a markdown table.
+codes made on the same device with torch ops) runs in the same process in each
+``--torch-forms`` form (eager; ``torch.compile`` default / ``max-autotune``; CUDA
+graphs, ``reduce-overhead``; TF32 matmuls as XLA uses them): eager twice, with its
+trajectory loop inside the timed step and with trajectories drawn before timing (the
+stronger baseline), the compiled forms on pre-drawn trajectories. Ratios are against
+the fastest row. Prints the device, dtype, sizes and a markdown table.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import statistics
 import sys
 import time
 
+from benchmarks import _torch_forms as torch_forms
 from benchmarks._timing import compile_timed, device_line, median_time
 
 VARIANTS = ("rate", "spike", "spike-lt", "spike-am", "brain")
@@ -66,9 +70,18 @@ def jax_case(variant, cfg, traj_cfg, batch, chunk, repeats, profile_dir=None):
 
 
 def torch_reference(
-    n_hidden, n_place, batch, n_steps, repeats, steps_per_repeat, device, pregenerated
+    n_hidden,
+    n_place,
+    batch,
+    n_steps,
+    repeats,
+    steps_per_repeat,
+    device,
+    pregenerated,
+    form="eager",
 ):
-    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device.
+    """Idiomatic PyTorch rate-based PI (Sorscher et al. style), data made on device,
+    the model run as ``form`` (:data:`benchmarks._torch_forms.FORMS`).
 
     ``pregenerated``: the trajectories (a Python loop of T small steps, launch-bound
     on a GPU) are drawn before timing, a pool of ``steps_per_repeat`` batches cycled
@@ -149,7 +162,9 @@ def torch_reference(
             velocities.append(step)
         return torch.stack(velocities), torch.stack(positions)  # [T,B,2], [T+1,B,2]
 
+    torch_forms.prepare(form, device)
     net = RatePI().to(dev)
+    forward = torch_forms.compile_model(net, form)
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
     if pregenerated:
         pool = [trajectories() for _ in range(steps_per_repeat)]
@@ -158,9 +173,10 @@ def torch_reference(
         batch_data = trajectories
 
     def step():
+        torch_forms.begin_step(form)
         velocity, position = batch_data()
         codes = place_code(position)
-        logits = net(velocity, codes[0])
+        logits = forward(velocity, codes[0])
         ce = -(codes[1:] * torch.log_softmax(logits, -1)).sum(-1).mean()
         loss = ce + 1e-4 * (net.rnn.weight_hh_l0**2).sum()
         opt.zero_grad(set_to_none=True)
@@ -172,9 +188,11 @@ def torch_reference(
         if dev.type == "cuda":
             torch.cuda.synchronize()
 
+    start = time.perf_counter()
     for _ in range(3):
         step()
     sync()
+    first = time.perf_counter() - start
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -184,7 +202,7 @@ def torch_reference(
         times.append(time.perf_counter() - start)
     per_step = statistics.median(times) / steps_per_repeat
     return dict(
-        compile_s=float("nan"),
+        compile_s=float("nan") if form == "eager" else max(first - 3 * per_step, 0.0),
         step_ms=1e3 * per_step,
         steps_per_s=1.0 / per_step,
         loss=loss.item(),
@@ -214,20 +232,29 @@ def torch_rows(args, jax_platform):
         torch.set_num_threads(1)
     threads = "" if cuda else f", {torch.get_num_threads()} thread(s)"
     rows = []
-    for pregenerated in (False, True):
-        result = torch_reference(
-            args.hidden,
-            args.place_cells,
-            args.batch,
-            args.steps,
-            args.repeats,
-            max(5, args.chunk // 4),
-            device,
-            pregenerated,
-        )
-        data = "trajectories pre-generated" if pregenerated else "trajectories in step"
-        name = f"PyTorch {torch.__version__} rate reference ({device}{threads}, eager"
-        rows.append((f"{name}, {data})", result))
+    for form in args.torch_forms:
+        for pregenerated in (False, True) if form == "eager" else (True,):
+            result = torch_reference(
+                args.hidden,
+                args.place_cells,
+                args.batch,
+                args.steps,
+                args.repeats,
+                max(5, args.chunk // 4),
+                device,
+                pregenerated,
+                form,
+            )
+            data = (
+                "trajectories pre-generated" if pregenerated else "trajectories in step"
+            )
+            mode = torch_forms.FORMS[form][1]
+            how = {None: "eager", "reduce-overhead": "torch.compile reduce-overhead: "
+                   "CUDA graphs"}.get(mode, f"torch.compile {mode}")  # fmt: skip
+            name = (
+                f"PyTorch {torch.__version__} rate reference ({device}{threads}, {how}"
+            )
+            rows.append((f"{name}, {data})", result))
         print(f"# {rows[-1][0]}: {result}", file=sys.stderr, flush=True)
     return rows
 
@@ -253,10 +280,18 @@ def parse_args(parser, argv):
         help="also time the plain path (gradient='autodiff', the parity reference)",
     )
     parser.add_argument("--no-torch", action="store_true", help="skip the baseline")
+    torch_forms.add_argument(parser)
     parser.add_argument(
         "--profile", metavar="DIR", help="also write a jax.profiler trace of 2 chunks"
     )
     args = parser.parse_args(argv)
+    # the PI model has no convolution: channels_last lays out nothing
+    forms = [
+        f for f in torch_forms.parse(args.torch_forms, parser) if f != "channels-last"
+    ]
+    if not forms:
+        parser.error("--torch-forms: channels-last has no convolution to lay out here")
+    args.torch_forms = forms
     if args.smoke:
         args.hidden, args.place_cells, args.batch, args.steps = 16, 36, 8, 5
         args.unroll, args.chunk, args.repeats = 1, 4, 2

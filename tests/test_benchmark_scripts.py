@@ -64,6 +64,7 @@ def test_smoke_run_prints_its_table(script, extra, row):
         ("pi_sweep", ["--cells", "35"]),
         ("pc_train", ["--batch", "1"]),
         ("nn_resnet", ["--torch-forms", "eager,jit"]),
+        ("pi_step", ["--torch-forms", "channels-last"]),
     ],
 )
 def test_bad_flags_are_one_line_errors(script, argv):
