@@ -41,6 +41,12 @@ SMOKE = [
     ("pc_train", ["--no-torch"], "| mpjax (JAX) |"),
     ("nn_resnet", ["--no-torch"], "| mpjax (jit) |"),
     pytest.param(
+        "pi_step",
+        ["--torch-forms", "eager,compile"],
+        "torch.compile default, trajectories pre-generated) |",
+        marks=pytest.mark.skipif(not _has("torch"), reason="needs torch (bench extra)"),
+    ),
+    pytest.param(
         "sim",
         ["--no-gl"],
         "| camera (mjx.ray) | 1 |",
