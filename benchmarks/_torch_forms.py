@@ -43,15 +43,22 @@ def parse(value: str, parser) -> list[str]:
     return names
 
 
+def describe(name: str, layout: bool = True) -> str:
+    """How form ``name`` runs, for a table label: ``"eager, channels_last"``,
+    ``"torch.compile reduce-overhead: CUDA graphs, channels_last"``, ...; without
+    ``layout``, its memory format left out (a model without convolutions)."""
+    channels_last, mode = FORMS[name]
+    layout = ", channels_last" if channels_last and layout else ""
+    if mode is None:
+        return f"eager{layout}"
+    if mode == "reduce-overhead":
+        return f"torch.compile reduce-overhead: CUDA graphs{layout}"
+    return f"torch.compile {mode}{layout}"
+
+
 def label(name: str) -> str:
     """The table label of a form."""
-    channels_last, mode = FORMS[name]
-    layout = ", channels_last" if channels_last else ""
-    if mode is None:
-        return f"PyTorch reference (eager{layout})"
-    if mode == "reduce-overhead":
-        return f"PyTorch reference (torch.compile reduce-overhead: CUDA graphs{layout})"
-    return f"PyTorch reference (torch.compile {mode}{layout})"
+    return f"PyTorch reference ({describe(name)})"
 
 
 def prepare(name: str, device: str):

@@ -248,14 +248,12 @@ def torch_rows(args, jax_platform):
             data = (
                 "trajectories pre-generated" if pregenerated else "trajectories in step"
             )
-            mode = torch_forms.FORMS[form][1]
-            how = {None: "eager", "reduce-overhead": "torch.compile reduce-overhead: "
-                   "CUDA graphs"}.get(mode, f"torch.compile {mode}")  # fmt: skip
+            how = torch_forms.describe(form, layout=False)
             name = (
                 f"PyTorch {torch.__version__} rate reference ({device}{threads}, {how}"
             )
             rows.append((f"{name}, {data})", result))
-        print(f"# {rows[-1][0]}: {result}", file=sys.stderr, flush=True)
+            print(f"# {rows[-1][0]}: {result}", file=sys.stderr, flush=True)
     return rows
 
 
